@@ -1,0 +1,222 @@
+"""Newton–Raphson for one load increment, with a reason code instead of a bool.
+
+Residual ``R(u) = f_int(u) − f_ext`` on the free DOFs. Stated reference for the relative
+tolerance: ``‖[f_ext on free DOFs, f_int − f_ext on constrained DOFs]‖₂`` at the current
+iterate, i.e. the norm of the external plus reaction forces (nonzero whenever anything
+loads the body, including a pre-stressed specimen at rest).
+
+Convergence, checked once the prescribed displacements are imposed (after the first
+correction, or at once if they do not change):
+``‖R_free‖ ≤ atol`` → CONVERGED_ATOL; ``‖R_free‖ ≤ rtol · reference`` → CONVERGED_RTOL;
+``‖δu‖ ≤ stol · ‖u‖`` → CONVERGED_STOL. Divergence: non-finite residual or material
+response → DIVERGED_NAN; a Gauss point with nonzero status → DIVERGED_MATERIAL_FAILURE;
+singular or non-finite linear solve → DIVERGED_LINEAR_SOLVE; no sufficient decrease in the
+backtracking line search → DIVERGED_LINE_SEARCH; ``max_iterations`` corrections without
+convergence → DIVERGED_MAX_IT. Nothing here commits the material; the caller does that on
+convergence only.
+"""
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Callable
+
+import numpy as np
+import scipy.sparse.linalg as spla
+from skfem import condense
+
+from fem.material import check_response
+
+__all__ = ["Reason", "NewtonOptions", "NewtonResult", "newton_solve", "evaluate_state"]
+
+
+class Reason(IntEnum):
+    """PETSc-SNES-like reason: positive converged, negative diverged, 0 still iterating."""
+
+    ITERATING = 0
+    CONVERGED_ATOL = 2
+    CONVERGED_RTOL = 3
+    CONVERGED_STOL = 4
+    DIVERGED_LINEAR_SOLVE = -3
+    DIVERGED_NAN = -4
+    DIVERGED_MAX_IT = -5
+    DIVERGED_LINE_SEARCH = -6
+    DIVERGED_MATERIAL_FAILURE = -10
+
+    @property
+    def converged(self) -> bool:
+        return self > 0
+
+
+@dataclass(frozen=True)
+class NewtonOptions:
+    atol: float = 1e-10  # absolute tolerance on ‖R_free‖ [N/m]
+    rtol: float = 1e-8  # tolerance relative to the stated reference [-]
+    stol: float = 0.0  # step tolerance ‖δu‖ ≤ stol·‖u‖ [-]; 0 disables it
+    max_iterations: int = 20  # corrections per increment
+    line_search: bool = False  # backtracking on ‖R_free‖ (halving)
+    line_search_max_halvings: int = 6
+
+    def __post_init__(self):
+        for name in ("atol", "rtol", "stol"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} = {value!r} is outside the valid range [0, inf)")
+        if self.atol == 0 and self.rtol == 0 and self.stol == 0:
+            raise ValueError("atol, rtol and stol are all 0: Newton could never converge")
+        if int(self.max_iterations) != self.max_iterations or self.max_iterations < 1:
+            raise ValueError(f"max_iterations = {self.max_iterations!r} must be an integer >= 1")
+        if int(self.line_search_max_halvings) != self.line_search_max_halvings or \
+                self.line_search_max_halvings < 1:
+            raise ValueError(
+                f"line_search_max_halvings = {self.line_search_max_halvings!r} must be an integer >= 1"
+            )
+
+
+@dataclass
+class State:
+    """A displacement with its material response and residual (not committed)."""
+
+    u: np.ndarray
+    strain: np.ndarray
+    stress: np.ndarray
+    tangent: np.ndarray
+    status: np.ndarray
+    diagnostics: dict
+    internal_force: np.ndarray
+    residual_norm: float
+    reference_norm: float
+    t_material: float
+    finite: bool
+
+
+def evaluate_state(problem, material, u: np.ndarray) -> State:
+    """Evaluate the material at ``u`` and the residual norms (no side effect on commits)."""
+    asm = problem.assembler
+    strain = asm.strain(u)
+    t0 = time.perf_counter()
+    response = material.evaluate(strain)
+    t_material = time.perf_counter() - t0
+    stress, tangent, status, diagnostics = check_response(response, asm.n_points)
+    finite = bool(np.all(np.isfinite(stress)) and np.all(np.isfinite(tangent)))
+    f_int = asm.internal_force(np.where(np.isfinite(stress), stress, 0.0))
+    r = f_int - problem.external_force
+    r_norm = float(np.linalg.norm(r[problem.free_dofs]))
+    ref = float(np.sqrt(np.sum(problem.external_force[problem.free_dofs] ** 2)
+                        + np.sum(r[problem.dirichlet_dofs] ** 2)))
+    return State(u, strain, stress, tangent, status, diagnostics, f_int, r_norm, ref,
+                 t_material, finite and np.isfinite(r_norm))
+
+
+@dataclass
+class NewtonResult:
+    reason: Reason
+    state: State  # the last evaluated iterate (the solution if converged)
+    iterations: int  # corrections applied
+    history: list = field(default_factory=list)  # one dict per row, see newton_solve
+
+    @property
+    def converged(self) -> bool:
+        return self.reason.converged
+
+
+def _linear_solve(K, rhs, x, dofs):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", spla.MatrixRankWarning)
+        try:
+            A, b, x_full, free = condense(K, rhs, x=x, D=dofs)
+            x_full = x_full.copy()
+            x_full[free] = spla.spsolve(A.tocsc(), b)
+        except (RuntimeError, spla.MatrixRankWarning, ValueError):
+            return None
+    return x_full if np.all(np.isfinite(x_full)) else None
+
+
+def newton_solve(problem, material, u_start: np.ndarray, load: float,
+                 options: NewtonOptions = NewtonOptions(),
+                 on_iteration: Callable[[dict], None] | None = None) -> NewtonResult:
+    """Solve ``R(u) = 0`` with ``u_D = problem.dirichlet_values(load)``, from ``u_start``.
+
+    ``u_start`` is the committed displacement; the first correction imposes the change of
+    prescribed displacement through the tangent at ``u_start`` (a consistent predictor).
+    One row per iterate ``k`` is passed to ``on_iteration`` and kept in ``history``:
+    ``iteration`` k, ``residual_norm`` ‖R_free(u_k)‖ [N/m], ``relative_residual``
+    (÷ reference), ``increment_norm`` ‖δu_k‖ [m] of the correction computed at u_k (NaN
+    for the last row), ``t_material`` [s] (material evaluations at u_k, line search
+    included) and ``t_assembly_solve`` [s].
+    """
+    dofs = problem.dirichlet_dofs
+    u_D = problem.dirichlet_values(load)
+    state = evaluate_state(problem, material, np.array(u_start, dtype=np.float64))
+    history: list[dict] = []
+    du_D = u_D - state.u[dofs]
+    prescribed_done = not np.any(du_D)
+    t_material = state.t_material
+    previous_step = np.inf
+
+    def row(k, inc, t_solve):
+        rec = {"iteration": k, "residual_norm": state.residual_norm,
+               "relative_residual": state.residual_norm / state.reference_norm
+               if state.reference_norm > 0 else np.nan,
+               "increment_norm": inc, "t_material": t_material, "t_assembly_solve": t_solve}
+        history.append(rec)
+        if on_iteration is not None:
+            on_iteration(rec)
+
+    for k in range(options.max_iterations + 1):
+        reason = Reason.ITERATING
+        if np.any(state.status != 0):
+            reason = Reason.DIVERGED_MATERIAL_FAILURE
+        elif not state.finite:
+            reason = Reason.DIVERGED_NAN
+        elif prescribed_done:
+            if state.residual_norm <= options.atol:
+                reason = Reason.CONVERGED_ATOL
+            elif state.residual_norm <= options.rtol * state.reference_norm:
+                reason = Reason.CONVERGED_RTOL
+            elif k >= 2 and previous_step <= options.stol * np.linalg.norm(state.u):
+                reason = Reason.CONVERGED_STOL
+        if reason == Reason.ITERATING and k == options.max_iterations:
+            reason = Reason.DIVERGED_MAX_IT
+        if reason != Reason.ITERATING:
+            row(k, np.nan, 0.0)
+            return NewtonResult(reason, state, k, history)
+
+        t0 = time.perf_counter()
+        K = problem.assembler.stiffness(state.tangent)
+        rhs = -(state.internal_force - problem.external_force)
+        x = np.zeros(problem.assembler.n_dofs)
+        x[dofs] = du_D if not prescribed_done else 0.0
+        du = _linear_solve(K, rhs, x, dofs)
+        t_solve = time.perf_counter() - t0
+        if du is None:
+            row(k, np.nan, t_solve)
+            return NewtonResult(Reason.DIVERGED_LINEAR_SOLVE, state, k, history)
+        step_norm = float(np.linalg.norm(du))
+        row(k, step_norm, t_solve)
+
+        trial = evaluate_state(problem, material, state.u + du)
+        t_material = trial.t_material
+        if options.line_search and prescribed_done:
+            alpha, accepted = 1.0, False
+            for halving in range(options.line_search_max_halvings + 1):
+                if trial.finite and np.all(trial.status == 0) and \
+                        trial.residual_norm < (1.0 - 1e-4 * alpha) * state.residual_norm:
+                    accepted = True
+                    break
+                if halving == options.line_search_max_halvings:
+                    break
+                alpha *= 0.5
+                trial = evaluate_state(problem, material, state.u + alpha * du)
+                t_material += trial.t_material
+            if not accepted:
+                state = trial
+                row(k + 1, np.nan, 0.0)
+                return NewtonResult(Reason.DIVERGED_LINE_SEARCH, state, k + 1, history)
+            step_norm *= alpha
+        state = trial
+        previous_step = step_norm
+        prescribed_done = True
+    raise AssertionError("unreachable")  # pragma: no cover

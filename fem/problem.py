@@ -1,0 +1,112 @@
+"""The discrete boundary-value problem that Newton solves, and the biaxial specimen.
+
+A :class:`Problem` is data: the assembler, the constrained DOFs with their prescribed
+values ``u_D = load · dirichlet_rate`` (plus ``dirichlet_base``), a dead external force
+vector and the DOFs whose reaction is reported. ``load`` is the scalar the step controller
+advances; for the biaxial specimen it is the axial strain (top displacement / height).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import skfem
+from skfem.helpers import dot
+
+from fem.assembly import Assembler
+from fem.mesh import make_basis
+
+__all__ = ["Problem", "biaxial_problem", "PLATENS"]
+
+PLATENS = ("smooth", "rough")
+
+
+@dataclass
+class Problem:
+    assembler: Assembler
+    dirichlet_dofs: np.ndarray  # (nD,) int, constrained DOFs
+    dirichlet_rate: np.ndarray  # (nD,) [m per unit load]
+    external_force: np.ndarray  # (n_dofs,) [N/m], independent of the load
+    reaction_dofs: np.ndarray  # (nR,) int, DOFs whose reactions are summed
+    dirichlet_base: np.ndarray | None = None  # (nD,) [m], prescribed at load 0
+    info: dict = field(default_factory=dict)  # geometry etc. for reports
+
+    def __post_init__(self):
+        n = self.assembler.n_dofs
+        self.dirichlet_dofs = np.asarray(self.dirichlet_dofs, dtype=np.int64)
+        self.dirichlet_rate = np.asarray(self.dirichlet_rate, dtype=np.float64)
+        if self.dirichlet_base is None:
+            self.dirichlet_base = np.zeros_like(self.dirichlet_rate)
+        if self.dirichlet_rate.shape != self.dirichlet_dofs.shape:
+            raise ValueError("dirichlet_rate must have one value per dirichlet dof")
+        if np.unique(self.dirichlet_dofs).size != self.dirichlet_dofs.size:
+            raise ValueError("dirichlet_dofs contains duplicates")
+        if np.asarray(self.external_force).shape != (n,):
+            raise ValueError(f"external_force must have shape ({n},)")
+        self.free_dofs = np.setdiff1d(np.arange(n), self.dirichlet_dofs)
+
+    @property
+    def n_points(self) -> int:
+        return self.assembler.n_points
+
+    def dirichlet_values(self, load: float) -> np.ndarray:
+        return self.dirichlet_base + load * self.dirichlet_rate
+
+    def reaction(self, internal_force: np.ndarray) -> float:
+        """Σ (f_int − f_ext) over ``reaction_dofs`` [N/m]: the force the support exerts."""
+        return float(np.sum((internal_force - self.external_force)[self.reaction_dofs]))
+
+
+def _pressure_force(basis, mesh, boundaries, pressure: float) -> np.ndarray:
+    """Dead load of a normal pressure (positive in compression) on named boundaries."""
+    facets = np.concatenate([mesh.boundaries[name] for name in boundaries])
+    fbasis = skfem.FacetBasis(mesh, basis.elem, facets=facets, intorder=4)
+
+    @skfem.LinearForm
+    def traction(v, w):
+        return -pressure * dot(v, w.n)
+
+    return skfem.asm(traction, fbasis)
+
+
+def biaxial_problem(mesh, element: str = "Q1", confining_pressure: float = 0.0,
+                    platens: str = "smooth") -> Problem:
+    """Biaxial (plane-strain compression) specimen on ``mesh``.
+
+    The mesh needs boundaries ``bottom``, ``top``, ``left``, ``right`` (bottom and top
+    horizontal). Bottom platen fixed vertically, top platen displaced vertically by
+    ``load · height`` (so ``load`` is the axial strain, negative in compression); lateral
+    confining pressure σ3 = ``confining_pressure`` [Pa] ≥ 0 as a traction on left/right.
+    ``platens = "rough"``: no horizontal motion on either platen; ``"smooth"``: free, with
+    the bottom-left node pinned horizontally.
+    """
+    if platens not in PLATENS:
+        raise ValueError(f"platens = {platens!r} is not one of {PLATENS}")
+    if not (np.isfinite(confining_pressure) and confining_pressure >= 0):
+        raise ValueError(
+            f"confining_pressure = {confining_pressure!r} is outside the valid range [0, inf)"
+        )
+    missing = [b for b in ("bottom", "top", "left", "right") if b not in (mesh.boundaries or {})]
+    if missing:
+        raise ValueError(f"mesh lacks the named boundaries {missing}")
+    basis = make_basis(mesh, element)
+    assembler = Assembler(basis)
+    y_bottom = mesh.p[1, mesh.facets[:, mesh.boundaries["bottom"]]].mean()
+    y_top = mesh.p[1, mesh.facets[:, mesh.boundaries["top"]]].mean()
+    height = y_top - y_bottom
+    bottom, top = basis.get_dofs("bottom"), basis.get_dofs("top")
+    fixed = [bottom.all("u^2")]
+    if platens == "rough":
+        fixed += [bottom.all("u^1"), top.all("u^1")]
+    else:
+        corner = np.argmin((mesh.p[0] - mesh.p[0].min()) ** 2 + (mesh.p[1] - y_bottom) ** 2)
+        fixed.append(np.array([basis.nodal_dofs[0, corner]]))
+    fixed = np.concatenate(fixed)
+    top_y = top.all("u^2")
+    dofs = np.concatenate([fixed, top_y])
+    rate = np.concatenate([np.zeros(fixed.size), np.full(top_y.size, height)])
+    f_ext = _pressure_force(basis, mesh, ("left", "right"), confining_pressure)
+    width = mesh.p[0].max() - mesh.p[0].min()
+    info = {"width": float(width), "height": float(height), "element": element,
+            "platens": platens, "confining_pressure": float(confining_pressure)}
+    return Problem(assembler, dofs, rate, f_ext, top_y, info=info)
