@@ -1,0 +1,333 @@
+"""Time stepping with cell control: the one machinery behind every REV loading.
+
+Each step (leapfrog): forces at the current configuration (:mod:`rev.forces`), Cundall
+local damping of the net force and torque, velocities and spins, reduced positions
+(s += h⁻¹·v·dt), then the cell. The cell follows ḣ = ε̇·h_ref, with ε̇ symmetric and
+each component either prescribed (a strain rate) or servo-controlled to a target stress,
+so that the small strain ε = sym(h·h_ref⁻¹) − I evolves exactly linearly under a
+prescribed rate. The velocity gradient seen by the contacts is L = ḣ·h⁻¹.
+
+The Verlet list is rebuilt inside the loop when :func:`rev.neighbors.needs_rebuild`
+says so; no Python runs per step.
+
+Stop rules (deterministic): ``STOP_STEPS`` runs exactly ``max_steps``; ``STOP_BALANCED``
+checks every ``check_every`` steps and stops when the unbalanced-force ratio is below
+``tol`` and every stress-controlled component is within ``stress_tol`` (relative) of its
+target, or at ``max_steps``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from .forces import compute_forces, N_COUNTS, N_SUMS, N_CONTACTS, SUM_CONTACT_FORCE, \
+    SUM_BOND_FORCE, N_BOND_FORCES
+from .neighbors import cell_list_pairs, cell_widths, inverse3, needs_rebuild, transfer_history
+from .state import Assembly
+
+STOP_STEPS, STOP_BALANCED = 0, 1
+# status codes of a run (also used by coupling)
+OK, NOT_BALANCED, NON_FINITE, CELL_TOO_SMALL = 0, 1, 2, 3
+STATUS_NAMES = {OK: "ok", NOT_BALANCED: "not balanced within the step cap",
+                NON_FINITE: "NaN/Inf in forces or positions",
+                CELL_TOO_SMALL: "cell narrower than twice the neighbour cutoff"}
+
+
+@dataclass
+class CellControl:
+    """Per-component control of the cell: ``stress_controlled[a, b]`` selects a servo to
+    ``target[a, b]`` [Pa] (tension positive), otherwise ``rate[a, b]`` [1/s] is the
+    prescribed strain rate. Only the upper triangle is read (ε̇ is symmetric)."""
+
+    stress_controlled: np.ndarray = field(default_factory=lambda: np.zeros((3, 3), bool))
+    rate: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    target: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+
+    def __post_init__(self):
+        self.stress_controlled = np.asarray(self.stress_controlled, bool).reshape(3, 3)
+        self.rate = np.asarray(self.rate, float).reshape(3, 3)
+        self.target = np.asarray(self.target, float).reshape(3, 3)
+        if not (np.all(np.isfinite(self.rate)) and np.all(np.isfinite(self.target))):
+            raise ValueError("CellControl: rate and target must be finite")
+
+    @classmethod
+    def isotropic(cls, pressure: float) -> "CellControl":
+        """Servo of the three normal stresses to −pressure, no shear."""
+        if not pressure > 0:
+            raise ValueError(f"pressure = {pressure!r} is out of range: valid is > 0 Pa")
+        mask = np.eye(3, dtype=bool)
+        return cls(mask, np.zeros((3, 3)), -pressure * np.eye(3))
+
+    @classmethod
+    def fixed(cls) -> "CellControl":
+        """No cell motion (relaxation)."""
+        return cls()
+
+    @classmethod
+    def strain_rate(cls, rate) -> "CellControl":
+        """Every component prescribed."""
+        rate = np.asarray(rate, float).reshape(3, 3)
+        return cls(np.zeros((3, 3), bool), 0.5 * (rate + rate.T), np.zeros((3, 3)))
+
+    @classmethod
+    def biaxial(cls, axial_rate: float, sigma3: float) -> "CellControl":
+        """ε̇xx prescribed, ε̇yy = 0, σzz servo-controlled to −sigma3, no shear."""
+        mask = np.zeros((3, 3), bool)
+        mask[2, 2] = True
+        rate = np.zeros((3, 3))
+        rate[0, 0] = axial_rate
+        target = np.zeros((3, 3))
+        target[2, 2] = -sigma3
+        return cls(mask, rate, target)
+
+
+@njit(cache=True)
+def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, ref_h,
+               pair_i, pair_j, tang,
+               bond_i, bond_j, bond_ref, bond_disp, bond_chi, bond_damage, bond_mode,
+               counters,
+               kn, kt, mu, kn_coh, kt_coh, delta_n0, delta_t0, alpha, chi_star,
+               dt, damping, skin, servo_gain, servo_integral, max_rate, servo_int,
+               controlled, rate, target, max_steps, stop_rule, tol, stress_tol, check_every,
+               force, torque, stress_sum, stiff_diag, counts, sums, report):
+    """Advance up to ``max_steps``; returns (steps_done, status, pair_i, pair_j, tang).
+
+    ``report`` (8,) receives: [unbalanced ratio at the last check, max stress error of the
+    servo components (relative), max |ε̇| used [1/s], number of broken-by-opening, broken-
+    by-shear during the call, rebuilds during the call, 0, 0].
+    """
+    n = pos.shape[0]
+    n_broken_opening = 0
+    n_broken_shear = 0
+    rebuilds = 0
+    max_rate_used = 0.0
+    unbalanced = np.inf
+    stress_err = 0.0
+    edot = np.zeros((3, 3))
+    L = np.zeros((3, 3))
+    status = 1  # NOT_BALANCED until proven otherwise (STOP_BALANCED)
+    if stop_rule == 0:
+        status = 0
+    done = 0
+    has_servo = False
+    fastest = 0.0
+    for a in range(3):
+        for b in range(a, 3):
+            if controlled[a, b]:
+                has_servo = True
+            elif abs(rate[a, b]) > fastest:
+                fastest = abs(rate[a, b])
+    # a servo must be able to outrun the prescribed components (dilatancy)
+    max_rate = max(max_rate, 4.0 * fastest)
+    for step in range(max_steps):
+        # ---- neighbour list
+        if needs_rebuild(pos, ref_pos, h, ref_h, radius, skin):
+            w = cell_widths(h)
+            rmax = radius.max()
+            if w.min() < 2.0 * (2.0 * rmax + skin):
+                status = 3
+                break
+            new_i, new_j = cell_list_pairs(pos, radius, h, skin)
+            tang = transfer_history(pair_i, pair_j, tang, new_i, new_j)
+            pair_i = new_i
+            pair_j = new_j
+            ref_pos[:, :] = pos
+            ref_h[:, :] = h
+            rebuilds += 1
+            counters[1] += 1
+        # ---- forces at the current configuration
+        hinv = inverse3(h)
+        for a in range(3):
+            for b in range(3):
+                L[a, b] = hdot[a, 0] * hinv[0, b] + hdot[a, 1] * hinv[1, b] + hdot[a, 2] * hinv[2, b]
+        compute_forces(pos, vel, spin, radius, h, L, pair_i, pair_j, tang,
+                       bond_i, bond_j, bond_ref, bond_disp, bond_chi, bond_damage, bond_mode,
+                       kn, kt, mu, kn_coh, kt_coh, delta_n0, delta_t0, alpha, chi_star,
+                       dt, True, force, torque, stress_sum, stiff_diag, counts, sums)
+        n_broken_opening += counts[2]
+        n_broken_shear += counts[3]
+        volume = (h[0, 0] * (h[1, 1] * h[2, 2] - h[1, 2] * h[2, 1])
+                  - h[0, 1] * (h[1, 0] * h[2, 2] - h[1, 2] * h[2, 0])
+                  + h[0, 2] * (h[1, 0] * h[2, 1] - h[1, 1] * h[2, 0]))
+        # ---- convergence check (before moving, on the forces just computed)
+        stop_now = False
+        check = stop_rule == 1 and ((step + 1) % check_every == 0 or step + 1 == max_steps)
+        if check:
+            sum_net = 0.0
+            for i in range(n):
+                sum_net += np.sqrt(force[i, 0] ** 2 + force[i, 1] ** 2 + force[i, 2] ** 2)
+            n_forces = counts[N_CONTACTS] + sums[N_BOND_FORCES]
+            if n_forces > 0:
+                mean_contact = (sums[SUM_CONTACT_FORCE] + sums[SUM_BOND_FORCE]) / n_forces
+                unbalanced = (sum_net / n) / mean_contact if mean_contact > 0 else np.inf
+            else:
+                unbalanced = np.inf
+            stress_err = 0.0
+            for a in range(3):
+                for b in range(a, 3):
+                    if controlled[a, b]:
+                        sig = 0.5 * (stress_sum[a, b] + stress_sum[b, a]) / volume
+                        scale = max(abs(target[a, b]), 1.0)
+                        e = abs(sig - target[a, b]) / scale
+                        if e > stress_err:
+                            stress_err = e
+            # balanced: finish this step (histories were advanced) and stop after it
+            stop_now = unbalanced < tol and (not has_servo or stress_err < stress_tol)
+        # ---- guard
+        bad = False
+        for i in range(n):
+            if not (np.isfinite(force[i, 0]) and np.isfinite(force[i, 1])
+                    and np.isfinite(force[i, 2])):
+                bad = True
+                break
+        if bad:
+            status = 2
+            done = step
+            break
+        # ---- particles: damping, velocities, positions
+        for i in range(n):
+            for k in range(3):
+                f = force[i, k]
+                v = vel[i, k]
+                if v > 0.0:
+                    f -= damping * abs(f)
+                elif v < 0.0:
+                    f += damping * abs(f)
+                vel[i, k] = v + f / mass[i] * dt
+                t = torque[i, k]
+                w = spin[i, k]
+                if w > 0.0:
+                    t -= damping * abs(t)
+                elif w < 0.0:
+                    t += damping * abs(t)
+                spin[i, k] = w + t / inertia[i] * dt
+            v0 = vel[i, 0] * dt
+            v1 = vel[i, 1] * dt
+            v2 = vel[i, 2] * dt
+            for k in range(3):
+                s = pos[i, k] + hinv[k, 0] * v0 + hinv[k, 1] * v1 + hinv[k, 2] * v2
+                s -= np.floor(s)
+                if s >= 1.0:  # floor rounding of tiny negatives
+                    s = 0.0
+                pos[i, k] = s
+        # ---- cell: strain rate per component, then ḣ = ε̇·h_ref
+        for a in range(3):
+            for b in range(a, 3):
+                if controlled[a, b]:
+                    sig = 0.5 * (stress_sum[a, b] + stress_sum[b, a]) / volume
+                    m = 0.5 * (stiff_diag[a] + stiff_diag[b]) / volume
+                    if a != b:
+                        m *= 0.5
+                    err = target[a, b] - sig
+                    if m > 0.0:
+                        # PI control: the integral (a rate) removes the lag of a pure P servo
+                        # when the packing dilates at a steady rate
+                        servo_int[a, b] += servo_integral * servo_gain * err / m / dt
+                        if servo_int[a, b] > max_rate:
+                            servo_int[a, b] = max_rate
+                        elif servo_int[a, b] < -max_rate:
+                            servo_int[a, b] = -max_rate
+                        r = servo_gain * err / m / dt + servo_int[a, b]
+                    else:
+                        r = max_rate if err > 0 else -max_rate
+                    if r > max_rate:
+                        r = max_rate
+                    elif r < -max_rate:
+                        r = -max_rate
+                else:
+                    r = rate[a, b]
+                    servo_int[a, b] = 0.0
+                edot[a, b] = r
+                edot[b, a] = r
+                if abs(r) > max_rate_used:
+                    max_rate_used = abs(r)
+        for a in range(3):
+            for b in range(3):
+                hdot[a, b] = (edot[a, 0] * h_ref[0, b] + edot[a, 1] * h_ref[1, b]
+                              + edot[a, 2] * h_ref[2, b])
+        for a in range(3):
+            for b in range(3):
+                h[a, b] += dt * hdot[a, b]
+        counters[0] += 1
+        done = step + 1
+        if stop_now:
+            status = 0
+            break
+    report[0] = unbalanced
+    report[1] = stress_err
+    report[2] = max_rate_used
+    report[3] = n_broken_opening
+    report[4] = n_broken_shear
+    report[5] = rebuilds
+    return done, status, pair_i, pair_j, tang
+
+
+def _bond_constants(assembly: Assembly):
+    b = assembly.bonds
+    if not b.active or assembly.n_bonds == 0:
+        return 0.0, 0.0, 1.0, 1.0, 1.0, 1.0
+    return b.kn, b.kt, b.delta_n0, b.delta_t0, b.alpha, b.chi_star
+
+
+@dataclass
+class RunResult:
+    steps: int
+    status: int
+    unbalanced: float
+    stress_error: float
+    max_strain_rate: float
+    broken_opening: int
+    broken_shear: int
+    rebuilds: int
+
+    @property
+    def ok(self) -> bool:
+        return self.status == OK
+
+
+def run(assembly: Assembly, control: CellControl, max_steps: int, *,
+        stop: str = "steps", tol: float = 1e-3, stress_tol: float = 1e-2,
+        check_every: int = 100) -> RunResult:
+    """Advance ``assembly`` in place under ``control``.
+
+    ``stop = "steps"`` runs exactly ``max_steps``; ``stop = "balanced"`` stops at the first
+    check (every ``check_every`` steps) where the unbalanced-force ratio is below ``tol``
+    and the servo components are within ``stress_tol`` of their targets.
+    """
+    if stop not in ("steps", "balanced"):
+        raise ValueError(f"stop = {stop!r} is out of range: valid is 'steps' or 'balanced'")
+    if not (isinstance(max_steps, (int, np.integer)) and max_steps >= 0):
+        raise ValueError(f"max_steps = {max_steps!r} is out of range: valid is an integer >= 0")
+    if not check_every >= 1:
+        raise ValueError(f"check_every = {check_every!r} is out of range: valid is >= 1")
+    a = assembly
+    if a.needs_list:
+        # force a build at the first step: a reference configuration far away
+        a.ref_pos[:] = a.pos + 0.5
+        a.needs_list = False
+    c = a.contact
+    kn_coh, kt_coh, dn0, dt0, alpha, chi_star = _bond_constants(a)
+    skin = a.dynamics.skin * a.particles.radius_mean
+    n = a.n_particles
+    force = np.zeros((n, 3))
+    torque = np.zeros((n, 3))
+    stress_sum = np.zeros((3, 3))
+    stiff_diag = np.zeros(3)
+    counts = np.zeros(N_COUNTS, np.int64)
+    sums = np.zeros(N_SUMS)
+    report = np.zeros(8)
+    done, status, a.pair_i, a.pair_j, a.tang = _step_loop(
+        a.pos, a.vel, a.spin, a.radius, a.mass, a.inertia, a.h, a.hdot, a.h_ref,
+        a.ref_pos, a.ref_h, a.pair_i, a.pair_j, a.tang,
+        a.bond_i, a.bond_j, a.bond_ref, a.bond_disp, a.bond_chi, a.bond_damage, a.bond_mode,
+        a.counters,
+        c.kn, c.kt, c.friction, kn_coh, kt_coh, dn0, dt0, alpha, chi_star,
+        a.time_step, a.dynamics.local_damping, skin, a.servo.gain, a.servo.integral,
+        a.servo.max_strain_rate, a.servo_int,
+        control.stress_controlled, control.rate, control.target, int(max_steps),
+        0 if stop == "steps" else 1, float(tol), float(stress_tol), int(check_every),
+        force, torque, stress_sum, stiff_diag, counts, sums, report)
+    return RunResult(int(done), int(status), float(report[0]), float(report[1]),
+                     float(report[2]), int(report[3]), int(report[4]), int(report[5]))

@@ -1,0 +1,210 @@
+"""Preparation of an REV: random loose packing → isotropic compression → bonds.
+
+Protocol (deterministic by ``seed``):
+1. radii uniform in [a_min, a_max] and positions by random sequential addition (no
+   overlap) in a cube at solid fraction 0.3;
+2. isotropic servo compression to σ0 with μ = 0 (a dense, isotropic packing), first at a
+   fast compaction rate, then at the quasi-static rate of the scene until balanced;
+3. the target μ is switched on and the packing re-balanced at σ0;
+4. bonds are created between every pair closer than r_i + r_j + gap, each with its
+   current distance as reference (zero cohesive force at creation);
+5. the strain reference h_ref is set to the prepared cell.
+
+Prepared assemblies are cached on disk (``$FE2DEM_CACHE`` or ``~/.cache/fe2dem``) under a
+hash of every parameter, the seed and this protocol's version.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import replace as dc_replace
+
+import numpy as np
+from numba import njit
+
+from .engine import CellControl, run
+from .neighbors import cell_list_pairs
+from .params import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
+from .state import Assembly
+
+PROTOCOL_VERSION = 2
+LOOSE_FRACTION = 0.3
+COMPACTION_RATE = 2000.0     # strain-rate cap while the gas compacts [1/s]
+BALANCE_TOL = 1e-3           # unbalanced-force ratio at the end of each phase
+STRESS_TOL = 0.01            # relative stress error at the end of each phase
+
+
+@njit(cache=True)
+def _random_sequential_addition(radius, box, seed_positions):
+    """Place spheres one by one at candidate positions (rows of ``seed_positions``,
+    reduced coordinates), skipping candidates that overlap an earlier sphere.
+    Returns (positions (N,3) reduced, candidates used) or (…, -1) if candidates ran out."""
+    n = radius.shape[0]
+    rmax = radius.max()
+    nb = max(1, int(box / (2.0 * rmax)))
+    cell_head = -np.ones(nb * nb * nb, np.int64)
+    nxt = -np.ones(n, np.int64)
+    pos = np.empty((n, 3))
+    used = 0
+    placed = 0
+    m = seed_positions.shape[0]
+    while placed < n:
+        if used >= m:
+            return pos, -1
+        s = seed_positions[used]
+        used += 1
+        c0 = int(s[0] * nb) % nb
+        c1 = int(s[1] * nb) % nb
+        c2 = int(s[2] * nb) % nb
+        ok = True
+        for o0 in range(-1, 2):
+            for o1 in range(-1, 2):
+                for o2 in range(-1, 2):
+                    cb = (((c0 + o0) % nb) * nb + (c1 + o1) % nb) * nb + (c2 + o2) % nb
+                    q = cell_head[cb]
+                    while q >= 0:
+                        d2 = 0.0
+                        for k in range(3):
+                            ds = s[k] - pos[q, k]
+                            ds -= np.floor(ds + 0.5)
+                            d2 += (ds * box) ** 2
+                        rs = radius[placed] + radius[q]
+                        if d2 < rs * rs:
+                            ok = False
+                            break
+                        q = nxt[q]
+                    if not ok:
+                        break
+                if not ok:
+                    break
+            if not ok:
+                break
+        if nb < 3:  # tiny box: the 27 bins overlap; check everything
+            ok = True
+            for q in range(placed):
+                d2 = 0.0
+                for k in range(3):
+                    ds = s[k] - pos[q, k]
+                    ds -= np.floor(ds + 0.5)
+                    d2 += (ds * box) ** 2
+                rs = radius[placed] + radius[q]
+                if d2 < rs * rs:
+                    ok = False
+                    break
+        if ok:
+            for k in range(3):
+                pos[placed, k] = s[k]
+            cb = (c0 * nb + c1) * nb + c2
+            nxt[placed] = cell_head[cb]
+            cell_head[cb] = placed
+            placed += 1
+    return pos, used
+
+
+def loose_assembly(particles: ParticleParams, contact: ContactParams, bonds: BondParams,
+                   dynamics: DynamicsParams, servo: ServoParams, seed: int) -> Assembly:
+    """Random non-overlapping spheres in a cube at solid fraction 0.3 (step 1)."""
+    rng = np.random.default_rng(seed)
+    n = particles.n_particles
+    radius = rng.uniform(particles.radius_min, particles.radius_max, n)
+    box = float((np.sum(4.0 / 3.0 * np.pi * radius ** 3) / LOOSE_FRACTION) ** (1.0 / 3.0))
+    candidates = rng.random((200 * n, 3))
+    pos, used = _random_sequential_addition(radius, box, candidates)
+    if used < 0:
+        raise RuntimeError("random sequential addition ran out of candidates")
+    return Assembly(particles, contact, bonds, dynamics, servo, radius, pos, box * np.eye(3))
+
+
+def _balance(a: Assembly, control: CellControl, max_steps: int, what: str):
+    result = run(a, control, max_steps, stop="balanced", tol=BALANCE_TOL,
+                 stress_tol=STRESS_TOL, check_every=200)
+    if not result.ok:
+        raise RuntimeError(
+            f"preparation: {what} did not balance within {max_steps} steps "
+            f"(unbalanced {result.unbalanced:.2e}, stress error {result.stress_error:.2e})")
+    return result
+
+
+def create_bonds(a: Assembly) -> None:
+    """Bond every pair closer than r_i + r_j + gap, reference = current distance."""
+    b = a.bonds
+    if not b.active:
+        return
+    skin = max(b.gap, 1e-12)
+    pi, pj = cell_list_pairs(a.pos, a.radius, a.h, skin)
+    ds = a.pos[pj] - a.pos[pi]
+    ds -= np.floor(ds + 0.5)
+    dist = np.sqrt(((ds @ a.h.T) ** 2).sum(axis=1))
+    keep = dist < a.radius[pi] + a.radius[pj] + b.gap
+    a.bond_i = pi[keep].astype(np.int32)
+    a.bond_j = pj[keep].astype(np.int32)
+    a.bond_ref = dist[keep].copy()
+    nb = a.bond_i.shape[0]
+    a.bond_disp = np.zeros((nb, 3))
+    a.bond_chi = np.ones(nb)
+    a.bond_damage = np.zeros(nb)
+    a.bond_mode = -np.ones(nb, np.int8)
+
+
+def cache_key(particles, contact, bonds, dynamics, servo, sigma0, seed) -> str:
+    payload = {
+        "version": PROTOCOL_VERSION,
+        "particles": particles.to_dict(), "contact": contact.to_dict(),
+        "bonds": bonds.to_dict(), "dynamics": dynamics.to_dict(), "servo": servo.to_dict(),
+        "sigma0": float(sigma0), "seed": int(seed),
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:24]
+
+
+def cache_dir() -> str:
+    return os.environ.get("FE2DEM_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "fe2dem"))
+
+
+def prepare(particles: ParticleParams | None = None, contact: ContactParams | None = None,
+            bonds: BondParams | None = None, dynamics: DynamicsParams | None = None,
+            servo: ServoParams | None = None, *, sigma0: float = 20e6, seed: int = 0,
+            max_steps: int = 2_000_000, cache: bool = True) -> Assembly:
+    """A prepared REV at isotropic stress −sigma0·I, bonded if ``bonds.active``.
+
+    Deterministic by ``seed``; cached on disk unless ``cache=False``.
+    """
+    particles = particles or ParticleParams()
+    contact = contact or ContactParams()
+    bonds = bonds if bonds is not None else BondParams()
+    dynamics = dynamics or DynamicsParams()
+    servo = servo or ServoParams()
+    if not (np.isfinite(sigma0) and sigma0 > 0):
+        raise ValueError(f"sigma0 = {sigma0!r} is out of range: valid is > 0 Pa")
+    if not (isinstance(seed, (int, np.integer)) and seed >= 0):
+        raise ValueError(f"seed = {seed!r} is out of range: valid is an integer >= 0")
+    path = None
+    if cache:
+        key = cache_key(particles, contact, bonds, dynamics, servo, sigma0, seed)
+        path = os.path.join(cache_dir(), f"rev-{key}.npz")
+        if os.path.exists(path):
+            return Assembly.load(path)
+
+    a = loose_assembly(particles, dc_replace(contact, friction=0.0), bonds, dynamics,
+                       servo, seed)
+    iso = CellControl.isotropic(sigma0)
+    # 2. fast compaction of the gas, then quasi-static balance at sigma0 (μ = 0)
+    a.servo = dc_replace(servo, max_strain_rate=max(COMPACTION_RATE, servo.max_strain_rate))
+    _balance(a, iso, max_steps, "frictionless compaction")
+    a.servo = servo
+    _balance(a, iso, max_steps, "frictionless balance at sigma0")
+    # 3. the scene's friction
+    a.contact = contact
+    _balance(a, iso, max_steps, "balance at sigma0 with friction")
+    # 4-5. bonds at the prepared state; zero strain here
+    create_bonds(a)
+    a.vel[:] = 0.0
+    a.spin[:] = 0.0
+    a.hdot[:] = 0.0
+    a.servo_int[:] = 0.0
+    a.h_ref = a.h.copy()
+    a.counters[0] = 0
+    if path is not None:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        a.save(path)
+    return a

@@ -1,0 +1,209 @@
+"""The REV state: one object holding every array that determines the future.
+
+``Assembly.copy()`` is an in-memory snapshot (array copies, no serialisation); a run
+restored from it reproduces the same bits. ``save(path)`` / ``Assembly.load(path)`` write
+and read a single ``.npz`` (parameters as JSON inside it).
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+
+import numpy as np
+
+from .params import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
+
+_ARRAYS = (
+    # particles
+    "radius", "mass", "inertia", "pos", "vel", "spin",
+    # cell: h (current), hdot (its rate), h_ref (zero-strain reference of the strain measure)
+    "h", "hdot", "h_ref", "servo_int",
+    # Verlet list and its reference configuration
+    "pair_i", "pair_j", "tang", "ref_pos", "ref_h",
+    # bonds (static list)
+    "bond_i", "bond_j", "bond_ref", "bond_disp", "bond_chi", "bond_damage", "bond_mode",
+    # counters: [step, n_rebuilds]
+    "counters",
+)
+_PARAMS = {
+    "particles": ParticleParams,
+    "contact": ContactParams,
+    "bonds": BondParams,
+    "dynamics": DynamicsParams,
+    "servo": ServoParams,
+}
+
+
+class Assembly:
+    """A periodic assembly of spheres and its contact and bond histories.
+
+    Arrays (SI units; N particles, M Verlet pairs, B bonds):
+      radius, mass, inertia (N,); pos (N,3) reduced coordinates in [0,1); vel (N,3)
+      fluctuating velocity [m/s] (the affine field L·x is not included); spin (N,3)
+      [rad/s]; h (3,3) cell matrix, columns are the cell vectors [m]; hdot (3,3) its
+      rate [m/s]; h_ref (3,3) the cell of zero strain; servo_int (3,3) the integral
+      term of the stress servo [1/s]; pair_i, pair_j (M,) int32 and
+      tang (M,3) tangential contact force history [N]; ref_pos (N,3), ref_h (3,3) the
+      configuration of the last neighbour-list build; bond_i, bond_j (B,) int32,
+      bond_ref (B,) reference distance [m], bond_disp (B,3) accumulated tangential
+      displacement [m], bond_chi (B,) χ, bond_damage (B,) D, bond_mode (B,) int8
+      (−1 alive, 0 broken by opening, 1 broken by shear); counters [step, rebuilds].
+    ``time_step`` [s] is fixed at construction from the parameters.
+    """
+
+    def __init__(self, particles: ParticleParams, contact: ContactParams,
+                 bonds: BondParams, dynamics: DynamicsParams, servo: ServoParams,
+                 radius, pos, h, time_step: float | None = None):
+        self.particles = particles
+        self.contact = contact
+        self.bonds = bonds
+        self.dynamics = dynamics
+        self.servo = servo
+        radius = np.ascontiguousarray(radius, dtype=np.float64)
+        n = radius.shape[0]
+        if np.any(~np.isfinite(radius)) or np.any(radius <= 0):
+            raise ValueError("radius: every radius must be finite and > 0 m")
+        self.radius = radius
+        self.mass = particles.density * 4.0 / 3.0 * np.pi * radius ** 3
+        self.inertia = 0.4 * self.mass * radius ** 2
+        self.pos = np.ascontiguousarray(np.mod(pos, 1.0), dtype=np.float64).reshape(n, 3)
+        self.vel = np.zeros((n, 3))
+        self.spin = np.zeros((n, 3))
+        self.h = np.array(h, dtype=np.float64).reshape(3, 3)
+        if not np.linalg.det(self.h) > 0:
+            raise ValueError("h: the cell matrix must have a positive determinant")
+        self.hdot = np.zeros((3, 3))
+        self.h_ref = self.h.copy()
+        self.servo_int = np.zeros((3, 3))
+        self.pair_i = np.zeros(0, np.int32)
+        self.pair_j = np.zeros(0, np.int32)
+        self.tang = np.zeros((0, 3))
+        self.ref_pos = self.pos.copy()
+        self.ref_h = self.h.copy()
+        self.bond_i = np.zeros(0, np.int32)
+        self.bond_j = np.zeros(0, np.int32)
+        self.bond_ref = np.zeros(0)
+        self.bond_disp = np.zeros((0, 3))
+        self.bond_chi = np.zeros(0)
+        self.bond_damage = np.zeros(0)
+        self.bond_mode = np.zeros(0, np.int8)
+        self.counters = np.zeros(2, np.int64)
+        self.time_step = float(time_step) if time_step is not None else self.stable_time_step()
+        self.needs_list = True  # no Verlet list yet: built before the first step
+
+    # ----------------------------------------------------------------- physics
+    @property
+    def n_particles(self) -> int:
+        return self.radius.shape[0]
+
+    @property
+    def n_bonds(self) -> int:
+        return self.bond_i.shape[0]
+
+    @property
+    def volume(self) -> float:
+        return float(np.linalg.det(self.h))
+
+    @property
+    def step(self) -> int:
+        return int(self.counters[0])
+
+    def stable_time_step(self) -> float:
+        """dt = dt_fraction · sqrt(m_min / k_max), k_max = Kn (+ Kn_coh if bonded) [s]."""
+        k = self.contact.kn + (self.bonds.kn if self.bonds.active else 0.0)
+        k = max(k, self.contact.kt + (self.bonds.kt if self.bonds.active else 0.0))
+        return self.dynamics.dt_fraction * float(np.sqrt(self.mass.min() / k))
+
+    def strain(self) -> np.ndarray:
+        """Small strain of the cell relative to h_ref, sym(h·h_ref⁻¹) − I, (3,3)."""
+        f = self.h @ np.linalg.inv(self.h_ref)
+        return 0.5 * (f + f.T) - np.eye(3)
+
+    def positions(self) -> np.ndarray:
+        """Physical positions x = h·s [m], (N,3)."""
+        return self.pos @ self.h.T
+
+    def replace(self, **params) -> "Assembly":
+        """A copy with some parameter objects replaced (e.g. ``contact=...``); the time
+        step is kept unless the new parameters make it unstable."""
+        new = self.copy()
+        for key, value in params.items():
+            if key not in _PARAMS:
+                raise ValueError(f"replace: unknown parameter group {key!r}; valid are "
+                                 f"{', '.join(_PARAMS)}")
+            if not isinstance(value, _PARAMS[key]):
+                raise ValueError(f"replace: {key} must be a {_PARAMS[key].__name__}")
+            setattr(new, key, value)
+        new.time_step = min(new.time_step, new.stable_time_step())
+        return new
+
+    # ------------------------------------------------------------------ state
+    def copy(self) -> "Assembly":
+        new = object.__new__(Assembly)
+        for name in _ARRAYS:
+            setattr(new, name, getattr(self, name).copy())
+        for name in _PARAMS:
+            setattr(new, name, getattr(self, name))
+        new.time_step = self.time_step
+        new.needs_list = self.needs_list
+        return new
+
+    def restore(self, snapshot: "Assembly") -> None:
+        """Overwrite this state with a snapshot's (copies its arrays)."""
+        for name in _ARRAYS:
+            setattr(self, name, getattr(snapshot, name).copy())
+        for name in _PARAMS:
+            setattr(self, name, getattr(snapshot, name))
+        self.time_step = snapshot.time_step
+        self.needs_list = snapshot.needs_list
+
+    def state_dict(self) -> dict:
+        """Every array and parameter, as a flat dict of numpy arrays (copies)."""
+        out = {name: getattr(self, name).copy() for name in _ARRAYS}
+        meta = {key: getattr(self, key).to_dict() for key in _PARAMS}
+        meta["time_step"] = self.time_step
+        meta["needs_list"] = self.needs_list
+        out["meta_json"] = np.array(json.dumps(meta, sort_keys=True))
+        return out
+
+    @classmethod
+    def from_state_dict(cls, data) -> "Assembly":
+        meta = json.loads(str(data["meta_json"]))
+        new = object.__new__(cls)
+        for key, kind in _PARAMS.items():
+            setattr(new, key, kind.from_dict(meta[key], where=key))
+        for name in _ARRAYS:
+            setattr(new, name, np.array(data[name]))
+        new.time_step = float(meta["time_step"])
+        new.needs_list = bool(meta["needs_list"])
+        return new
+
+    def save(self, path) -> None:
+        """Write to ``path`` (.npz) atomically: a temporary file renamed into place."""
+        path = os.fspath(path)
+        directory = os.path.dirname(os.path.abspath(path))
+        fd, tmp = tempfile.mkstemp(dir=directory, suffix=".tmp.npz")
+        os.close(fd)
+        try:
+            np.savez(tmp, **self.state_dict())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+            raise
+
+    @classmethod
+    def load(cls, path) -> "Assembly":
+        with np.load(os.fspath(path), allow_pickle=False) as data:
+            return cls.from_state_dict({k: data[k] for k in data.files})
+
+    def bitwise_equal(self, other: "Assembly") -> bool:
+        """True when every state array is identical bit for bit."""
+        for name in _ARRAYS:
+            a, b = getattr(self, name), getattr(other, name)
+            if a.shape != b.shape or a.dtype != b.dtype:
+                return False
+            if a.tobytes() != b.tobytes():
+                return False
+        return self.time_step == other.time_step
