@@ -11,7 +11,7 @@ Knows materials only through :class:`MaterialPoints`; never imports ``rev`` or
 """
 from fem.assembly import Assembler
 from fem.material import MaterialPoints, Status, check_response
-from fem.materials import (DamageParams, ElasticParams, IsotropicDamage, LinearElastic,
+from fem.materials import (DamageParams, ElasticParams, DeviatoricDamage, LinearElastic,
                            plane_strain_stiffness)
 from fem.mesh import ELEMENTS, biaxial_mesh, gauss_point_coordinates, make_basis, quadrature
 from fem.newton import NewtonOptions, NewtonResult, Reason, newton_solve
@@ -20,7 +20,7 @@ from fem.stepping import LoadProgram, RunResult, StepOptions, run_steps
 
 __all__ = [
     "Assembler", "MaterialPoints", "Status", "check_response",
-    "DamageParams", "ElasticParams", "IsotropicDamage", "LinearElastic",
+    "DamageParams", "ElasticParams", "DeviatoricDamage", "LinearElastic",
     "plane_strain_stiffness", "ELEMENTS", "biaxial_mesh", "gauss_point_coordinates",
     "make_basis", "quadrature", "NewtonOptions", "NewtonResult", "Reason", "newton_solve",
     "Problem", "biaxial_problem", "LoadProgram", "RunResult", "StepOptions", "run_steps",

@@ -1,18 +1,23 @@
 """Reference (analytic) materials implementing :class:`fem.material.MaterialPoints`.
 
 Both laws carry a prescribed initial stress σ0 (e.g. −σ3·I), so a specimen prepared under
-a confining pressure starts in equilibrium: ``σ = σ0 + (1 − D) C ε`` with ``ε`` the strain
+a confining pressure starts in equilibrium: stress ``σ0 + Δσ(ε)`` with ``ε`` the strain
 measured from the prepared state. ``C`` is the plane-strain isotropic stiffness in Voigt
-form (engineering shear), ``D`` a scalar damage.
+form (engineering shear).
 
 - :class:`LinearElastic`: ``D = 0``.
-- :class:`IsotropicDamage`: a path-dependent softening law with its exact consistent
-  tangent. Equivalent strain (energy norm) ``κ(ε) = sqrt(εᵀCε / E)``; history
+- :class:`DeviatoricDamage`: a path-dependent softening law with its exact consistent
+  tangent. The bulk response stays elastic (confinement is always carried) and a scalar
+  damage D softens the shear stiffness:
+  ``σ = σ0 + K tr(ε) m + (1 − D) 2μ P ε``, with ``m = (1, 1, 0)``, ``K = λ + 2μ/3`` and
+  ``P ε = (e_xx, e_yy, e_xy)`` the in-plane deviator (3D, εzz = 0, e_xy = γ/2).
+  Equivalent strain ``κ(ε) = |e| = sqrt(e_xx² + e_yy² + e_zz² + 2 e_xy²)``; history
   ``κ_h = max(κ0, max over the past of κ)``; damage
   ``D(κ_h) = 1 − exp(−((κ_h − κ0)/κ_f)²)`` for ``κ_h > κ0``, with ``1 − D`` floored at
   ``residual_stiffness``. The stress–strain curve is C¹ at the damage onset (D' = 0 there),
-  hardens, peaks and softens. On loading (κ ≥ κ_h, κ > κ0) the consistent tangent is
-  ``(1 − D) C − D'(κ) (Cε)(Cε)ᵀ / (E κ)``; otherwise the secant ``(1 − D) C``.
+  hardens, peaks and softens. Since ∂κ/∂ε = Pε/κ, on loading (κ ≥ κ_h, κ > κ0) the
+  consistent tangent is ``K m mᵀ + (1 − D) 2μ P − 2μ D'(κ) (Pε)(Pε)ᵀ / κ``; otherwise the
+  secant ``K m mᵀ + (1 − D) 2μ P``. ``tangent = "elastic"`` returns C instead (for tests).
 """
 from __future__ import annotations
 
@@ -22,7 +27,7 @@ import numpy as np
 
 from fem.material import Status
 
-__all__ = ["ElasticParams", "DamageParams", "LinearElastic", "IsotropicDamage",
+__all__ = ["ElasticParams", "DamageParams", "LinearElastic", "DeviatoricDamage",
            "plane_strain_stiffness"]
 
 
@@ -55,12 +60,12 @@ class ElasticParams:
 
 @dataclass(frozen=True)
 class DamageParams:
-    """Isotropic damage with Gaussian-exponential softening (see the module docstring)."""
+    """Deviatoric damage with Gaussian-exponential softening (see the module docstring)."""
 
     young_modulus: float  # E [Pa]
     poisson_ratio: float  # ν [-]
-    kappa0: float  # damage threshold of the equivalent strain κ0 [-]
-    kappa_f: float  # softening scale of the equivalent strain κ_f [-]
+    kappa0: float  # damage threshold of the deviatoric strain norm κ0 [-]
+    kappa_f: float  # softening scale of the deviatoric strain norm κ_f [-]
     residual_stiffness: float = 1e-3  # floor of 1 − D [-]
     max_damage_increment: float = 1.0  # ΔD per step above which a smaller step is asked [-]
     tangent: str = "consistent"  # "consistent" | "secant" | "elastic"
@@ -81,6 +86,11 @@ def plane_strain_stiffness(young_modulus: float, poisson_ratio: float) -> np.nda
     """(3, 3) Voigt stiffness [Pa] for (εxx, εyy, γxy) -> (σxx, σyy, σxy)."""
     lam, mu = ElasticParams(young_modulus, poisson_ratio).lame
     return np.array([[lam + 2 * mu, lam, 0.0], [lam, lam + 2 * mu, 0.0], [0.0, 0.0, mu]])
+
+
+_M = np.array([1.0, 1.0, 0.0])
+# ε (Voigt, engineering shear) -> in-plane deviator (e_xx, e_yy, e_xy) of the 3D strain
+_DEVIATOR = np.array([[2.0, -1.0, 0.0], [-1.0, 2.0, 0.0], [0.0, 0.0, 1.5]]) / 3.0
 
 
 def _initial_stress_array(n_points: int, initial_stress) -> np.ndarray:
@@ -135,8 +145,8 @@ class LinearElastic:
         self._stress0 = np.array(state["initial_stress"], dtype=np.float64)
 
 
-class IsotropicDamage:
-    """Strain-driven isotropic damage with softening and its exact consistent tangent.
+class DeviatoricDamage:
+    """Strain-driven deviatoric damage with softening and its exact consistent tangent.
 
     State: the committed history variable ``kappa`` (n_points,) [-]. ``evaluate`` computes a
     trial state from it; ``commit`` adopts the trial.
@@ -172,28 +182,31 @@ class IsotropicDamage:
         strain = _check_strain(strain, self.n_points)
         finite = np.all(np.isfinite(strain), axis=1)
         strain = np.where(finite[:, None], strain, 0.0)
-        c_eps = strain @ self.stiffness  # C is symmetric
-        kappa = np.sqrt(np.maximum(np.einsum("gi,gi->g", strain, c_eps), 0.0) / p.young_modulus)
+        lam, mu = ElasticParams(p.young_modulus, p.poisson_ratio).lame
+        bulk = lam + 2.0 * mu / 3.0
+        volumetric = strain[:, 0] + strain[:, 1]
+        dev = strain @ _DEVIATOR  # (e_xx, e_yy, e_xy); _DEVIATOR is symmetric
+        e_zz = -volumetric / 3.0
+        kappa = np.sqrt(dev[:, 0] ** 2 + dev[:, 1] ** 2 + e_zz ** 2 + 2.0 * dev[:, 2] ** 2)
         loading = (kappa >= self._kappa_committed) & (kappa > p.kappa0)
         kappa_h = np.where(loading, kappa, self._kappa_committed)
         damage, d_damage = self.damage(kappa_h)
         intact = 1.0 - damage
-        stress = self._stress0 + intact[:, None] * c_eps
+        stress = self._stress0 + bulk * volumetric[:, None] * _M + (2.0 * mu * intact)[:, None] * dev
         if p.tangent == "elastic":
             tangent = np.broadcast_to(self.stiffness, (self.n_points, 3, 3)).copy()
         else:
-            tangent = intact[:, None, None] * self.stiffness
+            tangent = bulk * np.outer(_M, _M) + (2.0 * mu * intact)[:, None, None] * _DEVIATOR
             if p.tangent == "consistent":
-                coef = np.where(loading, d_damage / (p.young_modulus * np.where(loading, kappa, 1.0)), 0.0)
-                tangent -= coef[:, None, None] * np.einsum("gi,gj->gij", c_eps, c_eps)
+                coef = np.where(loading, 2.0 * mu * d_damage / np.where(loading, kappa, 1.0), 0.0)
+                tangent = tangent - coef[:, None, None] * np.einsum("gi,gj->gij", dev, dev)
         self._kappa_trial = kappa_h
         damage_committed, _ = self.damage(self._kappa_committed)
         growth = float(np.max(damage - damage_committed, initial=0.0))
         self.suggested_step_factor = (
             1.0 if growth <= p.max_damage_increment else max(0.1, p.max_damage_increment / growth)
         )
-        lam, _ = ElasticParams(p.young_modulus, p.poisson_ratio).lame
-        sigma_zz = self._sigma_zz0 + intact * lam * (strain[:, 0] + strain[:, 1])
+        sigma_zz = self._sigma_zz0 + bulk * volumetric + 2.0 * mu * intact * e_zz
         status = np.where(finite, Status.OK, Status.NOT_FINITE).astype(np.int64)
         diagnostics = {"damage": damage, "kappa": kappa_h, "sigma_zz": sigma_zz}
         return stress, tangent, status, diagnostics

@@ -1,0 +1,436 @@
+"""``fe2dem run CASE.toml --out DIR``: run a scene described in TOML.
+
+A case has the sections below; every key is checked up front, and an unknown or mistyped
+key is an error naming it (a typo never falls back to a default)::
+
+    name = "biaxial_softening"
+    [mesh]      element ("Q1"|"Q2"|"T3"|"T6"), width [m], height [m], nx, ny
+    [material]  kind (a key of MATERIALS) and that kind's parameters (SI units)
+    [loading]   confining_pressure σ3 [Pa], platens ("smooth"|"rough"),
+                axial_strain = [targets...] (negative in compression), visited from 0
+    [steps]     initial_increment, min_increment, max_increment, cut_factor, grow_factor,
+                easy_iterations, max_steps   (increments in axial strain)
+    [newton]    atol [N/m], rtol, stol, max_iterations, line_search
+    [output]    xdmf (bool), figures (bool)
+
+``DIR`` receives ``case.toml`` (the resolved case, runnable again), ``steps.csv``,
+``newton.csv``, ``attempts.csv``, ``fields.xdmf`` + ``fields.h5``, ``summary.json`` and
+the figures ``reaction.png`` and ``iterations.png``.
+
+Materials are built by factories keyed by ``kind`` (:data:`MATERIALS`); another module
+adds one with :func:`register_material` (the FE² issue adds ``kind = "rev"``). A factory is
+called as ``factory(params: dict, context: MaterialContext)`` and must reject unknown
+parameters with a ValueError naming them.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import sys
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+__all__ = ["MATERIALS", "MaterialContext", "register_material", "resolve_case", "load_case",
+           "run_case", "add_parser", "main", "DEFAULT_CASE", "dump_toml"]
+
+REQUIRED = object()
+
+SCHEMA: dict[str, dict] = {
+    "mesh": {"element": "Q1", "width": REQUIRED, "height": REQUIRED, "nx": REQUIRED,
+             "ny": REQUIRED},
+    "loading": {"confining_pressure": REQUIRED, "platens": "smooth", "axial_strain": REQUIRED},
+    "steps": {"initial_increment": REQUIRED, "min_increment": REQUIRED,
+              "max_increment": math.inf, "cut_factor": 0.5, "grow_factor": 1.5,
+              "easy_iterations": 4, "max_steps": 100_000},
+    "newton": {"atol": 1e-10, "rtol": 1e-8, "stol": 0.0, "max_iterations": 20,
+               "line_search": False},
+    "output": {"xdmf": True, "figures": True},
+}
+TYPES = {"element": str, "platens": str, "axial_strain": list, "line_search": bool,
+         "xdmf": bool, "figures": bool, "nx": int, "ny": int, "easy_iterations": int,
+         "max_steps": int, "max_iterations": int}
+
+DEFAULT_CASE = """\
+# Biaxial compression of a softening specimen under σ3 = 20 MPa (deviatoric damage).
+name = "biaxial_softening"
+
+[mesh]
+element = "Q1"
+width = 0.05      # m
+height = 0.1      # m
+nx = 4
+ny = 8
+
+[material]
+kind = "softening"
+young_modulus = 1.0e9   # Pa
+poisson_ratio = 0.25
+kappa0 = 1.0e-3         # damage threshold of the equivalent strain
+kappa_f = 3.0e-3        # softening scale of the equivalent strain
+residual_stiffness = 1.0e-3
+
+[loading]
+confining_pressure = 20.0e6   # Pa
+platens = "smooth"
+axial_strain = [-0.01]
+
+[steps]
+initial_increment = 5.0e-4
+min_increment = 1.0e-6
+max_increment = 2.0e-3
+
+[newton]
+rtol = 1.0e-9
+max_iterations = 15
+"""
+
+
+# --- materials ------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class MaterialContext:
+    """What a material factory gets besides its own parameters."""
+
+    n_points: int  # ngp = elements × quadrature points
+    gauss_point_ids: np.ndarray  # (ngp,) int, g = e·nqp + q (seed REVs from these)
+    coordinates: np.ndarray  # (ngp, 2) [m]
+    initial_stress: np.ndarray  # (3,) [Pa] Voigt, −σ3·I in plane
+    initial_sigma_zz: float  # [Pa]
+    case: dict  # the whole resolved case
+
+
+MaterialFactory = Callable[[dict, MaterialContext], object]
+
+
+def _dataclass_params(cls, params: dict, kind: str):
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in params:
+        if key not in names:
+            raise ValueError(f"unknown key 'material.{key}' for kind = {kind!r} "
+                             f"(valid: {sorted(names)})")
+    required = [f.name for f in dataclasses.fields(cls)
+                if f.default is dataclasses.MISSING and f.name not in params]
+    if required:
+        raise ValueError(f"missing key 'material.{required[0]}' for kind = {kind!r}")
+    return cls(**params)
+
+
+def _elastic(params: dict, ctx: MaterialContext):
+    from fem import ElasticParams, LinearElastic
+
+    return LinearElastic(_dataclass_params(ElasticParams, params, "elastic"), ctx.n_points,
+                         ctx.initial_stress, ctx.initial_sigma_zz)
+
+
+def _softening(params: dict, ctx: MaterialContext):
+    from fem import DamageParams, DeviatoricDamage
+
+    return DeviatoricDamage(_dataclass_params(DamageParams, params, "softening"), ctx.n_points,
+                           ctx.initial_stress, ctx.initial_sigma_zz)
+
+
+MATERIALS: dict[str, MaterialFactory] = {"elastic": _elastic, "softening": _softening}
+
+
+def register_material(kind: str, factory: MaterialFactory, *, replace: bool = False) -> None:
+    """Make ``[material] kind = "<kind>"`` build its points with ``factory(params, context)``."""
+    if kind in MATERIALS and not replace:
+        raise ValueError(f"material kind {kind!r} is already registered")
+    MATERIALS[kind] = factory
+
+
+# --- case files -----------------------------------------------------------------------
+
+def _check_type(section: str, key: str, value):
+    want = TYPES.get(key, float)
+    where = f"'{section}.{key}'"
+    if want is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if want is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{where} must be an integer, got {value!r}")
+        return value
+    if want is list:
+        if not isinstance(value, list) or not value or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise ValueError(f"{where} must be a non-empty list of numbers, got {value!r}")
+        return [float(v) for v in value]
+    if not isinstance(value, want):
+        raise ValueError(f"{where} must be a {want.__name__}, got {value!r}")
+    return value
+
+
+def resolve_case(raw: dict) -> dict:
+    """Validate a parsed case and fill in defaults; ValueError names any bad key."""
+    if not isinstance(raw, dict):
+        raise ValueError("a case must be a TOML table")
+    known = set(SCHEMA) | {"name", "material"}
+    for key in raw:
+        if key not in known:
+            raise ValueError(f"unknown key '{key}' (valid: {sorted(known)})")
+    case: dict = {"name": raw.get("name", "case")}
+    if not isinstance(case["name"], str):
+        raise ValueError(f"'name' must be a string, got {case['name']!r}")
+    for section, defaults in SCHEMA.items():
+        given = raw.get(section, {})
+        if not isinstance(given, dict):
+            raise ValueError(f"'{section}' must be a table")
+        for key in given:
+            if key not in defaults:
+                raise ValueError(f"unknown key '{section}.{key}' (valid: {sorted(defaults)})")
+        resolved = {}
+        for key, default in defaults.items():
+            if key in given:
+                resolved[key] = _check_type(section, key, given[key])
+            elif default is REQUIRED:
+                raise ValueError(f"missing key '{section}.{key}'")
+            else:
+                resolved[key] = default
+        case[section] = resolved
+    material = raw.get("material")
+    if not isinstance(material, dict):
+        raise ValueError("missing table 'material'")
+    if "kind" not in material:
+        raise ValueError("missing key 'material.kind'")
+    if material["kind"] not in MATERIALS:
+        raise ValueError(f"'material.kind' = {material['kind']!r} is not one of {sorted(MATERIALS)}")
+    case["material"] = dict(material)
+    _build_options(case)  # range checks of every dataclass now, not mid-run
+    return case
+
+
+def load_case(path) -> dict:
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    return resolve_case(raw)
+
+
+def _build_options(case: dict):
+    from fem import LoadProgram, NewtonOptions, StepOptions
+
+    built = {}
+    for section, cls, kwargs in (
+            ("steps", StepOptions, case["steps"]),
+            ("newton", NewtonOptions, case["newton"]),
+            ("loading", LoadProgram, {"targets": tuple(case["loading"]["axial_strain"])})):
+        try:
+            built[section] = cls(**kwargs)
+        except ValueError as exc:
+            raise ValueError(f"[{section}] {exc}") from None
+    from fem.mesh import ELEMENTS
+    from fem.problem import PLATENS
+    if case["mesh"]["element"] not in ELEMENTS:
+        raise ValueError(f"'mesh.element' = {case['mesh']['element']!r} is not one of {sorted(ELEMENTS)}")
+    if case["loading"]["platens"] not in PLATENS:
+        raise ValueError(f"'loading.platens' = {case['loading']['platens']!r} is not one of {PLATENS}")
+    return built
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, float):
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise ValueError(f"cannot write {value!r} to TOML")
+
+
+def dump_toml(case: dict) -> str:
+    """TOML text of a resolved case (scalars first, then one table per section)."""
+    lines = [f"{k} = {_toml_value(v)}" for k, v in case.items() if not isinstance(v, dict)]
+    for key, table in case.items():
+        if isinstance(table, dict):
+            lines += ["", f"[{key}]"] + [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+    return "\n".join(lines) + "\n"
+
+
+# --- running --------------------------------------------------------------------------
+
+class _AttemptRecorder:
+    COLUMNS = ("step", "attempt", "load", "increment", "iterations", "reason",
+               "material_step_factor", "committed")
+
+    def __init__(self, path):
+        self._file = open(path, "w", newline="")
+        self._writer = csv.DictWriter(self._file, self.COLUMNS, extrasaction="ignore")
+        self._writer.writeheader()
+
+    def on_attempt(self, record):
+        self._writer.writerow(record)
+        self._file.flush()
+
+    def close(self):
+        self._file.close()
+
+
+class _Progress:
+    def __init__(self, stream):
+        self.stream = stream
+
+    def on_step(self, record, state):
+        if self.stream is not None and record["step"] > 0:
+            print(f"step {record['step']:4d}  axial strain {record['axial_strain']:+.4e}  "
+                  f"reaction {record['top_reaction']:+.4e} N/m  it {record['iterations']:2d}  "
+                  f"cuts {record['cuts']}  {record['reason']}", file=self.stream, flush=True)
+
+
+def _prepare_out(out: Path, force: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise ValueError(f"--out {out} exists and is not empty (use --force to overwrite)")
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def _figures(out: Path, records: list) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    strain = np.array([r["axial_strain"] for r in records])
+    reaction = np.array([r["top_reaction"] for r in records])
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.plot(-strain, -reaction, "o-", ms=3)
+    ax.set_xlabel("−axial strain [-]")
+    ax.set_ylabel("−top reaction [N/m]")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "reaction.png", dpi=120)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    steps = [r["step"] for r in records[1:]]
+    ax.bar(steps, [r["iterations"] for r in records[1:]], label="Newton iterations")
+    ax.plot(steps, [r["cuts"] for r in records[1:]], "rx", label="cuts")
+    ax.set_xlabel("step")
+    ax.set_ylabel("count")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "iterations.png", dpi=120)
+    plt.close(fig)
+
+
+def build(case: dict):
+    """(problem, material, program, step options, newton options) of a resolved case."""
+    from fem import biaxial_mesh, biaxial_problem, gauss_point_coordinates
+
+    m = case["mesh"]
+    try:
+        mesh = biaxial_mesh(m["width"], m["height"], m["nx"], m["ny"], m["element"])
+    except ValueError as exc:
+        raise ValueError(f"[mesh] {exc}") from None
+    load = case["loading"]
+    try:
+        problem = biaxial_problem(mesh, m["element"], load["confining_pressure"], load["platens"])
+    except ValueError as exc:
+        raise ValueError(f"[loading] {exc}") from None
+    s3 = load["confining_pressure"]
+    ctx = MaterialContext(problem.n_points, np.arange(problem.n_points),
+                          gauss_point_coordinates(problem.assembler.basis),
+                          np.array([-s3, -s3, 0.0]), -s3, case)
+    params = {k: v for k, v in case["material"].items() if k != "kind"}
+    try:
+        material = MATERIALS[case["material"]["kind"]](params, ctx)
+    except ValueError as exc:
+        raise ValueError(f"[material] {exc}") from None
+    except TypeError as exc:
+        raise ValueError(f"[material] {exc}") from None
+    opts = _build_options(case)
+    return problem, material, opts["loading"], opts["steps"], opts["newton"]
+
+
+def run_case(case: dict, out, force: bool = False, progress=None):
+    """Run a resolved case into directory ``out``; returns the :class:`fem.RunResult`."""
+    from fem import run_steps
+    from fem.output import XdmfSeries
+    from fem.records import CsvRecorder
+
+    out = Path(out)
+    problem, material, program, steps, newton = build(case)
+    _prepare_out(out, force)
+    (out / "case.toml").write_text(dump_toml(case))
+    t0 = time.perf_counter()
+    closers = []
+    try:
+        recorder = CsvRecorder(out / "newton.csv", out / "steps.csv")
+        closers.append(recorder)
+        attempts = _AttemptRecorder(out / "attempts.csv")
+        closers.append(attempts)
+        observers = [recorder, attempts, _Progress(progress)]
+        if case["output"]["xdmf"]:
+            series = XdmfSeries(out / "fields.xdmf", problem)
+            closers.append(series)
+            observers.append(series)
+        result = run_steps(problem, material, program, steps, newton, observers)
+    finally:
+        for c in closers:
+            c.close()
+    if case["output"]["figures"]:
+        _figures(out, result.steps)
+    summary = {"name": case["name"], "completed": result.completed, "reason": result.reason.name,
+               "message": result.message, "n_steps": len(result.steps) - 1,
+               "n_gauss_points": problem.n_points, "n_dofs": int(problem.assembler.n_dofs),
+               "final_axial_strain": result.steps[-1]["axial_strain"],
+               "final_top_reaction": result.steps[-1]["top_reaction"],
+               "wall_time": time.perf_counter() - t0}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return result
+
+
+# --- command line ---------------------------------------------------------------------
+
+def _cli_run(args) -> int:
+    if args.case is None:
+        case = resolve_case(tomllib.loads(DEFAULT_CASE))
+    else:
+        case = load_case(args.case)
+    out = Path(args.out) if args.out else Path("runs") / case["name"]
+    result = run_case(case, out, force=args.force, progress=None if args.quiet else sys.stdout)
+    print(f"{result.message}; output in {out}")
+    return 0 if result.completed else 1
+
+
+def add_parser(sub) -> None:
+    """Register ``run`` on an argparse sub-parsers object (called by :mod:`coupling.cli`)."""
+    p = sub.add_parser("run", help="run a case (TOML) of the FE solver",
+                       description="Run a scene described in TOML; without CASE, the "
+                                   "built-in softening biaxial.")
+    p.add_argument("case", nargs="?", help="case file (TOML); default: built-in example")
+    p.add_argument("--out", help="output directory (default: runs/<name>)")
+    p.add_argument("--force", action="store_true", help="write into a non-empty --out")
+    p.add_argument("--quiet", action="store_true", help="no per-step progress lines")
+    p.set_defaults(func=_cli_run)
+
+
+def main(argv=None) -> int:
+    """Stand-alone entry (same as ``fe2dem run``), usable without the rest of the CLI."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="fe2dem")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_parser(sub)
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ValueError as exc:
+        print(f"fe2dem: error: {exc}", file=sys.stderr)
+        return 2

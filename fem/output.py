@@ -1,0 +1,109 @@
+"""XDMF (v3) + HDF5 time series of the macro fields, readable by ParaView and meshio.
+
+Point data: ``displacement`` (n_vertices, 3) [m] (z = 0; vertex DOFs only for quadratic
+elements). Cell data, averaged over each element's Gauss points (volume-weighted):
+``stress`` (nel, 3) [Pa] Voigt (σxx, σyy, σxy) and every material diagnostic. The XML is
+rewritten and the HDF5 file flushed after every step, so whatever was written before a stop
+stays readable. (Written here rather than with ``meshio.xdmf.TimeSeriesWriter``, which puts
+the .h5 file in the current directory and writes the XML only on exit.)
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+__all__ = ["XdmfSeries"]
+
+_TOPOLOGY = {3: "Triangle", 4: "Quadrilateral"}
+
+
+def _data_item(h5_name: str, path: str, array: np.ndarray) -> str:
+    kind = "Int" if np.issubdtype(array.dtype, np.integer) else "Float"
+    dims = " ".join(str(s) for s in array.shape)
+    return (f'<DataItem DataType="{kind}" Dimensions="{dims}" Format="HDF" '
+            f'Precision="{array.dtype.itemsize}">{h5_name}:{path}</DataItem>')
+
+
+def _attribute_type(array: np.ndarray) -> str:
+    if array.ndim == 1:
+        return "Scalar"
+    return "Vector" if array.shape[1] == 3 else "Matrix"
+
+
+class XdmfSeries:
+    """Time series writer; ``write(time, u, stress, diagnostics)`` per step, then ``close()``.
+
+    Also a step observer: ``on_step(record, state)`` writes ``state`` at ``record["time"]``.
+    """
+
+    def __init__(self, path, problem):
+        self.path = Path(path)
+        self.h5_path = self.path.with_suffix(".h5")
+        self.problem = problem
+        basis = problem.assembler.basis
+        mesh = basis.mesh
+        self._vertex_dofs = basis.nodal_dofs[:2]  # (2, n_vertices)
+        self._h5 = h5py.File(self.h5_path, "w")
+        points = np.zeros((mesh.p.shape[1], 3))
+        points[:, :2] = mesh.p.T
+        cells = np.ascontiguousarray(mesh.t.T.astype(np.int64))
+        self._h5["/mesh/points"] = points
+        self._h5["/mesh/cells"] = cells
+        h5_name = os.path.basename(self.h5_path)
+        self._h5_name = h5_name
+        self._mesh_xml = (
+            f'<Grid Name="mesh" GridType="Uniform">'
+            f'<Geometry GeometryType="XYZ">{_data_item(h5_name, "/mesh/points", points)}</Geometry>'
+            f'<Topology TopologyType="{_TOPOLOGY[cells.shape[1]]}" '
+            f'NumberOfElements="{cells.shape[0]}">{_data_item(h5_name, "/mesh/cells", cells)}'
+            f'</Topology></Grid>'
+        )
+        self._steps_xml: list[str] = []
+        self.n_written = 0
+        self._flush()
+
+    def write(self, time: float, u: np.ndarray, stress: np.ndarray, diagnostics: dict) -> None:
+        k = self.n_written
+        asm = self.problem.assembler
+        disp = np.zeros((self._vertex_dofs.shape[1], 3))
+        disp[:, :2] = np.asarray(u)[self._vertex_dofs].T
+        fields = [("displacement", "Node", disp), ("stress", "Cell", asm.element_average(stress))]
+        for name, values in sorted(diagnostics.items()):
+            fields.append((name, "Cell", asm.element_average(values)))
+        parts = ['<Grid><xi:include xpointer="xpointer(//Grid[@Name=&quot;mesh&quot;]/*'
+                 '[self::Topology or self::Geometry])"/>', f'<Time Value="{float(time)!r}"/>']
+        for name, center, data in fields:
+            path = f"/step{k}/{name}"
+            self._h5[path] = data
+            parts.append(f'<Attribute Name="{name}" AttributeType="{_attribute_type(data)}" '
+                         f'Center="{center}">{_data_item(self._h5_name, path, data)}</Attribute>')
+        parts.append("</Grid>")
+        self._steps_xml.append("".join(parts))
+        self.n_written += 1
+        self._flush()
+
+    def on_step(self, record: dict, state) -> None:
+        self.write(record["time"], state.u, state.stress, state.diagnostics)
+
+    def _flush(self) -> None:
+        self._h5.flush()
+        xml = ('<?xml version="1.0"?>\n<Xdmf Version="3.0" '
+               'xmlns:xi="http://www.w3.org/2001/XInclude"><Domain>' + self._mesh_xml +
+               '<Grid Name="TimeSeries" GridType="Collection" CollectionType="Temporal">' +
+               "".join(self._steps_xml) + "</Grid></Domain></Xdmf>\n")
+        tmp = self.path.with_suffix(".xdmf.tmp")
+        tmp.write_text(xml)
+        os.replace(tmp, self.path)
+
+    def close(self) -> None:
+        if self._h5.id.valid:
+            self._h5.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *_):
+        self.close()
