@@ -1,0 +1,107 @@
+"""Newton: quadratic with the exact tangent, linear with the elastic one; reason codes."""
+import numpy as np
+import pytest
+
+from fem import (DamageParams, DeviatoricDamage, ElasticParams, LinearElastic, NewtonOptions,
+                 Reason, Status, biaxial_mesh, biaxial_problem, newton_solve)
+
+S3 = 20e6
+
+
+def damaged_specimen(tangent):
+    """Rough platens (a non-uniform field), loaded into damage and committed at −1.5e-3."""
+    problem = biaxial_problem(biaxial_mesh(0.05, 0.1, 4, 8), "Q1", S3, "rough")
+    material = DeviatoricDamage(DamageParams(1e9, 0.25, 1e-3, 3e-3, tangent=tangent),
+                                problem.n_points, initial_stress=[-S3, -S3, 0.0])
+    first = newton_solve(problem, material, np.zeros(problem.assembler.n_dofs), -1.5e-3,
+                         NewtonOptions(max_iterations=100))
+    assert first.converged
+    material.commit()
+    return problem, material, first.state.u
+
+
+def residuals(result):
+    return np.array([row["relative_residual"] for row in result.history[1:]])
+
+
+def orders(r):
+    return np.log(r[2:] / r[1:-1]) / np.log(r[1:-1] / r[:-2])
+
+
+def test_exact_tangent_converges_quadratically_elastic_tangent_linearly():
+    problem, material, u = damaged_specimen("consistent")
+    exact = newton_solve(problem, material, u, -2.0e-3, NewtonOptions(rtol=1e-13, max_iterations=50))
+    problem, material_e, u_e = damaged_specimen("elastic")
+    slow = newton_solve(problem, material_e, u_e, -2.0e-3, NewtonOptions(rtol=1e-13, max_iterations=200))
+    assert exact.converged and slow.converged
+    np.testing.assert_allclose(exact.state.u, slow.state.u, rtol=0, atol=1e-9 * abs(exact.state.u).max())
+    assert exact.state.diagnostics["damage"].max() > 0.1  # the law is really nonlinear here
+    r = residuals(exact)
+    assert np.all(r[1:] < r[:-1])
+    assert orders(r)[-1] > 1.8, r  # quadratic: r_{k+1} ~ r_k²
+    r = residuals(slow)
+    ratios = r[1:] / r[:-1]
+    assert slow.iterations > 3 * exact.iterations
+    assert np.all((ratios[3:] > 0.1) & (ratios[3:] < 0.9)), ratios  # linear: constant ratio
+    assert np.all(np.abs(orders(r)[3:] - 1.0) < 0.1)
+
+
+def test_line_search_reaches_the_same_solution():
+    problem, material, u = damaged_specimen("consistent")
+    plain = newton_solve(problem, material, u, -2.0e-3, NewtonOptions(rtol=1e-12))
+    searched = newton_solve(problem, material, u, -2.0e-3, NewtonOptions(rtol=1e-12, line_search=True))
+    assert plain.converged and searched.converged
+    np.testing.assert_allclose(searched.state.u, plain.state.u, rtol=0, atol=1e-10 * abs(u).max())
+
+
+def test_max_iterations_is_a_reason_and_nothing_is_committed():
+    problem, material, u = damaged_specimen("elastic")
+    kappa = material.state_dict()["kappa"].copy()
+    result = newton_solve(problem, material, u, -2.5e-3, NewtonOptions(rtol=1e-12, max_iterations=3))
+    assert result.reason == Reason.DIVERGED_MAX_IT and result.iterations == 3
+    assert len(result.history) == 4
+    assert np.array_equal(material.state_dict()["kappa"], kappa)
+
+
+class Broken(LinearElastic):
+    """Elastic, but reports a status or NaN stress beyond a strain magnitude."""
+
+    def __init__(self, *args, limit, mode, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.limit, self.mode = limit, mode
+
+    def evaluate(self, strain):
+        stress, tangent, status, diag = super().evaluate(strain)
+        bad = np.abs(strain).max(axis=1) > self.limit
+        if self.mode == "status":
+            status = np.where(bad, Status.FAILED, status)
+        else:
+            stress = np.where(bad[:, None], np.nan, stress)
+        return stress, tangent, status, diag
+
+
+@pytest.mark.parametrize("mode, reason", [("status", Reason.DIVERGED_MATERIAL_FAILURE),
+                                          ("nan", Reason.DIVERGED_NAN)])
+def test_material_failure_and_nan_are_reasons_not_exceptions(mode, reason):
+    problem = biaxial_problem(biaxial_mesh(0.05, 0.1, 2, 4), "Q1", S3)
+    material = Broken(ElasticParams(1e9, 0.25), problem.n_points, initial_stress=[-S3, -S3, 0],
+                      limit=1e-3, mode=mode)
+    ok = newton_solve(problem, material, np.zeros(problem.assembler.n_dofs), -5e-4)
+    assert ok.converged
+    bad = newton_solve(problem, material, np.zeros(problem.assembler.n_dofs), -2e-3)
+    assert bad.reason == reason and not bad.converged
+
+
+def test_singular_system_is_a_linear_solve_failure():
+    problem = biaxial_problem(biaxial_mesh(0.05, 0.1, 2, 2), "Q1", S3)
+    material = LinearElastic(ElasticParams(1e9, 0.25), problem.n_points, initial_stress=[-S3, -S3, 0])
+    material.stiffness = np.zeros((3, 3))  # zero tangent: K is singular
+    result = newton_solve(problem, material, np.zeros(problem.assembler.n_dofs), -1e-3)
+    assert result.reason == Reason.DIVERGED_LINEAR_SOLVE
+
+
+def test_options_are_checked():
+    with pytest.raises(ValueError, match="rtol"):
+        NewtonOptions(rtol=-1.0)
+    with pytest.raises(ValueError, match="max_iterations"):
+        NewtonOptions(max_iterations=0)
