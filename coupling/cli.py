@@ -22,12 +22,9 @@ def build_parser() -> argparse.ArgumentParser:
     from rev import cli as rev_cli
 
     rev_cli.add_parser(sub)
-    try:
-        from coupling import driver
-    except ImportError:  # the driver lands with the fem/ issue
-        driver = None
-    if driver is not None and hasattr(driver, "add_parser"):
-        driver.add_parser(sub)
+    from coupling import driver
+
+    driver.add_parser(sub)
     return parser
 
 
