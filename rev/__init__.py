@@ -11,3 +11,17 @@ strain increment then relaxation), :func:`biaxial` (standalone test).
 Diagnostics: :func:`measure`.
 The damage rule of the paper (eqs. 4–5): :func:`damage_update`.
 """
+from .params import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
+from .state import Assembly
+from .engine import CellControl, RunResult, run, STATUS_NAMES
+from .diagnostics import measure, stress, inertial_number
+from .prepare import prepare
+from .loading import biaxial, deform, write_csv, CURVE_COLUMNS
+from .damage import damage_update
+
+__all__ = [
+    "BondParams", "ContactParams", "DynamicsParams", "ParticleParams", "ServoParams",
+    "Assembly", "CellControl", "RunResult", "run", "STATUS_NAMES", "measure", "stress",
+    "inertial_number", "prepare", "biaxial", "deform", "write_csv", "CURVE_COLUMNS",
+    "damage_update",
+]

@@ -14,8 +14,9 @@ from .neighbors import cell_list_pairs, transfer_history
 from .state import Assembly
 
 
-def _evaluate(a: Assembly):
-    """Forces of the current state: (force, torque, stress_sum, counts, sums)."""
+def evaluate_forces(a: Assembly):
+    """Forces of the current state without advancing any history:
+    (force (N,3) [N], torque (N,3) [N·m], stress_sum (3,3) = Σ F_i ⊗ d [N·m], counts, sums)."""
     pair_i, pair_j, tang = a.pair_i, a.pair_j, a.tang
     if a.needs_list:  # never stepped: evaluate on a fresh list (no history yet)
         skin = a.dynamics.skin * a.particles.radius_mean
@@ -40,7 +41,7 @@ def _evaluate(a: Assembly):
 
 def stress(a: Assembly) -> np.ndarray:
     """Love–Weber stress (contacts and bonds) / V, symmetric part, (3,3) [Pa], tension +."""
-    _, _, stress_sum, _, _ = _evaluate(a)
+    _, _, stress_sum, _, _ = evaluate_forces(a)
     s = stress_sum / a.volume
     return 0.5 * (s + s.T)
 
@@ -57,7 +58,7 @@ def measure(a: Assembly) -> dict:
     ``broken_opening``/``broken_shear``, ``mean_damage`` (over all bonds created,
     broken ones counting D = 1); ``mean_pressure`` = −tr σ/3 [Pa].
     """
-    force, torque, stress_sum, counts, sums = _evaluate(a)
+    force, torque, stress_sum, counts, sums = evaluate_forces(a)
     n = a.n_particles
     s = stress_sum / a.volume
     s = 0.5 * (s + s.T)
@@ -94,7 +95,7 @@ def measure(a: Assembly) -> dict:
 
 
 def _contacts_per_particle(a: Assembly) -> np.ndarray:
-    """Number of geometric contacts (overlaps) and intact bonds of each particle."""
+    """Number of geometric contacts (overlaps) of each particle."""
     x = a.pos
     counts = np.zeros(a.n_particles, np.int64)
     if a.pair_i.size:

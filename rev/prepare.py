@@ -2,7 +2,7 @@
 
 Protocol (deterministic by ``seed``):
 1. radii uniform in [a_min, a_max] and positions by random sequential addition (no
-   overlap) in a cube at solid fraction 0.3;
+   overlap) in a cube at solid fraction 0.25;
 2. isotropic servo compression to σ0 with μ = 0 (a dense, isotropic packing), first at a
    fast compaction rate, then at the quasi-static rate of the scene until balanced;
 3. the target μ is switched on and the packing re-balanced at σ0;
@@ -29,7 +29,7 @@ from .params import BondParams, ContactParams, DynamicsParams, ParticleParams, S
 from .state import Assembly
 
 PROTOCOL_VERSION = 2
-LOOSE_FRACTION = 0.3
+LOOSE_FRACTION = 0.25
 COMPACTION_RATE = 2000.0     # strain-rate cap while the gas compacts [1/s]
 BALANCE_TOL = 1e-3           # unbalanced-force ratio at the end of each phase
 STRESS_TOL = 0.01            # relative stress error at the end of each phase
@@ -104,7 +104,7 @@ def _random_sequential_addition(radius, box, seed_positions):
 
 def loose_assembly(particles: ParticleParams, contact: ContactParams, bonds: BondParams,
                    dynamics: DynamicsParams, servo: ServoParams, seed: int) -> Assembly:
-    """Random non-overlapping spheres in a cube at solid fraction 0.3 (step 1)."""
+    """Random non-overlapping spheres in a cube at solid fraction 0.25 (step 1)."""
     rng = np.random.default_rng(seed)
     n = particles.n_particles
     radius = rng.uniform(particles.radius_min, particles.radius_max, n)

@@ -1,0 +1,41 @@
+"""`fe2dem rev biaxial` end to end on a tiny REV."""
+import csv
+import os
+
+import pytest
+
+from coupling.cli import main
+
+REQUIRED = ["eps_xx", "eps_yy", "eps_zz", "sig_xx", "sig_yy", "sig_zz", "unbalanced",
+            "inertial_number", "coordination", "bonds_intact", "bonds_damaged",
+            "bonds_broken", "mean_damage"]
+
+
+def test_biaxial_cli_writes_curve_and_figure(tmp_path):
+    out = tmp_path / "run"
+    code = main(["rev", "biaxial", "--particles", "60", "--axial-strain", "0.004",
+                 "--records", "4", "--chi-star", "2", "--seed", "2", "--out", str(out)])
+    assert code == 0
+    with open(out / "curve.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 5
+    assert set(REQUIRED) <= set(rows[0])
+    assert float(rows[-1]["eps_xx"]) == pytest.approx(-0.004, rel=1e-9)
+    assert float(rows[-1]["eps_yy"]) == 0.0
+    assert int(rows[0]["bonds_intact"]) > 0
+    assert os.path.getsize(out / "curve.png") > 1000
+
+
+def test_biaxial_cli_refuses_bad_input_and_keeps_existing_output(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "curve.csv").write_text("earlier result\n")
+    assert main(["rev", "biaxial", "--particles", "60", "--out", str(out)]) == 2
+    assert "not empty" in capsys.readouterr().err
+    assert main(["rev", "biaxial", "--chi-star", "0.5", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "chi_star" in err and ">= 1" in err
+    assert main(["rev", "biaxial", "--a-min=-1e-4", "--out", str(tmp_path / "y")]) == 2
+    assert "radius_min" in capsys.readouterr().err
+    assert (out / "curve.csv").read_text() == "earlier result\n"
+    assert not (tmp_path / "x").exists()

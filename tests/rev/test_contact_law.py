@@ -1,0 +1,196 @@
+"""Two-sphere oracles for the contact law of rev.forces (analytic forces, Coulomb,
+objectivity, Love–Weber stress)."""
+import numpy as np
+import pytest
+
+from kinematic import Pair
+
+KN = KT = 1e7
+
+
+def rotation(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def test_normal_force_is_kn_times_overlap_and_repulsive():
+    overlap = 3e-6
+    direction = np.array([1.0, 2.0, -0.5]) / np.linalg.norm([1.0, 2.0, -0.5])
+    p = Pair(r0=1e-3, r1=0.8e-3, x1=tuple((1.8e-3 - overlap) * direction))
+    force, torque, _, counts = p.forces()
+    np.testing.assert_allclose(force[0], -KN * overlap * direction, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(force[1], KN * overlap * direction, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(torque, 0.0, atol=1e-18)
+    assert counts[0] == 1
+
+
+def test_no_force_and_history_reset_without_overlap():
+    p = Pair(x1=(2.0e-3 + 1e-7, 0, 0))
+    p.tang[0] = (0.0, 1.0, 0.0)
+    force, _, _, counts = p.forces()
+    assert np.all(force == 0.0) and counts[0] == 0
+    assert np.all(p.tang == 0.0)
+
+
+def test_tangential_increment_is_kt_v_dt_and_torques_balance():
+    p = Pair(x1=(2e-3 - 2e-6, 0, 0))
+    v = 0.01
+    dt = 1e-8
+    p.vel[1] = (0.0, v, 0.0)  # j slides along +y relative to i
+    force, torque, _, _ = p.forces(dt=dt)
+    # friction on i pulls it along +y, on j along −y
+    np.testing.assert_allclose(p.tang[0], (0.0, KT * v * dt, 0.0), rtol=1e-12)
+    np.testing.assert_allclose(force[0, 1], KT * v * dt, rtol=1e-12)
+    # torque about z: lever (r − overlap/2)·n × Ft, same sign on both spheres
+    lever = 1e-3 - 1e-6
+    np.testing.assert_allclose(torque[0], (0, 0, lever * KT * v * dt), rtol=1e-12)
+    np.testing.assert_allclose(torque[1], torque[0], rtol=1e-12)
+
+
+def test_spin_contributes_to_sliding_velocity():
+    # spinning i about z with ω moves its contact point (at +x) along +y: relative
+    # velocity of j w.r.t. i is −ω r along y
+    p = Pair(x1=(2e-3 - 2e-6, 0, 0))
+    w, dt = 3.0, 1e-8
+    p.spin[0] = (0, 0, w)
+    p.forces(dt=dt)
+    lever = 1e-3 - 1e-6
+    np.testing.assert_allclose(p.tang[0], (0.0, -KT * w * lever * dt, 0.0), rtol=1e-12)
+
+
+def test_coulomb_cap_and_sliding_count():
+    overlap = 2e-6
+    p = Pair(x1=(2e-3 - overlap, 0, 0), mu=0.3)
+    p.vel[1] = (0.0, 0.0, 0.05)
+    capped = False
+    for step in range(1500):
+        _, _, _, counts = p.forces(dt=1e-8)
+        ft = np.linalg.norm(p.tang[0])
+        assert ft <= 0.3 * KN * overlap * (1 + 1e-12)
+        capped |= counts[1] == 1
+    assert capped
+    np.testing.assert_allclose(np.linalg.norm(p.tang[0]), 0.3 * KN * overlap, rtol=1e-12)
+    np.testing.assert_allclose(p.tang[0] / np.linalg.norm(p.tang[0]), (0, 0, 1), atol=1e-12)
+    # unloading: reversing the slip first unloads the spring elastically (no sliding)
+    p.vel[1] = (0.0, 0.0, -0.05)
+    _, _, _, counts = p.forces(dt=1e-8)
+    assert counts[1] == 0
+    np.testing.assert_allclose(np.linalg.norm(p.tang[0]), 0.3 * KN * overlap - KT * 0.05e-8,
+                               rtol=1e-9)
+
+
+@pytest.mark.parametrize("axis", [(0, 0, 1), (0, 1, 0), (1, 1, 1), (1, 0, 0)])
+def test_rigid_rotation_changes_no_force(axis):
+    """Rotate a loaded pair rigidly by 90° (positions, velocities Ω×x and spins Ω); the
+    contact force must rotate with it and keep its magnitude."""
+    overlap = 2e-6
+    p = Pair(x0=(-1e-3 + overlap / 2, 0, 0), x1=(1e-3 - overlap / 2, 0, 0), mu=10.0)
+    p.vel[1] = (0.0, 0.02, 0.01)
+    for _ in range(50):
+        p.forces(dt=1e-8)
+    p.vel[:] = 0.0
+    f0, _, s0, _ = p.forces(dt=1e-8, update=False)
+    x_start = p.x.copy()
+    t_start = p.tang[0].copy()
+    omega = 2.0 * np.asarray(axis, float) / np.linalg.norm(axis)  # rad/s
+    n_steps = 4000
+    total = np.pi / 2
+    dt = total / (np.linalg.norm(omega) * n_steps)
+    for k in range(n_steps):
+        rot = rotation(omega, np.linalg.norm(omega) * dt * k)
+        p.x = x_start @ rot.T
+        p.vel = np.cross(omega, p.x)
+        p.spin[:] = omega
+        p.forces(dt=dt)
+    rot = rotation(omega, total)
+    p.x = x_start @ rot.T
+    p.vel[:] = 0.0
+    p.spin[:] = 0.0
+    f1, _, s1, _ = p.forces(dt=dt, update=False)
+    np.testing.assert_allclose(np.linalg.norm(p.tang[0]), np.linalg.norm(t_start), rtol=1e-10)
+    np.testing.assert_allclose(p.tang[0], rot @ t_start, atol=2e-3 * np.linalg.norm(t_start))
+    np.testing.assert_allclose(f1[0], rot @ f0[0], atol=2e-3 * np.linalg.norm(f0[0]))
+    # the stress rotates as a tensor
+    np.testing.assert_allclose(s1, rot @ s0 @ rot.T, atol=2e-3 * np.abs(s0).max())
+
+
+def test_love_weber_stress_of_a_hand_made_configuration():
+    """Two overlapping pairs along x and y in a cell of volume V: σ = (1/V) Σ F_i ⊗ d."""
+    from rev import Assembly, BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
+    from rev.diagnostics import stress
+    box = 0.01
+    r = np.full(4, 1e-3)
+    ov_x, ov_y = 4e-6, 1e-6
+    x = np.array([[0.002, 0.002, 0.005], [0.004 - ov_x, 0.002, 0.005],
+                  [0.007, 0.005, 0.005], [0.007, 0.007 - ov_y, 0.005]])
+    a = Assembly(ParticleParams(n_particles=4, radius_min=1e-3, radius_max=1e-3),
+                 ContactParams(kn=KN, kt=KT, friction=0.5), BondParams(enabled=False),
+                 DynamicsParams(), ServoParams(), r, x / box, box * np.eye(3))
+    s = stress(a)
+    expected = np.zeros((3, 3))
+    expected[0, 0] = -KN * ov_x * (2e-3 - ov_x) / box ** 3
+    expected[1, 1] = -KN * ov_y * (2e-3 - ov_y) / box ** 3
+    np.testing.assert_allclose(s, expected, rtol=1e-9, atol=1e-6)
+
+
+def test_bond_force_elastic_in_opening_and_compression():
+    bond = dict(kn=2e7, kt=1e7, delta_n0=5e-6, delta_t0=5e-6, alpha=4.0, chi_star=2.0)
+    p = Pair(x1=(2.0e-3, 0, 0), bond=bond)  # touching exactly: no granular force
+    for opening in (1e-6, -1e-6):
+        p.x[1] = (2.0e-3 + opening, 0, 0)
+        force, _, _, _ = p.forces(update=False)
+        granular = KN * max(-opening, 0.0)
+        # opening > 0 pulls i towards j (+x); compression pushes it away
+        np.testing.assert_allclose(force[0, 0], 2e7 * opening - granular, rtol=1e-9)
+    assert p.bond_damage[0] == 0.0 and p.bond_mode[0] == -1
+
+
+def test_bond_acts_without_contact_and_breaks_in_opening():
+    bond = dict(kn=1e7, kt=1e7, delta_n0=2e-6, delta_t0=2e-6, alpha=4.0, chi_star=1.0)
+    p = Pair(x1=(2.0e-3, 0, 0), bond=bond)
+    p.x[1] = (2.0e-3 + 1.9e-6, 0, 0)
+    force, _, _, counts = p.forces()
+    assert counts[0] == 0  # no contact, yet a force
+    np.testing.assert_allclose(force[0, 0], 1e7 * 1.9e-6, rtol=1e-9)
+    p.x[1] = (2.0e-3 + 2.1e-6, 0, 0)
+    force, _, _, counts = p.forces()
+    assert p.bond_mode[0] == 0 and p.bond_damage[0] == 1.0 and counts[2] == 1
+    assert np.all(force == 0.0)
+    p.x[1] = (2.0e-3, 0, 0)  # back to the reference distance: broken for good
+    force, _, _, _ = p.forces()
+    assert np.all(force == 0.0) and p.bond_mode[0] == 0
+
+
+def test_rigid_rotation_of_a_bonded_pair_changes_no_force_and_no_damage():
+    bond = dict(kn=1e7, kt=1e7, delta_n0=5e-6, delta_t0=5e-6, alpha=2.0, chi_star=3.0)
+    p = Pair(x0=(-1e-3, 0, 0), x1=(1e-3, 0, 0), bond=bond)
+    p.vel[1] = (0.0, 0.05, 0.0)  # shear the bond past its initial surface: some damage
+    for _ in range(1500):
+        p.forces(dt=1e-7)
+    p.vel[1] = (0.0, -0.05, 0.0)  # unload a little: strictly inside the current surface
+    for _ in range(100):
+        p.forces(dt=1e-7)
+    p.vel[:] = 0.0
+    damage0 = p.bond_damage[0]
+    assert 0.0 < damage0 < 1.0
+    disp0 = p.bond_disp[0].copy()
+    f0, _, _, _ = p.forces(update=False)
+    x_start = p.x.copy()
+    omega = np.array([0.3, -1.0, 2.0])
+    n_steps = 3000
+    dt = (np.pi / 3) / (np.linalg.norm(omega) * n_steps)
+    for k in range(n_steps):
+        rot = rotation(omega, np.linalg.norm(omega) * dt * k)
+        p.x = x_start @ rot.T
+        p.vel = np.cross(omega, p.x)
+        p.spin[:] = omega
+        p.forces(dt=dt)
+    rot = rotation(omega, np.pi / 3)
+    p.x = x_start @ rot.T
+    p.vel[:] = 0.0
+    p.spin[:] = 0.0
+    f1, _, _, _ = p.forces(update=False)
+    assert p.bond_damage[0] == damage0
+    np.testing.assert_allclose(np.linalg.norm(p.bond_disp[0]), np.linalg.norm(disp0), rtol=1e-10)
+    np.testing.assert_allclose(f1[0], rot @ f0[0], atol=2e-3 * np.linalg.norm(f0[0]))

@@ -1,0 +1,163 @@
+"""REV-level behaviour: preparation, servo, biaxial control, linearity, snapshots."""
+import numpy as np
+import pytest
+
+import rev
+from rev import (BondParams, CellControl, ContactParams, DynamicsParams, ParticleParams,
+                 ServoParams, deform, measure, prepare, run)
+
+
+def test_isotropic_compression_reaches_sigma0_within_one_percent(frictional_rev):
+    m = measure(frictional_rev)
+    np.testing.assert_allclose(np.diag(m["stress"]), -20e6, rtol=0.01)
+    assert m["unbalanced"] < 5e-3
+    assert m["coordination"] > 4.0  # a jammed network, not a gas
+
+
+def test_preparation_is_deterministic_by_seed_and_cached():
+    kw = dict(particles=ParticleParams(n_particles=40), bonds=BondParams(enabled=False),
+              sigma0=5e6)
+    a = prepare(seed=3, cache=False, **kw)
+    b = prepare(seed=3, cache=False, **kw)
+    c = prepare(seed=4, cache=False, **kw)
+    assert a.bitwise_equal(b)
+    assert not np.array_equal(a.pos, c.pos)
+    d = prepare(seed=3, **kw)  # first call writes the cache, second reads it
+    e = prepare(seed=3, **kw)
+    assert d.bitwise_equal(a) and e.bitwise_equal(a)
+
+
+def test_bonds_created_at_contacts_with_zero_force(bonded_rev):
+    a = bonded_rev
+    m = measure(a)
+    assert a.n_bonds == m["n_contacts"] > 0
+    assert np.all(a.bond_chi == 1.0) and np.all(a.bond_damage == 0.0)
+    # creation adds no force: same stress as the unbonded state of the same packing
+    unbonded = a.copy()
+    unbonded.bond_mode[:] = 0  # mark all broken: bonds then carry nothing
+    np.testing.assert_allclose(m["stress"], measure(unbonded)["stress"], rtol=1e-12, atol=1.0)
+
+
+def test_scene_without_bonds_has_no_bond_arrays(frictional_rev):
+    assert frictional_rev.n_bonds == 0
+    zero = prepare(ParticleParams(n_particles=40), bonds=BondParams(delta_n0=0.0), sigma0=5e6,
+                   seed=1)
+    assert zero.n_bonds == 0
+
+
+def test_biaxial_keeps_eps_yy_zero_and_sigma_zz_at_sigma3(frictional_rev):
+    a = frictional_rev.copy()
+    table = rev.biaxial(a, sigma3=20e6, axial_strain=0.01, n_records=10, inertial=5e-4)
+    assert np.all(table["eps_yy"] == 0.0)
+    np.testing.assert_allclose(table["eps_xx"][-1], -0.01, rtol=1e-9)
+    np.testing.assert_allclose(table["sig_zz"], -20e6, rtol=0.01)
+    strain = a.strain() - frictional_rev.strain()
+    assert strain[0, 1] == strain[0, 2] == strain[1, 2] == 0.0  # no shear of the cell
+    q = table["sig_zz"] - table["sig_xx"]
+    assert q[-1] > 0.2 * 20e6  # a frictional packing carries a deviator
+
+
+@pytest.mark.parametrize("fixture", ["frictional_rev", "bonded_rev"])
+def test_small_strain_increment_is_linear(fixture, request):
+    """Halving a small strain increment halves the stress change (to a few %)."""
+    base = request.getfixturevalue(fixture)
+    s0 = measure(base)["stress"]
+    eps = np.zeros((3, 3))
+    eps[0, 0] = -2e-5
+    eps[0, 1] = eps[1, 0] = 1e-5
+    changes = []
+    for scale in (1.0, 0.5):
+        a = base.copy()
+        out = deform(a, scale * eps, 200, relax_tol=1e-4, relax_max_steps=20000)
+        assert out["status"] == 0
+        changes.append(out["stress"] - s0)
+    full, half = changes
+    assert np.abs(full).max() > 1e4  # the increment is felt
+    np.testing.assert_allclose(half, 0.5 * full, atol=0.05 * np.abs(full).max())
+
+
+def test_bonded_rev_under_small_strain_is_elastic_without_damage(bonded_rev):
+    a = bonded_rev.copy()
+    eps = np.diag([-5e-5, 2e-5, 0.0])
+    out = deform(a, eps, 300, relax_tol=1e-4)
+    assert out["status"] == 0
+    assert np.all(a.bond_damage == 0.0) and out["bonds_broken"] == 0
+    # unloading back to zero strain returns the initial stress (elastic, reversible)
+    back = deform(a, np.zeros((3, 3)), 300, relax_tol=1e-4)
+    s0 = measure(bonded_rev)["stress"]
+    assert np.abs(back["stress"] - s0).max() < 0.05 * np.abs(out["stress"] - s0).max()
+
+
+def test_deform_reaches_the_target_strain_exactly(bonded_rev):
+    a = bonded_rev.copy()
+    eps = np.array([[-1e-4, 3e-5, 0.0], [3e-5, 2e-5, 0.0], [0.0, 0.0, 0.0]])
+    out = deform(a, eps, 100)
+    np.testing.assert_allclose(a.strain(), eps, atol=1e-15)
+    assert out["load_steps"] == 100 and out["relax_steps"] >= 1
+
+
+def test_snapshot_restore_rerun_is_bitwise_identical(bonded_rev):
+    a = bonded_rev.copy()
+    control = CellControl.biaxial(-50.0, 20e6)
+    run(a, control, 300)
+    snap = a.copy()
+    run(a, control, 700)
+    first = a.copy()
+    a.restore(snap)
+    run(a, control, 700)
+    assert a.bitwise_equal(first)
+    assert not a.bitwise_equal(snap)
+
+
+def test_save_load_round_trip_continues_bitwise(tmp_path, bonded_rev):
+    a = bonded_rev.copy()
+    control = CellControl.biaxial(-50.0, 20e6)
+    run(a, control, 200)
+    a.save(tmp_path / "rev.npz")
+    b = rev.Assembly.load(tmp_path / "rev.npz")
+    assert b.bitwise_equal(a)
+    run(a, control, 300)
+    run(b, control, 300)
+    assert a.bitwise_equal(b)
+
+
+def test_relaxation_stops_when_balanced(frictional_rev):
+    a = frictional_rev.copy()
+    a.vel[:] = np.random.default_rng(0).normal(scale=1e-3, size=a.vel.shape)  # disturb
+    result = run(a, CellControl.fixed(), 50000, stop="balanced", tol=1e-3, check_every=50)
+    assert result.ok and result.steps % 50 == 0 and 0 < result.steps < 50000
+    assert measure(a)["unbalanced"] < 2e-3
+
+
+@pytest.mark.parametrize("make,name", [
+    (lambda: ParticleParams(radius_min=-1e-6), "radius_min"),
+    (lambda: ParticleParams(radius_min=3e-4, radius_max=2e-4), "radius_max"),
+    (lambda: ParticleParams(n_particles=1), "n_particles"),
+    (lambda: ParticleParams(density=0.0), "density"),
+    (lambda: ContactParams(kn=-1.0), "kn"),
+    (lambda: ContactParams(friction=-0.1), "friction"),
+    (lambda: ContactParams(kt=float("nan")), "kt"),
+    (lambda: DynamicsParams(dt_fraction=0.9), "dt_fraction"),
+    (lambda: DynamicsParams(local_damping=1.0), "local_damping"),
+    (lambda: ServoParams(gain=0.0), "gain"),
+    (lambda: BondParams(alpha=0.5), "alpha"),
+    (lambda: BondParams(chi_star=0.9), "chi_star"),
+    (lambda: BondParams(delta_n0=-1e-6), "delta_n0"),
+])
+def test_invalid_parameters_raise_naming_the_parameter(make, name):
+    with pytest.raises(ValueError, match=name):
+        make()
+
+
+def test_invalid_loading_arguments_raise(frictional_rev):
+    a = frictional_rev.copy()
+    with pytest.raises(ValueError, match="axial_strain"):
+        rev.biaxial(a, axial_strain=-0.1)
+    with pytest.raises(ValueError, match="sigma3"):
+        rev.biaxial(a, sigma3=0.0)
+    with pytest.raises(ValueError, match="n_steps"):
+        deform(a, np.zeros((3, 3)), 0)
+    with pytest.raises(ValueError, match="stop"):
+        run(a, CellControl.fixed(), 10, stop="never")
+    with pytest.raises(ValueError, match="seed"):
+        prepare(seed=-1)
