@@ -128,7 +128,8 @@ def _linear_solve(K, rhs, x, dofs):
         try:
             A, b, x_full, free = condense(K, rhs, x=x, D=dofs)
             x_full = x_full.copy()
-            x_full[free] = spla.spsolve(A.tocsc(), b)
+            # FE matrices have a symmetric pattern even when C is not: order on A + Aᵀ
+            x_full[free] = spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A").solve(b)
         except (RuntimeError, spla.MatrixRankWarning, ValueError):
             return None
     return x_full if np.all(np.isfinite(x_full)) else None
