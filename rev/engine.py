@@ -83,7 +83,7 @@ class CellControl:
         return cls(mask, rate, target)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, ref_h,
                pair_i, pair_j, tang,
                bond_i, bond_j, bond_ref, bond_disp, bond_chi, bond_damage, bond_mode,
@@ -107,6 +107,8 @@ def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, r
     stress_err = 0.0
     edot = np.zeros((3, 3))
     L = np.zeros((3, 3))
+    dt_over_mass = dt / mass
+    dt_over_inertia = dt / inertia
     status = 1  # NOT_BALANCED until proven otherwise (STOP_BALANCED)
     if stop_rule == 0:
         status = 0
@@ -188,6 +190,8 @@ def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, r
             break
         # ---- particles: damping, velocities, positions
         for i in range(n):
+            dtm = dt_over_mass[i]
+            dti = dt_over_inertia[i]
             for k in range(3):
                 f = force[i, k]
                 v = vel[i, k]
@@ -195,14 +199,14 @@ def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, r
                     f -= damping * abs(f)
                 elif v < 0.0:
                     f += damping * abs(f)
-                vel[i, k] = v + f / mass[i] * dt
+                vel[i, k] = v + f * dtm
                 t = torque[i, k]
                 w = spin[i, k]
                 if w > 0.0:
                     t -= damping * abs(t)
                 elif w < 0.0:
                     t += damping * abs(t)
-                spin[i, k] = w + t / inertia[i] * dt
+                spin[i, k] = w + t * dti
             v0 = vel[i, 0] * dt
             v1 = vel[i, 1] * dt
             v2 = vel[i, 2] * dt

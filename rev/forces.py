@@ -33,7 +33,7 @@ SUM_CONTACT_FORCE, SUM_BOND_FORCE, N_BOND_FORCES = 0, 1, 2
 N_SUMS = 3
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _carry(hist, c, n0, n1, n2, twist):
     """Carry a tangential history vector into the current tangent plane (objective).
 
@@ -62,7 +62,7 @@ def _carry(hist, c, n0, n1, n2, twist):
     return r0 * scale, r1 * scale, r2 * scale
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def compute_forces(pos, vel, spin, radius, h, vgrad,
                    pair_i, pair_j, tang,
                    bond_i, bond_j, bond_ref, bond_disp, bond_chi, bond_damage, bond_mode,

@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def inverse3(h):
     """Inverse of a 3×3 matrix (explicit cofactors: cheap and deterministic)."""
     a, b, c = h[0, 0], h[0, 1], h[0, 2]
@@ -40,7 +40,7 @@ def inverse3(h):
     return inv
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def cell_widths(h):
     """Perpendicular widths of the cell (distance between opposite faces) [m], shape (3,)."""
     inv = inverse3(h)
@@ -50,7 +50,7 @@ def cell_widths(h):
     return w
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _pair_distance2(pos, h, i, j):
     s0 = pos[j, 0] - pos[i, 0]
     s1 = pos[j, 1] - pos[i, 1]
@@ -64,7 +64,7 @@ def _pair_distance2(pos, h, i, j):
     return d0 * d0 + d1 * d1 + d2 * d2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def brute_force_pairs(pos, radius, h, skin):
     """O(N²) oracle: all pairs i < j with distance < r_i + r_j + skin, sorted by (i, j)."""
     n = pos.shape[0]
@@ -87,7 +87,7 @@ def brute_force_pairs(pos, radius, h, skin):
     return out_i, out_j
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def cell_list_pairs(pos, radius, h, skin):
     """Verlet pairs by a cell list in reduced space, O(N); same output as the oracle.
 
@@ -174,7 +174,7 @@ def cell_list_pairs(pos, radius, h, skin):
     return out_i[:count].copy(), out_j[:count].copy()
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def transfer_history(old_i, old_j, old_hist, new_i, new_j):
     """History rows of the new list: copied from the old list where the key (i, j)
     matches, zero for new pairs. Both lists sorted by (i, j): one linear merge."""
@@ -194,7 +194,7 @@ def transfer_history(old_i, old_j, old_hist, new_i, new_j):
     return hist
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def needs_rebuild(pos, ref_pos, h, ref_h, radius, skin):
     """True when a pair outside the Verlet list could now be in contact.
 

@@ -4,7 +4,8 @@ Protocol (deterministic by ``seed``):
 1. radii uniform in [a_min, a_max] and positions by random sequential addition (no
    overlap) in a cube at solid fraction 0.25;
 2. isotropic servo compression to σ0 with μ = 0 (a dense, isotropic packing), first at a
-   fast compaction rate, then at the quasi-static rate of the scene until balanced;
+   fast compaction rate, then (particles renumbered along a space-filling curve for
+   memory locality) at the quasi-static rate of the scene until balanced;
 3. the target μ is switched on and the packing re-balanced at σ0;
 4. bonds are created between every pair closer than r_i + r_j + gap, each with its
    current distance as reference (zero cohesive force at creation);
@@ -28,7 +29,7 @@ from .neighbors import cell_list_pairs
 from .params import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
 from .state import Assembly
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 LOOSE_FRACTION = 0.25
 COMPACTION_RATE = 2000.0     # strain-rate cap while the gas compacts [1/s]
 BALANCE_TOL = 1e-3           # unbalanced-force ratio at the end of each phase
@@ -191,6 +192,7 @@ def prepare(particles: ParticleParams | None = None, contact: ContactParams | No
     # 2. fast compaction of the gas, then quasi-static balance at sigma0 (μ = 0)
     a.servo = dc_replace(servo, max_strain_rate=max(COMPACTION_RATE, servo.max_strain_rate))
     _balance(a, iso, max_steps, "frictionless compaction")
+    a.sort_spatially()  # neighbours near in memory from here on
     a.servo = servo
     _balance(a, iso, max_steps, "frictionless balance at sigma0")
     # 3. the scene's friction

@@ -35,6 +35,16 @@ _PARAMS = {
 }
 
 
+def _morton(x, y, z) -> np.ndarray:
+    """Interleave the bits of three non-negative integer arrays (Z-order key)."""
+    key = np.zeros(x.shape, np.int64)
+    for bit in range(20):
+        key |= ((x >> bit) & 1) << (3 * bit + 2)
+        key |= ((y >> bit) & 1) << (3 * bit + 1)
+        key |= ((z >> bit) & 1) << (3 * bit)
+    return key
+
+
 class Assembly:
     """A periodic assembly of spheres and its contact and bond histories.
 
@@ -123,6 +133,43 @@ class Assembly:
     def positions(self) -> np.ndarray:
         """Physical positions x = h·s [m], (N,3)."""
         return self.pos @ self.h.T
+
+    def sort_spatially(self) -> None:
+        """Renumber the particles along a space-filling order of the cell's bins, so
+        that neighbours are near in memory (the contact loop reads them at random
+        otherwise). Pairs and bonds are renumbered with their histories; the Verlet list
+        is rebuilt at the next step. The physics is unchanged."""
+        nb = max(1, int(round(self.n_particles ** (1.0 / 3.0) / 2.0)))
+        cells = np.minimum((self.pos * nb).astype(np.int64), nb - 1)
+        key = _morton(cells[:, 0], cells[:, 1], cells[:, 2])
+        order = np.argsort(key, kind="stable")
+        new_id = np.empty_like(order)
+        new_id[order] = np.arange(order.size)
+        for name in ("radius", "mass", "inertia", "pos", "vel", "spin", "ref_pos"):
+            setattr(self, name, np.ascontiguousarray(getattr(self, name)[order]))
+        if self.n_bonds:
+            bi, bj = new_id[self.bond_i], new_id[self.bond_j]
+            lo, hi = np.minimum(bi, bj), np.maximum(bi, bj)
+            swap = bi > bj
+            disp = self.bond_disp.copy()
+            disp[swap] *= -1.0  # the relative displacement of j w.r.t. i changes sign
+            k = np.lexsort((hi, lo))
+            self.bond_i = lo[k].astype(np.int32)
+            self.bond_j = hi[k].astype(np.int32)
+            for name, values in (("bond_ref", self.bond_ref), ("bond_disp", disp),
+                                 ("bond_chi", self.bond_chi), ("bond_damage", self.bond_damage),
+                                 ("bond_mode", self.bond_mode)):
+                setattr(self, name, np.ascontiguousarray(values[k]))
+        if self.pair_i.size:
+            pi, pj = new_id[self.pair_i], new_id[self.pair_j]
+            lo, hi = np.minimum(pi, pj), np.maximum(pi, pj)
+            tang = self.tang.copy()
+            tang[pi > pj] *= -1.0  # force on the new "i" is the opposite
+            k = np.lexsort((hi, lo))
+            self.pair_i = lo[k].astype(np.int32)
+            self.pair_j = hi[k].astype(np.int32)
+            self.tang = np.ascontiguousarray(tang[k])
+        self.needs_list = True
 
     def replace(self, **params) -> "Assembly":
         """A copy with some parameter objects replaced (e.g. ``contact=...``); the time

@@ -161,3 +161,21 @@ def test_invalid_loading_arguments_raise(frictional_rev):
         run(a, CellControl.fixed(), 10, stop="never")
     with pytest.raises(ValueError, match="seed"):
         prepare(seed=-1)
+
+
+def test_spatial_sort_changes_numbering_not_physics(bonded_rev):
+    a = bonded_rev.copy()
+    run(a, CellControl.biaxial(-100.0, 20e6), 500)  # some tangential history and damage
+    before = measure(a)
+    b = a.copy()
+    b.sort_spatially()
+    after = measure(b)
+    np.testing.assert_allclose(after["stress"], before["stress"], rtol=1e-10, atol=1e-3)
+    for key in ("n_contacts", "n_sliding", "bonds_intact", "bonds_damaged", "bonds_broken"):
+        assert after[key] == before[key]
+    assert sorted(b.radius.tolist()) == sorted(a.radius.tolist())
+    # and the dynamics continue identically up to summation order
+    run(a, CellControl.biaxial(-100.0, 20e6), 300)
+    run(b, CellControl.biaxial(-100.0, 20e6), 300)
+    np.testing.assert_allclose(measure(b)["stress"], measure(a)["stress"], rtol=1e-6,
+                               atol=1e-6 * 20e6)

@@ -1,0 +1,144 @@
+"""DEM throughput benchmark: the stepping loop under constant-volume shear, one core.
+
+The scene is the one of ``shared/anchors/dem-bench`` (the very packing the other codes
+ran): radii 250–350 µm, ρ = 2700, Kn = Kt = 1e4 N/m, μ = 0.5, dt = 8.407e-7 s, local
+damping 0.2, a 50 µm neighbour margin on the pair distance, 100 warm-up steps then
+constant-volume pure shear ε̇ = diag(+2, −2, 0) 1/s. N = 1000·k³ by tiling the kit's
+periodic packing k×k×k (then a seeded random permutation, as the kit does). ``--bonded``
+bonds every contact of the initial packing (strengths so large that none breaks).
+Particles are renumbered along a space-filling curve first (LAMMPS and LIGGGHTS sort
+their atoms too; the kit's files are in random order).
+
+    python -m rev.bench [--n 1000 8000] [--steps 20000] [--bonded] [--packing FILE]
+
+Prints particle-steps/s and contact-steps/s (CPU time of the timed steps only) and the
+ratio to the kit's measured LAMMPS / YADE figures on this machine.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+
+import numpy as np
+
+from .engine import CellControl, run
+from .diagnostics import measure
+from .params import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
+from .prepare import create_bonds
+from .state import Assembly
+
+KIT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..", "shared",
+                   "anchors", "dem-bench", "packings", "packing_N1000.txt")
+RHO, KN, KT, MU = 2700.0, 1e4, 1e4, 0.5
+RMIN, RMAX = 250e-6, 350e-6
+DT = 0.2 * math.sqrt(RHO * 4.0 / 3.0 * math.pi * RMIN ** 3 / KN)
+SKIN = 50e-6
+RATE = 2.0
+# the kit's medians on this machine (shared/anchors/dem-bench/README.md), particle-steps/s
+REFERENCE = {
+    ("LAMMPS gran/hooke/history", False): {1000: 8.58e6, 8000: 7.61e6, 27000: 7.75e6},
+    ("LIGGGHTS hooke/stiffness", False): {1000: 5.63e6, 8000: 5.62e6, 27000: 5.73e6},
+    ("YADE FrictMat", False): {1000: 2.21e6, 8000: 1.64e6, 27000: 9.17e5},
+    ("YADE CohFrictMat", True): {1000: 1.40e6, 8000: 1.07e6, 27000: 7.12e5},
+}
+
+
+def read_packing(path: str):
+    with open(path) as fh:
+        rows = [line for line in fh if line.strip() and not line.startswith("#")]
+    box = np.array([float(v) for v in rows[0].split()])
+    data = np.array([[float(v) for v in line.split()] for line in rows[1:]])
+    return box, data[:, :3], data[:, 3]
+
+
+def tiled_scene(path: str, k: int, bonded: bool) -> Assembly:
+    box, x, r = read_packing(path)
+    shifts = np.array([(i, j, m) for i in range(k) for j in range(k) for m in range(k)], float)
+    x = (x[None, :, :] + shifts[:, None, :] * box).reshape(-1, 3)
+    r = np.tile(r, k ** 3)
+    order = np.random.default_rng(12345 + k).permutation(len(r))
+    x, r = x[order], r[order]
+    n = len(r)
+    bonds = BondParams(enabled=bonded, kn=KN, kt=KT, delta_n0=1.0, delta_t0=1.0, alpha=4.0,
+                       chi_star=1.0)
+    a = Assembly(ParticleParams(n_particles=n, radius_min=RMIN, radius_max=RMAX, density=RHO),
+                 ContactParams(kn=KN, kt=KT, friction=MU), bonds,
+                 DynamicsParams(local_damping=0.2, skin=SKIN / (0.5 * (RMIN + RMAX))),
+                 ServoParams(), r, x / (k * box), np.diag(k * box), time_step=DT)
+    a.sort_spatially()  # as LAMMPS and LIGGGHTS sort their atoms
+    if bonded:
+        create_bonds(a)
+    return a
+
+
+def bench_one(path: str, k: int, steps: int, bonded: bool, samples: int = 10) -> dict:
+    a = tiled_scene(path, k, bonded)
+    control = CellControl.strain_rate(np.diag([RATE, -RATE, 0.0]))
+    run(a, control, 100)  # warm-up (and JIT compilation on a cold cache)
+    chunk = max(1, steps // samples)
+    cpu = 0.0
+    wall = 0.0
+    contacts = []
+    done = 0
+    while done < steps:
+        todo = min(chunk, steps - done)
+        c0, w0 = time.process_time(), time.perf_counter()
+        run(a, control, todo)
+        cpu += time.process_time() - c0
+        wall += time.perf_counter() - w0
+        done += todo
+        m = measure(a)
+        contacts.append(m["n_contacts"] + (a.n_bonds - m["bonds_broken"] if bonded else 0))
+    n = a.n_particles
+    return dict(n=n, bonded=bonded, steps=steps, cpu_s=cpu, wall_s=wall,
+                particle_steps_per_s=n * steps / cpu,
+                contact_steps_per_s=float(np.mean(contacts)) * steps / cpu,
+                mean_contacts=float(np.mean(contacts)), rebuilds=int(a.counters[1]),
+                pairs=int(a.pair_i.size))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m rev.bench", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--n", type=int, nargs="+", default=[1000, 8000],
+                   help="sizes (1000·k³)")
+    p.add_argument("--steps", type=int, default=20000)
+    p.add_argument("--bonded", action="store_true", help="also run the bonded scene")
+    p.add_argument("--packing", default=KIT, help="the kit's packing_N1000.txt")
+    p.add_argument("--csv", default=None, help="append the results to this CSV")
+    args = p.parse_args(argv)
+    if not os.path.exists(args.packing):
+        raise SystemExit(f"packing file not found: {args.packing}")
+    print(f"{'scene':>10} {'N':>6} {'steps':>6} {'contacts':>9} {'p-steps/s':>10} "
+          f"{'c-steps/s':>10} {'vs LAMMPS':>9} {'vs YADE':>8}")
+    rows = []
+    for bonded in ([False, True] if args.bonded else [False]):
+        for n in args.n:
+            k = round((n / 1000) ** (1 / 3))
+            if 1000 * k ** 3 != n:
+                raise SystemExit(f"--n {n}: must be 1000·k³")
+            r = bench_one(args.packing, k, args.steps, bonded)
+            lammps = REFERENCE[("LAMMPS gran/hooke/history", False)].get(n)
+            yade = REFERENCE[("YADE CohFrictMat" if bonded else "YADE FrictMat", bonded)].get(n)
+            r["ratio_lammps"] = r["particle_steps_per_s"] / lammps if lammps else float("nan")
+            r["ratio_yade"] = r["particle_steps_per_s"] / yade if yade else float("nan")
+            rows.append(r)
+            print(f"{'bonded' if bonded else 'friction':>10} {n:>6} {args.steps:>6} "
+                  f"{r['mean_contacts']:>9.0f} {r['particle_steps_per_s']:>10.3e} "
+                  f"{r['contact_steps_per_s']:>10.3e} {r['ratio_lammps']:>9.2f} "
+                  f"{r['ratio_yade']:>8.2f}", flush=True)
+    if args.csv:
+        import csv
+        new = not os.path.exists(args.csv)
+        with open(args.csv, "a", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            if new:
+                w.writeheader()
+            w.writerows(rows)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
