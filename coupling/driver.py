@@ -136,7 +136,14 @@ def _softening(params: dict, ctx: MaterialContext):
                            ctx.initial_stress, ctx.initial_sigma_zz)
 
 
-MATERIALS: dict[str, MaterialFactory] = {"elastic": _elastic, "softening": _softening}
+def _rev(params: dict, ctx: MaterialContext):
+    from coupling.material import rev_factory
+
+    return rev_factory(params, ctx)
+
+
+MATERIALS: dict[str, MaterialFactory] = {"elastic": _elastic, "softening": _softening,
+                                         "rev": _rev}
 
 
 def register_material(kind: str, factory: MaterialFactory, *, replace: bool = False) -> None:
@@ -366,11 +373,11 @@ def run_case(case: dict, out, force: bool = False, progress=None):
 
     out = Path(out)
     problem, material, program, steps, newton = build(case)
-    _prepare_out(out, force)
-    (out / "case.toml").write_text(dump_toml(case))
-    t0 = time.perf_counter()
     closers = []
     try:
+        _prepare_out(out, force)
+        (out / "case.toml").write_text(dump_toml(case))
+        t0 = time.perf_counter()
         recorder = CsvRecorder(out / "newton.csv", out / "steps.csv")
         closers.append(recorder)
         attempts = _AttemptRecorder(out / "attempts.csv")
@@ -384,6 +391,9 @@ def run_case(case: dict, out, force: bool = False, progress=None):
     finally:
         for c in closers:
             c.close()
+        close = getattr(material, "close", None)
+        if close is not None:  # an MPI farm releases its worker ranks here
+            close()
     if case["output"]["figures"]:
         _figures(out, result.steps)
     summary = {"name": case["name"], "completed": result.completed, "reason": result.reason.name,
@@ -403,8 +413,25 @@ def _cli_run(args) -> int:
         case = resolve_case(tomllib.loads(DEFAULT_CASE))
     else:
         case = load_case(args.case)
+    comm = None
+    if case["material"]["kind"] == "rev":
+        from coupling.farm import world
+        comm = world()
+    if comm is not None and comm.Get_rank() != 0:
+        # a worker rank: hold a block of REVs and serve rank 0 until it says stop
+        _, material, *_ = build(case)
+        material.farm.serve()
+        return 0
     out = Path(args.out) if args.out else Path("runs") / case["name"]
-    result = run_case(case, out, force=args.force, progress=None if args.quiet else sys.stdout)
+    try:
+        result = run_case(case, out, force=args.force,
+                          progress=None if args.quiet else sys.stdout)
+    except BaseException as exc:
+        if comm is None:
+            raise
+        # never leave worker ranks waiting: report, then end every rank
+        print(f"fe2dem: error: {exc}", file=sys.stderr, flush=True)
+        comm.Abort(2)
     print(f"{result.message}; output in {out}")
     return 0 if result.completed else 1
 

@@ -1,0 +1,175 @@
+"""Where the REVs live: one process (:class:`SerialFarm`) or MPI ranks (:class:`MpiFarm`).
+
+Both have the same interface, used by :class:`coupling.material.RevPoints`:
+``evaluate(strain (ngp,3)) -> (stress, tangent, status, diagnostics)``, ``commit()``,
+``initial_stress()``, ``state_dict()``, ``load_state_dict()``, ``close()``.
+
+MPI: every rank owns a fixed contiguous block of Gauss points [lo, hi), resident for the
+whole run (REVs are prepared on the rank that owns them, seeds from the Gauss-point id).
+Rank 0 runs the FE solver and is the only caller of the interface; the other ranks sit
+in :meth:`MpiFarm.serve`. Per Newton iteration only the strains go out (one broadcast)
+and stress/tangent/status/diagnostics come back (one gather), concatenated in rank
+order = Gauss-point order, so results are bitwise those of a serial run. An exception
+on any rank travels back in the gather and is raised on rank 0 with its Gauss-point id;
+rank 0 then stops every rank, so nothing hangs.
+
+``mpi4py`` is imported only when the process was started by an MPI launcher (PMI / PMIx
+/ Open MPI environment variables) with more than one rank; otherwise runs are serial.
+"""
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from .rev_points import DIAGNOSTICS, RevCells, RevError, RevParams
+
+_LAUNCHER_SIZE_VARS = ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS")
+
+
+def world():
+    """MPI.COMM_WORLD if launched with more than one rank, else None (no mpi4py import)."""
+    size = 1
+    for var in _LAUNCHER_SIZE_VARS:
+        if var in os.environ:
+            try:
+                size = max(size, int(os.environ[var]))
+            except ValueError:
+                pass
+    if size <= 1:
+        return None
+    from mpi4py import MPI
+    comm = MPI.COMM_WORLD
+    return comm if comm.Get_size() > 1 else None
+
+
+def block(n_points: int, rank: int, size: int) -> tuple[int, int]:
+    """Contiguous block [lo, hi) of Gauss points owned by ``rank`` of ``size``."""
+    return rank * n_points // size, (rank + 1) * n_points // size
+
+
+class SerialFarm:
+    """All REVs in this process."""
+
+    def __init__(self, params: RevParams, n_points: int, sigma0: float):
+        self.n_points = n_points
+        self.cells = RevCells(params, np.arange(n_points), sigma0)
+        self.timings = {"evaluate": 0.0, "communication": 0.0}
+
+    def evaluate(self, strain):
+        t0 = time.perf_counter()
+        out = self.cells.evaluate(np.asarray(strain, dtype=np.float64))
+        self.timings["evaluate"] += time.perf_counter() - t0
+        return out
+
+    def commit(self):
+        self.cells.commit()
+
+    def initial_stress(self):
+        return self.cells.stress0.copy()
+
+    def state_dict(self):
+        return self.cells.state_dict()
+
+    def load_state_dict(self, state):
+        self.cells.load_state_dict(state)
+
+    def close(self):
+        pass
+
+
+class MpiFarm:
+    """REV blocks resident on the ranks of ``comm``; construct it on every rank."""
+
+    def __init__(self, comm, params: RevParams, n_points: int, sigma0: float):
+        self.comm = comm
+        self.rank = comm.Get_rank()
+        self.size = comm.Get_size()
+        self.n_points = n_points
+        self.lo, self.hi = block(n_points, self.rank, self.size)
+        error = None
+        try:
+            self.cells = RevCells(params, np.arange(self.lo, self.hi), sigma0)
+        except Exception as exc:  # e.g. a preparation that failed on this rank
+            self.cells = None
+            error = f"rank {self.rank}: preparing Gauss points {self.lo}..{self.hi - 1}: {exc}"
+        errors = [e for e in comm.allgather(error) if e]
+        if errors:
+            raise RuntimeError("; ".join(errors))
+        self.timings = {"evaluate": 0.0, "communication": 0.0}
+        self._closed = False
+
+    # ---- the work each rank does on its own block
+    def _local(self, command, payload):
+        try:
+            if command == "evaluate":
+                return "ok", self.cells.evaluate(payload[self.lo:self.hi])
+            if command == "commit":
+                self.cells.commit()
+                return "ok", None
+            if command == "initial_stress":
+                return "ok", self.cells.stress0
+            if command == "state_dict":
+                return "ok", self.cells.state_dict()
+            if command == "load_state_dict":
+                self.cells.load_state_dict(payload)
+                return "ok", None
+            return "error", f"unknown farm command {command!r}"
+        except RevError as exc:
+            return "error", str(exc)
+        except Exception as exc:
+            return "error", f"rank {self.rank}: {type(exc).__name__}: {exc}"
+
+    def _call(self, command, payload=None):
+        """Rank 0: broadcast a command, do its own share, gather everyone's."""
+        t0 = time.perf_counter()
+        self.comm.bcast((command, payload), root=0)
+        t1 = time.perf_counter()
+        mine = self._local(command, payload)
+        t2 = time.perf_counter()
+        results = self.comm.gather(mine, root=0)
+        t3 = time.perf_counter()
+        self.timings["evaluate"] += t2 - t1
+        self.timings["communication"] += (t1 - t0) + (t3 - t2)
+        errors = [r[1] for r in results if r[0] == "error"]
+        if errors:
+            raise RuntimeError("; ".join(errors))
+        return [r[1] for r in results]
+
+    def serve(self) -> None:
+        """Ranks > 0: execute rank 0's commands until it says stop."""
+        while True:
+            command, payload = self.comm.bcast(None, root=0)
+            if command == "stop":
+                return
+            self.comm.gather(self._local(command, payload), root=0)
+
+    # ---- the interface (rank 0)
+    def evaluate(self, strain):
+        parts = self._call("evaluate", np.ascontiguousarray(strain, dtype=np.float64))
+        stress = np.concatenate([p[0] for p in parts])
+        tangent = np.concatenate([p[1] for p in parts])
+        status = np.concatenate([p[2] for p in parts])
+        diag = {k: np.concatenate([p[3][k] for p in parts]) for k in DIAGNOSTICS}
+        return stress, tangent, status, diag
+
+    def commit(self):
+        self._call("commit")
+
+    def initial_stress(self):
+        return np.concatenate(self._call("initial_stress"))
+
+    def state_dict(self):
+        out = {}
+        for part in self._call("state_dict"):
+            out.update(part)
+        return out
+
+    def load_state_dict(self, state):
+        self._call("load_state_dict", state)
+
+    def close(self):
+        if not self._closed and self.rank == 0:
+            self.comm.bcast(("stop", None), root=0)
+        self._closed = True

@@ -1,0 +1,67 @@
+"""``[material] kind = "rev"``: the MaterialPoints protocol over a farm of REVs."""
+from __future__ import annotations
+
+import numpy as np
+
+from .farm import MpiFarm, SerialFarm, world
+from .rev_points import DIAGNOSTICS, RevParams
+
+
+class RevPoints:
+    """MaterialPoints (see :mod:`fem.material`) backed by a farm of REVs.
+
+    ``evaluate`` restores every REV's committed state and returns stress, tangent,
+    status and the diagnostics of :data:`coupling.rev_points.DIAGNOSTICS`; a failed REV
+    reports a nonzero status (Newton makes it a material failure and the step is cut).
+    """
+
+    def __init__(self, farm, n_points: int):
+        self.farm = farm
+        self.n_points = n_points
+        self.suggested_step_factor = 1.0
+        self.last_diagnostics = None
+
+    def evaluate(self, strain):
+        strain = np.asarray(strain, dtype=np.float64)
+        if strain.shape != (self.n_points, 3):
+            raise ValueError(f"strain has shape {strain.shape}, expected ({self.n_points}, 3)")
+        stress, tangent, status, diag = self.farm.evaluate(strain)
+        self.last_diagnostics = diag
+        return stress, tangent, status, diag
+
+    def commit(self):
+        self.farm.commit()
+
+    def initial_stress(self):
+        return self.farm.initial_stress()
+
+    def state_dict(self):
+        return self.farm.state_dict()
+
+    def load_state_dict(self, state):
+        self.farm.load_state_dict(state)
+
+    def close(self):
+        self.farm.close()
+
+
+def make_farm(params: RevParams, n_points: int, sigma0: float, comm=None):
+    """A SerialFarm, or an MpiFarm when ``comm`` (or the launcher's world) has > 1 rank."""
+    comm = comm if comm is not None else world()
+    if comm is None or comm.Get_size() == 1:
+        return SerialFarm(params, n_points, sigma0)
+    return MpiFarm(comm, params, n_points, sigma0)
+
+
+def rev_factory(params: dict, ctx):
+    """Material factory of the driver registry (``coupling.driver.MATERIALS["rev"]``)."""
+    rev_params = RevParams.from_dict(params)
+    sigma0 = -float(ctx.initial_sigma_zz)
+    if not sigma0 > 0:
+        raise ValueError("kind = 'rev' needs a confining pressure > 0 (the REVs are "
+                         "prepared under it)")
+    farm = make_farm(rev_params, ctx.n_points, sigma0)
+    return RevPoints(farm, ctx.n_points)
+
+
+__all__ = ["RevPoints", "RevParams", "make_farm", "rev_factory", "DIAGNOSTICS"]
