@@ -1,6 +1,8 @@
 """``[material] kind = "rev"``: the MaterialPoints protocol over a farm of REVs."""
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from .farm import MpiFarm, SerialFarm, world
@@ -27,6 +29,12 @@ class RevPoints:
             raise ValueError(f"strain has shape {strain.shape}, expected ({self.n_points}, 3)")
         stress, tangent, status, diag = self.farm.evaluate(strain)
         self.last_diagnostics = diag
+        failed = np.flatnonzero(status)
+        if failed.size:  # divergence is data; say where, Newton decides what to do
+            shown = ", ".join(f"{g} (status {status[g]})" for g in failed[:10])
+            more = f" and {failed.size - 10} more" if failed.size > 10 else ""
+            print(f"fe2dem: REV failure at Gauss point(s) {shown}{more}", file=sys.stderr,
+                  flush=True)
         return stress, tangent, status, diag
 
     def commit(self):

@@ -238,9 +238,15 @@ class RevCells:
         tangent = np.zeros((n, 3, 3))
         status = np.zeros(n, np.int64)
         diag = {k: np.zeros(n) for k in DIAGNOSTICS}
+        fault = _injected_fault()
         for i in range(n):
             try:
+                if fault is not None and fault[0] == self.gauss_ids[i]:
+                    if fault[1] == "raise":
+                        raise RuntimeError("injected fault (FE2DEM_INJECT_FAULT)")
                 trial, s, c, st, d = evaluate_rev(self.committed[i], strain[i], self.params)
+                if fault is not None and fault[0] == self.gauss_ids[i] and fault[1] == "status":
+                    st = STATUS_FAILED
             except Exception as exc:  # an REV bug or bad state: name the Gauss point
                 raise RevError(int(self.gauss_ids[i]), f"{type(exc).__name__}: {exc}") from exc
             self.trial[i] = trial
@@ -269,6 +275,17 @@ class RevCells:
             self.committed[i] = Assembly.from_state_dict(
                 {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
         self.trial = [None] * len(self.committed)
+
+
+def _injected_fault():
+    """Fault injection for tests: FE2DEM_INJECT_FAULT = "<gauss id>:raise" (an exception
+    inside that REV) or "<gauss id>:status" (that REV reports a failure)."""
+    import os
+    spec = os.environ.get("FE2DEM_INJECT_FAULT")
+    if not spec:
+        return None
+    gid, _, kind = spec.partition(":")
+    return int(gid), kind or "status"
 
 
 def _stress_of(assembly) -> np.ndarray:

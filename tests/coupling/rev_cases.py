@@ -1,0 +1,34 @@
+"""Tiny FE² cases shared by the coupling tests."""
+
+TINY_REV_CASE = """\
+name = "tiny_rev"
+[mesh]
+element = "Q1"
+width = 0.05
+height = 0.1
+nx = 1
+ny = 2
+[material]
+kind = "rev"
+particles = 40
+realizations = 3
+seed = 5
+chi_star = 2.0
+tangent = "{tangent}"
+[loading]
+confining_pressure = 20.0e6
+platens = "rough"
+axial_strain = [{strain}]
+[steps]
+initial_increment = 1.0e-3
+min_increment = 1.0e-4
+max_increment = 1.0e-3
+[newton]
+rtol = 1.0e-4
+atol = 1.0
+max_iterations = 12
+"""
+
+
+def tiny_case(tangent="perturbation", strain=-0.002):
+    return TINY_REV_CASE.format(tangent=tangent, strain=strain)

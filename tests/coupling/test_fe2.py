@@ -1,0 +1,133 @@
+"""FE² end to end: tiny specimens of REVs, serial and under mpiexec."""
+import csv
+import os
+import shutil
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from coupling import driver, rev_points
+from rev_cases import tiny_case
+
+
+def read_csv(path, drop=()):
+    with open(path) as fh:
+        return [{k: v for k, v in row.items() if k not in drop} for row in csv.DictReader(fh)]
+
+
+def run_tiny(tmp_path, name, **kw):
+    case_file = tmp_path / f"{name}.toml"
+    case_file.write_text(tiny_case(**kw))
+    out = tmp_path / name
+    result = driver.run_case(driver.load_case(case_file), out)
+    return result, out
+
+
+@pytest.mark.parametrize("tangent", ["condensed", "affine", "perturbation"])
+def test_tiny_fe2_biaxial_converges_with_each_tangent(tmp_path, tangent):
+    pytest.importorskip("coupling.tangent")
+    result, out = run_tiny(tmp_path, tangent, tangent=tangent)
+    assert result.completed, result.message
+    steps = read_csv(out / "steps.csv")
+    assert float(steps[-1]["axial_strain"]) == pytest.approx(-0.002, rel=1e-9)
+    iterations = [int(s["iterations"]) for s in steps[1:]]
+    assert all(1 <= it <= 12 for it in iterations)
+    newton = read_csv(out / "newton.csv")
+    assert len(newton) == sum(it + 1 for it in iterations)  # one row per iterate
+    # compression: the top platen pushes down, more than the confinement alone
+    assert float(steps[-1]["top_reaction"]) < float(steps[0]["top_reaction"]) < 0
+    with h5py.File(out / "fields.h5") as f:
+        last = f[f"step{len(steps) - 1}"]
+        assert {"mean_damage", "broken_fraction", "coordination", "sigma_zz"} <= set(last)
+        np.testing.assert_allclose(last["sigma_zz"][()], -20e6, rtol=0.5)
+
+
+def test_an_rev_failure_cuts_the_step_and_the_run_still_completes(tmp_path, monkeypatch, capsys):
+    real = rev_points.evaluate_rev
+    calls = {"n": 0}
+
+    def flaky(committed, strain, params):
+        trial, s, c, status, d = real(committed, strain, params)
+        calls["n"] += 1
+        if calls["n"] == 12:  # one Gauss point fails once, inside the first step
+            status = rev_points.STATUS_FAILED
+        return trial, s, c, status, d
+
+    monkeypatch.setattr(rev_points, "evaluate_rev", flaky)
+    result, out = run_tiny(tmp_path, "flaky")
+    assert result.completed, result.message
+    attempts = read_csv(out / "attempts.csv")
+    assert attempts[0]["reason"] == "DIVERGED_MATERIAL_FAILURE"
+    assert attempts[0]["committed"] == "False"
+    assert float(attempts[1]["increment"]) == pytest.approx(0.5 * float(attempts[0]["increment"]))
+    assert "REV failure at Gauss point(s)" in capsys.readouterr().err
+    steps = read_csv(out / "steps.csv")
+    assert int(steps[1]["cuts"]) == 1
+
+
+def test_a_persistent_rev_failure_stops_cleanly_at_the_minimum_increment(tmp_path, monkeypatch):
+    monkeypatch.setenv("FE2DEM_INJECT_FAULT", "5:status")
+    result, out = run_tiny(tmp_path, "broken")
+    assert not result.completed
+    assert result.reason.name == "DIVERGED_MATERIAL_FAILURE"
+    assert "minimum increment" in result.message
+    assert len(read_csv(out / "steps.csv")) == 1  # only the initial state: nothing committed
+
+
+def mpirun(n, args, env=None, timeout=300):
+    mpiexec = shutil.which("mpiexec", path=os.path.dirname(sys.executable)) or shutil.which("mpiexec")
+    if mpiexec is None:
+        pytest.skip("mpiexec not found")
+    cmd = [mpiexec, "-n", str(n), sys.executable, "-m", "coupling.cli"] + args
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, **(env or {})})
+
+
+def fields(path):
+    out = {}
+    with h5py.File(path) as f:
+        f.visititems(lambda name, obj: out.__setitem__(name, obj[()])
+                     if isinstance(obj, h5py.Dataset) else None)
+    return out
+
+
+@pytest.mark.mpi
+def test_serial_and_mpi_runs_are_bitwise_identical(tmp_path):
+    case = tmp_path / "case.toml"
+    case.write_text(tiny_case(strain=-0.003))
+    outs = {}
+    for n in (1, 2, 3):
+        out = tmp_path / f"n{n}"
+        if n == 1:
+            proc = subprocess.run([sys.executable, "-m", "coupling.cli", "run", str(case),
+                                   "--out", str(out), "--quiet"], capture_output=True, text=True,
+                                  timeout=300)
+        else:
+            proc = mpirun(n, ["run", str(case), "--out", str(out), "--quiet"])
+        assert proc.returncode == 0, proc.stderr
+        outs[n] = out
+    timing = {"wall_time", "t_material", "t_assembly_solve"}
+    for name in ("steps.csv", "newton.csv", "attempts.csv"):
+        ref = read_csv(outs[1] / name, timing)
+        for n in (2, 3):
+            assert read_csv(outs[n] / name, timing) == ref, (name, n)
+    ref = fields(outs[1] / "fields.h5")
+    for n in (2, 3):
+        other = fields(outs[n] / "fields.h5")
+        assert set(other) == set(ref)
+        for key, value in ref.items():
+            if not key.endswith("rev_seconds"):  # a wall time, the only non-deterministic field
+                np.testing.assert_array_equal(other[key], value, err_msg=f"{key} at -n {n}")
+
+
+@pytest.mark.mpi
+def test_an_error_on_a_worker_rank_ends_the_run_with_its_gauss_point(tmp_path):
+    case = tmp_path / "case.toml"
+    case.write_text(tiny_case())
+    proc = mpirun(2, ["run", str(case), "--out", str(tmp_path / "out"), "--quiet"],
+                  env={"FE2DEM_INJECT_FAULT": "7:raise"}, timeout=120)
+    assert proc.returncode != 0
+    assert "Gauss point 7" in proc.stderr and "injected fault" in proc.stderr

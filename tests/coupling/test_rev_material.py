@@ -1,0 +1,158 @@
+"""REV material points: conventions, trial/commit state, farm, failures (serial)."""
+import numpy as np
+import pytest
+
+import rev
+from coupling import rev_points
+from coupling.farm import SerialFarm, block
+from coupling.material import RevPoints
+from coupling.rev_points import RevCells, RevParams, load_steps
+from coupling.voigt import (strain_to_tensor, stress_to_tensor, tangent6_to_plane,
+                            tensor_to_strain, tensor_to_stress)
+
+PARAMS = RevParams(particles=40, realizations=2, seed=5, chi_star=2.0, tangent="perturbation")
+SIGMA0 = 20e6
+
+
+def test_voigt_round_trips():
+    rng = np.random.default_rng(0)
+    e = rng.normal(size=(7, 3))
+    t = strain_to_tensor(e)
+    assert np.all(t[:, 2, :] == 0) and np.all(t[:, :, 2] == 0)
+    np.testing.assert_array_equal(t, np.swapaxes(t, 1, 2))
+    np.testing.assert_allclose(2 * t[:, 0, 1], e[:, 2])  # engineering shear
+    np.testing.assert_array_equal(tensor_to_strain(t), e)
+    s = rng.normal(size=(7, 3))
+    voigt, szz = tensor_to_stress(stress_to_tensor(s, 3.0))
+    np.testing.assert_array_equal(voigt, s)
+    assert np.all(szz == 3.0)
+
+
+def test_plane_tangent_of_isotropic_elasticity_matches_fem():
+    from fem import plane_strain_stiffness
+    young, nu = 3e9, 0.2
+    lam = young * nu / ((1 + nu) * (1 - 2 * nu))
+    mu = young / (2 * (1 + nu))
+    c6 = np.zeros((6, 6))
+    c6[:3, :3] = lam
+    c6[np.arange(3), np.arange(3)] += 2 * mu
+    c6[np.arange(3, 6), np.arange(3, 6)] = mu  # engineering shear strains
+    np.testing.assert_allclose(tangent6_to_plane(c6), plane_strain_stiffness(young, nu),
+                               rtol=1e-12)
+
+
+def test_blocks_cover_every_gauss_point_once():
+    for n in (1, 5, 8, 13):
+        for size in (1, 2, 3, 4):
+            ids = np.concatenate([np.arange(*block(n, r, size)) for r in range(size)])
+            np.testing.assert_array_equal(ids, np.arange(n))
+
+
+@pytest.fixture(scope="module")
+def farm():
+    return SerialFarm(PARAMS, 4, SIGMA0)
+
+
+def test_initial_stress_is_the_prepared_isotropic_state(farm):
+    s0 = farm.initial_stress()
+    np.testing.assert_allclose(s0[:, :2], -SIGMA0, rtol=0.015)
+    assert np.all(np.abs(s0[:, 2]) < 0.05 * SIGMA0)
+    # realisations by Gauss-point id: 0 and 2 share a packing, 0 and 1 do not
+    np.testing.assert_array_equal(s0[0], s0[2])
+    assert not np.array_equal(s0[0], s0[1])
+
+
+def test_evaluate_twice_is_bitwise_equal_and_leaves_no_trial_state(farm):
+    strain = np.array([[-2e-4, 5e-5, 1e-5]] * 4)
+    other = np.array([[-5e-4, 1e-4, 0.0]] * 4)
+    first = farm.evaluate(strain)
+    farm.evaluate(other)
+    again = farm.evaluate(strain)
+    for a, b in zip(first[:3], again[:3]):
+        np.testing.assert_array_equal(a, b)
+    assert np.all(first[2] == 0)
+
+
+def test_uniform_strain_gives_the_standalone_rev_response_everywhere():
+    params = RevParams(particles=40, realizations=1, seed=5, chi_star=2.0, tangent="affine")
+    cells = RevCells(params, np.arange(3), SIGMA0)
+    e = np.array([-3e-4, 1e-4, 2e-5])
+    stress, _, status, diag = _with_affine(lambda: cells.evaluate(np.tile(e, (3, 1))))
+    assert np.all(status == 0)
+    # the oracle: the same REV, deformed by rev alone with the same DEM step rule
+    a = rev.prepare(*params.scene()[:3], params.scene()[3], sigma0=SIGMA0, seed=5)
+    p0 = -np.trace(rev.stress(a)) / 3
+    n = load_steps(a, params, strain_to_tensor(e), p0)
+    out = rev.deform(a, strain_to_tensor(e), n, relax_tol=params.relax_tol,
+                     relax_max_steps=params.relax_max_steps, check_every=params.check_every)
+    expected, szz = tensor_to_stress(out["stress"])
+    for g in range(3):
+        np.testing.assert_array_equal(stress[g], expected)
+    np.testing.assert_array_equal(diag["sigma_zz"], szz)
+    assert np.all(diag["dem_steps"] == out["load_steps"] + out["relax_steps"])
+
+
+def _with_affine(fn):
+    """Run fn with the affine tangent (skip when coupling.tangent is not there yet)."""
+    pytest.importorskip("coupling.tangent")
+    return fn()
+
+
+def test_commit_then_restore_equals_a_fresh_run(tmp_path):
+    e1 = np.array([[-3e-4, 0.0, 0.0]] * 2)
+    e2 = np.array([[-6e-4, 1e-4, 0.0]] * 2)
+    a = SerialFarm(PARAMS, 2, SIGMA0)
+    a.evaluate(e1)
+    a.commit()
+    state = a.state_dict()
+    continued = a.evaluate(e2)
+    b = SerialFarm(PARAMS, 2, SIGMA0)  # a fresh farm, loaded from the committed state
+    b.load_state_dict(state)
+    restored = b.evaluate(e2)
+    c = SerialFarm(PARAMS, 2, SIGMA0)  # a fresh run through the same path
+    c.evaluate(e1)
+    c.commit()
+    fresh = c.evaluate(e2)
+    for x, y, z in zip(continued[:3], restored[:3], fresh[:3]):
+        np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(x, z)
+
+
+def test_perturbation_tangent_is_a_finite_difference_of_evaluate(farm):
+    strain = np.array([[-2e-4, 5e-5, 1e-5]] * 4)
+    stress, tangent, status, _ = farm.evaluate(strain)
+    h = PARAMS.perturbation
+    probe = strain.copy()
+    probe[:, 1] += h
+    s1, _, _, _ = farm.evaluate(probe)
+    np.testing.assert_allclose(tangent[:, :, 1], (s1 - stress) / h, rtol=1e-12, atol=1.0)
+    # and it is a stiffness: positive diagonal of the order of the affine estimate
+    assert np.all(np.diagonal(tangent, axis1=1, axis2=2)[:, :2] > 0)
+
+
+def test_rev_params_reject_bad_values():
+    with pytest.raises(ValueError, match="tangent"):
+        RevParams(tangent="secant")
+    with pytest.raises(ValueError, match="chi_star"):
+        RevParams(chi_star=0.5)
+    with pytest.raises(ValueError, match="radius_max"):
+        RevParams(radius_min=3e-4, radius_max=2e-4)
+    with pytest.raises(ValueError, match="particles"):
+        RevParams(particles=2)
+    with pytest.raises(ValueError, match="material.partciles"):
+        RevParams.from_dict({"partciles": 10})
+
+
+def test_a_failing_rev_reports_its_status_not_an_exception(farm, monkeypatch, capsys):
+    monkeypatch.setenv("FE2DEM_INJECT_FAULT", "2:status")
+    strain = np.zeros((4, 3))
+    points = RevPoints(farm, 4)
+    _, _, status, _ = points.evaluate(strain)
+    np.testing.assert_array_equal(status, [0, 0, 1, 0])
+    assert "Gauss point(s) 2 (status 1)" in capsys.readouterr().err
+
+
+def test_an_exception_inside_an_rev_names_its_gauss_point(farm, monkeypatch):
+    monkeypatch.setenv("FE2DEM_INJECT_FAULT", "3:raise")
+    with pytest.raises(rev_points.RevError, match="Gauss point 3"):
+        farm.evaluate(np.zeros((4, 3)))
