@@ -1,0 +1,267 @@
+"""Oracles of the REV tangent operators (coupling.tangent).
+
+- analytic affine tangent of a simple cubic lattice, and condensed == affine there (every
+  particle is a centre of symmetry: no non-affine relaxation);
+- symmetry and positive definiteness on jammed REVs;
+- central finite differences of rev.deform on a bonded 150-sphere REV in its elastic
+  range: condensed within a few %, affine measurably stiffer (measured when written:
+  condensed 0.2–0.4 %, affine 25–36 % per plane-strain column, for h = 3e-6 and 1e-5);
+- sliding lowers the condensed tangent;
+- the consistent damage tangent of one bond against finite differences of the damage law;
+- no contact network -> NoContactNetwork (a ValueError).
+"""
+import numpy as np
+import pytest
+
+import rev
+from rev import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
+from rev.damage import damage_update
+
+from coupling.tangent import (NoContactNetwork, affine_tangent, bond_stiffness,
+                              condensed_tangent, plane_strain, rev_tangent,
+                              voigt6_to_tensor)
+
+
+# ------------------------------------------------------------------------ fixtures
+@pytest.fixture(scope="module")
+def bonded():
+    return rev.prepare(ParticleParams(n_particles=150), bonds=BondParams(chi_star=2.0),
+                       sigma0=20e6, seed=11)
+
+
+@pytest.fixture(scope="module")
+def frictional():
+    return rev.prepare(ParticleParams(n_particles=150), bonds=BondParams(enabled=False),
+                       sigma0=20e6, seed=11)
+
+
+def simple_cubic(n=5, radius=1e-3, spacing=1.998e-3, kn=1e7, kt=4e6, friction=0.5):
+    g = np.arange(n)
+    s = (np.array(np.meshgrid(g, g, g, indexing="ij")).reshape(3, -1).T + 0.5) / n
+    pp = ParticleParams(n_particles=n ** 3, radius_min=radius, radius_max=radius)
+    cp = ContactParams(kn=kn, kt=kt, friction=friction)
+    return rev.Assembly(pp, cp, BondParams(enabled=False), DynamicsParams(), ServoParams(),
+                        np.full(n ** 3, radius), s, n * spacing * np.eye(3))
+
+
+def arrays_of(a):
+    return {k: v.copy() for k, v in a.state_dict().items() if k != "meta_json"}
+
+
+# ------------------------------------------------------------------ lattice oracle
+def test_simple_cubic_affine_is_analytic_and_condensed_equals_affine():
+    kn, kt, spacing = 1e7, 4e6, 1.998e-3
+    a = simple_cubic(kn=kn, kt=kt, spacing=spacing)
+    rev.run(a, rev.CellControl.fixed(), 1)          # builds the Verlet list
+    assert a.pair_i.size == 3 * a.n_particles
+    before = arrays_of(a)
+    C_aff = affine_tangent(a)
+    C_con = condensed_tangent(a)
+    # per particle: 3 contacts, d = spacing along an axis; V = N·spacing³
+    expected = np.diag([kn / spacing] * 3 + [kt / (2 * spacing)] * 3)
+    np.testing.assert_allclose(C_aff, expected, rtol=1e-12, atol=1e-9 * kn / spacing)
+    np.testing.assert_allclose(C_con, C_aff, rtol=1e-9, atol=1e-9 * kn / spacing)
+    # read-only
+    after = arrays_of(a)
+    assert all(np.array_equal(before[k], after[k]) for k in before)
+    # a never-stepped assembly (no Verlet list yet) gives the same
+    fresh = simple_cubic(kn=kn, kt=kt, spacing=spacing)
+    np.testing.assert_allclose(affine_tangent(fresh), C_aff, rtol=1e-12)
+    # conversions: tensor entries and the plane-strain block
+    T = voigt6_to_tensor(C_aff)
+    assert T.shape == (3, 3, 3, 3)
+    assert T[0, 0, 0, 0] == pytest.approx(kn / spacing)
+    assert T[0, 1, 0, 1] == T[1, 0, 0, 1] == T[0, 1, 1, 0] == pytest.approx(kt / (2 * spacing))
+    P = plane_strain(C_aff)
+    np.testing.assert_allclose(P, np.diag([kn / spacing, kn / spacing, kt / (2 * spacing)]))
+
+
+def test_voigt_conventions_engineering_shear():
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(6, 6))
+    C6 = A @ A.T
+    T = voigt6_to_tensor(C6)
+    # minor and major symmetry of the tensor
+    np.testing.assert_array_equal(T, T.transpose(1, 0, 2, 3))
+    np.testing.assert_array_equal(T, T.transpose(0, 1, 3, 2))
+    # σ_ij = C_ijkl ε_kl equals C6 · (ε with engineering shear)
+    e = rng.normal(size=(3, 3))
+    e = 0.5 * (e + e.T)
+    sig = np.einsum("ijkl,kl->ij", T, e)
+    ev = np.array([e[0, 0], e[1, 1], e[2, 2], 2 * e[1, 2], 2 * e[0, 2], 2 * e[0, 1]])
+    sv = C6 @ ev
+    np.testing.assert_allclose(sv, [sig[0, 0], sig[1, 1], sig[2, 2], sig[1, 2], sig[0, 2],
+                                    sig[0, 1]], rtol=1e-12, atol=1e-12)
+    # plane strain: (εxx, εyy, γxy) with εzz = γxz = γyz = 0
+    e2 = np.array([ev[0], ev[1], ev[5]])
+    ev2 = np.array([ev[0], ev[1], 0, 0, 0, ev[5]])
+    np.testing.assert_allclose(plane_strain(C6) @ e2, (C6 @ ev2)[[0, 1, 5]], rtol=1e-12)
+    with pytest.raises(ValueError):
+        plane_strain(np.eye(3))
+
+
+# --------------------------------------------------- symmetry, definiteness, switch
+@pytest.mark.parametrize("which", ["frictional", "bonded"])
+def test_symmetric_and_positive_definite_on_jammed_rev(which, request):
+    a = request.getfixturevalue(which)
+    C_aff = affine_tangent(a)
+    C_con = condensed_tangent(a, include_sliding=False)       # sticking by construction
+    for C in (C_aff, C_con):
+        assert np.abs(C - C.T).max() <= 1e-10 * np.abs(C).max()
+        assert np.linalg.eigvalsh(0.5 * (C + C.T)).min() > 0.0
+    # the affine operator bounds the relaxed one (Voigt bound): C_aff − C_con is PSD
+    assert np.linalg.eigvalsh(C_aff - 0.5 * (C_con + C_con.T)).min() > -1e-9 * np.abs(C_aff).max()
+    np.testing.assert_array_equal(rev_tangent(a, "affine"), C_aff)
+    with pytest.raises(ValueError):
+        rev_tangent(a, "perturbation-not-here")
+
+
+def test_frictionless_rotation_dofs_do_not_break_the_factorisation(frictional):
+    a = frictional.replace(contact=ContactParams(friction=0.0))
+    C = condensed_tangent(a)               # every contact free tangentially: no spin stiffness
+    assert np.all(np.isfinite(C))
+    assert np.abs(C - C.T).max() <= 1e-8 * np.abs(C).max()
+    assert np.linalg.eigvalsh(0.5 * (C + C.T))[[0, 1, 2]].max() > 0
+    assert np.linalg.norm(C) < np.linalg.norm(condensed_tangent(frictional, include_sliding=False))
+
+
+# ----------------------------------------------------------- finite differences
+def _fd_plane_strain(a, h, relax_tol=1e-5, relax_max_steps=100000):
+    cols = []
+    for c in range(3):
+        E = np.zeros((3, 3))
+        if c == 0:
+            E[0, 0] = h
+        elif c == 1:
+            E[1, 1] = h
+        else:
+            E[0, 1] = E[1, 0] = h / 2        # γxy = h
+        s = []
+        for sign in (1.0, -1.0):
+            b = a.copy()
+            out = rev.deform(b, sign * E, 200, relax_tol=relax_tol,
+                             relax_max_steps=relax_max_steps)
+            assert out["status"] == 0 and out["broken_opening_call"] + out["broken_shear_call"] == 0
+            st = out["stress"]
+            s.append(np.array([st[0, 0], st[1, 1], st[0, 1]]))
+        cols.append((s[0] - s[1]) / (2 * h))
+    return np.array(cols).T
+
+
+def test_against_finite_differences_of_deform(bonded):
+    C_con = plane_strain(condensed_tangent(bonded))
+    C_aff = plane_strain(affine_tangent(bonded))
+    fds = [_fd_plane_strain(bonded, h) for h in (3e-6, 1e-5)]
+    # the FD itself is stable across perturbation sizes
+    spread = np.linalg.norm(fds[0] - fds[1], axis=0) / np.linalg.norm(fds[1], axis=0)
+    assert spread.max() < 0.01, spread
+    C_fd = 0.5 * (fds[0] + fds[1])
+    err_con = np.linalg.norm(C_con - C_fd, axis=0) / np.linalg.norm(C_fd, axis=0)
+    err_aff = np.linalg.norm(C_aff - C_fd, axis=0) / np.linalg.norm(C_fd, axis=0)
+    print("FD relative error per column (exx, eyy, gxy): condensed", err_con,
+          "affine", err_aff, "FD spread", spread)
+    assert err_con.max() < 0.03, err_con
+    assert np.all(err_con < err_aff)
+    assert np.all(err_aff > 0.1)
+    assert np.all(np.diag(C_aff) > 1.1 * np.diag(C_fd))   # affine overestimates
+
+
+# ---------------------------------------------------------------------- sliding
+def test_sliding_reduces_the_condensed_tangent(frictional):
+    b = frictional.copy()
+    rate = np.diag([-1.0, 1.0, 0.0]) * 0.004 / (4000 * b.time_step)
+    assert rev.run(b, rev.CellControl.strain_rate(rate), 4000).ok    # ε = ∓0.4 %, no relaxation
+    m = rev.measure(b)
+    assert m["n_sliding"] >= 0.05 * m["n_contacts"]
+    C_slide = condensed_tangent(b)
+    C_stick = condensed_tangent(b, include_sliding=False)
+    assert np.linalg.norm(C_slide) < 0.97 * np.linalg.norm(C_stick)
+    # removing stiffness can only soften: C_stick − C_slide is PSD (both symmetric)
+    assert np.abs(C_slide - C_slide.T).max() <= 1e-8 * np.abs(C_slide).max()
+    assert np.linalg.eigvalsh(C_stick - C_slide).min() > -1e-8 * np.abs(C_stick).max()
+    # sliding does not enter the affine operator
+    assert np.linalg.norm(affine_tangent(b)) > np.linalg.norm(C_stick)
+
+
+# ----------------------------------------------------------------------- damage
+def _bond_force(n, opening, u, chi_old, bp):
+    chi, dmg = damage_update(opening, np.linalg.norm(u), chi_old, bp.delta_n0,
+                             bp.delta_t0, bp.alpha, bp.chi_star)
+    return (1.0 - dmg) * (bp.kn * opening * n + bp.kt * u)
+
+
+@pytest.mark.parametrize("ratio, chi", [(0.7, 1.3), (0.2, 1.0), (0.95, 1.7), (0.0, 1.2)])
+def test_consistent_damage_tangent_of_one_bond(ratio, chi):
+    bp = BondParams(chi_star=2.0, kn=1e7, kt=5e6, alpha=4.0)
+    rng = np.random.default_rng(7)
+    n = rng.normal(size=3)
+    n /= np.linalg.norm(n)
+    t = np.cross(n, rng.normal(size=3))
+    t /= np.linalg.norm(t)
+    # a state on the surface of χ: a/χ + (b/χ)^α = 1
+    b_ = ratio * chi
+    a_ = chi * (1.0 - ratio ** bp.alpha)
+    opening, u = a_ * bp.delta_n0, b_ * bp.delta_t0 * t
+    D = (chi - 1.0) / (bp.chi_star - 1.0)
+    k = bond_stiffness(n[None], [opening], u[None], [chi], [D], bp)[0]
+    k_sec = bond_stiffness(n[None], [opening], u[None], [chi], [D], bp, consistent=False)[0]
+    assert not np.allclose(k, k_sec)
+    P = np.eye(3) - np.outer(n, n)
+    f0 = _bond_force(n, opening, u, chi, bp)
+    h = 1e-7 * bp.delta_n0
+    checked = 0
+    for _ in range(12):
+        delta = rng.normal(size=3)
+        # loading increments only (χ grows): where the bond is pulled further out
+        f1 = _bond_force(n, opening + h * n @ delta, u + h * P @ delta, chi, bp)
+        chi_new, _ = damage_update(opening + h * n @ delta, np.linalg.norm(u + h * P @ delta),
+                                   chi, bp.delta_n0, bp.delta_t0, bp.alpha, bp.chi_star)
+        fd = (f1 - f0) / h
+        if chi_new > chi:
+            np.testing.assert_allclose(k @ delta, fd, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
+        else:   # unloading: the secant
+            np.testing.assert_allclose(k_sec @ delta, fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
+        checked += chi_new > chi
+    assert checked >= 3
+    # off the surface the consistent tangent is the secant
+    k_in = bond_stiffness(n[None], [0.5 * opening], 0.5 * u[None], [chi], [D], bp)[0]
+    np.testing.assert_array_equal(k_in, k_sec)
+
+
+def test_damage_lowers_the_condensed_tangent_of_a_damaging_rev(bonded):
+    b = bonded.copy()
+    rate = np.diag([1.0, 1.0, 1.0]) * 0.0016 / (2000 * b.time_step)
+    run = rev.run(b, rev.CellControl.strain_rate(rate), 2000)       # isotropic extension
+    assert run.ok
+    m = rev.measure(b)
+    assert m["bonds_damaged"] > 0
+    C_dmg = condensed_tangent(b)
+    C_sec = condensed_tangent(b, include_damage=False)
+    assert np.trace(C_dmg[:3, :3]) < np.trace(C_sec[:3, :3])
+    assert affine_tangent(b)[0, 0] > C_sec[0, 0]
+
+
+# ----------------------------------------------------------- no contact network
+def test_no_contact_network_is_reported():
+    rng = np.random.default_rng(0)
+    gas = rev.Assembly(ParticleParams(n_particles=8), ContactParams(), BondParams(enabled=False),
+                       DynamicsParams(), ServoParams(), np.full(8, 3e-4),
+                       (np.indices((2, 2, 2)).reshape(3, -1).T + 0.5) / 2
+                       + 0.01 * rng.random((8, 3)), 1e-2 * np.eye(3))
+    for f in (affine_tangent, condensed_tangent):
+        with pytest.raises(NoContactNetwork, match="no contact network"):
+            f(gas)
+    assert issubclass(NoContactNetwork, ValueError)
+
+
+def test_broken_and_separated_rev_is_reported(bonded):
+    b = bonded.copy()
+    b.bond_mode[:] = 0
+    b.bond_damage[:] = 1.0
+    b.bond_chi[:] = 2.0
+    b.h = 1.2 * b.h               # every contact opened (dilute)
+    b.needs_list = True
+    with pytest.raises(ValueError, match="no contact network"):
+        condensed_tangent(b)
+    with pytest.raises(ValueError, match="no contact network"):
+        affine_tangent(b)
