@@ -65,8 +65,12 @@ VOIGT_PAIRS = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
 PLANE_STRAIN_IDX = (0, 1, 5)
 
 #: a bond is "on its damage surface" (damage grows under further loading) when
-#: G_D(δn, |δt|, χ) > −SURFACE_TOL
-SURFACE_TOL = 1e-6
+#: G_D(δn, |δt|, χ) > −SURFACE_TOL. Relaxation after a damaging increment leaves the
+#: damaged bonds slightly inside their surface (measured: G ≈ −3e-4 … −3e-3 on the
+#: bonded 150-sphere REV after εxx = 0.4 %), and a strain increment of 1e-5 moves G by
+#: ≈ ε·d/δn0 ≈ 2.4e-3 in the default scene: 1e-2 counts as "loading" the bonds that a
+#: Newton increment of a few 1e-5 would bring back onto their surface.
+SURFACE_TOL = 1e-2
 #: Tikhonov-like regularisation of K_uu, relative to each DOF's own diagonal entry; it
 #: only touches zero-energy modes (floating clusters, free spins), whose right-hand
 #: sides vanish, so its effect on C is O(REGULARISATION).
@@ -102,7 +106,7 @@ def _projector(n):
     return np.eye(3)[None] - n[:, :, None] * n[:, None, :]
 
 
-def _interactions(a, *, affine, include_sliding, include_damage):
+def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SURFACE_TOL):
     """All interactions with their stiffness: i, j (M,), d, n (M,3), lever arms ri, rj (M,),
     k (M,3,3) (dF_i = k·Δ). Contacts first, then intact bonds."""
     c = a.contact
@@ -141,7 +145,8 @@ def _interactions(a, *, affine, include_sliding, include_damage):
             opening = dist - a.bond_ref[alive]
             k = bond_stiffness(n, opening, a.bond_disp[alive], a.bond_chi[alive],
                                a.bond_damage[alive], b,
-                               consistent=(not affine) and include_damage)
+                               consistent=(not affine) and include_damage,
+                               surface_tol=surface_tol)
             ri = 0.5 * (dist + a.radius[i] - a.radius[j])
             rj = 0.5 * (dist - a.radius[i] + a.radius[j])
             keep = np.any(k != 0.0, axis=(1, 2))
@@ -254,10 +259,11 @@ def affine_tangent(assembly) -> np.ndarray:
     return np.einsum("mka,mkl,mlb->ab", B, k, B) / a.volume
 
 
-def _stiffness(a, include_sliding, include_damage):
+def _stiffness(a, include_sliding, include_damage, surface_tol=SURFACE_TOL):
     """Sparse stiffness (6N+6)² over [u_0, θ_0, u_1, θ_1, …, E(6)] and the DOF count."""
     i, j, d, n, ri, rj, k = _interactions(a, affine=False, include_sliding=include_sliding,
-                                          include_damage=include_damage)
+                                          include_damage=include_damage,
+                                          surface_tol=surface_tol)
     m = i.size
     N = a.n_particles
     B = np.zeros((m, 3, 18))
@@ -283,14 +289,16 @@ def _stiffness(a, include_sliding, include_damage):
 
 
 def condensed_tangent(assembly, *, include_sliding: bool = True,
-                      include_damage: bool = True) -> np.ndarray:
+                      include_damage: bool = True,
+                      damage_surface_tol: float = SURFACE_TOL) -> np.ndarray:
     """Non-affine tangent by static condensation of the REV stiffness, (6,6) [Pa].
 
     Unknowns: translations u_i and small rotations θ_i of every particle and the macro
     strain E (Voigt, engineering shear). K = Σ Bᵀ k B over contacts and intact bonds
     (see the module doc for Δ = B·q and the stiffnesses k; ``include_sliding`` and
     ``include_damage`` select the plastic sliding and the consistent damage tangents,
-    otherwise every contact sticks and every bond has its secant (1 − D)·K). The
+    otherwise every contact sticks and every bond has its secant (1 − D)·K;
+    ``damage_surface_tol``: bonds with G_D > −tol get the damage tangent). The
     particles are brought to equilibrium at fixed E:
 
         C = (K_EE − K_Eu K_uu⁻¹ K_uE) / V.
@@ -300,13 +308,14 @@ def condensed_tangent(assembly, *, include_sliding: bool = True,
     (global translation); the remaining zero-energy modes (floating clusters, free
     spins about n of two-contact particles) are handled by adding REGULARISATION × its
     own diagonal to each DOF of K_uu — their right-hand sides vanish, so C is unaffected
-    to O(REGULARISATION). Factorisation: SuperLU (``scipy.sparse.linalg.splu``).
+    to O(REGULARISATION). Factorisation: SuperLU (``scipy.sparse.linalg.splu``, see
+    :func:`_solve`).
 
     Symmetric for a sticking network with secant bonds; non-symmetric with damaging
     bonds. Raises :class:`NoContactNetwork` without contacts and bonds.
     """
     a = assembly
-    K, N = _stiffness(a, include_sliding, include_damage)
+    K, N = _stiffness(a, include_sliding, include_damage, damage_surface_tol)
     nu = 6 * N
     diag = K.diagonal()[:nu]
     scale = np.max(np.abs(diag[:nu].reshape(N, 6)), axis=0)   # per DOF kind
@@ -324,19 +333,38 @@ def condensed_tangent(assembly, *, include_sliding: bool = True,
     K_uu = Kr[:, keep].tocsc()
     K_uE = Kr[:, E].toarray()
     K_Eu = K[E][:, keep]
-    reg = REGULARISATION * np.abs(K_uu.diagonal())
-    lu = None
-    for factor in (1.0, 1e4, 1e8):
-        try:
-            lu = spla.splu((K_uu + sp.diags(factor * reg)).tocsc())
-            break
-        except RuntimeError:  # exactly singular: a larger regularisation
-            continue
-    if lu is None:
-        raise np.linalg.LinAlgError("condensed_tangent: K_uu could not be factorised")
-    X = lu.solve(K_uE)
+    X = _solve(K_uu, K_uE)
     C = (K_EE - K_Eu @ X) / a.volume
     return np.asarray(C)
+
+
+def _solve(K_uu, rhs):
+    """K_uu⁻¹·rhs with the regularisation of :func:`condensed_tangent`.
+
+    First SuperLU with a symmetric ordering (minimum degree on Aᵀ + A) and diagonal
+    pivots — 3–10× less fill than the default COLAMD with partial pivoting on these
+    3D periodic networks (N = 1000: 4.7e6 vs 1.3e7 factor entries). Its backward error
+    is checked; if it is not small (an indefinite or non-symmetric K_uu from sliding or
+    damage may not tolerate diagonal pivoting), or the factor is singular, the default
+    partial-pivoting factorisation is used, then larger regularisations.
+    """
+    reg = REGULARISATION * np.abs(K_uu.diagonal())
+    scale = np.abs(rhs).max()
+    for factor in (1.0, 1e4, 1e8):
+        Kr = (K_uu + sp.diags(factor * reg)).tocsc()
+        for kw in (dict(permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                        options=dict(SymmetricMode=True)), {}):
+            try:
+                X = spla.splu(Kr, **kw).solve(rhs)
+            except RuntimeError:      # exactly singular
+                continue
+            if not np.all(np.isfinite(X)):
+                continue
+            res = np.abs(Kr @ X - rhs).max()
+            if res <= 1e-8 * scale:
+                return X
+    raise np.linalg.LinAlgError("condensed_tangent: K_uu could not be factorised "
+                                "(singular even after regularisation)")
 
 
 def rev_tangent(assembly, method: str = "condensed", **options) -> np.ndarray:

@@ -228,17 +228,27 @@ def test_consistent_damage_tangent_of_one_bond(ratio, chi):
     np.testing.assert_array_equal(k_in, k_sec)
 
 
-def test_damage_lowers_the_condensed_tangent_of_a_damaging_rev(bonded):
+def test_damage_tangent_against_finite_differences_of_a_damaging_rev(bonded):
+    """Uniaxial extension εxx = 0.4 % (bonds damaging, none broken), relaxed; then a
+    forward FD in the same (loading) direction. Measured when written: FD 15.1 GPa,
+    condensed with damage 15.4 GPa, secant 19.0 GPa, affine 25.3 GPa."""
     b = bonded.copy()
-    rate = np.diag([1.0, 1.0, 1.0]) * 0.0016 / (2000 * b.time_step)
-    run = rev.run(b, rev.CellControl.strain_rate(rate), 2000)       # isotropic extension
-    assert run.ok
-    m = rev.measure(b)
-    assert m["bonds_damaged"] > 0
+    e0, h = 0.004, 1e-5
+    out0 = rev.deform(b, np.diag([e0, 0.0, 0.0]), 4000, relax_tol=1e-5, relax_max_steps=100000)
+    assert out0["status"] == 0 and out0["bonds_damaged"] > 0 and out0["bonds_broken"] == 0
     C_dmg = condensed_tangent(b)
     C_sec = condensed_tangent(b, include_damage=False)
-    assert np.trace(C_dmg[:3, :3]) < np.trace(C_sec[:3, :3])
-    assert affine_tangent(b)[0, 0] > C_sec[0, 0]
+    c = b.copy()
+    out1 = rev.deform(c, np.diag([e0 + h, 0.0, 0.0]), 200, relax_tol=1e-5,
+                      relax_max_steps=100000)
+    assert out1["status"] == 0
+    fd = (out1["stress"][0, 0] - out0["stress"][0, 0]) / h
+    err_dmg = abs(C_dmg[0, 0] - fd) / fd
+    err_sec = abs(C_sec[0, 0] - fd) / fd
+    print("damaging REV, C_xxxx: FD", fd, "damage", C_dmg[0, 0], "secant", C_sec[0, 0])
+    assert C_dmg[0, 0] < C_sec[0, 0] < affine_tangent(b)[0, 0]
+    assert err_dmg < 0.06 and err_dmg < 0.5 * err_sec
+    assert np.abs(C_dmg - C_dmg.T).max() > 1e-6 * np.abs(C_dmg).max()   # non-symmetric
 
 
 # ----------------------------------------------------------- no contact network
