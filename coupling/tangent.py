@@ -39,10 +39,11 @@ Interaction stiffnesses k:
 
 Geometric (initial-stress) terms — the rotation of n and of the carried tangential force
 with the branch vector, the change of d in Σ F ⊗ d, the change of volume — are omitted.
-They are of relative size σ/C (≈ 20 MPa / several GPa ≈ 0.5 % for the default scene),
-below the ~1–2 % roughness of finite differences of the relaxed DEM response, so their
-benefit cannot be shown with the REVs at hand; leaving them out keeps the sticking
-operators symmetric.
+They are of relative size σ/C (≈ 20 MPa / 15–35 GPa ≈ 0.1 % for the default scene);
+without them the condensed operator already matches central finite differences of
+``rev.deform`` to 0.25–0.36 % per plane-strain column on the bonded 150-sphere REV
+(tests/coupling/test_tangent.py), so no improvement could be shown; leaving them out
+keeps the sticking operators symmetric.
 
 No contact network: when an assembly has no contact and no intact bond (a dilute gas, all
 bonds broken), both operators raise :class:`NoContactNetwork` (a ``ValueError``) with a
@@ -274,7 +275,7 @@ def _stiffness(a, include_sliding, include_damage, surface_tol=SURFACE_TOL):
     B[:, :, 6:9] = eye
     B[:, :, 9:12] = rj[:, None, None] * X
     B[:, :, 12:18] = _strain_operator(d)
-    kloc = np.einsum("mka,mkl,mlb->mab", B, k, B)
+    kloc = np.matmul(B.transpose(0, 2, 1), np.matmul(k, B))     # Bᵀ k B, (M,18,18)
     idx = np.empty((m, 18), np.int64)
     off = np.arange(6)
     idx[:, 0:6] = 6 * i[:, None].astype(np.int64) + off
