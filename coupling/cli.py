@@ -7,8 +7,17 @@ the chosen sub-command.
 """
 from __future__ import annotations
 
-import argparse
-import sys
+import os
+
+# Parallelism is by MPI ranks, one REV block each: BLAS threads would only oversubscribe
+# the cores (measured: a 600-DOF condensed tangent takes 80 ms with OpenBLAS threads on a
+# busy 2-core machine, 13 ms with one). Set before numpy is imported; a user's explicit
+# setting wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:

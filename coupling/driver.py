@@ -57,37 +57,48 @@ TYPES = {"element": str, "platens": str, "axial_strain": list, "line_search": bo
          "xdmf": bool, "figures": bool, "nx": int, "ny": int, "easy_iterations": int,
          "max_steps": int, "max_iterations": int}
 
+def _default_case() -> str:
+    """The embedded default case: ``cases/biaxial_rev.toml`` (a copy ships in the package
+    so that ``fe2dem run`` works from any directory; a test keeps the two identical)."""
+    return DEFAULT_CASE
+
+
 DEFAULT_CASE = """\
-# Biaxial compression of a softening specimen under σ3 = 20 MPa (deviatoric damage).
-name = "biaxial_softening"
+# The default FE² case (`fe2dem run` with no argument): a plane-strain biaxial specimen
+# whose every Gauss point is a bonded 3D periodic REV. Small enough for a laptop
+# (a few minutes on 2 cores); scale it up with the mesh, `particles` and mpiexec.
+name = "biaxial_rev"
 
 [mesh]
-element = "Q1"
-width = 0.05      # m
-height = 0.1      # m
-nx = 4
-ny = 8
+element = "Q1"          # 2×2 Gauss points per element: 32 REVs
+width = 0.05            # m
+height = 0.1            # m (aspect ratio 2)
+nx = 2
+ny = 4
 
 [material]
-kind = "softening"
-young_modulus = 1.0e9   # Pa
-poisson_ratio = 0.25
-kappa0 = 1.0e-3         # damage threshold of the equivalent strain
-kappa_f = 3.0e-3        # softening scale of the equivalent strain
-residual_stiffness = 1.0e-3
+kind = "rev"
+particles = 100         # spheres per REV
+realizations = 4        # distinct packings, assigned by Gauss-point id
+seed = 0
+chi_star = 2.0          # progressive damage (1 = brittle)
+delta_n0 = 2.5e-6       # m
+delta_t0 = 2.5e-6       # m
+tangent = "condensed"
 
 [loading]
 confining_pressure = 20.0e6   # Pa
-platens = "smooth"
-axial_strain = [-0.01]
+platens = "rough"
+axial_strain = [-0.015]
 
 [steps]
-initial_increment = 5.0e-4
-min_increment = 1.0e-6
+initial_increment = 1.0e-3
+min_increment = 1.0e-5
 max_increment = 2.0e-3
 
 [newton]
-rtol = 1.0e-9
+rtol = 1.0e-4
+atol = 1.0
 max_iterations = 15
 """
 
@@ -410,7 +421,7 @@ def run_case(case: dict, out, force: bool = False, progress=None):
 
 def _cli_run(args) -> int:
     if args.case is None:
-        case = resolve_case(tomllib.loads(DEFAULT_CASE))
+        case = resolve_case(tomllib.loads(_default_case()))
     else:
         case = load_case(args.case)
     comm = None
@@ -440,8 +451,9 @@ def add_parser(sub) -> None:
     """Register ``run`` on an argparse sub-parsers object (called by :mod:`coupling.cli`)."""
     p = sub.add_parser("run", help="run a case (TOML) of the FE solver",
                        description="Run a scene described in TOML; without CASE, the "
-                                   "built-in softening biaxial.")
-    p.add_argument("case", nargs="?", help="case file (TOML); default: built-in example")
+                                   "built-in FE² biaxial (cases/biaxial_rev.toml).")
+    p.add_argument("case", nargs="?", help="case file (TOML); default: the built-in FE² "
+                   "biaxial of REVs (cases/biaxial_rev.toml)")
     p.add_argument("--out", help="output directory (default: runs/<name>)")
     p.add_argument("--force", action="store_true", help="write into a non-empty --out")
     p.add_argument("--quiet", action="store_true", help="no per-step progress lines")

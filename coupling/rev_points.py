@@ -26,7 +26,7 @@ TANGENTS = ("condensed", "affine", "perturbation")
 STATUS_OK, STATUS_FAILED, STATUS_NOT_FINITE = 0, 1, 2
 
 DIAGNOSTICS = ("sigma_zz", "mean_damage", "broken_fraction", "coordination", "unbalanced",
-               "inertial_number", "dem_steps", "rev_seconds", "n_sliding")
+               "inertial_number", "dem_steps", "rev_seconds", "tangent_seconds", "n_sliding")
 
 
 def _check(name, value, ok, valid):
@@ -145,8 +145,11 @@ def evaluate_rev(committed, strain, params: RevParams):
     status = _status(out)
     dem_steps = out["load_steps"] + out["relax_steps"]
     tangent = np.zeros((3, 3))
+    t_tangent = 0.0
     if status == STATUS_OK:
+        t1 = time.perf_counter()
         tangent, extra = _tangent(committed, trial, strain, sigma, params, pressure)
+        t_tangent = time.perf_counter() - t1
         dem_steps += extra
         if not np.all(np.isfinite(tangent)):
             status = STATUS_NOT_FINITE
@@ -162,7 +165,8 @@ def evaluate_rev(committed, strain, params: RevParams):
         "unbalanced": float(out["unbalanced"]),
         "inertial_number": float(out["inertial_number"]),
         "dem_steps": float(dem_steps),
-        "rev_seconds": time.perf_counter() - t0,
+        "rev_seconds": time.perf_counter() - t0,       # wall time of this REV call
+        "tangent_seconds": t_tangent,                   # of which the tangent operator
         "n_sliding": float(out["n_sliding"]),
     }
     return trial, stress, tangent, status, diag

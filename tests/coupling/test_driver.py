@@ -77,13 +77,21 @@ def test_existing_output_is_not_overwritten_without_force(tmp_path, capsys):
     assert (out / "steps.csv").exists() and (out / "keep.txt").read_text() == "precious"
 
 
-def test_default_case_is_the_softening_biaxial_and_softens(tmp_path):
-    out = tmp_path / "default"
-    assert driver.main(["run", "--out", str(out), "--quiet"]) == 0
+def test_softening_example_softens(tmp_path):
+    out = tmp_path / "softening"
+    assert driver.main(["run", str(CASES / "biaxial_softening.toml"), "--out", str(out),
+                        "--quiet"]) == 0
     with open(out / "steps.csv") as f:
         reaction = np.array([float(r["top_reaction"]) for r in csv.DictReader(f)])
     peak = reaction.argmin()  # compression negative
     assert 0 < peak < len(reaction) - 1 and reaction[-1] > reaction[peak] * 0.95
+
+
+def test_default_case_is_the_rev_biaxial_file():
+    assert driver.DEFAULT_CASE == (CASES / "biaxial_rev.toml").read_text()
+    case = driver.resolve_case(tomllib.loads(driver.DEFAULT_CASE))
+    assert case["material"]["kind"] == "rev"
+    assert case["loading"]["platens"] == "rough"
 
 
 def test_registered_material_kind_gets_the_gauss_points(tmp_path):

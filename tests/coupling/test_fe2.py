@@ -119,7 +119,7 @@ def test_serial_and_mpi_runs_are_bitwise_identical(tmp_path):
         other = fields(outs[n] / "fields.h5")
         assert set(other) == set(ref)
         for key, value in ref.items():
-            if not key.endswith("rev_seconds"):  # a wall time, the only non-deterministic field
+            if not key.endswith("_seconds"):  # wall times, the only non-deterministic fields
                 np.testing.assert_array_equal(other[key], value, err_msg=f"{key} at -n {n}")
 
 
