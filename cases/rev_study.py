@@ -36,7 +36,7 @@ Metrics (computed from curve.csv, so a resumed study gives the same summary):
   ``FLUCT_WINDOW`` = 0.5 % axial strain (the odd number of records closest to that, at
   least 5); the residual r = q − q_smooth is taken over the records with
   ε1 ≥ 0.5 × strain_at_peak up to the end of the test, and
-  ``fluctuation`` = RMS(r) / peak_deviator [-]. It measures the stress jumps (bond
+  ``fluctuation`` = RMS(r) / peak_deviator [-] (``fluctuation_Pa`` = RMS(r) [Pa]). It measures the stress jumps (bond
   breakage avalanches, force-chain collapses) that a smooth curve does not have; a
   smooth hardening/softening curve gives ~0.
 - ``max_drop`` = the largest drop of q between two consecutive records over the same
@@ -81,7 +81,7 @@ TINY = dict(particles=80, seeds=[0], axial_strain=0.01, records=50,
 
 SUMMARY_COLUMNS = (
     "name", "series", "delta0_m", "chi_star", "seed", "n_particles", "n_bonds",
-    "peak_deviator_Pa", "strain_at_peak", "fluctuation", "max_drop", "final_deviator_Pa",
+    "peak_deviator_Pa", "strain_at_peak", "fluctuation", "fluctuation_Pa", "max_drop", "final_deviator_Pa",
     "broken_fraction", "damaged_fraction", "prepare_seconds", "biaxial_seconds", "wall_time",
 )
 
@@ -182,6 +182,7 @@ def _atomic_json(obj, path) -> None:
     fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".json.tmp")
     with os.fdopen(fd, "w") as fh:
         json.dump(obj, fh, indent=2)
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)
 
 
@@ -243,12 +244,14 @@ def metrics(table: dict, n_bonds: int) -> dict:
     smooth = savgol_filter(q, window, 2, mode="interp")
     sel = eps1 >= FLUCT_FROM * eps1[k]
     resid = (q - smooth)[sel]
-    fluct = float(np.sqrt(np.mean(resid ** 2)) / peak) if peak > 0 else float("nan")
+    rms = float(np.sqrt(np.mean(resid ** 2)))
+    fluct = rms / peak if peak > 0 else float("nan")
     drops = -np.diff(q[sel]) if sel.sum() > 1 else np.zeros(1)
     max_drop = float(max(drops.max(), 0.0) / peak) if peak > 0 else float("nan")
     broken = float(table["bonds_broken"][-1]) / n_bonds if n_bonds else 0.0
     damaged = float(table["bonds_damaged"][-1]) / n_bonds if n_bonds else 0.0
     return dict(peak_deviator_Pa=peak, strain_at_peak=float(eps1[k]), fluctuation=fluct,
+                fluctuation_Pa=rms,
                 max_drop=max_drop, final_deviator_Pa=float(q[-1]), broken_fraction=broken,
                 damaged_fraction=damaged, fluct_window_records=window)
 
@@ -281,6 +284,7 @@ def write_summary(rows: list[dict], path) -> None:
         w.writerow(SUMMARY_COLUMNS)
         for r in rows:
             w.writerow([repr(r[c]) if isinstance(r[c], float) else r[c] for c in SUMMARY_COLUMNS])
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)
 
 
@@ -336,15 +340,16 @@ def report_tables(rows: list[dict]) -> str:
         members = _series_members(rows, series)
         if not members:
             continue
-        lines += [f"| {head} | seeds | peak q [MPa] | ε1 at peak [%] | fluctuation [%] | "
+        lines += [f"| {head} | seeds | peak q [MPa] | ε1 at peak [%] | fluctuation [%] | RMS(r) [MPa] | "
                   "max drop [%] | broken at end [%] | damaged at end [%] | wall [s] |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for v in sorted({r[key] for r in members}):
             g = [r for r in members if r[key] == v]
             col = lambda k, s=1.0, d=2: _mean_spread([r[k] for r in g], s, d)  # noqa: E731
             lines.append(
                 f"| {fmt(v)} | {len(g)} | {col('peak_deviator_Pa', 1e-6, 1)} | "
                 f"{col('strain_at_peak', 100)} | {col('fluctuation', 100)} | "
+                f"{col('fluctuation_Pa', 1e-6)} | "
                 f"{col('max_drop', 100)} | {col('broken_fraction', 100, 1)} | "
                 f"{col('damaged_fraction', 100, 1)} | {col('wall_time', 1, 0)} |")
         lines.append("")
@@ -369,6 +374,7 @@ def write_report(rows, cfg, failed, path, elapsed) -> None:
     fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".md.tmp")
     with os.fdopen(fd, "w") as fh:
         fh.write("\n".join(text) + "\n")
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)
 
 

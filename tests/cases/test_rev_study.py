@@ -71,7 +71,7 @@ def test_tiny_study_outputs(tiny):
     assert float(brittle["damaged_fraction"]) == 0.0 < float(ductile["damaged_fraction"])
     assert float(ductile["peak_deviator_Pa"]) > 1.1 * float(brittle["peak_deviator_Pa"])
     report = open(os.path.join(out, "report.md")).read()
-    assert "| 2.5 | 1 |" in report and "| 3 | 1 |" in report
+    assert "RMS(r) [MPa]" in report and "| 2.5 | 1 |" in report and "| 3 | 1 |" in report
 
 
 def test_resume_skips_finished_runs_and_nonempty_dir_refused(tiny):
@@ -149,4 +149,5 @@ def test_fluctuation_measure_oracle():
     table["sig_xx"] = -(q + noise) - 2e7
     m = rs.metrics(table, 0)
     assert m["fluctuation"] == pytest.approx(0.01, rel=0.1)
+    assert m["fluctuation_Pa"] == pytest.approx(3e6, rel=0.1)
     assert m["max_drop"] == pytest.approx(0.02 + 0.0124, rel=0.05)
