@@ -232,6 +232,12 @@ class RevCells:
                 pool[k] = prepare_realization(params, k, sigma0)
             self.committed.append(pool[k].copy())
         self.trial = [None] * len(self.committed)
+        # the response at the committed strain, returned as is when Newton evaluates the
+        # committed state again (its predictor): relaxing an REV a second time from its
+        # committed state would not give the committed stress back (an avalanche may be
+        # under way), and the residual of a converged step must stay what it was
+        self.committed_response = [None] * len(self.committed)
+        self.trial_response = [None] * len(self.committed)
         self.stress0 = np.array([tensor_to_stress(_stress_of(a))[0] for a in self.committed]) \
             if self.committed else np.zeros((0, 3))
 
@@ -248,12 +254,20 @@ class RevCells:
                 if fault is not None and fault[0] == self.gauss_ids[i]:
                     if fault[1] == "raise":
                         raise RuntimeError("injected fault (FE2DEM_INJECT_FAULT)")
-                trial, s, c, st, d = evaluate_rev(self.committed[i], strain[i], self.params)
+                cached = self.committed_response[i]
+                if cached is not None and np.array_equal(cached[0], strain[i]):
+                    trial = self.committed[i]
+                    s, c, st, d = cached[1], cached[2], cached[3], dict(cached[4])
+                    d["dem_steps"] = 0.0
+                    d["rev_seconds"] = d["tangent_seconds"] = 0.0
+                else:
+                    trial, s, c, st, d = evaluate_rev(self.committed[i], strain[i], self.params)
                 if fault is not None and fault[0] == self.gauss_ids[i] and fault[1] == "status":
                     st = STATUS_FAILED
             except Exception as exc:  # an REV bug or bad state: name the Gauss point
                 raise RevError(int(self.gauss_ids[i]), f"{type(exc).__name__}: {exc}") from exc
             self.trial[i] = trial
+            self.trial_response[i] = (np.array(strain[i], dtype=np.float64), s, c, st, d)
             stress[i], tangent[i], status[i] = s, c, st
             for k in DIAGNOSTICS:
                 diag[k][i] = d[k]
@@ -263,22 +277,41 @@ class RevCells:
         if any(t is None for t in self.trial):
             raise RuntimeError("commit() before evaluate(): no trial state to commit")
         self.committed = self.trial
+        self.committed_response = self.trial_response
         self.trial = [None] * len(self.committed)
+        self.trial_response = [None] * len(self.committed)
 
     def state_dict(self) -> dict:
         out = {}
-        for g, a in zip(self.gauss_ids, self.committed):
+        for i, (g, a) in enumerate(zip(self.gauss_ids, self.committed)):
             for key, value in a.state_dict().items():
                 out[f"rev{int(g)}/{key}"] = value
+            cached = self.committed_response[i]
+            if cached is not None:
+                strain, s, c, st, d = cached
+                out[f"rev{int(g)}/response/strain"] = strain
+                out[f"rev{int(g)}/response/stress"] = np.asarray(s)
+                out[f"rev{int(g)}/response/tangent"] = np.asarray(c)
+                out[f"rev{int(g)}/response/status"] = np.asarray(st)
+                out[f"rev{int(g)}/response/diagnostics"] = np.array([d[k] for k in DIAGNOSTICS])
         return out
 
     def load_state_dict(self, state: dict) -> None:
         from rev import Assembly
         for i, g in enumerate(self.gauss_ids):
             prefix = f"rev{int(g)}/"
+            mine = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
             self.committed[i] = Assembly.from_state_dict(
-                {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
+                {k: v for k, v in mine.items() if not k.startswith("response/")})
+            if "response/strain" in mine:
+                self.committed_response[i] = (
+                    np.array(mine["response/strain"]), np.array(mine["response/stress"]),
+                    np.array(mine["response/tangent"]), int(mine["response/status"]),
+                    dict(zip(DIAGNOSTICS, np.asarray(mine["response/diagnostics"]).tolist())))
+            else:
+                self.committed_response[i] = None
         self.trial = [None] * len(self.committed)
+        self.trial_response = [None] * len(self.committed)
 
 
 def _injected_fault():

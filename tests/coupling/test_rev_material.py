@@ -156,3 +156,16 @@ def test_an_exception_inside_an_rev_names_its_gauss_point(farm, monkeypatch):
     monkeypatch.setenv("FE2DEM_INJECT_FAULT", "3:raise")
     with pytest.raises(rev_points.RevError, match="Gauss point 3"):
         farm.evaluate(np.zeros((4, 3)))
+
+
+def test_committed_strain_returns_the_committed_response_without_running():
+    f = SerialFarm(PARAMS, 2, SIGMA0)
+    e = np.array([[-4e-4, 1e-4, 0.0]] * 2)
+    first = f.evaluate(e)
+    f.commit()
+    again = f.evaluate(e)  # Newton's predictor evaluates the committed state again
+    for a, b in zip(first[:3], again[:3]):
+        np.testing.assert_array_equal(a, b)
+    assert np.all(again[3]["dem_steps"] == 0) and np.all(first[3]["dem_steps"] > 0)
+    moved = f.evaluate(e + 1e-6)  # any other strain runs the REVs from the committed state
+    assert np.all(moved[3]["dem_steps"] > 0)
