@@ -14,8 +14,16 @@ key is an error naming it (a typo never falls back to a default)::
     [output]    xdmf (bool), figures (bool)
 
 ``DIR`` receives ``case.toml`` (the resolved case, runnable again), ``steps.csv``,
-``newton.csv``, ``attempts.csv``, ``fields.xdmf`` + ``fields.h5``, ``summary.json`` and
-the figures ``reaction.png`` and ``iterations.png``.
+``newton.csv``, ``attempts.csv``, ``fields.xdmf`` + ``fields.h5``, ``summary.json``, the
+figures ``reaction.png`` and ``iterations.png``, and ``checkpoint/`` (see
+:mod:`coupling.checkpoint`).
+
+Checkpoint/restart: ``--checkpoint-every K`` (default 10; 0 = only on a signal) writes a
+checkpoint every K committed steps; SIGTERM/SIGINT write one at the next committed step
+and stop (exit code 143/130). ``fe2dem run --resume DIR`` continues the run in ``DIR``
+from its last checkpoint (the case is ``DIR/case.toml``), serially or on any number of
+MPI ranks, and its records and fields are bitwise those of an uninterrupted run (wall
+times aside). Every input is validated before ``DIR`` is touched.
 
 Materials are built by factories keyed by ``kind`` (:data:`MATERIALS`); another module
 adds one with :func:`register_material` (the FE² issue adds ``kind = "rev"``). A factory is
@@ -28,6 +36,7 @@ import csv
 import dataclasses
 import json
 import math
+import shutil
 import sys
 import time
 import tomllib
@@ -283,21 +292,54 @@ def dump_toml(case: dict) -> str:
 
 # --- running --------------------------------------------------------------------------
 
-class _AttemptRecorder:
-    COLUMNS = ("step", "attempt", "load", "increment", "iterations", "reason",
-               "material_step_factor", "committed")
+ATTEMPT_COLUMNS = ("step", "attempt", "load", "increment", "iterations", "reason",
+                   "material_step_factor", "committed")
 
-    def __init__(self, path):
-        self._file = open(path, "w", newline="")
-        self._writer = csv.DictWriter(self._file, self.COLUMNS, extrasaction="ignore")
-        self._writer.writeheader()
 
-    def on_attempt(self, record):
-        self._writer.writerow(record)
+class _Csv:
+    """One CSV file, a row per call, flushed at once; ``append`` continues an existing
+    file (after :func:`coupling.checkpoint.truncate_outputs`) instead of starting one."""
+
+    def __init__(self, path, columns, append: bool = False):
+        from fem.records import _fmt
+        self._fmt = _fmt
+        self._file = open(path, "a" if append else "w", newline="")
+        self._writer = csv.DictWriter(self._file, columns, extrasaction="ignore")
+        if not append:
+            self._writer.writeheader()
+            self._file.flush()
+
+    def write(self, row: dict):
+        self._writer.writerow({k: self._fmt(v) for k, v in row.items()})
         self._file.flush()
 
     def close(self):
         self._file.close()
+
+
+class _Recorders:
+    """``newton.csv`` (on_iteration), ``steps.csv`` (on_step), ``attempts.csv`` (on_attempt)."""
+
+    FILES = ("newton.csv", "steps.csv", "attempts.csv")
+
+    def __init__(self, out: Path, append: bool = False):
+        from fem.records import NEWTON_COLUMNS, STEP_COLUMNS
+        self._newton = _Csv(out / "newton.csv", NEWTON_COLUMNS, append)
+        self._steps = _Csv(out / "steps.csv", STEP_COLUMNS, append)
+        self._attempts = _Csv(out / "attempts.csv", ATTEMPT_COLUMNS, append)
+
+    def on_iteration(self, row):
+        self._newton.write(row)
+
+    def on_step(self, record, state):
+        self._steps.write(record)
+
+    def on_attempt(self, record):
+        self._attempts.write(record)
+
+    def close(self):
+        for f in (self._newton, self._steps, self._attempts):
+            f.close()
 
 
 class _Progress:
@@ -361,6 +403,8 @@ def build(case: dict):
         problem = biaxial_problem(mesh, m["element"], load["confining_pressure"], load["platens"])
     except ValueError as exc:
         raise ValueError(f"[loading] {exc}") from None
+    if problem.dirichlet_dofs.size == 0:
+        raise ValueError("[mesh] the mesh has no Dirichlet boundary (no prescribed DOF)")
     s3 = load["confining_pressure"]
     ctx = MaterialContext(problem.n_points, np.arange(problem.n_points),
                           gauss_point_coordinates(problem.assembler.basis),
@@ -376,35 +420,69 @@ def build(case: dict):
     return problem, material, opts["loading"], opts["steps"], opts["newton"]
 
 
-def run_case(case: dict, out, force: bool = False, progress=None):
-    """Run a resolved case into directory ``out``; returns the :class:`fem.RunResult`."""
+def run_case(case: dict, out, force: bool = False, progress=None, *,
+             checkpoint_every: int = 0, resume: bool = False, signals: bool = False):
+    """Run a resolved case into directory ``out``; returns the :class:`fem.RunResult`.
+
+    ``checkpoint_every`` K > 0: a checkpoint every K committed steps; ``signals``: SIGTERM
+    and SIGINT write a checkpoint at the next committed step and stop the run
+    (``result.interrupted``, ``result.signal``). ``resume``: continue the run in ``out``
+    from its last checkpoint (``case`` must be the run's ``case.toml``).
+    """
     from fem import run_steps
     from fem.output import XdmfSeries
-    from fem.records import CsvRecorder
+
+    from . import checkpoint as ckpt
 
     out = Path(out)
+    if not (isinstance(checkpoint_every, int) and not isinstance(checkpoint_every, bool)
+            and checkpoint_every >= 0):
+        raise ValueError(f"checkpoint_every = {checkpoint_every!r} is out of range: valid is "
+                         f"an integer >= 0")
+    manifest = ckpt.load_manifest(out) if resume else None  # validated, nothing touched
     problem, material, program, steps, newton = build(case)
     closers = []
+    start = None
+    checkpointer = None
     try:
-        _prepare_out(out, force)
-        (out / "case.toml").write_text(dump_toml(case))
+        if manifest is not None:
+            if manifest["n_points"] != problem.n_points:
+                raise ValueError(f"--resume {out}: the checkpoint has {manifest['n_points']} "
+                                 f"Gauss points, the case {problem.n_points}")
+            ckpt.load_material(material, ckpt.checkpoint_dir(out), manifest["material"])
+            start = ckpt.load_state(out, manifest)
+            ckpt.truncate_outputs(out, manifest)
+        else:
+            _prepare_out(out, force)
+            stale = ckpt.checkpoint_dir(out)
+            if stale.is_dir():  # a previous run's checkpoint must not be resumed into this one
+                shutil.rmtree(stale)
+            (out / "case.toml").write_text(dump_toml(case))
         t0 = time.perf_counter()
-        recorder = CsvRecorder(out / "newton.csv", out / "steps.csv")
+        recorder = _Recorders(out, append=manifest is not None)
         closers.append(recorder)
-        attempts = _AttemptRecorder(out / "attempts.csv")
-        closers.append(attempts)
-        observers = [recorder, attempts, _Progress(progress)]
+        observers = [recorder, _Progress(progress)]
         if case["output"]["xdmf"]:
-            series = XdmfSeries(out / "fields.xdmf", problem)
+            series = XdmfSeries(out / "fields.xdmf", problem,
+                                resume_steps=manifest["xdmf_steps"] if manifest else None)
             closers.append(series)
             observers.append(series)
-        result = run_steps(problem, material, program, steps, newton, observers)
+        if checkpoint_every > 0 or signals:
+            checkpointer = ckpt.Checkpointer(out, material, checkpoint_every,
+                                             outputs=_Recorders.FILES,
+                                             xdmf=case["output"]["xdmf"],
+                                             n_points=problem.n_points, signals=signals)
+            observers.append(checkpointer)
+        result = run_steps(problem, material, program, steps, newton, observers, start=start)
     finally:
+        if checkpointer is not None:
+            checkpointer.restore_signals()
         for c in closers:
             c.close()
         close = getattr(material, "close", None)
         if close is not None:  # an MPI farm releases its worker ranks here
             close()
+    result.signal = checkpointer.signal if checkpointer is not None else None
     if case["output"]["figures"]:
         _figures(out, result.steps)
     summary = {"name": case["name"], "completed": result.completed, "reason": result.reason.name,
@@ -412,6 +490,9 @@ def run_case(case: dict, out, force: bool = False, progress=None):
                "n_gauss_points": problem.n_points, "n_dofs": int(problem.assembler.n_dofs),
                "final_axial_strain": result.steps[-1]["axial_strain"],
                "final_top_reaction": result.steps[-1]["top_reaction"],
+               "interrupted": result.interrupted,
+               "resumed_from_step": manifest["step"] if manifest else None,
+               "last_checkpoint_step": checkpointer.last_step if checkpointer else None,
                "wall_time": time.perf_counter() - t0}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return result
@@ -420,23 +501,43 @@ def run_case(case: dict, out, force: bool = False, progress=None):
 # --- command line ---------------------------------------------------------------------
 
 def _cli_run(args) -> int:
-    if args.case is None:
+    from . import checkpoint as ckpt
+
+    if args.resume is not None:
+        out = Path(args.resume)
+        if args.case is not None:
+            raise ValueError(f"--resume {out} continues the case of {out / 'case.toml'}; "
+                             f"do not give a CASE ({args.case})")
+        if args.out is not None and Path(args.out).resolve() != out.resolve():
+            raise ValueError(f"--resume {out} writes into {out}; --out {args.out} differs")
+        if not (out / "case.toml").is_file():
+            raise ValueError(f"--resume {out}: {out / 'case.toml'} does not exist")
+        case = load_case(out / "case.toml")
+        ckpt.load_manifest(out)  # every rank checks it before any REV is built
+    elif args.case is None:
         case = resolve_case(tomllib.loads(_default_case()))
+        out = Path(args.out) if args.out else Path("runs") / case["name"]
     else:
         case = load_case(args.case)
+        out = Path(args.out) if args.out else Path("runs") / case["name"]
     comm = None
     if case["material"]["kind"] == "rev":
         from coupling.farm import world
         comm = world()
     if comm is not None and comm.Get_rank() != 0:
-        # a worker rank: hold a block of REVs and serve rank 0 until it says stop
+        # a worker rank: hold a block of REVs and serve rank 0 until it says stop; signals
+        # are rank 0's business (it checkpoints, with the workers' help, then stops them)
+        import signal
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, signal.SIG_IGN)
         _, material, *_ = build(case)
         material.farm.serve()
         return 0
-    out = Path(args.out) if args.out else Path("runs") / case["name"]
     try:
         result = run_case(case, out, force=args.force,
-                          progress=None if args.quiet else sys.stdout)
+                          progress=None if args.quiet else sys.stdout,
+                          checkpoint_every=args.checkpoint_every,
+                          resume=args.resume is not None, signals=True)
     except BaseException as exc:
         if comm is None:
             raise
@@ -444,7 +545,21 @@ def _cli_run(args) -> int:
         print(f"fe2dem: error: {exc}", file=sys.stderr, flush=True)
         comm.Abort(2)
     print(f"{result.message}; output in {out}")
+    if result.interrupted:
+        print(f"fe2dem: continue with: fe2dem run --resume {out}", file=sys.stderr)
+        return 128 + int(result.signal) if result.signal else 1
     return 0 if result.completed else 1
+
+
+def _count(text: str) -> int:
+    import argparse
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is out of range: valid is an integer >= 0")
+    return value
 
 
 def add_parser(sub) -> None:
@@ -457,6 +572,11 @@ def add_parser(sub) -> None:
     p.add_argument("--out", help="output directory (default: runs/<name>)")
     p.add_argument("--force", action="store_true", help="write into a non-empty --out")
     p.add_argument("--quiet", action="store_true", help="no per-step progress lines")
+    p.add_argument("--checkpoint-every", type=_count, default=10, metavar="K",
+                   help="write a checkpoint every K committed steps (default 10; 0: only "
+                        "on SIGTERM/SIGINT, which always write one and stop)")
+    p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its last "
+                   "checkpoint (serially or on any number of MPI ranks)")
     p.set_defaults(func=_cli_run)
 
 

@@ -2,7 +2,11 @@
 
 Both have the same interface, used by :class:`coupling.material.RevPoints`:
 ``evaluate(strain (ngp,3)) -> (stress, tangent, status, diagnostics)``, ``commit()``,
-``initial_stress()``, ``state_dict()``, ``load_state_dict()``, ``close()``.
+``initial_stress()``, ``state_dict()``, ``load_state_dict()``, ``close()``, and for
+checkpoints ``save_checkpoint(directory, tag)`` / ``load_checkpoint(directory, description)``
+(:mod:`coupling.checkpoint`): each rank writes its own block of REVs to its own file, keyed
+by the Gauss-point range, and on restart reads the Gauss points it owns from whichever
+files hold them (so the number of ranks may change between the two).
 
 MPI: every rank owns a fixed contiguous block of Gauss points [lo, hi), resident for the
 whole run (REVs are prepared on the rank that owns them, seeds from the Gauss-point id).
@@ -75,8 +79,26 @@ class SerialFarm:
     def load_state_dict(self, state):
         self.cells.load_state_dict(state)
 
+    def save_checkpoint(self, directory, tag: int) -> dict:
+        from .checkpoint import write_block
+        block = write_block(directory, tag, 0, self.n_points, self.cells.state_dict())
+        return {"kind": "rev_blocks", "n_points": self.n_points,
+                "blocks": [block] if block else []}
+
+    def load_checkpoint(self, directory, description: dict) -> None:
+        from .checkpoint import read_blocks
+        _check_description(description, self.n_points)
+        self.cells.load_state_dict(read_blocks(directory, description["blocks"],
+                                               self.cells.gauss_ids))
+
     def close(self):
         pass
+
+
+def _check_description(description: dict, n_points: int) -> None:
+    if description.get("kind") != "rev_blocks" or description.get("n_points") != n_points:
+        raise ValueError(f"checkpoint: REV blocks of {description.get('n_points')} Gauss "
+                         f"points, this run has {n_points}")
 
 
 class MpiFarm:
@@ -114,6 +136,17 @@ class MpiFarm:
                 return "ok", self.cells.state_dict()
             if command == "load_state_dict":
                 self.cells.load_state_dict(payload)
+                return "ok", None
+            if command == "checkpoint":  # payload: (directory, tag); write my own block
+                from .checkpoint import write_block
+                directory, tag = payload
+                return "ok", write_block(directory, tag, self.lo, self.hi,
+                                         self.cells.state_dict())
+            if command == "restore":  # payload: (directory, blocks); read what I own
+                from .checkpoint import read_blocks
+                directory, blocks = payload
+                self.cells.load_state_dict(read_blocks(directory, blocks,
+                                                       self.cells.gauss_ids))
                 return "ok", None
             return "error", f"unknown farm command {command!r}"
         except RevError as exc:
@@ -168,6 +201,14 @@ class MpiFarm:
 
     def load_state_dict(self, state):
         self._call("load_state_dict", state)
+
+    def save_checkpoint(self, directory, tag: int) -> dict:
+        blocks = [b for b in self._call("checkpoint", (os.fspath(directory), int(tag))) if b]
+        return {"kind": "rev_blocks", "n_points": self.n_points, "blocks": blocks}
+
+    def load_checkpoint(self, directory, description: dict) -> None:
+        _check_description(description, self.n_points)
+        self._call("restore", (os.fspath(directory), description["blocks"]))
 
     def close(self):
         if not self._closed and self.rank == 0:

@@ -49,6 +49,13 @@ class RevPoints:
     def load_state_dict(self, state):
         self.farm.load_state_dict(state)
 
+    def save_checkpoint(self, directory, tag: int) -> dict:
+        """Every rank writes its own REVs (see :mod:`coupling.checkpoint`)."""
+        return self.farm.save_checkpoint(directory, tag)
+
+    def load_checkpoint(self, directory, description: dict) -> None:
+        self.farm.load_checkpoint(directory, description)
+
     def close(self):
         self.farm.close()
 

@@ -10,10 +10,19 @@ correction, or at once if they do not change):
 ``‖R_free‖ ≤ atol`` → CONVERGED_ATOL; ``‖R_free‖ ≤ rtol · reference`` → CONVERGED_RTOL;
 ``‖δu‖ ≤ stol · ‖u‖`` → CONVERGED_STOL. Divergence: non-finite residual or material
 response → DIVERGED_NAN; a Gauss point with nonzero status → DIVERGED_MATERIAL_FAILURE;
-singular or non-finite linear solve → DIVERGED_LINEAR_SOLVE; no sufficient decrease in the
+singular or non-finite linear solve → DIVERGED_LINEAR_SOLVE (see below); no sufficient decrease in the
 backtracking line search → DIVERGED_LINE_SEARCH; ``max_iterations`` corrections without
 convergence → DIVERGED_MAX_IT. Nothing here commits the material; the caller does that on
 convergence only.
+
+Singular tangent (e.g. every REV of a region broken, a zero-stiffness law): SuperLU's
+"exactly singular" error, a non-finite solution, or a solution whose linear residual
+``‖A·x − b‖ > LINEAR_RESIDUAL_TOL · ‖b‖`` (a numerically singular matrix: the factors
+are garbage) all give DIVERGED_LINEAR_SOLVE, which the step controller treats like any
+divergence (a cut, then a clean stop at the minimum increment with that reason). There
+is no fallback tangent: a wrong tangent would only hide the failure. An indefinite but
+regular tangent is *not* an error (a softening law is indefinite past its peak); whether
+Newton converges with it decides.
 """
 from __future__ import annotations
 
@@ -122,6 +131,9 @@ class NewtonResult:
         return self.reason.converged
 
 
+LINEAR_RESIDUAL_TOL = 1e-6  # relative residual of the linear solve beyond which K is singular
+
+
 def _linear_solve(K, rhs, x, dofs):
     with warnings.catch_warnings():
         warnings.simplefilter("error", spla.MatrixRankWarning)
@@ -129,9 +141,15 @@ def _linear_solve(K, rhs, x, dofs):
             A, b, x_full, free = condense(K, rhs, x=x, D=dofs)
             x_full = x_full.copy()
             # FE matrices have a symmetric pattern even when C is not: order on A + Aᵀ
-            x_full[free] = spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A").solve(b)
+            x_free = spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A").solve(b)
         except (RuntimeError, spla.MatrixRankWarning, ValueError):
             return None
+    if not np.all(np.isfinite(x_free)):
+        return None
+    b_norm = float(np.linalg.norm(b))
+    if b_norm > 0 and np.linalg.norm(A @ x_free - b) > LINEAR_RESIDUAL_TOL * b_norm:
+        return None  # numerically singular: the factors do not solve the system
+    x_full[free] = x_free
     return x_full if np.all(np.isfinite(x_full)) else None
 
 

@@ -6,6 +6,13 @@ elements). Cell data, averaged over each element's Gauss points (volume-weighted
 rewritten and the HDF5 file flushed after every step, so whatever was written before a stop
 stays readable. (Written here rather than with ``meshio.xdmf.TimeSeriesWriter``, which puts
 the .h5 file in the current directory and writes the XML only on exit.)
+
+Restart: ``XdmfSeries(path, problem, resume_steps=n)`` reopens an existing series, drops
+every step ≥ n (written after the checkpoint by a run that was killed) and appends from
+step n; each step group keeps its XML fragment as the attribute ``xdmf`` for this. HDF5 is
+not crash-safe: if a kill during an HDF5 write left ``fields.h5`` unreadable, it is moved
+aside to ``fields.h5.corrupt`` and a new file continues from step n (a warning says so;
+the CSV records and the checkpointed state are not affected).
 """
 from __future__ import annotations
 
@@ -39,19 +46,26 @@ class XdmfSeries:
     Also a step observer: ``on_step(record, state)`` writes ``state`` at ``record["time"]``.
     """
 
-    def __init__(self, path, problem):
+    def __init__(self, path, problem, resume_steps: int | None = None):
         self.path = Path(path)
         self.h5_path = self.path.with_suffix(".h5")
         self.problem = problem
         basis = problem.assembler.basis
         mesh = basis.mesh
         self._vertex_dofs = basis.nodal_dofs[:2]  # (2, n_vertices)
-        self._h5 = h5py.File(self.h5_path, "w")
         points = np.zeros((mesh.p.shape[1], 3))
         points[:, :2] = mesh.p.T
         cells = np.ascontiguousarray(mesh.t.T.astype(np.int64))
-        self._h5["/mesh/points"] = points
-        self._h5["/mesh/cells"] = cells
+        self._steps_xml: list[str] = []
+        self.n_written = 0
+        self._h5 = None
+        if resume_steps is not None:
+            self._reopen(int(resume_steps), points, cells)
+        if self._h5 is None:
+            self._h5 = h5py.File(self.h5_path, "w")
+            self._h5["/mesh/points"] = points
+            self._h5["/mesh/cells"] = cells
+            self.n_written = int(resume_steps or 0)
         h5_name = os.path.basename(self.h5_path)
         self._h5_name = h5_name
         self._mesh_xml = (
@@ -61,9 +75,36 @@ class XdmfSeries:
             f'NumberOfElements="{cells.shape[0]}">{_data_item(h5_name, "/mesh/cells", cells)}'
             f'</Topology></Grid>'
         )
-        self._steps_xml: list[str] = []
-        self.n_written = 0
         self._flush()
+
+    def _reopen(self, n: int, points, cells) -> None:
+        import sys
+        try:
+            h5 = h5py.File(self.h5_path, "a")
+        except OSError as exc:
+            if self.h5_path.exists():
+                os.replace(self.h5_path, self.h5_path.with_name(self.h5_path.name + ".corrupt"))
+            print(f"fe2dem: warning: {self.h5_path} is unreadable ({exc}); moved to "
+                  f"{self.h5_path.name}.corrupt, fields continue from step {n} in a new file",
+                  file=sys.stderr, flush=True)
+            return
+        try:
+            if not (np.array_equal(h5["/mesh/points"][()], points)
+                    and np.array_equal(h5["/mesh/cells"][()], cells)):
+                raise ValueError(f"{self.h5_path}: the mesh differs from the run's")
+            xml = []
+            for k in range(n):
+                group = h5.get(f"step{k}")
+                if group is None or "xdmf" not in group.attrs:
+                    raise ValueError(f"{self.h5_path}: step {k} missing, cannot resume")
+                xml.append(str(group.attrs["xdmf"]))
+            for name in list(h5.keys()):
+                if name.startswith("step") and name[4:].isdigit() and int(name[4:]) >= n:
+                    del h5[name]
+        except BaseException:
+            h5.close()
+            raise
+        self._h5, self._steps_xml, self.n_written = h5, xml, n
 
     def write(self, time: float, u: np.ndarray, stress: np.ndarray, diagnostics: dict) -> None:
         k = self.n_written
@@ -81,6 +122,7 @@ class XdmfSeries:
             parts.append(f'<Attribute Name="{name}" AttributeType="{_attribute_type(data)}" '
                          f'Center="{center}">{_data_item(self._h5_name, path, data)}</Attribute>')
         parts.append("</Grid>")
+        self._h5[f"/step{k}"].attrs["xdmf"] = "".join(parts)
         self._steps_xml.append("".join(parts))
         self.n_written += 1
         self._flush()
@@ -99,7 +141,7 @@ class XdmfSeries:
         os.replace(tmp, self.path)
 
     def close(self) -> None:
-        if self._h5.id.valid:
+        if self._h5 is not None and self._h5.id.valid:
             self._h5.close()
 
     def __enter__(self):

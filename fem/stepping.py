@@ -10,6 +10,17 @@ after the observers have seen every committed step. After a converged attempt, a
 whose ``suggested_step_factor`` is < 1 gets the step redone with that fraction (not below
 the minimum increment). After ``easy_iterations`` or fewer iterations the increment grows
 by ``grow_factor`` up to ``max_increment``.
+
+Restart: after every committed step, observers with ``on_commit(controller)`` get the
+controller state (:func:`controller_state`: ``step``, ``time``, ``increment``, ``reason``,
+``u`` and the ``records`` so far); ``run_steps(..., start=controller)`` continues from
+such a state (the material must hold the matching committed state) and reproduces the
+uninterrupted run bit for bit. An ``on_commit`` that returns a non-empty string stops the
+run there (``RunResult.interrupted`` holds it): that is how a signal ends a run cleanly.
+
+Guards: a program going nowhere (zero duration) and a problem without Dirichlet DOFs are
+refused up front; a converged solve whose displacement is not finite is treated as
+``DIVERGED_NAN`` and cut, so a NaN never reaches a committed state.
 """
 from __future__ import annotations
 
@@ -20,7 +31,7 @@ import numpy as np
 
 from fem.newton import NewtonOptions, Reason, evaluate_state, newton_solve
 
-__all__ = ["LoadProgram", "StepOptions", "RunResult", "run_steps"]
+__all__ = ["LoadProgram", "StepOptions", "RunResult", "run_steps", "controller_state"]
 
 
 @dataclass(frozen=True)
@@ -35,6 +46,10 @@ class LoadProgram:
         if not all(np.isfinite(t) for t in targets) or not np.isfinite(self.start):
             raise ValueError("targets and start must be finite")
         object.__setattr__(self, "targets", targets)
+        if all(t == float(self.start) for t in targets):
+            raise ValueError(f"targets = {list(targets)!r} all equal the start load "
+                             f"{float(self.start)!r}: the program goes nowhere (valid: at "
+                             f"least one target different from the start)")
 
     @property
     def knots(self) -> tuple[np.ndarray, np.ndarray]:
@@ -94,6 +109,7 @@ class RunResult:
     message: str
     u: np.ndarray  # committed displacement [m]
     steps: list = field(default_factory=list)  # committed step records (step 0 = initial)
+    interrupted: str = ""  # why an on_commit observer stopped the run ("" = it did not)
 
 
 def _notify(observers, method, *args):
@@ -113,29 +129,53 @@ def _step_record(problem, step, t, load, state, iterations, cuts, reason, wall):
             "residual_norm": state.residual_norm, "wall_time": wall}
 
 
+def controller_state(step: int, t: float, increment: float, reason: Reason, u, records) -> dict:
+    """The step controller between two steps: all :func:`run_steps` needs to continue."""
+    return {"step": int(step), "time": float(t), "increment": float(increment),
+            "reason": Reason(reason).name, "u": np.array(u, dtype=np.float64),
+            "records": [dict(r) for r in records]}
+
+
 def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
-              newton: NewtonOptions = NewtonOptions(), observers=()) -> RunResult:
+              newton: NewtonOptions = NewtonOptions(), observers=(),
+              start: dict | None = None) -> RunResult:
     """Traverse ``program`` with adaptive increments; see the module docstring.
 
     ``observers`` may define ``on_iteration(row: dict)`` (every Newton row, with ``step``,
     ``attempt``, ``time``, ``load`` added) and ``on_step(record: dict, state)`` (every
     committed step, and step 0 for the initial state; ``state`` is a
-    :class:`fem.newton.State`), and ``on_attempt(record: dict)`` (every attempt).
+    :class:`fem.newton.State`), ``on_attempt(record: dict)`` (every attempt) and
+    ``on_commit(controller: dict) -> str | None`` (after every committed step, see the
+    module docstring). ``start``: a :func:`controller_state` to continue from (step 0 is
+    then neither evaluated nor reported again).
     """
-    u = np.zeros(problem.assembler.n_dofs)
-    u[problem.dirichlet_dofs] = problem.dirichlet_values(program.start)
-    t0 = time.perf_counter()
-    state0 = evaluate_state(problem, material, u)
-    rec0 = _step_record(problem, 0, 0.0, program.start, state0, 0, 0, "INITIAL",
-                        time.perf_counter() - t0)
-    rec0["relative_residual"] = state0.residual_norm / max(state0.reference_norm, 1e-300)
-    records = [rec0]
-    _notify(observers, "on_step", rec0, state0)
+    if np.asarray(problem.dirichlet_dofs).size == 0:
+        raise ValueError("the problem has no Dirichlet boundary (no prescribed DOF): its "
+                         "stiffness is singular and no load can be applied")
+    if start is None:
+        u = np.zeros(problem.assembler.n_dofs)
+        u[problem.dirichlet_dofs] = problem.dirichlet_values(program.start)
+        t0 = time.perf_counter()
+        state0 = evaluate_state(problem, material, u)
+        rec0 = _step_record(problem, 0, 0.0, program.start, state0, 0, 0, "INITIAL",
+                            time.perf_counter() - t0)
+        rec0["relative_residual"] = state0.residual_norm / max(state0.reference_norm, 1e-300)
+        records = [rec0]
+        _notify(observers, "on_step", rec0, state0)
+        t, increment, step = 0.0, steps.initial_increment, 0
+        reason = Reason.CONVERGED_ATOL
+    else:
+        u = np.array(start["u"], dtype=np.float64)
+        if u.shape != (problem.assembler.n_dofs,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"start: u must be finite with shape ({problem.assembler.n_dofs},)")
+        records = [dict(r) for r in start["records"]]
+        t, increment, step = float(start["time"]), float(start["increment"]), int(start["step"])
+        reason = Reason[start["reason"]]
+        if len(records) != step + 1:
+            raise ValueError(f"start: {len(records)} records for step {step}")
 
-    t, increment, step = 0.0, steps.initial_increment, 0
     end = program.duration
     tiny = 1e-12 * max(end, steps.min_increment)
-    reason = Reason.CONVERGED_ATOL
     while t < end - tiny:
         if step >= steps.max_steps:
             return RunResult(False, reason, f"stopped: max_steps = {steps.max_steps} reached "
@@ -156,6 +196,8 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                         {"step": step, "attempt": _a, "time": _t, "load": _l, **row})
 
             result = newton_solve(problem, material, u, load, newton, on_iteration)
+            if result.converged and not np.all(np.isfinite(result.state.u)):
+                result.reason = Reason.DIVERGED_NAN  # never commit a non-finite state
             reason = result.reason
             factor = float(getattr(material, "suggested_step_factor", 1.0))
             retry_smaller = result.converged and factor < 1.0 and dt > steps.min_increment * (1 + 1e-9)
@@ -188,5 +230,15 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
         increment = try_inc  # the nominal increment, not one clipped at a target
         if result.iterations <= steps.easy_iterations and cuts == 0:
             increment = min(increment * steps.grow_factor, steps.max_increment)
+        stop = None
+        if any(getattr(obs, "on_commit", None) is not None for obs in observers):
+            ctrl = controller_state(step, t, increment, reason, u, records)
+            for obs in observers:
+                fn = getattr(obs, "on_commit", None)
+                said = fn(ctrl) if fn is not None else None
+                stop = stop or said
+        if stop:
+            return RunResult(False, reason, f"interrupted: {stop} after step {step} (time "
+                             f"{t:.6g} of {end:.6g})", u, records, interrupted=str(stop))
     return RunResult(True, reason, f"completed: {len(records) - 1} steps to time {t:.6g}",
                      u, records)
