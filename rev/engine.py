@@ -22,9 +22,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .forces import compute_forces, N_COUNTS, N_SUMS, N_CONTACTS, SUM_CONTACT_FORCE, \
+from .forces import step_forces, N_COUNTS, N_SUMS, N_CONTACTS, SUM_CONTACT_FORCE, \
     SUM_BOND_FORCE, N_BOND_FORCES
-from .neighbors import cell_list_pairs, cell_widths, inverse3, needs_rebuild, transfer_history
+from .neighbors import cell_list_pairs, cell_widths, inverse3, max_displacement2, rebuild_due, \
+    transfer_history
 from .state import Assembly
 
 STOP_STEPS, STOP_BALANCED = 0, 1
@@ -123,11 +124,22 @@ def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, r
                 fastest = abs(rate[a, b])
     # a servo must be able to outrun the prescribed components (dilatancy)
     max_rate = max(max_rate, 4.0 * fastest)
+    # scratch of the force kernel (touching pairs), grown with the Verlet list; ``was``
+    # = 1: any pair may hold a history (the list comes from outside this call)
+    touch = np.empty(pair_i.shape[0], np.int64)
+    geom = np.empty((pair_i.shape[0], 4))
+    was = np.ones(pair_i.shape[0], np.int8)
+    rmax = 0.0
+    for i in range(n):
+        if radius[i] > rmax:
+            rmax = radius[i]
+    # largest squared fluctuating displacement since the last build, measured while the
+    # particles move (for the first step: measured here)
+    dmax2 = max_displacement2(pos, ref_pos, h)
     for step in range(max_steps):
         # ---- neighbour list
-        if needs_rebuild(pos, ref_pos, h, ref_h, radius, skin):
+        if rebuild_due(dmax2, h, ref_h, rmax, skin):
             w = cell_widths(h)
-            rmax = radius.max()
             if w.min() < 2.0 * (2.0 * rmax + skin):
                 status = 3
                 break
@@ -135,6 +147,11 @@ def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, r
             tang = transfer_history(pair_i, pair_j, tang, new_i, new_j)
             pair_i = new_i
             pair_j = new_j
+            if pair_i.shape[0] > touch.shape[0]:
+                touch = np.empty(pair_i.shape[0] + pair_i.shape[0] // 8, np.int64)
+                geom = np.empty((touch.shape[0], 4))
+                was = np.empty(touch.shape[0], np.int8)
+            was[:] = 1
             ref_pos[:, :] = pos
             ref_h[:, :] = h
             rebuilds += 1
@@ -144,18 +161,20 @@ def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, r
         for a in range(3):
             for b in range(3):
                 L[a, b] = hdot[a, 0] * hinv[0, b] + hdot[a, 1] * hinv[1, b] + hdot[a, 2] * hinv[2, b]
-        compute_forces(pos, vel, spin, radius, h, L, pair_i, pair_j, tang,
-                       bond_i, bond_j, bond_ref, bond_disp, bond_chi, bond_damage, bond_mode,
-                       kn, kt, mu, kn_coh, kt_coh, delta_n0, delta_t0, alpha, chi_star,
-                       dt, True, force, torque, stress_sum, stiff_diag, counts, sums)
+        # ---- convergence check (before moving, on the forces just computed)
+        check = stop_rule == 1 and ((step + 1) % check_every == 0 or step + 1 == max_steps)
+        need_stress = has_servo or check
+        step_forces(pos, vel, spin, radius, h, L, pair_i, pair_j, tang,
+                    bond_i, bond_j, bond_ref, bond_disp, bond_chi, bond_damage, bond_mode,
+                    kn, kt, mu, kn_coh, kt_coh, delta_n0, delta_t0, alpha, chi_star,
+                    dt, need_stress, check, force, torque, stress_sum, stiff_diag,
+                    counts, sums, touch, geom, was)
         n_broken_opening += counts[2]
         n_broken_shear += counts[3]
         volume = (h[0, 0] * (h[1, 1] * h[2, 2] - h[1, 2] * h[2, 1])
                   - h[0, 1] * (h[1, 0] * h[2, 2] - h[1, 2] * h[2, 0])
                   + h[0, 2] * (h[1, 0] * h[2, 1] - h[1, 1] * h[2, 0]))
-        # ---- convergence check (before moving, on the forces just computed)
         stop_now = False
-        check = stop_rule == 1 and ((step + 1) % check_every == 0 or step + 1 == max_steps)
         if check:
             sum_net = 0.0
             for i in range(n):
@@ -188,35 +207,9 @@ def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, r
             status = 2
             done = step
             break
-        # ---- particles: damping, velocities, positions
-        for i in range(n):
-            dtm = dt_over_mass[i]
-            dti = dt_over_inertia[i]
-            for k in range(3):
-                f = force[i, k]
-                v = vel[i, k]
-                if v > 0.0:
-                    f -= damping * abs(f)
-                elif v < 0.0:
-                    f += damping * abs(f)
-                vel[i, k] = v + f * dtm
-                t = torque[i, k]
-                w = spin[i, k]
-                if w > 0.0:
-                    t -= damping * abs(t)
-                elif w < 0.0:
-                    t += damping * abs(t)
-                spin[i, k] = w + t * dti
-            v0 = vel[i, 0] * dt
-            v1 = vel[i, 1] * dt
-            v2 = vel[i, 2] * dt
-            for k in range(3):
-                s = pos[i, k] + hinv[k, 0] * v0 + hinv[k, 1] * v1 + hinv[k, 2] * v2
-                s -= np.floor(s)
-                if s >= 1.0:  # floor rounding of tiny negatives
-                    s = 0.0
-                pos[i, k] = s
-        # ---- cell: strain rate per component, then ḣ = ε̇·h_ref
+        # ---- cell: strain rate per component, then ḣ = ε̇·h_ref (it needs the stress
+        # only, so it is done before the particles move: their loop then measures the
+        # displacements in the new cell, for the next rebuild test)
         for a in range(3):
             for b in range(a, 3):
                 if controlled[a, b]:
@@ -254,6 +247,47 @@ def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, r
         for a in range(3):
             for b in range(3):
                 h[a, b] += dt * hdot[a, b]
+        # ---- particles: damping, velocities, positions (with the old cell's inverse)
+        h00, h01, h02 = h[0, 0], h[0, 1], h[0, 2]
+        h10, h11, h12 = h[1, 0], h[1, 1], h[1, 2]
+        h20, h21, h22 = h[2, 0], h[2, 1], h[2, 2]
+        dmax2 = 0.0
+        for i in range(n):
+            dtm = dt_over_mass[i]
+            dti = dt_over_inertia[i]
+            for k in range(3):
+                # Cundall damping without branches on the (random) signs: sgn(v) in
+                # {−1, 0, 1} makes f ∓ damping·|f| exactly, and f itself for v = 0
+                f = force[i, k]
+                v = vel[i, k]
+                f -= (damping * abs(f)) * (np.float64(v > 0.0) - np.float64(v < 0.0))
+                vel[i, k] = v + f * dtm
+                t = torque[i, k]
+                w = spin[i, k]
+                t -= (damping * abs(t)) * (np.float64(w > 0.0) - np.float64(w < 0.0))
+                spin[i, k] = w + t * dti
+            v0 = vel[i, 0] * dt
+            v1 = vel[i, 1] * dt
+            v2 = vel[i, 2] * dt
+            for k in range(3):
+                s = pos[i, k] + hinv[k, 0] * v0 + hinv[k, 1] * v1 + hinv[k, 2] * v2
+                s -= np.floor(s)
+                if s >= 1.0:  # floor rounding of tiny negatives
+                    s = 0.0
+                pos[i, k] = s
+            # displacement since the last build, in the new cell (as needs_rebuild)
+            s0 = pos[i, 0] - ref_pos[i, 0]
+            s1 = pos[i, 1] - ref_pos[i, 1]
+            s2 = pos[i, 2] - ref_pos[i, 2]
+            s0 -= np.round(s0)
+            s1 -= np.round(s1)
+            s2 -= np.round(s2)
+            e0 = h00 * s0 + h01 * s1 + h02 * s2
+            e1 = h10 * s0 + h11 * s1 + h12 * s2
+            e2 = h20 * s0 + h21 * s1 + h22 * s2
+            d = e0 * e0 + e1 * e1 + e2 * e2
+            if d > dmax2:
+                dmax2 = d
         counters[0] += 1
         done = step + 1
         if stop_now:

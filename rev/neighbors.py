@@ -195,20 +195,10 @@ def transfer_history(old_i, old_j, old_hist, new_i, new_j):
 
 
 @njit(cache=True, error_model="numpy")
-def needs_rebuild(pos, ref_pos, h, ref_h, radius, skin):
-    """True when a pair outside the Verlet list could now be in contact.
-
-    A pair's distance changes by at most 2·max|Δx_fluct| (the two fluctuating
-    displacements since the build) plus ||h·h_ref⁻¹ − I||·(cutoff) from the affine
-    deformation of the cell; the list stays valid while that is below the skin.
-    """
-    n = pos.shape[0]
-    rmax = 0.0
-    for i in range(n):
-        if radius[i] > rmax:
-            rmax = radius[i]
+def max_displacement2(pos, ref_pos, h):
+    """max_i |h·(s_i − s_ref,i)|² over the particles (minimum image) [m²]."""
     dmax2 = 0.0
-    for i in range(n):
+    for i in range(pos.shape[0]):
         s0 = pos[i, 0] - ref_pos[i, 0]
         s1 = pos[i, 1] - ref_pos[i, 1]
         s2 = pos[i, 2] - ref_pos[i, 2]
@@ -221,6 +211,14 @@ def needs_rebuild(pos, ref_pos, h, ref_h, radius, skin):
         d = d0 * d0 + d1 * d1 + d2 * d2
         if d > dmax2:
             dmax2 = d
+    return dmax2
+
+
+@njit(cache=True, error_model="numpy")
+def rebuild_due(dmax2, h, ref_h, rmax, skin):
+    """The criterion of :func:`needs_rebuild` given the largest squared fluctuating
+    displacement ``dmax2`` (so that the engine can measure it while it moves the
+    particles) and the largest radius ``rmax``."""
     # Frobenius norm bounds the spectral norm of F − I, F = h·h_ref⁻¹
     inv = inverse3(ref_h)
     fro2 = 0.0
@@ -232,3 +230,18 @@ def needs_rebuild(pos, ref_pos, h, ref_h, radius, skin):
             fro2 += v * v
     affine = np.sqrt(fro2) * (2.0 * rmax + skin)
     return 2.0 * np.sqrt(dmax2) + affine >= skin
+
+
+@njit(cache=True, error_model="numpy")
+def needs_rebuild(pos, ref_pos, h, ref_h, radius, skin):
+    """True when a pair outside the Verlet list could now be in contact.
+
+    A pair's distance changes by at most 2·max|Δx_fluct| (the two fluctuating
+    displacements since the build) plus ||h·h_ref⁻¹ − I||·(cutoff) from the affine
+    deformation of the cell; the list stays valid while that is below the skin.
+    """
+    rmax = 0.0
+    for i in range(pos.shape[0]):
+        if radius[i] > rmax:
+            rmax = radius[i]
+    return rebuild_due(max_displacement2(pos, ref_pos, h), h, ref_h, rmax, skin)
