@@ -79,17 +79,25 @@ class RevParams:
         for name in ("min_load_steps", "relax_max_steps", "check_every"):
             v = getattr(self, name)
             _check(name, v, isinstance(v, int) and v >= 1, "an integer >= 1")
-        self.scene()  # the rev parameter classes check the rest (radii, stiffness, χ*, α)
+        try:  # the rev parameter classes check the rest (radii, stiffness, χ*, α, dt)
+            self.scene()
+        except ValueError as exc:  # name the key as the case file spells it
+            raise ValueError(_case_key(str(exc))) from None
 
     def scene(self):
         """(ParticleParams, ContactParams, BondParams, DynamicsParams) of the REVs."""
         from rev import BondParams, ContactParams, DynamicsParams, ParticleParams
-        return (ParticleParams(n_particles=self.particles, radius_min=self.radius_min,
-                               radius_max=self.radius_max, density=self.density),
-                ContactParams(kn=self.kn, kt=self.kt, friction=self.friction),
-                BondParams(enabled=self.bonds, kn=self.kn_coh, kt=self.kt_coh,
-                           delta_n0=self.delta_n0, delta_t0=self.delta_t0, alpha=self.alpha,
-                           chi_star=self.chi_star),
+        particles = ParticleParams(n_particles=self.particles, radius_min=self.radius_min,
+                                   radius_max=self.radius_max, density=self.density)
+        contact = ContactParams(kn=self.kn, kt=self.kt, friction=self.friction)
+        try:
+            bonds = BondParams(enabled=self.bonds, kn=self.kn_coh, kt=self.kt_coh,
+                               delta_n0=self.delta_n0, delta_t0=self.delta_t0,
+                               alpha=self.alpha, chi_star=self.chi_star)
+        except ValueError as exc:  # BondParams says kn/kt for the bond stiffnesses
+            name, sep, rest = str(exc).partition(" = ")
+            raise ValueError(f"{_BOND_KEYS.get(name, name)}{sep}{rest}") from None
+        return (particles, contact, bonds,
                 DynamicsParams(dt_fraction=self.dt_fraction, local_damping=self.local_damping))
 
     @classmethod
@@ -103,6 +111,20 @@ class RevParams:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+# rev parameter names that differ from the case keys, by the class that checks them
+_SCENE_KEYS = {"n_particles": "particles", "enabled": "bonds"}
+_BOND_KEYS = {"kn": "kn_coh", "kt": "kt_coh"}
+
+
+def _case_key(message: str) -> str:
+    name, sep, rest = message.partition(" = ")
+    if not sep:
+        return message
+    if name in _SCENE_KEYS:
+        return f"{_SCENE_KEYS[name]} = {rest}"
+    return message
 
 
 def prepare_realization(params: RevParams, k: int, sigma0: float):
@@ -139,9 +161,15 @@ def evaluate_rev(committed, strain, params: RevParams):
     """
     t0 = time.perf_counter()
     strain3 = strain_to_tensor(strain)
-    pressure = _pressure(committed)
     trial = committed.copy()
-    sigma, out = _respond(trial, strain3, params, pressure)
+    from rev.loading import _refused, precheck
+    refused = precheck(committed)  # NaN/Inf state, unstable time step: a status, no run
+    if refused:
+        out = _refused(trial, refused)
+        sigma, pressure = out["stress"], 1.0
+    else:
+        pressure = _pressure(committed)
+        sigma, out = _respond(trial, strain3, params, pressure)
     status = _status(out)
     dem_steps = out["load_steps"] + out["relax_steps"]
     tangent = np.zeros((3, 3))
@@ -154,7 +182,7 @@ def evaluate_rev(committed, strain, params: RevParams):
         if not np.all(np.isfinite(tangent)):
             status = STATUS_NOT_FINITE
     stress, sigma_zz = tensor_to_stress(sigma)
-    if not np.all(np.isfinite(stress)):
+    if not np.all(np.isfinite(stress)) and not refused:  # a refused REV keeps its reason
         status = STATUS_NOT_FINITE
     nb = max(trial.n_bonds, 1)
     diag = {
@@ -178,6 +206,9 @@ def _pressure(assembly) -> float:
 
 
 def _status(out) -> int:
+    """Per-GP status of a deform() output: 2 (NaN/Inf) → NOT_FINITE; any other engine
+    failure (not balanced, cell too small, unstable time step) or a vanished contact
+    network (no contact and no intact bond: zero stiffness) → FAILED."""
     if out["status"] == 2:
         return STATUS_NOT_FINITE
     if out["status"] != 0:

@@ -16,8 +16,13 @@ import time
 import numpy as np
 
 from .diagnostics import inertial_number, measure
-from .engine import CellControl, OK, run
+from .engine import CellControl, NON_FINITE, OK, STATUS_NAMES, run
 from .state import Assembly
+
+# a status of deform() beyond the engine's: the state's time step exceeds the stability
+# limit for its stiffness and masses (nothing is run)
+UNSTABLE_TIME_STEP = 4
+STATUS_NAMES.setdefault(UNSTABLE_TIME_STEP, "time step above the stability limit")
 
 CURVE_COLUMNS = (
     "step", "eps_xx", "eps_yy", "eps_zz", "sig_xx", "sig_yy", "sig_zz", "sig_xy",
@@ -36,12 +41,19 @@ def deform(assembly: Assembly, strain, n_steps: int, *, relax_tol: float = 1e-3,
     see ``rev.engine.STATUS_NAMES``), ``load_steps``, ``relax_steps``, ``inertial_number``
     of the loading phase and ``broken_opening_call``/``broken_shear_call`` (bonds broken
     during this call).
+
+    Guards (a status, never a crash): a state with NaN/Inf (``status`` 2) or a time step
+    above :meth:`Assembly.max_stable_time_step` (``UNSTABLE_TIME_STEP``) is not run at all;
+    NaN/Inf appearing in forces or positions during the run gives status 2.
     """
     strain = np.asarray(strain, float).reshape(3, 3)
     if not np.all(np.isfinite(strain)):
         raise ValueError("strain: every component must be finite")
     if not (isinstance(n_steps, (int, np.integer)) and n_steps >= 1):
         raise ValueError(f"n_steps = {n_steps!r} is out of range: valid is an integer >= 1")
+    refused = precheck(assembly)
+    if refused:
+        return _refused(assembly, refused)
     strain = 0.5 * (strain + strain.T)
     increment = strain - assembly.strain()
     rate = increment / (n_steps * assembly.time_step)
@@ -64,9 +76,30 @@ def deform(assembly: Assembly, strain, n_steps: int, *, relax_tol: float = 1e-3,
     out.update(status=int(status), load_steps=loading.steps, relax_steps=relax_steps,
                inertial_number=inertial_number(assembly, rate_norm, max(out["mean_pressure"], 0.0)),
                broken_opening_call=broken_opening, broken_shear_call=broken_shear)
-    if not np.all(np.isfinite(out["stress"])):
-        out["status"] = 2
+    if not np.all(np.isfinite(out["stress"])) or not assembly.is_finite():
+        out["status"] = NON_FINITE
     return out
+
+
+def precheck(assembly: Assembly) -> int:
+    """0 if ``assembly`` may be run, else the status that refuses it (see :func:`deform`)."""
+    if not assembly.is_finite():
+        return NON_FINITE
+    if not assembly.time_step_stable():
+        return UNSTABLE_TIME_STEP
+    return OK
+
+
+def _refused(assembly: Assembly, status: int) -> dict:
+    """The output of a :func:`deform` that did not run (no contact search on a bad state)."""
+    nan = float("nan")
+    return {"stress": np.full((3, 3), nan), "strain": np.full((3, 3), nan),
+            "mean_pressure": nan, "unbalanced": nan, "n_contacts": 0, "n_sliding": 0,
+            "coordination": 0.0, "mechanical_coordination": 0.0, "kinetic_energy": nan,
+            "n_bonds": assembly.n_bonds, "bonds_intact": 0, "bonds_damaged": 0,
+            "bonds_broken": 0, "broken_opening": 0, "broken_shear": 0, "mean_damage": nan,
+            "step": assembly.step, "status": int(status), "load_steps": 0, "relax_steps": 0,
+            "inertial_number": nan, "broken_opening_call": 0, "broken_shear_call": 0}
 
 
 def biaxial_rate(assembly: Assembly, sigma3: float, inertial: float) -> float:

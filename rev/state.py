@@ -3,6 +3,12 @@
 ``Assembly.copy()`` is an in-memory snapshot (array copies, no serialisation); a run
 restored from it reproduces the same bits. ``save(path)`` / ``Assembly.load(path)`` write
 and read a single ``.npz`` (parameters as JSON inside it).
+
+Guards: the explicit integration is stable for dt ≤ ``MAX_DT_FRACTION``·sqrt(m_min/k_max)
+(:meth:`Assembly.max_stable_time_step`); constructing an Assembly with a larger explicit
+``time_step`` is a ValueError, and a state that has one anyway (loaded from a file, or
+edited) is refused by :func:`rev.deform` with a status (``UNSTABLE_TIME_STEP``), as is a
+state with NaN/Inf in its positions, velocities or cell (:meth:`Assembly.is_finite`).
 """
 from __future__ import annotations
 
@@ -43,6 +49,12 @@ def _morton(x, y, z) -> np.ndarray:
         key |= ((y >> bit) & 1) << (3 * bit + 1)
         key |= ((z >> bit) & 1) << (3 * bit)
     return key
+
+
+MAX_DT_FRACTION = 0.5  # dt ≤ this · sqrt(m_min / k_max); DynamicsParams.dt_fraction's cap
+
+_FLOAT_STATE = ("pos", "vel", "spin", "h", "hdot", "h_ref", "servo_int", "tang", "bond_ref",
+                "bond_disp", "bond_chi", "bond_damage")
 
 
 class Assembly:
@@ -100,6 +112,11 @@ class Assembly:
         self.bond_mode = np.zeros(0, np.int8)
         self.counters = np.zeros(2, np.int64)
         self.time_step = float(time_step) if time_step is not None else self.stable_time_step()
+        if not self.time_step_stable():
+            raise ValueError(
+                f"time_step = {self.time_step!r} is out of range: valid is in (0, "
+                f"{self.max_stable_time_step()!r}] s (= {MAX_DT_FRACTION}·sqrt(m_min/k_max) "
+                f"for these masses and stiffnesses)")
         self.needs_list = True  # no Verlet list yet: built before the first step
 
     # ----------------------------------------------------------------- physics
@@ -119,11 +136,25 @@ class Assembly:
     def step(self) -> int:
         return int(self.counters[0])
 
+    def _k_max(self) -> float:
+        k = self.contact.kn + (self.bonds.kn if self.bonds.active else 0.0)
+        return max(k, self.contact.kt + (self.bonds.kt if self.bonds.active else 0.0))
+
     def stable_time_step(self) -> float:
         """dt = dt_fraction · sqrt(m_min / k_max), k_max = Kn (+ Kn_coh if bonded) [s]."""
-        k = self.contact.kn + (self.bonds.kn if self.bonds.active else 0.0)
-        k = max(k, self.contact.kt + (self.bonds.kt if self.bonds.active else 0.0))
-        return self.dynamics.dt_fraction * float(np.sqrt(self.mass.min() / k))
+        return self.dynamics.dt_fraction * float(np.sqrt(self.mass.min() / self._k_max()))
+
+    def max_stable_time_step(self) -> float:
+        """The largest admissible dt: MAX_DT_FRACTION · sqrt(m_min / k_max) [s]."""
+        return MAX_DT_FRACTION * float(np.sqrt(self.mass.min() / self._k_max()))
+
+    def time_step_stable(self) -> bool:
+        dt = self.time_step
+        return bool(np.isfinite(dt) and 0 < dt <= self.max_stable_time_step() * (1 + 1e-12))
+
+    def is_finite(self) -> bool:
+        """No NaN/Inf in positions, velocities, spins, the cell or the histories."""
+        return all(bool(np.all(np.isfinite(getattr(self, name)))) for name in _FLOAT_STATE)
 
     def strain(self) -> np.ndarray:
         """Small strain of the cell relative to h_ref, sym(h·h_ref⁻¹) − I, (3,3)."""

@@ -20,9 +20,9 @@ confining_pressure = 20.0e6
 platens = "rough"
 axial_strain = [{strain}]
 [steps]
-initial_increment = 1.0e-3
+initial_increment = {increment}
 min_increment = 1.0e-4
-max_increment = 1.0e-3
+max_increment = {increment}
 [newton]
 rtol = 1.0e-4
 atol = 1.0
@@ -30,5 +30,10 @@ max_iterations = 12
 """
 
 
-def tiny_case(tangent="perturbation", strain=-0.002):
-    return TINY_REV_CASE.format(tangent=tangent, strain=strain)
+def tiny_case(tangent="perturbation", strain=-0.002, increment="1.0e-3"):
+    return TINY_REV_CASE.format(tangent=tangent, strain=strain, increment=increment)
+
+
+def restart_case():
+    """Six steps of the tiny case (a run long enough to be killed in the middle)."""
+    return tiny_case(strain=-0.003, increment="5.0e-4")

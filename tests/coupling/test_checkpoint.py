@@ -1,0 +1,276 @@
+"""Checkpoint/restart: a killed run, resumed, ends bitwise where the uninterrupted one does."""
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from coupling import checkpoint as ckpt
+from coupling import driver
+from fem import LoadProgram, NewtonOptions, StepOptions, run_steps
+from rev_cases import restart_case
+
+CASES = Path(__file__).resolve().parents[2] / "cases"
+TIMING = {"wall_time", "t_material", "t_assembly_solve"}  # wall times: not deterministic
+
+
+def read_csv(path):
+    with open(path) as fh:
+        return [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(fh)]
+
+
+def fields(path):
+    out = {}
+    with h5py.File(path) as f:
+        f.visititems(lambda name, obj: out.__setitem__(name, obj[()])
+                     if isinstance(obj, h5py.Dataset) else None)
+    return out
+
+
+def assert_same_run(ref: Path, other: Path):
+    for name in ("steps.csv", "newton.csv", "attempts.csv"):
+        assert read_csv(other / name) == read_csv(ref / name), name
+    a, b = fields(ref / "fields.h5"), fields(other / "fields.h5")
+    assert set(a) == set(b)
+    for key, value in a.items():
+        if not key.endswith("_seconds"):
+            np.testing.assert_array_equal(b[key], value, err_msg=key)
+    assert (other / "fields.xdmf").read_text() == (ref / "fields.xdmf").read_text()
+    summary = json.loads((other / "summary.json").read_text())
+    assert summary["completed"] and not summary["interrupted"]
+
+
+def mpiexec():
+    exe = shutil.which("mpiexec", path=os.path.dirname(sys.executable)) or shutil.which("mpiexec")
+    if exe is None:
+        pytest.skip("mpiexec not found")
+    return exe
+
+
+def command(args, ranks=1):
+    base = [sys.executable, "-m", "coupling.cli", "run"] + args + ["--quiet"]
+    return base if ranks == 1 else [mpiexec(), "-n", str(ranks)] + base
+
+
+def run(args, ranks=1, timeout=300):
+    proc = subprocess.run(command(args, ranks), capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+def manifest_step(out: Path) -> int:
+    try:
+        return json.loads((out / "checkpoint" / "manifest.json").read_text())["step"]
+    except (OSError, ValueError, KeyError):
+        return -1
+
+
+def start_and_kill(case: Path, out: Path, ranks: int, sig=signal.SIGKILL, when=None):
+    """Start a run, wait until ``when(out)`` (default: a checkpoint of step >= 2), signal it."""
+    when = when or (lambda o: manifest_step(o) >= 2)
+    proc = subprocess.Popen(command([str(case), "--out", str(out), "--checkpoint-every", "1"],
+                                    ranks), start_new_session=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not when(out):
+        assert proc.poll() is None, f"the run ended before it could be killed: {proc.stderr.read()}"
+        assert time.monotonic() < deadline, "no checkpoint within 120 s"
+        time.sleep(0.01)
+    if sig == signal.SIGKILL:
+        os.killpg(proc.pid, signal.SIGKILL)  # the launcher and every rank, no cleanup at all
+    else:
+        os.kill(proc.pid, sig)
+    stdout, stderr = proc.communicate(timeout=120)
+    return proc.returncode, stderr
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The uninterrupted serial run of the restart case."""
+    root = tmp_path_factory.mktemp("restart")
+    case = root / "case.toml"
+    case.write_text(restart_case())
+    run([str(case), "--out", str(root / "ref")])
+    return case, root / "ref"
+
+
+def test_sigkill_then_resume_is_bitwise_the_uninterrupted_run(reference, tmp_path):
+    case, ref = reference
+    out = tmp_path / "killed"
+    code, _ = start_and_kill(case, out, ranks=1)
+    assert code == -signal.SIGKILL
+    assert not (out / "summary.json").exists()
+    saved = tmp_path / "killed_copy"
+    shutil.copytree(out, saved)  # for a restart on another number of ranks below
+    run(["--resume", str(out)])
+    assert_same_run(ref, out)
+    # the serial checkpoint continues on 3 ranks: REVs reassigned by Gauss-point id
+    run(["--resume", str(saved)], ranks=3)
+    assert_same_run(ref, saved)
+
+
+@pytest.mark.mpi
+def test_sigkill_under_mpiexec_then_resume_is_bitwise_the_uninterrupted_run(reference, tmp_path):
+    case, ref = reference
+    out = tmp_path / "killed"
+    code, _ = start_and_kill(case, out, ranks=2)
+    assert code != 0
+    assert not (out / "summary.json").exists()
+    manifest = json.loads((out / "checkpoint" / "manifest.json").read_text())
+    blocks = manifest["material"]["blocks"]
+    assert [(b["lo"], b["hi"]) for b in blocks] == [(0, 4), (4, 8)]  # one file per rank
+    run(["--resume", str(out)], ranks=2)
+    assert_same_run(ref, out)
+
+
+def test_sigterm_checkpoints_at_the_next_committed_step_and_exits_143(reference, tmp_path):
+    case, ref = reference
+    out = tmp_path / "term"
+
+    def two_steps(o):
+        try:
+            return len(read_csv(o / "steps.csv")) >= 3
+        except OSError:
+            return False
+
+    code, stderr = start_and_kill(case, out, ranks=1, sig=signal.SIGTERM, when=two_steps)
+    assert code == 128 + signal.SIGTERM, stderr
+    assert "SIGTERM received" in stderr and "--resume" in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert not summary["completed"] and summary["interrupted"].startswith("SIGTERM")
+    steps = read_csv(out / "steps.csv")
+    assert manifest_step(out) == len(steps) - 1 == summary["last_checkpoint_step"] >= 2
+    run(["--resume", str(out)])
+    assert_same_run(ref, out)
+
+
+# --- in-process: the protocol itself, on analytic materials (fast) ----------------------
+
+def softening_case():
+    raw = tomllib.loads((CASES / "biaxial_softening.toml").read_text())
+    raw["output"] = {"xdmf": True, "figures": False}
+    return driver.resolve_case(raw)
+
+
+def test_run_steps_continues_from_a_controller_state_bitwise():
+    case = softening_case()
+    problem, material, program, steps, newton = driver.build(case)
+    full = run_steps(problem, material, program, steps, newton)
+
+    class StopAt:
+        def on_commit(self, ctrl):
+            if ctrl["step"] == 3:
+                self.ctrl, self.state = ctrl, material.state_dict()
+                return "test stop"
+
+    stop = StopAt()
+    problem, material, *_ = driver.build(case)
+    part = run_steps(problem, material, program, steps, newton, [stop])
+    assert part.interrupted == "test stop" and len(part.steps) == 4
+    problem, material, *_ = driver.build(case)
+    material.load_state_dict(stop.state)
+    rest = run_steps(problem, material, program, steps, newton, start=stop.ctrl)
+    assert rest.completed
+    drop = lambda rows: [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]
+    assert drop(rest.steps) == drop(full.steps)
+    assert rest.u.tobytes() == full.u.tobytes()
+
+
+def test_a_kill_while_writing_a_checkpoint_leaves_the_previous_one(tmp_path, monkeypatch):
+    case = softening_case()
+    out = tmp_path / "run"
+    real = ckpt._atomic_text
+    calls = {"n": 0}
+
+    def killed_in_the_third_manifest(path, text):
+        calls["n"] += 1
+        if calls["n"] == 3:  # step 3: its state files are written, its manifest half
+            (path.parent / f".{path.name}.half.tmp").write_text(text[: len(text) // 2])
+            raise KeyboardInterrupt("killed while writing the manifest")
+        real(path, text)
+
+    monkeypatch.setattr(ckpt, "_atomic_text", killed_in_the_third_manifest)
+    with pytest.raises(KeyboardInterrupt):
+        driver.run_case(case, out, checkpoint_every=1)
+    manifest = ckpt.load_manifest(out)  # intact, and every file it names exists
+    assert manifest["step"] == 2
+    assert (out / "checkpoint" / "fe_s000003.npz").exists()  # the unfinished one's files
+    monkeypatch.setattr(ckpt, "_atomic_text", real)
+    driver.run_case(case, out, resume=True, checkpoint_every=1)
+    ref = tmp_path / "ref"
+    driver.run_case(case, ref)
+    assert_same_run(ref, out)
+    last = ckpt.load_manifest(out)["step"]
+    assert sorted(p.name for p in (out / "checkpoint").iterdir()) == sorted(
+        ["manifest.json", f"fe_s{last:06d}.npz", f"material_s{last:06d}.npz"])
+
+
+def test_resume_drops_rows_written_after_the_checkpoint(tmp_path, monkeypatch):
+    case = softening_case()
+    ref, out = tmp_path / "ref", tmp_path / "run"
+    driver.run_case(case, ref)
+
+    class StopAt:
+        def on_commit(self, ctrl):
+            return "stop" if ctrl["step"] == 4 else None
+
+    # checkpoints every 3 steps; the run goes on to step 4 (rows and fields past step 3)
+    import fem
+    real = fem.run_steps
+    monkeypatch.setattr(fem, "run_steps", lambda p, m, prog, st, nw, obs, **kw:
+                        real(p, m, prog, st, nw, list(obs) + [StopAt()], **kw))
+    result = driver.run_case(case, out, checkpoint_every=3)
+    monkeypatch.setattr(fem, "run_steps", real)
+    assert result.interrupted and len(read_csv(out / "steps.csv")) == 5
+    with h5py.File(out / "fields.h5") as f:
+        assert "step4" in f
+    assert ckpt.load_manifest(out)["step"] == 3
+    driver.run_case(case, out, resume=True)
+    assert_same_run(ref, out)
+
+
+def test_an_unreadable_hdf5_file_is_moved_aside_and_the_run_continues(tmp_path, capsys):
+    case = softening_case()
+    out = tmp_path / "run"
+    driver.run_case(case, out, checkpoint_every=2)
+    step = ckpt.load_manifest(out)["step"]
+    (out / "fields.h5").write_bytes(b"not an HDF5 file")
+    result = driver.run_case(case, out, resume=True)
+    assert result.completed
+    assert "unreadable" in capsys.readouterr().err
+    assert (out / "fields.h5.corrupt").read_bytes() == b"not an HDF5 file"
+    with h5py.File(out / "fields.h5") as f:
+        assert "mesh" in f and "step0" not in f
+
+
+def test_resume_errors_leave_the_directory_untouched(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "case.toml").write_text((CASES / "biaxial_elastic.toml").read_text())
+    (out / "steps.csv").write_text("precious\n")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert driver.main(["run", "--resume", str(out)]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert driver.main(["run", str(CASES / "biaxial_elastic.toml"), "--resume", str(out)]) == 2
+    assert "do not give a CASE" in capsys.readouterr().err
+    assert driver.main(["run", "--resume", str(tmp_path / "nowhere")]) == 2
+    assert "case.toml" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_a_fresh_run_with_force_discards_an_old_checkpoint(tmp_path):
+    case = softening_case()
+    out = tmp_path / "run"
+    driver.run_case(case, out, checkpoint_every=2)
+    assert (out / "checkpoint" / "manifest.json").exists()
+    driver.run_case(case, out, force=True)
+    assert not (out / "checkpoint").exists()
