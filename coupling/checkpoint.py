@@ -26,7 +26,9 @@ the records and fields are then bitwise those of the uninterrupted run (wall tim
 
 Signals: :class:`Checkpointer` turns the first SIGTERM/SIGINT into "write a checkpoint at
 the next committed step and stop" (exit code 128 + signal number: 143, 130); a second one
-interrupts at once (the last checkpoint is still intact).
+interrupts at once (the last checkpoint is still intact). A checkpoint that cannot be
+written (a full disk, a rank's I/O error) is reported and skipped: the previous one stands
+and the run goes on.
 """
 from __future__ import annotations
 
@@ -220,7 +222,7 @@ class Checkpointer:
     """
 
     def __init__(self, out, material, every: int, outputs=(), xdmf: bool = False,
-                 n_points: int = 0, signals: bool = True, stream=sys.stderr):
+                 n_points: int = 0, signals: bool = True, stream=None):
         self.out = Path(out)
         self.dir = checkpoint_dir(out)
         self.material = material
@@ -228,9 +230,9 @@ class Checkpointer:
         self.outputs = list(outputs)
         self.xdmf = xdmf
         self.n_points = n_points
-        self.stream = stream
+        self._stream = stream
         self.signal = None  # the signal number received, if any
-        self.last_step = None
+        self.last_step = None  # step of the last checkpoint written (or found on resume)
         self._old_handlers = {}
         self.dir.mkdir(parents=True, exist_ok=True)
         if signals:
@@ -239,6 +241,10 @@ class Checkpointer:
                     self._old_handlers[sig] = signal.signal(sig, self._on_signal)
                 except ValueError:  # not the main thread
                     pass
+
+    @property
+    def stream(self):
+        return self._stream if self._stream is not None else sys.stderr
 
     def _on_signal(self, signum, frame):
         if self.signal is not None:  # second signal: stop now, the last checkpoint stands
@@ -260,10 +266,19 @@ class Checkpointer:
 
     def on_commit(self, controller: dict):
         due = self.every > 0 and controller["step"] % self.every == 0
+        written = False
         if due or self.signal is not None:
-            self.write(controller)
+            try:
+                self.write(controller)
+                written = True
+            except (OSError, RuntimeError) as exc:  # a full disk, a rank that cannot write
+                print(f"fe2dem: warning: checkpoint at step {controller['step']} failed "
+                      f"({exc}); the previous one (step {self.last_step}) stands and the run "
+                      f"goes on", file=self.stream, flush=True)
         if self.signal is not None:
-            return f"{signal.Signals(self.signal).name} (checkpoint at step {controller['step']})"
+            where = (f"checkpoint at step {controller['step']}" if written else
+                     f"checkpoint failed, last one at step {self.last_step}")
+            return f"{signal.Signals(self.signal).name} ({where})"
         return None
 
     def write(self, controller: dict) -> None:

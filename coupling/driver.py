@@ -472,6 +472,8 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
                                              outputs=_Recorders.FILES,
                                              xdmf=case["output"]["xdmf"],
                                              n_points=problem.n_points, signals=signals)
+            if manifest is not None:
+                checkpointer.last_step = manifest["step"]
             observers.append(checkpointer)
         result = run_steps(problem, material, program, steps, newton, observers, start=start)
     finally:

@@ -214,6 +214,31 @@ def test_a_kill_while_writing_a_checkpoint_leaves_the_previous_one(tmp_path, mon
         ["manifest.json", f"fe_s{last:06d}.npz", f"material_s{last:06d}.npz"])
 
 
+def test_a_full_disk_skips_a_checkpoint_and_the_run_goes_on(tmp_path, monkeypatch, capsys):
+    case = softening_case()
+    out = tmp_path / "run"
+    real = ckpt.atomic_savez
+    calls = {"n": 0}
+
+    def disk_full_after_step_2(path, arrays):
+        calls["n"] += 1
+        if calls["n"] > 4:
+            raise OSError(28, "No space left on device")
+        real(path, arrays)
+
+    monkeypatch.setattr(ckpt, "atomic_savez", disk_full_after_step_2)
+    result = driver.run_case(case, out, checkpoint_every=1)
+    assert result.completed
+    err = capsys.readouterr().err
+    assert "checkpoint at step 3 failed" in err and "No space left" in err
+    assert ckpt.load_manifest(out)["step"] == 2  # the last good one, intact
+    monkeypatch.setattr(ckpt, "atomic_savez", real)
+    driver.run_case(case, out, resume=True)
+    ref = tmp_path / "ref"
+    driver.run_case(case, ref)
+    assert_same_run(ref, out)
+
+
 def test_resume_drops_rows_written_after_the_checkpoint(tmp_path, monkeypatch):
     case = softening_case()
     ref, out = tmp_path / "ref", tmp_path / "run"
