@@ -439,7 +439,7 @@ def parse(argv=None):
     p.add_argument("--initial-increment", type=float, default=1e-3)
     p.add_argument("--max-increment", type=float, default=2e-3)
     p.add_argument("--min-increment", type=float, default=1e-5)
-    p.add_argument("--rtol", type=float, default=1e-4)
+    p.add_argument("--rtol", type=float, default=5e-4)
     p.add_argument("--max-iterations", type=int, default=15)
     p.add_argument("--tiny", action="store_true", help="CI size: 1×2 mesh, 40 spheres")
     p.add_argument("--force", action="store_true", help="resume into a non-empty DIR")

@@ -106,8 +106,8 @@ min_increment = 1.0e-5
 max_increment = 2.0e-3
 
 [newton]
-rtol = 1.0e-4
-atol = 1.0
+rtol = 5.0e-4       # above the REV noise floor near the peak (bench/roughness.md)
+atol = 100.0        # N/m
 max_iterations = 15
 """
 

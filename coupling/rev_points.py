@@ -60,7 +60,7 @@ class RevParams:
     relax_tol: float = 1e-2          # unbalanced-force ratio ending the relaxation
     relax_max_steps: int = 20000     # relaxation cap (deterministic)
     check_every: int = 20            # relaxation check interval [steps]
-    perturbation: float = 1e-5       # strain step of the perturbation tangent [-]
+    perturbation: float = 3e-5       # strain step of the perturbation tangent [-] (bench/roughness.md)
     local_damping: float = 0.4       # Cundall coefficient
     dt_fraction: float = 0.2
 
