@@ -95,7 +95,7 @@ def _run_one(job) -> tuple[str, float, int]:
     case_path, out = job
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     t0 = time.perf_counter()
-    with open(Path(out).with_suffix(".log"), "w") as log:
+    with open(Path(out).parent / (Path(out).name + ".log"), "w") as log:
         proc = subprocess.run([sys.executable, "-m", "coupling.cli", "run", str(case_path),
                                "--out", str(out), "--quiet", "--force"],
                               stdout=log, stderr=subprocess.STDOUT, env=env)
