@@ -76,6 +76,8 @@ DEFAULT_CASE = """\
 # The default FE² case (`fe2dem run` with no argument): a plane-strain biaxial specimen
 # whose every Gauss point is a bonded 3D periodic REV. Small enough for a laptop
 # (a few minutes on 2 cores); scale it up with the mesh, `particles` and mpiexec.
+# With χ* = 1 or 2 these 100-sphere REVs make Newton stall at the specimen's peak
+# (about −0.79 %): the run then stops cleanly at the minimum increment.
 name = "biaxial_rev"
 
 [mesh]
@@ -90,7 +92,7 @@ kind = "rev"
 particles = 100         # spheres per REV
 realizations = 4        # distinct packings, assigned by Gauss-point id
 seed = 0
-chi_star = 2.0          # progressive damage (1 = brittle)
+chi_star = 3.0          # progressive damage (1 = brittle; 1 and 2 stop at the peak here)
 delta_n0 = 2.5e-6       # m
 delta_t0 = 2.5e-6       # m
 tangent = "condensed"
@@ -98,7 +100,7 @@ tangent = "condensed"
 [loading]
 confining_pressure = 20.0e6   # Pa
 platens = "rough"
-axial_strain = [-0.015]
+axial_strain = [-0.01]  # through the peak (about -0.98 %)
 
 [steps]
 initial_increment = 1.0e-3
