@@ -524,10 +524,12 @@ def _cli_run(args) -> int:
     else:
         case = load_case(args.case)
         out = Path(args.out) if args.out else Path("runs") / case["name"]
-    comm = None
-    if case["material"]["kind"] == "rev":
-        from coupling.farm import world
-        comm = world()
+    from coupling.farm import world
+    comm = world()
+    if comm is not None and case["material"]["kind"] != "rev":
+        # only REVs are farmed: N ranks would run N copies into the same directory
+        raise ValueError(f"material.kind = {case['material']['kind']!r} runs in one process; "
+                         f"launch it without mpiexec (only kind = 'rev' uses MPI ranks)")
     if comm is not None and comm.Get_rank() != 0:
         # a worker rank: hold a block of REVs and serve rank 0 until it says stop; signals
         # are rank 0's business (it checkpoints, with the workers' help, then stops them)

@@ -57,6 +57,7 @@ class RevParams:
     tangent: str = "condensed"       # one of TANGENTS
     inertial_number: float = 1e-3    # sets the DEM steps of a strain increment
     min_load_steps: int = 20         # DEM steps of the loading phase, at least
+    max_load_steps: int = 200000     # more (a Gauss point losing its confinement) = failed
     relax_tol: float = 1e-2          # unbalanced-force ratio ending the relaxation
     relax_max_steps: int = 20000     # relaxation cap (deterministic)
     check_every: int = 20            # relaxation check interval [steps]
@@ -76,7 +77,11 @@ class RevParams:
             v = getattr(self, name)
             _check(name, v, isinstance(v, (int, float)) and math.isfinite(v) and v > 0, "> 0")
         _check("inertial_number", self.inertial_number, self.inertial_number <= 0.1, "<= 0.1")
-        for name in ("min_load_steps", "relax_max_steps", "check_every"):
+        if isinstance(self.max_load_steps, int) and isinstance(self.min_load_steps, int):
+            _check("max_load_steps", self.max_load_steps,
+                   self.max_load_steps >= self.min_load_steps,
+                   f">= min_load_steps = {self.min_load_steps}")
+        for name in ("min_load_steps", "max_load_steps", "relax_max_steps", "check_every"):
             v = getattr(self, name)
             _check(name, v, isinstance(v, int) and v >= 1, "an integer >= 1")
         try:  # the rev parameter classes check the rest (radii, stiffness, χ*, α, dt)
@@ -148,7 +153,13 @@ def load_steps(assembly, params: RevParams, increment: np.ndarray, pressure: flo
 def _respond(trial, strain3, params: RevParams, pressure: float):
     """Deform ``trial`` (in place) to the total strain; (stress3x3, deform output)."""
     from rev import deform
+    from rev.loading import _refused
     n = load_steps(trial, params, strain3 - trial.strain(), pressure)
+    if n > params.max_load_steps:
+        # the rate set by the inertial number at this (low) pressure would take too long:
+        # a failed Gauss point (the step is cut), not an iteration that stalls for hours
+        out = _refused(trial, 1)
+        return out["stress"], out
     out = deform(trial, strain3, n, relax_tol=params.relax_tol,
                  relax_max_steps=params.relax_max_steps, check_every=params.check_every)
     return out["stress"], out
@@ -176,13 +187,15 @@ def evaluate_rev(committed, strain, params: RevParams):
     t_tangent = 0.0
     if status == STATUS_OK:
         t1 = time.perf_counter()
-        tangent, extra = _tangent(committed, trial, strain, sigma, params, pressure)
+        tangent, extra, tangent_status = _tangent(committed, trial, strain, sigma, params,
+                                                  pressure)
         t_tangent = time.perf_counter() - t1
         dem_steps += extra
-        if not np.all(np.isfinite(tangent)):
+        status = tangent_status
+        if status == STATUS_OK and not np.all(np.isfinite(tangent)):
             status = STATUS_NOT_FINITE
     stress, sigma_zz = tensor_to_stress(sigma)
-    if not np.all(np.isfinite(stress)) and not refused:  # a refused REV keeps its reason
+    if status == STATUS_OK and not np.all(np.isfinite(stress)):  # a failure keeps its reason
         status = STATUS_NOT_FINITE
     nb = max(trial.n_bonds, 1)
     diag = {
@@ -219,7 +232,9 @@ def _status(out) -> int:
 
 
 def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float):
-    """Plane-strain tangent (3,3) by the chosen method, and the extra DEM steps it cost."""
+    """Plane-strain tangent (3,3) by the chosen method, the extra DEM steps it cost, and
+    a status: a perturbation probe that fails, or a network the condensation cannot
+    factorise, is a failed Gauss point (Newton cuts the step), not a crashed run."""
     if params.tangent == "perturbation":
         base, _ = tensor_to_stress(sigma)
         tangent = np.empty((3, 3))
@@ -231,14 +246,20 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
             probe = committed.copy()
             s_k, out = _respond(probe, strain_to_tensor(e), params, pressure)
             extra += out["load_steps"] + out["relax_steps"]
+            probe_status = _status(out)
+            if probe_status != STATUS_OK:
+                return np.zeros((3, 3)), extra, probe_status
             tangent[:, k] = (tensor_to_stress(s_k)[0] - base) / h
-        return tangent, extra
+        return tangent, extra, STATUS_OK
     from . import tangent as tangents
-    if params.tangent == "affine":
-        c6 = tangents.affine_tangent(trial)
-    else:
-        c6 = tangents.condensed_tangent(trial)
-    return tangent6_to_plane(c6), 0
+    try:
+        if params.tangent == "affine":
+            c6 = tangents.affine_tangent(trial)
+        else:
+            c6 = tangents.condensed_tangent(trial)
+    except (tangents.NoContactNetwork, np.linalg.LinAlgError):
+        return np.zeros((3, 3)), 0, STATUS_FAILED
+    return tangent6_to_plane(c6), 0, STATUS_OK
 
 
 class RevError(RuntimeError):

@@ -148,9 +148,23 @@ def create_bonds(a: Assembly) -> None:
     a.bond_mode = -np.ones(nb, np.int8)
 
 
+def _code_fingerprint() -> str:
+    """Hash of the sources that decide a prepared state (the kernels, the protocol) and
+    of the numba/numpy versions: a cache entry made by other code is never reused."""
+    import numba
+    here = os.path.dirname(os.path.abspath(__file__))
+    h = hashlib.sha256(f"numba {numba.__version__} numpy {np.__version__}".encode())
+    for name in ("forces.py", "engine.py", "neighbors.py", "damage.py", "state.py",
+                 "prepare.py", "params.py"):
+        with open(os.path.join(here, name), "rb") as fh:
+            h.update(fh.read())
+    return h.hexdigest()[:16]
+
+
 def cache_key(particles, contact, bonds, dynamics, servo, sigma0, seed) -> str:
     payload = {
         "version": PROTOCOL_VERSION,
+        "code": _code_fingerprint(),
         "particles": particles.to_dict(), "contact": contact.to_dict(),
         "bonds": bonds.to_dict(), "dynamics": dynamics.to_dict(), "servo": servo.to_dict(),
         "sigma0": float(sigma0), "seed": int(seed),

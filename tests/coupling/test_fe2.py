@@ -131,3 +131,12 @@ def test_an_error_on_a_worker_rank_ends_the_run_with_its_gauss_point(tmp_path):
                   env={"FE2DEM_INJECT_FAULT": "7:raise"}, timeout=120)
     assert proc.returncode != 0
     assert "Gauss point 7" in proc.stderr and "injected fault" in proc.stderr
+
+
+@pytest.mark.mpi
+def test_an_analytic_case_under_mpiexec_is_refused(tmp_path):
+    case = os.path.join(os.path.dirname(__file__), "..", "..", "cases", "biaxial_elastic.toml")
+    proc = mpirun(2, ["run", case, "--out", str(tmp_path / "out"), "--quiet"], timeout=120)
+    assert proc.returncode == 2
+    assert "without mpiexec" in proc.stderr
+    assert not (tmp_path / "out").exists()

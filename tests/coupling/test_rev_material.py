@@ -169,3 +169,53 @@ def test_committed_strain_returns_the_committed_response_without_running():
     assert np.all(again[3]["dem_steps"] == 0) and np.all(first[3]["dem_steps"] > 0)
     moved = f.evaluate(e + 1e-6)  # any other strain runs the REVs from the committed state
     assert np.all(moved[3]["dem_steps"] > 0)
+
+
+def test_a_tangent_that_cannot_be_formed_is_a_failed_gauss_point(monkeypatch):
+    from coupling import tangent
+    params = RevParams(particles=40, realizations=1, seed=5, tangent="condensed")
+    cells = RevCells(params, np.arange(2), SIGMA0)
+
+    def singular(_):
+        raise tangent.NoContactNetwork("no contact network (test)")
+
+    monkeypatch.setattr(tangent, "condensed_tangent", singular)
+    _, _, status, _ = cells.evaluate(np.array([[-1e-4, 0.0, 0.0]] * 2))
+    np.testing.assert_array_equal(status, [rev_points.STATUS_FAILED] * 2)
+
+
+def test_a_failed_perturbation_probe_fails_the_gauss_point(monkeypatch):
+    cells = RevCells(PARAMS, np.arange(1), SIGMA0)
+    real = rev_points._respond
+    calls = {"n": 0}
+
+    def flaky(trial, strain3, params, pressure):
+        sigma, out = real(trial, strain3, params, pressure)
+        calls["n"] += 1
+        if calls["n"] == 3:  # the second probe does not balance
+            out = dict(out, status=1)
+        return sigma, out
+
+    monkeypatch.setattr(rev_points, "_respond", flaky)
+    _, _, status, _ = cells.evaluate(np.array([[-1e-4, 0.0, 0.0]]))
+    assert status[0] == rev_points.STATUS_FAILED
+
+
+def test_an_increment_needing_too_many_dem_steps_is_refused_not_run():
+    params = RevParams(particles=40, realizations=1, seed=5, tangent="perturbation",
+                       min_load_steps=5, max_load_steps=50)
+    cells = RevCells(params, np.arange(1), SIGMA0)
+    _, _, status, diag = cells.evaluate(np.array([[-1e-3, 0.0, 0.0]]))  # ~300 steps
+    assert status[0] == rev_points.STATUS_FAILED and diag["dem_steps"][0] == 0
+    with pytest.raises(ValueError, match="max_load_steps"):
+        RevParams(min_load_steps=100, max_load_steps=10)
+
+
+def test_prepared_rev_cache_key_depends_on_the_code(monkeypatch):
+    import importlib
+    prep = importlib.import_module("rev.prepare")
+    args = (*PARAMS.scene()[:3], PARAMS.scene()[3], rev.ServoParams(), SIGMA0, 0)
+    monkeypatch.setattr(prep, "_code_fingerprint", lambda: "old kernels")
+    old = prep.cache_key(*args)
+    monkeypatch.setattr(prep, "_code_fingerprint", lambda: "new kernels")
+    assert prep.cache_key(*args) != old
