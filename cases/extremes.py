@@ -146,12 +146,10 @@ def main(argv=None) -> int:
         path = root / f"{name}.toml"
         path.write_text(driver.dump_toml(case))
         jobs.append((path, root / name))
-    if args.jobs == 1:
-        results = list(map(_run, jobs))
-    else:
-        from multiprocessing import Pool
-        with Pool(args.jobs) as pool:
-            results = pool.map(_run, jobs)
+    # each job is a child process: threads only wait for them
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(args.jobs) as pool:
+        results = list(pool.map(_run, jobs))
     width = next(iter(cases.values()))["mesh"]["width"]
     rows = [outcome(root / name, code, seconds, width) for name, code, seconds in results]
     with open(root / "extremes.csv", "w", newline="") as fh:

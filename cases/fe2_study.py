@@ -120,17 +120,11 @@ def run_all(args, runs: list[dict], root: Path) -> None:
     if not jobs:
         return
     print(f"running {len(jobs)} case(s), {args.jobs} at a time", flush=True)
-    if args.jobs == 1:
-        results = map(_run_one, jobs)
-    else:
-        from multiprocessing import Pool
-        pool = Pool(args.jobs)
-        results = pool.imap_unordered(_run_one, jobs)
-    for out, seconds, code in results:
-        print(f"  {Path(out).name}: exit {code} after {seconds:.0f} s", flush=True)
-    if args.jobs != 1:
-        pool.close()
-        pool.join()
+    # each job is a child process (`fe2dem run`): threads only wait for them
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(args.jobs) as pool:
+        for out, seconds, code in pool.map(_run_one, jobs):
+            print(f"  {Path(out).name}: exit {code} after {seconds:.0f} s", flush=True)
 
 
 # ---------------------------------------------------------------------------- analysis
