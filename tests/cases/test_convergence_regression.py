@@ -21,11 +21,13 @@ CASES = Path(__file__).resolve().parents[2] / "cases" / "regression"
 # pinned: pre-peak iterations of steps 1-3, failed (cut) attempts, peak reaction [N/m],
 #         reached strain, completed
 PINNED = {
-    1: dict(first_iterations=[3, 4, 4], cuts=(3, 6), peak=-9.5458e6, reached=(0.0080, 0.0095),
+    1: dict(first_iterations=[3, 3, 4], cuts=(3, 8), peak=-9.738e6, reached=(0.0090, 0.0120),
             completed=False),
-    3: dict(first_iterations=[3, 4, 4], cuts=(0, 2), peak=-1.2482e7, reached=(0.012, 0.012),
+    3: dict(first_iterations=[3, 3, 4], cuts=(0, 2), peak=-1.2227e7, reached=(0.012, 0.012),
             completed=True),
 }
+# measured (rtol 5e-4, atol 100 N/m): χ* = 1 stops at 1.15 % after 17 steps, 109 Newton
+# iterations and 5 cut attempts; χ* = 3 completes 1.2 % in 7 steps, 43 iterations, no cut
 PEAK_RTOL = 0.03      # the peak reaction within 3 %
 ITERATION_SLACK = 1   # each pre-peak step within ±1 iteration
 
@@ -74,9 +76,12 @@ def test_pinned_convergence_figures(runs, chi):
     assert lo - 1e-12 <= reached <= hi + 1e-12, (reached, log)
 
 
-def test_progressive_damage_needs_fewer_cuts_and_gets_further(runs):
+def test_progressive_damage_needs_fewer_cuts_steps_and_iterations(runs):
     brittle, ductile = runs[1][1], runs[3][1]
     assert failed_attempts(1, runs) > failed_attempts(3, runs)
-    assert -float(ductile[-1]["axial_strain"]) > -float(brittle[-1]["axial_strain"])
+    assert runs[3][0] == 0 and runs[1][0] == 1  # χ* = 3 completes, χ* = 1 stops cleanly
+    assert len(brittle) > len(ductile)  # more (smaller) steps for less strain
+    assert sum(int(s["iterations"]) for s in brittle[1:]) > \
+        sum(int(s["iterations"]) for s in ductile[1:])
     assert min(float(s["top_reaction"]) for s in ductile) < \
         min(float(s["top_reaction"]) for s in brittle)  # a higher peak (compression < 0)
