@@ -389,6 +389,19 @@ def conclusions(rows: list[dict]) -> list[str]:
             verdict = "not monotone in χ*"
         lines.append(f"  along χ* = {[r['chi_star'] for r in series]}: cuts + failed attempts {order} "
                      f"({verdict}); Newton iterations {its}; largest axial strain reached {reach} %.")
+        beyond = [round(r["max_axial_strain"] / r["strain_at_peak"] - 1.0, 3) for r in series]
+        lines.append(f"  reach beyond the specimen's peak strain, (ε_max / ε_peak − 1), along χ*: "
+                     f"{beyond}; peak stress [MPa] {[round(r['peak_stress_Pa'] / 1e6, 1) for r in series]} "
+                     f"at ε_peak [%] {[round(r['strain_at_peak'] * 100, 3) for r in series]}.")
+        strength = sorted((r for r in rows if r["tangent"] == t and r["chi_star"] == 1.0),
+                          key=lambda r: r["delta0"])
+        if len(strength) >= 2:
+            lines.append(
+                f"  strength alone (χ* = 1, δ0 = {[round(r['delta0'] * 1e6, 2) for r in strength]} µm): "
+                f"reach {[round(r['max_axial_strain'] * 100, 3) for r in strength]} %, beyond the peak "
+                f"{[round(r['max_axial_strain'] / r['strain_at_peak'] - 1.0, 3) for r in strength]}, "
+                f"cuts + failed {[r['cuts'] + r['failed_attempts'] for r in strength]}: a stronger bond moves "
+                f"the peak (and the reach) without ductility; compare the reach beyond the peak.")
     return lines
 
 
