@@ -279,6 +279,30 @@ def figures(root: Path, args, rows: list[dict], runs: list[dict]) -> list[str]:
     plt.close(fig)
     made.append("residuals.png")
 
+    # the last attempt that failed: where (and how) the step control gave up
+    fig, axes = plt.subplots(1, len(tangents), figsize=(5 * len(tangents), 3.8), squeeze=False)
+    for ax, t in zip(axes[0], tangents):
+        for r in chistar_rows(t):
+            run_dir = root / "runs" / r["name"]
+            failed = [a for a in read_csv(run_dir / "attempts.csv") if a["committed"] == "False"]
+            if not failed:
+                continue
+            last = failed[-1]
+            res = [float(x["relative_residual"]) for x in read_csv(run_dir / "newton.csv")
+                   if x["step"] == last["step"] and x["attempt"] == last["attempt"]]
+            ax.semilogy(range(len(res)), res, "o-", ms=3, color=colours[r["chi_star"]],
+                        label=f"χ* = {r['chi_star']:g} (Δε = {float(last['increment']):.1e})")
+        ax.axhline(args.rtol, color="k", lw=0.8, ls="--", label="rtol")
+        ax.set_title(f"last failed attempt, tangent: {t}")
+        ax.set_xlabel("Newton iteration")
+        ax.set_ylabel("relative residual")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(root / "stall.png", dpi=110)
+    plt.close(fig)
+    made.append("stall.png")
+
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     for r in rows:
         steps = read_csv(root / "runs" / r["name"] / "steps.csv")
