@@ -14,11 +14,13 @@ Usage::
         [--chi-stars 1 1.5 2 3] [--deltas 1.25e-6 2.5e-6 5e-6] [--axial-strain 0.02]
         [--nx 2 --ny 4] [--particles 100] [--realizations 4] [--tiny] [--force]
 
-Every run is ``fe2dem run`` on a generated case (``DIR/runs/<name>/case.toml``) in its
+Every run is ``fe2dem run`` on a generated case (``DIR/runs/<name>.toml``) in its
 own process (``--jobs`` at a time, one BLAS thread each); on a cluster, run the cases
-with ``mpiexec -n K fe2dem run DIR/runs/<name>/case.toml`` and then this script with
-``--analyse-only``. A finished run (``summary.json`` present) is never run again, so an
-interrupted study resumes with ``--force``; nothing finished is overwritten.
+with ``mpiexec -n K fe2dem run DIR/runs/<name>.toml --out DIR/runs/<name>`` and then this
+script with ``--analyse-only``. A finished run (``summary.json`` present, not interrupted)
+is never run again; an interrupted one (SIGTERM: it checkpointed) is resumed with
+``fe2dem run --resume``; so a study continues with ``--force`` and nothing finished is
+overwritten.
 
 Per run (``summary.csv``): completion and the reason; the largest axial strain reached;
 committed steps, Newton iterations (total, per step before/around/after the peak),
@@ -50,7 +52,7 @@ AROUND_PEAK = 2  # steps on each side of the peak step that count as "around the
 
 
 def run_name(series: str, chi_star: float, delta0: float, tangent: str) -> str:
-    return f"{series}_chi{chi_star:g}_d{delta0 * 1e6:g}um_{tangent}"
+    return f"{series}_chi{chi_star:g}_d{delta0 * 1e6:.4g}um_{tangent}"
 
 
 def plan(args) -> list[dict]:
@@ -61,6 +63,16 @@ def plan(args) -> list[dict]:
             runs.append(dict(series="chistar", chi_star=chi, delta0=2.5e-6, tangent=tangent))
         for d0 in args.deltas:
             runs.append(dict(series="delta0", chi_star=1.0, delta0=d0, tangent=tangent))
+    if args.equal_strength:
+        # same peak bond force on a proportional path as χ* ≤ 2 at 2.5 µm: for χ* > 2 the
+        # envelope is χ*²/(4(χ*−1)) times the initial surface's, so δ0 is scaled by its
+        # inverse — ductility without extra strength
+        for tangent in args.tangents:
+            for chi in args.chi_stars:
+                if chi > 2:
+                    runs.append(dict(series="equalstrength", chi_star=chi,
+                                     delta0=2.5e-6 * 4.0 * (chi - 1.0) / chi ** 2,
+                                     tangent=tangent))
     out = []
     for r in runs:
         key = (r["chi_star"], r["delta0"], r["tangent"])
@@ -90,14 +102,25 @@ def make_case(args, run: dict) -> dict:
     return driver.resolve_case(raw)
 
 
+def finished(out: Path) -> bool:
+    """A run is finished when its summary exists and it was not interrupted (a SIGTERM
+    writes a summary too, with a checkpoint to resume from)."""
+    path = Path(out) / "summary.json"
+    return path.exists() and not json.loads(path.read_text()).get("interrupted")
+
+
 def _run_one(job) -> tuple[str, float, int]:
-    """Run one case in a child process (fresh interpreter, one BLAS thread)."""
+    """Run one case in a child process (fresh interpreter, one BLAS thread); an
+    interrupted run is resumed from its checkpoint."""
     case_path, out = job
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     t0 = time.perf_counter()
-    with open(Path(out).parent / (Path(out).name + ".log"), "w") as log:
-        proc = subprocess.run([sys.executable, "-m", "coupling.cli", "run", str(case_path),
-                               "--out", str(out), "--quiet", "--force"],
+    if (Path(out) / "checkpoint" / "manifest.json").exists() and (Path(out) / "summary.json").exists():
+        cmd = ["run", "--resume", str(out), "--quiet"]
+    else:
+        cmd = ["run", str(case_path), "--out", str(out), "--quiet", "--force"]
+    with open(Path(out).parent / (Path(out).name + ".log"), "a") as log:
+        proc = subprocess.run([sys.executable, "-m", "coupling.cli"] + cmd,
                               stdout=log, stderr=subprocess.STDOUT, env=env)
     return str(out), time.perf_counter() - t0, proc.returncode
 
@@ -108,7 +131,7 @@ def run_all(args, runs: list[dict], root: Path) -> None:
     jobs = []
     for r in runs:
         out = root / "runs" / r["name"]
-        if (out / "summary.json").exists():
+        if finished(out):
             continue  # finished earlier: never run (or overwrite) it again
         case = make_case(args, r)
         out.mkdir(parents=True, exist_ok=True)
@@ -136,7 +159,7 @@ def read_csv(path: Path) -> list[dict]:
 
 def analyse_run(root: Path, run: dict, width: float) -> dict | None:
     out = root / "runs" / run["name"]
-    if not (out / "summary.json").exists():
+    if not finished(out):
         return None
     summary = json.loads((out / "summary.json").read_text())
     steps = read_csv(out / "steps.csv")
@@ -472,6 +495,8 @@ def parse(argv=None):
     p.add_argument("--min-increment", type=float, default=1e-5)
     p.add_argument("--rtol", type=float, default=5e-4)
     p.add_argument("--max-iterations", type=int, default=15)
+    p.add_argument("--equal-strength", action="store_true",
+                   help="also run χ* > 2 with δ0 scaled to the same peak bond force")
     p.add_argument("--tiny", action="store_true", help="CI size: 1×2 mesh, 40 spheres")
     p.add_argument("--force", action="store_true", help="resume into a non-empty DIR")
     p.add_argument("--analyse-only", action="store_true")
