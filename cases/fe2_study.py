@@ -449,6 +449,20 @@ def conclusions(rows: list[dict]) -> list[str]:
                 f"{[round(r['max_axial_strain'] / r['strain_at_peak'] - 1.0, 3) for r in strength]}, "
                 f"cuts + failed {[r['cuts'] + r['failed_attempts'] for r in strength]}: a stronger bond moves "
                 f"the peak (and the reach) without ductility; compare the reach beyond the peak.")
+    for t in sorted({r["tangent"] for r in rows}):
+        eq = sorted((r for r in rows if r["tangent"] == t and
+                     (r["series"] == "equalstrength" or
+                      (r["chi_star"] <= 2 and abs(r["delta0"] - 2.5e-6) < 1e-12))),
+                    key=lambda r: r["chi_star"])
+        if any(r["series"] == "equalstrength" for r in eq):
+            lines.append(
+                f"- tangent {t}, equal peak bond force (δ0 scaled by 4(χ*−1)/χ*² for χ* > 2): "
+                f"χ* = {[r['chi_star'] for r in eq]}, δ0 = {[round(r['delta0'] * 1e6, 3) for r in eq]} µm: "
+                f"peak {[round(r['peak_stress_Pa'] / 1e6, 1) for r in eq]} MPa, reach "
+                f"{[round(r['max_axial_strain'] * 100, 3) for r in eq]} %, beyond the peak "
+                f"{[round(r['max_axial_strain'] / r['strain_at_peak'] - 1.0, 3) for r in eq]}, "
+                f"cuts + failed {[r['cuts'] + r['failed_attempts'] for r in eq]}, completed "
+                f"{[r['completed'] for r in eq]}.")
     return lines
 
 
