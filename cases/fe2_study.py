@@ -280,51 +280,48 @@ def figures(root: Path, args, rows: list[dict], runs: list[dict]) -> list[str]:
     plt.close(fig)
     made.append("iterations.png")
 
-    fig, axes = plt.subplots(1, len(tangents), figsize=(5 * len(tangents), 3.8), squeeze=False)
-    for ax, t in zip(axes[0], tangents):
-        for r in chistar_rows(t):
-            newton = read_csv(root / "runs" / r["name"] / "newton.csv")
-            rows_peak = [x for x in newton if int(x["step"]) == r["peak_step"]]
-            if not rows_peak:
-                continue
-            last = max(int(x["attempt"]) for x in rows_peak)
-            res = [float(x["relative_residual"]) for x in rows_peak if int(x["attempt"]) == last]
-            ax.semilogy(range(len(res)), res, "o-", ms=3, color=colours[r["chi_star"]],
-                        label=f"χ* = {r['chi_star']:g} (step {r['peak_step']})")
-        ax.axhline(args.rtol, color="k", lw=0.8, ls="--", label="rtol")
-        ax.set_title(f"peak step, tangent: {t}")
-        ax.set_xlabel("Newton iteration")
-        ax.set_ylabel("relative residual")
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(root / "residuals.png", dpi=110)
-    plt.close(fig)
-    made.append("residuals.png")
+    def peak_attempt(r):
+        """The committed attempt of the peak step: (step, attempt, label)."""
+        rows_peak = [x for x in read_csv(root / "runs" / r["name"] / "newton.csv")
+                     if int(x["step"]) == r["peak_step"]]
+        if not rows_peak:
+            return None
+        last = max(int(x["attempt"]) for x in rows_peak)
+        return str(r["peak_step"]), str(last), f"step {r['peak_step']}"
 
-    # the last attempt that failed: where (and how) the step control gave up
-    fig, axes = plt.subplots(1, len(tangents), figsize=(5 * len(tangents), 3.8), squeeze=False)
-    for ax, t in zip(axes[0], tangents):
-        for r in chistar_rows(t):
-            run_dir = root / "runs" / r["name"]
-            failed = [a for a in read_csv(run_dir / "attempts.csv") if a["committed"] == "False"]
-            if not failed:
-                continue
-            last = failed[-1]
-            res = [float(x["relative_residual"]) for x in read_csv(run_dir / "newton.csv")
-                   if x["step"] == last["step"] and x["attempt"] == last["attempt"]]
-            ax.semilogy(range(len(res)), res, "o-", ms=3, color=colours[r["chi_star"]],
-                        label=f"χ* = {r['chi_star']:g} (Δε = {float(last['increment']):.1e})")
-        ax.axhline(args.rtol, color="k", lw=0.8, ls="--", label="rtol")
-        ax.set_title(f"last failed attempt, tangent: {t}")
-        ax.set_xlabel("Newton iteration")
-        ax.set_ylabel("relative residual")
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(root / "stall.png", dpi=110)
-    plt.close(fig)
-    made.append("stall.png")
+    def last_failed_attempt(r):
+        """The last attempt that was cut: where (and how) the step control gave up."""
+        failed = [a for a in read_csv(root / "runs" / r["name"] / "attempts.csv")
+                  if a["committed"] == "False"]
+        if not failed:
+            return None
+        a = failed[-1]
+        return a["step"], a["attempt"], f"Δε = {float(a['increment']):.1e}"
+
+    for name, pick, title in (("residuals.png", peak_attempt, "peak step"),
+                              ("stall.png", last_failed_attempt, "last failed attempt")):
+        fig, axes = plt.subplots(1, len(tangents), figsize=(5 * len(tangents), 3.8), squeeze=False)
+        for ax, t in zip(axes[0], tangents):
+            for r in chistar_rows(t):
+                picked = pick(r)
+                if picked is None:
+                    continue
+                step, attempt, label = picked
+                res = [float(x["relative_residual"])
+                       for x in read_csv(root / "runs" / r["name"] / "newton.csv")
+                       if x["step"] == step and x["attempt"] == attempt]
+                ax.semilogy(range(len(res)), res, "o-", ms=3, color=colours[r["chi_star"]],
+                            label=f"χ* = {r['chi_star']:g} ({label})")
+            ax.axhline(args.rtol, color="k", lw=0.8, ls="--", label="rtol")
+            ax.set_title(f"{title}, tangent: {t}")
+            ax.set_xlabel("Newton iteration")
+            ax.set_ylabel("relative residual")
+            ax.legend(fontsize=8)
+            ax.grid(alpha=0.3, which="both")
+        fig.tight_layout()
+        fig.savefig(root / name, dpi=110)
+        plt.close(fig)
+        made.append(name)
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     for r in rows:
@@ -498,7 +495,7 @@ def parse(argv=None):
     p.add_argument("--tangents", nargs="+", default=["condensed", "perturbation"])
     p.add_argument("--chi-stars", type=float, nargs="+", default=[1.0, 1.5, 2.0, 3.0])
     p.add_argument("--deltas", type=float, nargs="+", default=[1.25e-6, 2.5e-6, 5e-6])
-    p.add_argument("--axial-strain", type=float, default=0.02)
+    p.add_argument("--axial-strain", type=float, default=None, help="default 0.02 (--tiny: 0.012)")
     p.add_argument("--nx", type=int, default=2)
     p.add_argument("--ny", type=int, default=4)
     p.add_argument("--width", type=float, default=0.05, help=argparse.SUPPRESS)
@@ -518,7 +515,8 @@ def parse(argv=None):
     if args.tiny:
         args.nx, args.ny, args.particles, args.realizations = 1, 2, 40, 2
         args.chi_stars, args.deltas = [1.0, 3.0], [2.5e-6]
-        args.axial_strain = 0.012
+    if args.axial_strain is None:
+        args.axial_strain = 0.012 if args.tiny else 0.02
     for name in ("jobs", "nx", "ny", "particles", "realizations", "max_iterations"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} = {getattr(args, name)} is out of range: valid is >= 1")
