@@ -1,0 +1,184 @@
+"""The speed–accuracy trade: what each setting costs and what it buys, against a reference.
+
+One specimen (``cases/biaxial_rev.toml`` reduced to Q1 1×2 = 8 REVs, 2 realisations,
+χ* = 3, to 1.2 % axial strain: through its peak), a quick baseline (the defaults: 100
+spheres, inertial number 1e-3, relax_tol 1e-2, condensed tangent, rtol 5e-4) and one
+change at a time, against a reference with the slowest settings affordable here (200
+spheres, inertial number 3e-4, relax_tol 1e-3, rtol 1e-4):
+
+    python cases/tradeoff.py --out DIR [--jobs 2] [--force]
+
+Per run (``DIR/tradeoff.csv``): wall time, Newton iterations, DEM steps (from the fields),
+the axial strain reached, the peak of the mean axial stress and its error vs the reference,
+and the curve error = RMS of (σ − σ_ref) on a common strain grid from 0 to the smaller
+reach, divided by the reference peak. ``DIR/pareto.png`` plots error vs wall time;
+``DIR/tradeoff.md`` holds the table. Every run is an ``fe2dem run`` in its own process;
+finished runs are kept (``--force`` resumes a study).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+import fe2_study  # noqa: E402  (its runner and readers serve here too)
+
+BASELINE = dict(particles=100, inertial_number=1e-3, relax_tol=1e-2, tangent="condensed",
+                nx=1, ny=2, rtol=5e-4)
+REFERENCE = dict(BASELINE, particles=200, inertial_number=3e-4, relax_tol=1e-3, rtol=1e-4)
+VARIANTS = {
+    "baseline": {},
+    "rev_50": dict(particles=50),
+    "rev_200": dict(particles=200),
+    "inertial_3e-4": dict(inertial_number=3e-4),
+    "relax_1e-3": dict(relax_tol=1e-3),
+    "tangent_affine": dict(tangent="affine"),
+    "tangent_perturbation": dict(tangent="perturbation"),
+    "mesh_2x4": dict(nx=2, ny=4),
+    "rtol_1e-4": dict(rtol=1e-4),
+}
+
+
+def make_case(name: str, settings: dict, axial_strain: float) -> dict:
+    import tomllib
+    from coupling import driver
+
+    raw = tomllib.loads((HERE / "biaxial_rev.toml").read_text())
+    raw["name"] = name
+    raw["mesh"].update(nx=settings["nx"], ny=settings["ny"])
+    raw["material"].update(particles=settings["particles"], realizations=2, chi_star=3.0,
+                           inertial_number=settings["inertial_number"],
+                           relax_tol=settings["relax_tol"], tangent=settings["tangent"])
+    raw["loading"]["axial_strain"] = [-axial_strain]
+    raw["newton"].update(rtol=settings["rtol"])
+    raw["steps"].update(min_increment=1e-4)
+    return driver.resolve_case(raw)
+
+
+def curve(out: Path, width: float):
+    steps = fe2_study.read_csv(out / "steps.csv")
+    e = np.array([-float(s["axial_strain"]) for s in steps])
+    q = np.array([-float(s["top_reaction"]) / width for s in steps])
+    return e, q
+
+
+def dem_steps(out: Path) -> float:
+    import h5py
+    with h5py.File(out / "fields.h5") as f:
+        return float(sum(f[k]["dem_steps"][()].sum() for k in f if k.startswith("step")))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", required=True)
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--axial-strain", type=float, default=0.012)
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--tiny", action="store_true",
+                   help="CI size: 30 spheres (reference 60), to 0.3 %%")
+    args = p.parse_args(argv)
+    base, ref = dict(BASELINE), dict(REFERENCE)
+    if args.tiny:
+        base["particles"], ref["particles"] = 30, 60
+        args.axial_strain = min(args.axial_strain, 0.003)
+    if args.jobs < 1:
+        p.error(f"--jobs = {args.jobs} is out of range: valid is >= 1")
+    if not (math.isfinite(args.axial_strain) and 0 < args.axial_strain < 0.5):
+        p.error(f"--axial-strain = {args.axial_strain} is out of range: valid is in (0, 0.5)")
+    root = Path(args.out)
+    if root.exists() and any(root.iterdir()) and not args.force:
+        print(f"--out {root} exists and is not empty: pass --force to resume it", file=sys.stderr)
+        return 2
+    from coupling import driver
+
+    settings = {"reference": ref}
+    settings.update({v: dict(base, **VARIANTS[v]) for v in args.variants})
+    if args.tiny and "rev_200" in settings:
+        settings["rev_200"]["particles"] = 60
+    cases = {name: make_case(name, s, args.axial_strain) for name, s in settings.items()}
+    (root / "runs").mkdir(parents=True, exist_ok=True)
+    jobs = []
+    for name, case in cases.items():
+        out = root / "runs" / name
+        if fe2_study.finished(out):
+            continue
+        path = root / "runs" / f"{name}.toml"
+        path.write_text(driver.dump_toml(case))
+        jobs.append((path, out))
+    if jobs:
+        from concurrent.futures import ThreadPoolExecutor
+        print(f"running {len(jobs)} case(s), {args.jobs} at a time", flush=True)
+        with ThreadPoolExecutor(args.jobs) as pool:
+            for out, seconds, code in pool.map(fe2_study._run_one, jobs):
+                print(f"  {Path(out).name}: exit {code} after {seconds:.0f} s", flush=True)
+    width = cases["reference"]["mesh"]["width"]
+    ref_out = root / "runs" / "reference"
+    if not fe2_study.finished(ref_out):
+        print("the reference run did not finish: no errors to compute", file=sys.stderr)
+        return 1
+    e_ref, q_ref = curve(ref_out, width)
+    rows = []
+    for name in settings:
+        out = root / "runs" / name
+        if not fe2_study.finished(out):
+            continue
+        summary = json.loads((out / "summary.json").read_text())
+        e, q = curve(out, width)
+        top = min(e.max(), e_ref.max())
+        grid = np.linspace(0.0, top, 50)
+        diff = np.interp(grid, e, q) - np.interp(grid, e_ref, q_ref)
+        iters = sum(int(s["iterations"]) for s in fe2_study.read_csv(out / "steps.csv")[1:])
+        rows.append(dict(
+            run=name, **{k: settings[name][k] for k in BASELINE},
+            completed=summary["completed"], reached=float(e.max()),
+            peak_Pa=float(q.max()), peak_error=float(q.max() / q_ref.max() - 1.0),
+            curve_error=float(np.sqrt(np.mean(diff ** 2)) / q_ref.max()),
+            newton_iterations=iters, dem_steps=dem_steps(out),
+            wall_time=float(summary["wall_time"])))
+    columns = list(rows[0])
+    with open(root / "tradeoff.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, columns)
+        w.writeheader()
+        w.writerows(rows)
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for r in rows:
+        err = max(abs(r["peak_error"]), r["curve_error"], 1e-6)
+        ax.loglog(r["wall_time"], err, "o", ms=6)
+        ax.annotate(r["run"], (r["wall_time"], err), fontsize=7, xytext=(3, 3),
+                    textcoords="offset points")
+    ax.set_xlabel("wall time of the run [s] (shared 2-core machine)")
+    ax.set_ylabel("error vs reference: max(|peak error|, curve RMS / peak)")
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(root / "pareto.png", dpi=110)
+    plt.close(fig)
+    lines = ["# Speed–accuracy trade", "",
+             f"Specimen Q1 1×2 (8 REVs, 2 realisations), χ* = 3, to {args.axial_strain * 100:g} % "
+             "axial strain. Reference: " + ", ".join(f"{k} = {v}" for k, v in ref.items()) + ".", "",
+             "| run | spheres | I | relax_tol | tangent | mesh | rtol | reached [%] | peak [MPa] | peak error | curve error | Newton it. | DEM steps | wall [s] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['run']} | {r['particles']} | {r['inertial_number']:g} | {r['relax_tol']:g} | "
+                     f"{r['tangent']} | {r['nx']}×{r['ny']} | {r['rtol']:g} | {r['reached'] * 100:.3f} | "
+                     f"{r['peak_Pa'] / 1e6:.1f} | {r['peak_error'] * 100:+.1f} % | {r['curve_error'] * 100:.2f} % | "
+                     f"{r['newton_iterations']} | {r['dem_steps']:.3g} | {r['wall_time']:.0f} |")
+    lines += ["", "![pareto](pareto.png)"]
+    (root / "tradeoff.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
