@@ -154,7 +154,12 @@ def main(argv=None) -> int:
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     for r in rows:
-        err = max(abs(r["peak_error"]), r["curve_error"], 1e-6)
+        if r["run"] == "reference":  # zero error by definition: a line at its cost
+            ax.axvline(r["wall_time"], color="k", lw=0.8, ls="--")
+            ax.annotate("reference", (r["wall_time"], 0.5), xycoords=("data", "axes fraction"),
+                        rotation=90, fontsize=7, xytext=(-10, 0), textcoords="offset points")
+            continue
+        err = max(abs(r["peak_error"]), r["curve_error"])
         ax.loglog(r["wall_time"], err, "o", ms=6)
         ax.annotate(r["run"], (r["wall_time"], err), fontsize=7, xytext=(3, 3),
                     textcoords="offset points")
