@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from .engine import _bond_constants
-from .forces import compute_forces, N_COUNTS, N_SUMS, N_CONTACTS, N_SLIDING, \
+from .forces import compute_forces, output_buffers, N_CONTACTS, N_SLIDING, \
     SUM_CONTACT_FORCE, SUM_BOND_FORCE, N_BOND_FORCES
 from .neighbors import cell_list_pairs, transfer_history
 from .state import Assembly
@@ -22,13 +22,7 @@ def evaluate_forces(a: Assembly):
         skin = a.dynamics.skin * a.particles.radius_mean
         pair_i, pair_j = cell_list_pairs(a.pos, a.radius, a.h, skin)
         tang = transfer_history(a.pair_i, a.pair_j, a.tang, pair_i, pair_j)
-    n = a.n_particles
-    force = np.zeros((n, 3))
-    torque = np.zeros((n, 3))
-    stress_sum = np.zeros((3, 3))
-    stiff = np.zeros(3)
-    counts = np.zeros(N_COUNTS, np.int64)
-    sums = np.zeros(N_SUMS)
+    force, torque, stress_sum, stiff, counts, sums = output_buffers(a.n_particles)
     kn_coh, kt_coh, dn0, dt0, alpha, chi_star = _bond_constants(a)
     c = a.contact
     compute_forces(a.pos, a.vel, a.spin, a.radius, a.h, np.zeros((3, 3)), pair_i, pair_j,

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .forces import step_forces, N_COUNTS, N_SUMS, N_CONTACTS, SUM_CONTACT_FORCE, \
+from .forces import step_forces, output_buffers, N_CONTACTS, SUM_CONTACT_FORCE, \
     SUM_BOND_FORCE, N_BOND_FORCES
 from .neighbors import cell_list_pairs, cell_widths, inverse3, max_displacement2, rebuild_due, \
     transfer_history
@@ -348,13 +348,7 @@ def run(assembly: Assembly, control: CellControl, max_steps: int, *,
     c = a.contact
     kn_coh, kt_coh, dn0, dt0, alpha, chi_star = _bond_constants(a)
     skin = a.dynamics.skin * a.particles.radius_mean
-    n = a.n_particles
-    force = np.zeros((n, 3))
-    torque = np.zeros((n, 3))
-    stress_sum = np.zeros((3, 3))
-    stiff_diag = np.zeros(3)
-    counts = np.zeros(N_COUNTS, np.int64)
-    sums = np.zeros(N_SUMS)
+    force, torque, stress_sum, stiff_diag, counts, sums = output_buffers(a.n_particles)
     report = np.zeros(8)
     done, status, a.pair_i, a.pair_j, a.tang = _step_loop(
         a.pos, a.vel, a.spin, a.radius, a.mass, a.inertia, a.h, a.hdot, a.h_ref,

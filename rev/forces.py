@@ -33,6 +33,13 @@ SUM_CONTACT_FORCE, SUM_BOND_FORCE, N_BOND_FORCES = 0, 1, 2
 N_SUMS = 3
 
 
+def output_buffers(n: int):
+    """Zeroed outputs of the force kernels for n particles:
+    (force (n,3), torque (n,3), stress_sum (3,3), stiff_diag (3,), counts, sums)."""
+    return (np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((3, 3)), np.zeros(3),
+            np.zeros(N_COUNTS, np.int64), np.zeros(N_SUMS))
+
+
 @njit(cache=True, inline="always", error_model="numpy")
 def _carry(hist, c, n0, n1, n2, twist):
     """Carry a tangential history vector into the current tangent plane (objective).

@@ -50,11 +50,9 @@ def cell_widths(h):
     return w
 
 
-@njit(cache=True, error_model="numpy")
-def _pair_distance2(pos, h, i, j):
-    s0 = pos[j, 0] - pos[i, 0]
-    s1 = pos[j, 1] - pos[i, 1]
-    s2 = pos[j, 2] - pos[i, 2]
+@njit(cache=True, inline="always", error_model="numpy")
+def _image_norm2(h, s0, s1, s2):
+    """|h·(s − round(s))|² of a reduced difference s: the squared minimum-image length."""
     s0 -= np.round(s0)
     s1 -= np.round(s1)
     s2 -= np.round(s2)
@@ -62,6 +60,11 @@ def _pair_distance2(pos, h, i, j):
     d1 = h[1, 0] * s0 + h[1, 1] * s1 + h[1, 2] * s2
     d2 = h[2, 0] * s0 + h[2, 1] * s1 + h[2, 2] * s2
     return d0 * d0 + d1 * d1 + d2 * d2
+
+
+@njit(cache=True, error_model="numpy")
+def _pair_distance2(pos, h, i, j):
+    return _image_norm2(h, pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1], pos[j, 2] - pos[i, 2])
 
 
 @njit(cache=True, error_model="numpy")
@@ -199,16 +202,8 @@ def max_displacement2(pos, ref_pos, h):
     """max_i |h·(s_i − s_ref,i)|² over the particles (minimum image) [m²]."""
     dmax2 = 0.0
     for i in range(pos.shape[0]):
-        s0 = pos[i, 0] - ref_pos[i, 0]
-        s1 = pos[i, 1] - ref_pos[i, 1]
-        s2 = pos[i, 2] - ref_pos[i, 2]
-        s0 -= np.round(s0)
-        s1 -= np.round(s1)
-        s2 -= np.round(s2)
-        d0 = h[0, 0] * s0 + h[0, 1] * s1 + h[0, 2] * s2
-        d1 = h[1, 0] * s0 + h[1, 1] * s1 + h[1, 2] * s2
-        d2 = h[2, 0] * s0 + h[2, 1] * s1 + h[2, 2] * s2
-        d = d0 * d0 + d1 * d1 + d2 * d2
+        d = _image_norm2(h, pos[i, 0] - ref_pos[i, 0], pos[i, 1] - ref_pos[i, 1],
+                         pos[i, 2] - ref_pos[i, 2])
         if d > dmax2:
             dmax2 = d
     return dmax2

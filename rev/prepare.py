@@ -36,6 +36,18 @@ BALANCE_TOL = 1e-3           # unbalanced-force ratio at the end of each phase
 STRESS_TOL = 0.01            # relative stress error at the end of each phase
 
 
+@njit(cache=True, inline="always")
+def _overlaps(s, pos, q, rsum, box):
+    """True when a sphere at reduced position ``s`` overlaps placed sphere ``q`` (cubic
+    box of side ``box``, minimum image), ``rsum`` the sum of their radii."""
+    d2 = 0.0
+    for k in range(3):
+        ds = s[k] - pos[q, k]
+        ds -= np.floor(ds + 0.5)
+        d2 += (ds * box) ** 2
+    return d2 < rsum * rsum
+
+
 @njit(cache=True)
 def _random_sequential_addition(radius, box, seed_positions):
     """Place spheres one by one at candidate positions (rows of ``seed_positions``,
@@ -59,39 +71,27 @@ def _random_sequential_addition(radius, box, seed_positions):
         c1 = int(s[1] * nb) % nb
         c2 = int(s[2] * nb) % nb
         ok = True
-        for o0 in range(-1, 2):
-            for o1 in range(-1, 2):
-                for o2 in range(-1, 2):
-                    cb = (((c0 + o0) % nb) * nb + (c1 + o1) % nb) * nb + (c2 + o2) % nb
-                    q = cell_head[cb]
-                    while q >= 0:
-                        d2 = 0.0
-                        for k in range(3):
-                            ds = s[k] - pos[q, k]
-                            ds -= np.floor(ds + 0.5)
-                            d2 += (ds * box) ** 2
-                        rs = radius[placed] + radius[q]
-                        if d2 < rs * rs:
-                            ok = False
+        if nb < 3:  # tiny box: the 27 bins would overlap; check every placed sphere
+            for q in range(placed):
+                if _overlaps(s, pos, q, radius[placed] + radius[q], box):
+                    ok = False
+                    break
+        else:
+            for o0 in range(-1, 2):
+                for o1 in range(-1, 2):
+                    for o2 in range(-1, 2):
+                        cb = (((c0 + o0) % nb) * nb + (c1 + o1) % nb) * nb + (c2 + o2) % nb
+                        q = cell_head[cb]
+                        while q >= 0:
+                            if _overlaps(s, pos, q, radius[placed] + radius[q], box):
+                                ok = False
+                                break
+                            q = nxt[q]
+                        if not ok:
                             break
-                        q = nxt[q]
                     if not ok:
                         break
                 if not ok:
-                    break
-            if not ok:
-                break
-        if nb < 3:  # tiny box: the 27 bins overlap; check everything
-            ok = True
-            for q in range(placed):
-                d2 = 0.0
-                for k in range(3):
-                    ds = s[k] - pos[q, k]
-                    ds -= np.floor(ds + 0.5)
-                    d2 += (ds * box) ** 2
-                rs = radius[placed] + radius[q]
-                if d2 < rs * rs:
-                    ok = False
                     break
         if ok:
             for k in range(3):
