@@ -1,4 +1,28 @@
-"""Tiny FE² cases shared by the coupling tests."""
+"""Tiny FE² cases and output readers shared by the coupling tests."""
+import os
+import shutil
+import sys
+
+import h5py
+import pytest
+
+
+def mpiexec():
+    """The MPI launcher beside this interpreter (the pip-installed MPICH), or skip."""
+    exe = shutil.which("mpiexec", path=os.path.dirname(sys.executable)) or shutil.which("mpiexec")
+    if exe is None:
+        pytest.skip("mpiexec not found")
+    return exe
+
+
+def fields(path):
+    """Every dataset of an XDMF series' HDF5 file, by its path."""
+    out = {}
+    with h5py.File(path) as f:
+        f.visititems(lambda name, obj: out.__setitem__(name, obj[()])
+                     if isinstance(obj, h5py.Dataset) else None)
+    return out
+
 
 TINY_REV_CASE = """\
 name = "tiny_rev"

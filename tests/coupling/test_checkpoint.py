@@ -16,8 +16,8 @@ import pytest
 
 from coupling import checkpoint as ckpt
 from coupling import driver
-from fem import LoadProgram, NewtonOptions, StepOptions, run_steps
-from rev_cases import restart_case
+from fem import run_steps
+from rev_cases import fields, mpiexec, restart_case
 
 CASES = Path(__file__).resolve().parents[2] / "cases"
 TIMING = {"wall_time", "t_material", "t_assembly_solve"}  # wall times: not deterministic
@@ -26,14 +26,6 @@ TIMING = {"wall_time", "t_material", "t_assembly_solve"}  # wall times: not dete
 def read_csv(path):
     with open(path) as fh:
         return [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(fh)]
-
-
-def fields(path):
-    out = {}
-    with h5py.File(path) as f:
-        f.visititems(lambda name, obj: out.__setitem__(name, obj[()])
-                     if isinstance(obj, h5py.Dataset) else None)
-    return out
 
 
 def assert_same_run(ref: Path, other: Path):
@@ -47,13 +39,6 @@ def assert_same_run(ref: Path, other: Path):
     assert (other / "fields.xdmf").read_text() == (ref / "fields.xdmf").read_text()
     summary = json.loads((other / "summary.json").read_text())
     assert summary["completed"] and not summary["interrupted"]
-
-
-def mpiexec():
-    exe = shutil.which("mpiexec", path=os.path.dirname(sys.executable)) or shutil.which("mpiexec")
-    if exe is None:
-        pytest.skip("mpiexec not found")
-    return exe
 
 
 def command(args, ranks=1):

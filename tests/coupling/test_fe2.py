@@ -1,7 +1,6 @@
 """FE² end to end: tiny specimens of REVs, serial and under mpiexec."""
 import csv
 import os
-import shutil
 import subprocess
 import sys
 
@@ -10,7 +9,7 @@ import numpy as np
 import pytest
 
 from coupling import driver, rev_points
-from rev_cases import tiny_case
+from rev_cases import fields, mpiexec, tiny_case
 
 
 def read_csv(path, drop=()):
@@ -78,20 +77,9 @@ def test_a_persistent_rev_failure_stops_cleanly_at_the_minimum_increment(tmp_pat
 
 
 def mpirun(n, args, env=None, timeout=300):
-    mpiexec = shutil.which("mpiexec", path=os.path.dirname(sys.executable)) or shutil.which("mpiexec")
-    if mpiexec is None:
-        pytest.skip("mpiexec not found")
-    cmd = [mpiexec, "-n", str(n), sys.executable, "-m", "coupling.cli"] + args
+    cmd = [mpiexec(), "-n", str(n), sys.executable, "-m", "coupling.cli"] + args
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
                           env={**os.environ, **(env or {})})
-
-
-def fields(path):
-    out = {}
-    with h5py.File(path) as f:
-        f.visititems(lambda name, obj: out.__setitem__(name, obj[()])
-                     if isinstance(obj, h5py.Dataset) else None)
-    return out
 
 
 @pytest.mark.mpi
