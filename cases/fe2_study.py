@@ -157,6 +157,17 @@ def read_csv(path: Path) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
+def dem_steps_of(out: Path) -> float:
+    """DEM steps of the committed evaluations of a run, summed over its Gauss points and
+    steps (the ``dem_steps`` fields of ``fields.h5``; NaN without fields)."""
+    path = Path(out) / "fields.h5"
+    if not path.exists():
+        return math.nan
+    import h5py
+    with h5py.File(path) as f:
+        return float(sum(f[k]["dem_steps"][()].sum() for k in f if k.startswith("step")))
+
+
 def analyse_run(root: Path, run: dict, width: float) -> dict | None:
     out = root / "runs" / run["name"]
     if not finished(out):
@@ -191,12 +202,7 @@ def analyse_run(root: Path, run: dict, width: float) -> dict | None:
     pre = iters[:max(k_peak - AROUND_PEAK - 1, 0)]
     mid = iters[max(k_peak - AROUND_PEAK - 1, 0):k_peak + AROUND_PEAK]
     post = iters[k_peak + AROUND_PEAK:]
-    dem_steps = sum(float(r.get("dem_steps", 0) or 0) for r in [])  # from fields below
-    fields = root / "runs" / run["name"] / "fields.h5"
-    if fields.exists():
-        import h5py
-        with h5py.File(fields) as f:
-            dem_steps = float(sum(f[k]["dem_steps"][()].sum() for k in f if k.startswith("step")))
+    dem_steps = dem_steps_of(out)
     return dict(
         name=run["name"], series=run["series"], chi_star=run["chi_star"], delta0=run["delta0"],
         tangent=run["tangent"], completed=bool(summary["completed"]), reason=summary["reason"],

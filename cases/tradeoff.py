@@ -70,12 +70,6 @@ def curve(out: Path, width: float):
     return e, q
 
 
-def dem_steps(out: Path) -> float:
-    import h5py
-    with h5py.File(out / "fields.h5") as f:
-        return float(sum(f[k]["dem_steps"][()].sum() for k in f if k.startswith("step")))
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True)
@@ -142,7 +136,7 @@ def main(argv=None) -> int:
             completed=summary["completed"], reached=float(e.max()),
             peak_Pa=float(q.max()), peak_error=float(q.max() / q_ref.max() - 1.0),
             curve_error=float(np.sqrt(np.mean(diff ** 2)) / q_ref.max()),
-            newton_iterations=iters, dem_steps=dem_steps(out),
+            newton_iterations=iters, dem_steps=fe2_study.dem_steps_of(out),
             wall_time=float(summary["wall_time"])))
     columns = list(rows[0])
     with open(root / "tradeoff.csv", "w", newline="") as fh:
