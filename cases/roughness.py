@@ -19,7 +19,7 @@ and for every ``relax_tol`` of ``--tols``, it computes the production response
 σ(ε) = :func:`coupling.rev_points.evaluate_rev` (base, restored from the committed state)
 and Δσ(±δ) = σ(ε ± δ e_k) − σ(ε) for δ log-spaced in ``[--dmin, --dmax]`` and
 k ∈ {εxx, εyy, γxy}; plus the three tangents (condensed, affine, perturbation with the
-default step) at ε. The perturbed stresses use ``coupling.rev_points._respond`` — the very
+default step) at ε. The perturbed stresses use ``rev.point.load_and_relax`` — the very
 code ``evaluate_rev`` runs for its stress, minus the tangent (checked bitwise on the base).
 
 Analysis (per state, relax_tol, direction, REV):
@@ -74,11 +74,11 @@ RAW_COLUMNS = ("particles", "chi_star", "seed", "state", "relax_tol", "direction
 
 
 def _stress(committed, strain, params):
-    from coupling.rev_points import _pressure, _respond
     from coupling.voigt import strain_to_tensor, tensor_to_stress
+    from rev.point import load_and_relax, pressure_of
     trial = committed.copy()
-    sigma, out = _respond(trial, strain_to_tensor(strain), params, _pressure(committed))
-    return tensor_to_stress(sigma)[0], out["load_steps"] + out["relax_steps"]
+    out = load_and_relax(trial, strain_to_tensor(strain), params, pressure_of(committed))
+    return tensor_to_stress(out["stress"])[0], out["load_steps"] + out["relax_steps"]
 
 
 def loaded_state(assembly, params, target, increment, sigma3=SIGMA3):
@@ -131,7 +131,7 @@ def run_rev(particles, chi, seed, tols, deltas, loaded_strain, path_increment, s
                 row[m] = c.tolist()
                 row[f"{m}_seconds"] = d["tangent_seconds"]
                 if not np.array_equal(s, s0):
-                    raise AssertionError("evaluate_rev and _respond disagree")
+                    raise AssertionError("evaluate_rev and load_and_relax disagree")
             row["mean_damage"] = d["mean_damage"]
             row["broken_fraction"] = d["broken_fraction"]
             tangents.append(row)

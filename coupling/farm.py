@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from .rev_points import DIAGNOSTICS, RevCells, RevError, RevParams
+from .rev_points import DIAGNOSTICS, RevError, RevParams, cells_class
 
 _LAUNCHER_SIZE_VARS = ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS")
 
@@ -58,7 +58,7 @@ class SerialFarm:
 
     def __init__(self, params: RevParams, n_points: int, sigma0: float):
         self.n_points = n_points
-        self.cells = RevCells(params, np.arange(n_points), sigma0)
+        self.cells = cells_class()(params, np.arange(n_points), sigma0)
         self.timings = {"evaluate": 0.0, "communication": 0.0}
 
     def evaluate(self, strain):
@@ -112,7 +112,7 @@ class MpiFarm:
         self.lo, self.hi = block(n_points, self.rank, self.size)
         error = None
         try:
-            self.cells = RevCells(params, np.arange(self.lo, self.hi), sigma0)
+            self.cells = cells_class()(params, np.arange(self.lo, self.hi), sigma0)
         except Exception as exc:  # e.g. a preparation that failed on this rank
             self.cells = None
             error = f"rank {self.rank}: preparing Gauss points {self.lo}..{self.hi - 1}: {exc}"

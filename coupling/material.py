@@ -5,6 +5,8 @@ import sys
 
 import numpy as np
 
+from rev.status import describe
+
 from .farm import MpiFarm, SerialFarm, world
 from .rev_points import DIAGNOSTICS, RevParams
 
@@ -13,7 +15,7 @@ class RevPoints:
     """MaterialPoints (see :mod:`fem.material`) backed by a farm of REVs.
 
     ``evaluate`` restores every REV's committed state and returns stress, tangent,
-    status and the diagnostics of :data:`coupling.rev_points.DIAGNOSTICS`; a failed REV
+    status and the diagnostics of :data:`rev.point.DIAGNOSTICS`; a failed REV
     reports a nonzero status (Newton makes it a material failure and the step is cut).
     """
 
@@ -31,7 +33,7 @@ class RevPoints:
         self.last_diagnostics = diag
         failed = np.flatnonzero(status)
         if failed.size:  # divergence is data; say where, Newton decides what to do
-            shown = ", ".join(f"{g} (status {status[g]})" for g in failed[:10])
+            shown = ", ".join(f"{g} ({describe(status[g])})" for g in failed[:10])
             more = f" and {failed.size - 10} more" if failed.size > 10 else ""
             print(f"fe2dem: REV failure at Gauss point(s) {shown}{more}", file=sys.stderr,
                   flush=True)

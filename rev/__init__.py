@@ -9,6 +9,9 @@ Preparation: :func:`prepare`.
 Loading: :class:`CellControl`, :func:`run` (any control), :func:`deform` (an FE² call:
 strain increment then relaxation), :func:`biaxial` (standalone test).
 Diagnostics: :func:`measure`.
+The REV as a material point (the FE² call): :class:`RevParams`, :func:`respond` →
+:class:`Response` (stress, tangent, :class:`RevStatus`, diagnostics); the tangent
+operators in :mod:`rev.tangent`.
 The damage rule of the paper (eqs. 4–5): :func:`damage_update`.
 """
 from .params import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
@@ -18,10 +21,12 @@ from .diagnostics import measure, stress, inertial_number
 from .prepare import prepare
 from .loading import biaxial, deform, write_csv, CURVE_COLUMNS
 from .damage import damage_update
+from .status import RevStatus, describe
+from .point import RevParams, Response, respond
 
 __all__ = [
     "BondParams", "ContactParams", "DynamicsParams", "ParticleParams", "ServoParams",
     "Assembly", "CellControl", "RunResult", "run", "STATUS_NAMES", "measure", "stress",
     "inertial_number", "prepare", "biaxial", "deform", "write_csv", "CURVE_COLUMNS",
-    "damage_update",
+    "damage_update", "RevStatus", "describe", "RevParams", "Response", "respond",
 ]

@@ -27,13 +27,13 @@ from .forces import step_forces, output_buffers, N_CONTACTS, SUM_CONTACT_FORCE, 
 from .neighbors import cell_list_pairs, cell_widths, inverse3, max_displacement2, rebuild_due, \
     transfer_history
 from .state import Assembly
+from .status import RevStatus, describe
 
 STOP_STEPS, STOP_BALANCED = 0, 1
-# status codes of a run (also used by coupling)
-OK, NOT_BALANCED, NON_FINITE, CELL_TOO_SMALL = 0, 1, 2, 3
-STATUS_NAMES = {OK: "ok", NOT_BALANCED: "not balanced within the step cap",
-                NON_FINITE: "NaN/Inf in forces or positions",
-                CELL_TOO_SMALL: "cell narrower than twice the neighbour cutoff"}
+# status codes of a run: the REV's one vocabulary (rev/status.py)
+OK, NOT_BALANCED, NON_FINITE, CELL_TOO_SMALL = (RevStatus.OK, RevStatus.NOT_BALANCED,
+                                                RevStatus.NON_FINITE, RevStatus.CELL_TOO_SMALL)
+STATUS_NAMES = {s: describe(s) for s in RevStatus}
 
 
 @dataclass

@@ -16,13 +16,9 @@ import time
 import numpy as np
 
 from .diagnostics import inertial_number, measure
-from .engine import CellControl, NON_FINITE, OK, STATUS_NAMES, run
+from .engine import CellControl, run
 from .state import Assembly
-
-# a status of deform() beyond the engine's: the state's time step exceeds the stability
-# limit for its stiffness and masses (nothing is run)
-UNSTABLE_TIME_STEP = 4
-STATUS_NAMES.setdefault(UNSTABLE_TIME_STEP, "time step above the stability limit")
+from .status import RevStatus
 
 CURVE_COLUMNS = (
     "step", "eps_xx", "eps_yy", "eps_zz", "sig_xx", "sig_yy", "sig_zz", "sig_xy",
@@ -37,14 +33,14 @@ def deform(assembly: Assembly, strain, n_steps: int, *, relax_tol: float = 1e-3,
     """Bring the cell to the total small strain ``strain`` (3,3) [-] (relative to h_ref)
     at constant rate over ``n_steps`` DEM steps, then relax at fixed cell.
 
-    Returns the diagnostics of :func:`rev.diagnostics.measure` plus ``status`` (0 ok,
-    see ``rev.engine.STATUS_NAMES``), ``load_steps``, ``relax_steps``, ``inertial_number``
+    Returns the diagnostics of :func:`rev.diagnostics.measure` plus ``status`` (a
+    :class:`rev.status.RevStatus`, 0 ok), ``load_steps``, ``relax_steps``, ``inertial_number``
     of the loading phase and ``broken_opening_call``/``broken_shear_call`` (bonds broken
     during this call).
 
-    Guards (a status, never a crash): a state with NaN/Inf (``status`` 2) or a time step
-    above :meth:`Assembly.max_stable_time_step` (``UNSTABLE_TIME_STEP``) is not run at all;
-    NaN/Inf appearing in forces or positions during the run gives status 2.
+    Guards (a status, never a crash): a state with NaN/Inf (``NON_FINITE``) or a time
+    step above :meth:`Assembly.max_stable_time_step` (``UNSTABLE_TIME_STEP``) is not run
+    at all; NaN/Inf appearing in forces or positions during the run gives ``NON_FINITE``.
     """
     strain = np.asarray(strain, float).reshape(3, 3)
     if not np.all(np.isfinite(strain)):
@@ -53,7 +49,7 @@ def deform(assembly: Assembly, strain, n_steps: int, *, relax_tol: float = 1e-3,
         raise ValueError(f"n_steps = {n_steps!r} is out of range: valid is an integer >= 1")
     refused = precheck(assembly)
     if refused:
-        return _refused(assembly, refused)
+        return not_run(assembly, refused)
     strain = 0.5 * (strain + strain.T)
     increment = strain - assembly.strain()
     rate = increment / (n_steps * assembly.time_step)
@@ -61,7 +57,7 @@ def deform(assembly: Assembly, strain, n_steps: int, *, relax_tol: float = 1e-3,
     broken_opening, broken_shear = loading.broken_opening, loading.broken_shear
     status = loading.status
     relax_steps = 0
-    if status == OK:
+    if status == RevStatus.OK:
         # land exactly on the target cell (the rate integration is exact up to rounding)
         assembly.h[:] = (np.eye(3) + strain) @ assembly.h_ref
         assembly.hdot[:] = 0.0
@@ -73,32 +69,33 @@ def deform(assembly: Assembly, strain, n_steps: int, *, relax_tol: float = 1e-3,
         status = relax.status
     out = measure(assembly)
     rate_norm = float(np.sqrt(np.sum(rate ** 2)))
-    out.update(status=int(status), load_steps=loading.steps, relax_steps=relax_steps,
+    out.update(status=RevStatus(status), load_steps=loading.steps, relax_steps=relax_steps,
                inertial_number=inertial_number(assembly, rate_norm, max(out["mean_pressure"], 0.0)),
                broken_opening_call=broken_opening, broken_shear_call=broken_shear)
     if not np.all(np.isfinite(out["stress"])) or not assembly.is_finite():
-        out["status"] = NON_FINITE
+        out["status"] = RevStatus.NON_FINITE
     return out
 
 
-def precheck(assembly: Assembly) -> int:
-    """0 if ``assembly`` may be run, else the status that refuses it (see :func:`deform`)."""
+def precheck(assembly: Assembly) -> RevStatus:
+    """``OK`` if ``assembly`` may be run, else the status that refuses it (see :func:`deform`)."""
     if not assembly.is_finite():
-        return NON_FINITE
+        return RevStatus.NON_FINITE
     if not assembly.time_step_stable():
-        return UNSTABLE_TIME_STEP
-    return OK
+        return RevStatus.UNSTABLE_TIME_STEP
+    return RevStatus.OK
 
 
-def _refused(assembly: Assembly, status: int) -> dict:
-    """The output of a :func:`deform` that did not run (no contact search on a bad state)."""
+def not_run(assembly: Assembly, status: int) -> dict:
+    """The output of a :func:`deform` that did not run, with the ``status`` that refused it
+    (no contact search on a bad state)."""
     nan = float("nan")
     return {"stress": np.full((3, 3), nan), "strain": np.full((3, 3), nan),
             "mean_pressure": nan, "unbalanced": nan, "n_contacts": 0, "n_sliding": 0,
             "coordination": 0.0, "mechanical_coordination": 0.0, "kinetic_energy": nan,
             "n_bonds": assembly.n_bonds, "bonds_intact": 0, "bonds_damaged": 0,
             "bonds_broken": 0, "broken_opening": 0, "broken_shear": 0, "mean_damage": nan,
-            "step": assembly.step, "status": int(status), "load_steps": 0, "relax_steps": 0,
+            "step": assembly.step, "status": RevStatus(status), "load_steps": 0, "relax_steps": 0,
             "inertial_number": nan, "broken_opening_call": 0, "broken_shear_call": 0}
 
 

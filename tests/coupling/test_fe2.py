@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from coupling import driver, rev_points
+from rev.status import RevStatus
 from rev_cases import fields, mpiexec, tiny_case
 
 
@@ -27,7 +28,6 @@ def run_tiny(tmp_path, name, **kw):
 
 @pytest.mark.parametrize("tangent", ["condensed", "affine", "perturbation"])
 def test_tiny_fe2_biaxial_converges_with_each_tangent(tmp_path, tangent):
-    pytest.importorskip("coupling.tangent")
     result, out = run_tiny(tmp_path, tangent, tangent=tangent)
     assert result.completed, result.message
     steps = read_csv(out / "steps.csv")
@@ -45,17 +45,17 @@ def test_tiny_fe2_biaxial_converges_with_each_tangent(tmp_path, tangent):
 
 
 def test_an_rev_failure_cuts_the_step_and_the_run_still_completes(tmp_path, monkeypatch, capsys):
-    real = rev_points.evaluate_rev
+    real = rev_points.respond
     calls = {"n": 0}
 
-    def flaky(committed, strain, params):
-        trial, s, c, status, d = real(committed, strain, params)
+    def flaky(committed, strain, params, **kw):
+        r = real(committed, strain, params, **kw)
         calls["n"] += 1
         if calls["n"] == 12:  # one Gauss point fails once, inside the first step
-            status = rev_points.STATUS_FAILED
-        return trial, s, c, status, d
+            r.status = RevStatus.NOT_BALANCED
+        return r
 
-    monkeypatch.setattr(rev_points, "evaluate_rev", flaky)
+    monkeypatch.setattr(rev_points, "respond", flaky)
     result, out = run_tiny(tmp_path, "flaky")
     assert result.completed, result.message
     attempts = read_csv(out / "attempts.csv")

@@ -3,10 +3,13 @@ import numpy as np
 import pytest
 
 import rev
+from rev import point
+from rev.status import RevStatus
 from coupling import rev_points
 from coupling.farm import SerialFarm, block
 from coupling.material import RevPoints
-from coupling.rev_points import RevCells, RevParams, load_steps
+from coupling.rev_points import RevCells, RevParams
+from rev.point import load_steps
 from coupling.voigt import (strain_to_tensor, stress_to_tensor, tangent6_to_plane,
                             tensor_to_strain, tensor_to_stress)
 
@@ -93,8 +96,7 @@ def test_uniform_strain_gives_the_standalone_rev_response_everywhere():
 
 
 def _with_affine(fn):
-    """Run fn with the affine tangent (skip when coupling.tangent is not there yet)."""
-    pytest.importorskip("coupling.tangent")
+    """Run fn with the affine tangent."""
     return fn()
 
 
@@ -143,19 +145,25 @@ def test_rev_params_reject_bad_values():
         RevParams.from_dict({"partciles": 10})
 
 
-def test_a_failing_rev_reports_its_status_not_an_exception(farm, monkeypatch, capsys):
-    monkeypatch.setenv("FE2DEM_INJECT_FAULT", "2:status")
+def test_a_failing_rev_reports_its_status_not_an_exception(monkeypatch, capsys):
+    monkeypatch.setenv("FE2DEM_INJECT_FAULT", "2:status")  # read when the farm is built
     strain = np.zeros((4, 3))
-    points = RevPoints(farm, 4)
+    points = RevPoints(SerialFarm(PARAMS, 4, SIGMA0), 4)
     _, _, status, _ = points.evaluate(strain)
-    np.testing.assert_array_equal(status, [0, 0, 1, 0])
-    assert "Gauss point(s) 2 (status 1)" in capsys.readouterr().err
+    np.testing.assert_array_equal(status, [0, 0, RevStatus.NOT_BALANCED, 0])
+    assert "Gauss point(s) 2 (NOT_BALANCED (not balanced" in capsys.readouterr().err
 
 
-def test_an_exception_inside_an_rev_names_its_gauss_point(farm, monkeypatch):
+def test_an_exception_inside_an_rev_names_its_gauss_point(monkeypatch):
     monkeypatch.setenv("FE2DEM_INJECT_FAULT", "3:raise")
+    farm = SerialFarm(PARAMS, 4, SIGMA0)
     with pytest.raises(rev_points.RevError, match="Gauss point 3"):
         farm.evaluate(np.zeros((4, 3)))
+
+
+def test_a_farm_built_without_the_fault_variable_has_no_fault_path(farm):
+    from coupling.faults import FaultyCells
+    assert type(farm.cells) is rev_points.RevCells and not isinstance(farm.cells, FaultyCells)
 
 
 def test_committed_strain_returns_the_committed_response_without_running():
@@ -172,7 +180,7 @@ def test_committed_strain_returns_the_committed_response_without_running():
 
 
 def test_a_tangent_that_cannot_be_formed_is_a_failed_gauss_point(monkeypatch):
-    from coupling import tangent
+    from rev import tangent
     params = RevParams(particles=40, realizations=1, seed=5, tangent="condensed")
     cells = RevCells(params, np.arange(2), SIGMA0)
 
@@ -181,24 +189,24 @@ def test_a_tangent_that_cannot_be_formed_is_a_failed_gauss_point(monkeypatch):
 
     monkeypatch.setattr(tangent, "condensed_tangent", singular)
     _, _, status, _ = cells.evaluate(np.array([[-1e-4, 0.0, 0.0]] * 2))
-    np.testing.assert_array_equal(status, [rev_points.STATUS_FAILED] * 2)
+    np.testing.assert_array_equal(status, [RevStatus.TANGENT_FAILED] * 2)
 
 
 def test_a_failed_perturbation_probe_fails_the_gauss_point(monkeypatch):
     cells = RevCells(PARAMS, np.arange(1), SIGMA0)
-    real = rev_points._respond
+    real = point.load_and_relax
     calls = {"n": 0}
 
     def flaky(trial, strain3, params, pressure):
-        sigma, out = real(trial, strain3, params, pressure)
+        out = real(trial, strain3, params, pressure)
         calls["n"] += 1
         if calls["n"] == 3:  # the second probe does not balance
-            out = dict(out, status=1)
-        return sigma, out
+            out = dict(out, status=RevStatus.NOT_BALANCED)
+        return out
 
-    monkeypatch.setattr(rev_points, "_respond", flaky)
+    monkeypatch.setattr(point, "load_and_relax", flaky)
     _, _, status, _ = cells.evaluate(np.array([[-1e-4, 0.0, 0.0]]))
-    assert status[0] == rev_points.STATUS_FAILED
+    assert status[0] == RevStatus.NOT_BALANCED  # the probe's own reason
 
 
 def test_an_increment_needing_too_many_dem_steps_is_refused_not_run():
@@ -206,7 +214,7 @@ def test_an_increment_needing_too_many_dem_steps_is_refused_not_run():
                        min_load_steps=5, max_load_steps=50)
     cells = RevCells(params, np.arange(1), SIGMA0)
     _, _, status, diag = cells.evaluate(np.array([[-1e-3, 0.0, 0.0]]))  # ~300 steps
-    assert status[0] == rev_points.STATUS_FAILED and diag["dem_steps"][0] == 0
+    assert status[0] == RevStatus.LOAD_STEP_CAP and diag["dem_steps"][0] == 0
     with pytest.raises(ValueError, match="max_load_steps"):
         RevParams(min_load_steps=100, max_load_steps=10)
 

@@ -1,4 +1,4 @@
-"""Oracles of the REV tangent operators (coupling.tangent).
+"""Oracles of the REV tangent operators (rev.tangent).
 
 - analytic affine tangent of a simple cubic lattice, and condensed == affine there (every
   particle is a centre of symmetry: no non-affine relaxation);
@@ -17,9 +17,14 @@ import rev
 from rev import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
 from rev.damage import damage_update
 
-from coupling.tangent import (NoContactNetwork, affine_tangent, bond_stiffness,
-                              condensed_tangent, plane_strain, rev_tangent,
-                              voigt6_to_tensor)
+from rev.tangent import (NoContactNetwork, affine_tangent, bond_stiffness,
+                         condensed_tangent, voigt6_to_tensor)
+
+
+def plane_strain(C6):
+    """Rows/columns (xx, yy, xy) of a 6×6 Voigt tangent: the FE's plane-strain block."""
+    ix = np.array([0, 1, 5])
+    return np.asarray(C6)[np.ix_(ix, ix)]
 
 
 # ------------------------------------------------------------------------ fixtures
@@ -96,8 +101,6 @@ def test_voigt_conventions_engineering_shear():
     e2 = np.array([ev[0], ev[1], ev[5]])
     ev2 = np.array([ev[0], ev[1], 0, 0, 0, ev[5]])
     np.testing.assert_allclose(plane_strain(C6) @ e2, (C6 @ ev2)[[0, 1, 5]], rtol=1e-12)
-    with pytest.raises(ValueError):
-        plane_strain(np.eye(3))
 
 
 # --------------------------------------------------- symmetry, definiteness, switch
@@ -111,9 +114,6 @@ def test_symmetric_and_positive_definite_on_jammed_rev(which, request):
         assert np.linalg.eigvalsh(0.5 * (C + C.T)).min() > 0.0
     # the affine operator bounds the relaxed one (Voigt bound): C_aff − C_con is PSD
     assert np.linalg.eigvalsh(C_aff - 0.5 * (C_con + C_con.T)).min() > -1e-9 * np.abs(C_aff).max()
-    np.testing.assert_array_equal(rev_tangent(a, "affine"), C_aff)
-    with pytest.raises(ValueError):
-        rev_tangent(a, "perturbation-not-here")
 
 
 def test_frictionless_rotation_dofs_do_not_break_the_factorisation(frictional):

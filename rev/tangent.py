@@ -7,8 +7,9 @@ Voigt convention (3D): strain (εxx, εyy, εzz, γyz, γxz, γxy) with ENGINEER
 γ = 2ε; stress (σxx, σyy, σzz, σyz, σxz, σxy) — the symmetric part of the Love–Weber
 stress, tension positive, SI [Pa]. ``C6[a, b] = ∂σ_a/∂e_b``. With engineering shear in the
 columns the minor-symmetric 4th-order tensor is simply ``C_ijkl = C6[v(ij), v(kl)]``
-(:func:`voigt6_to_tensor`). :func:`plane_strain` extracts rows/columns (xx, yy, xy): the
-project's 2D Voigt basis (εxx, εyy, γxy) → (σxx, σyy, σxy) of ``DESIGN.md``.
+(:func:`voigt6_to_tensor`). The plane-strain 3×3 of the FE side is rows/columns
+(xx, yy, xy) of C6 (:func:`coupling.voigt.tangent6_to_plane`, the one place of that
+convention). The switch between the operators is :attr:`rev.point.RevParams.tangent`.
 
 Kinematics shared by both operators (the same as :mod:`rev.forces`): for an interaction
 (i, j) with branch vector d (i → j, minimum image), n = d/|d|, lever arms
@@ -55,15 +56,13 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from rev.neighbors import cell_list_pairs, transfer_history
+from .neighbors import cell_list_pairs, transfer_history
 
 __all__ = ["NoContactNetwork", "affine_tangent", "condensed_tangent", "voigt6_to_tensor",
-           "plane_strain", "bond_stiffness", "rev_tangent", "VOIGT_PAIRS", "PLANE_STRAIN_IDX"]
+           "bond_stiffness", "VOIGT_PAIRS"]
 
 #: (i, j) tensor indices of the six 3D Voigt components (xx, yy, zz, yz, xz, xy)
 VOIGT_PAIRS = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
-#: rows/columns of the 6×6 kept by :func:`plane_strain`: (xx, yy, xy)
-PLANE_STRAIN_IDX = (0, 1, 5)
 
 #: a bond is "on its damage surface" (damage grows under further loading) when
 #: G_D(δn, |δt|, χ) > −SURFACE_TOL. Relaxation after a damaging increment leaves the
@@ -368,17 +367,6 @@ def _solve(K_uu, rhs):
                                 "(singular even after regularisation)")
 
 
-def rev_tangent(assembly, method: str = "condensed", **options) -> np.ndarray:
-    """One switch over the operators: ``method`` = 'condensed' or 'affine'."""
-    if method == "condensed":
-        return condensed_tangent(assembly, **options)
-    if method == "affine":
-        if options:
-            raise ValueError(f"affine_tangent takes no options, got {sorted(options)}")
-        return affine_tangent(assembly)
-    raise ValueError(f"method = {method!r} is out of range: valid is 'condensed' or 'affine'")
-
-
 # ---------------------------------------------------------------------- conversions
 def voigt6_to_tensor(C6) -> np.ndarray:
     """The minor-symmetric tensor C_ijkl (3,3,3,3) of a 6×6 Voigt tangent whose columns
@@ -391,14 +379,3 @@ def voigt6_to_tensor(C6) -> np.ndarray:
     for a_, (p, q) in enumerate(VOIGT_PAIRS):
         idx[p, q] = idx[q, p] = a_
     return C6[idx[:, :, None, None], idx[None, None, :, :]]
-
-
-def plane_strain(C6) -> np.ndarray:
-    """Plane-strain tangent (3,3) in the 2D Voigt basis of ``DESIGN.md``:
-    (εxx, εyy, γxy) → (σxx, σyy, σxy), γxy = 2εxy: rows and columns (xx, yy, xy) of C6
-    (whose shear columns are already engineering: no factor to apply)."""
-    C6 = np.asarray(C6, float)
-    if C6.shape != (6, 6):
-        raise ValueError(f"C6 must be (6, 6), got {C6.shape}")
-    ix = np.array(PLANE_STRAIN_IDX)
-    return C6[np.ix_(ix, ix)].copy()

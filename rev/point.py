@@ -1,0 +1,289 @@
+"""The REV as a material point: one call, strain in, stress, tangent and status out.
+
+:func:`respond` is the only way a strain reaches the REV from outside ``rev``: it copies
+the committed :class:`~rev.state.Assembly` (never touched), brings the copy to the total
+strain over a number of DEM steps set by the inertial number (:func:`load_steps`), relaxes
+it by the engine's deterministic rule, and forms the tangent chosen by
+:attr:`RevParams.tangent`. Everything comes back in one :class:`Response`: the trial state
+(keep it to commit), the 3×3 stress, the 6×6 tangent (3D Voigt, :mod:`rev.tangent`), the
+status with its specific reason (:class:`rev.status.RevStatus`), the mean pressure of the
+trial state (the next call's loading rate) and the diagnostics of :data:`DIAGNOSTICS`.
+
+Failures are statuses, not exceptions: a state with NaN/Inf or an unstable time step is
+not run; an increment needing more than ``max_load_steps`` DEM steps is refused
+(``LOAD_STEP_CAP``); a relaxation that does not balance, a vanished contact network, a
+tangent that cannot be formed, a perturbation probe that fails — each has its own code.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+from .diagnostics import stress as _stress_of_state
+from .loading import deform, not_run, precheck
+from .status import RevStatus
+
+__all__ = ["TANGENTS", "DIAGNOSTICS", "VOIGT_ALL", "RevParams", "Response", "respond",
+           "load_steps", "load_and_relax", "prepare_realization", "pressure_of"]
+
+TANGENTS = ("condensed", "affine", "perturbation")
+
+DIAGNOSTICS = ("sigma_zz", "mean_damage", "broken_fraction", "coordination", "unbalanced",
+               "inertial_number", "dem_steps", "rev_seconds", "tangent_seconds", "n_sliding")
+
+#: 3D Voigt columns (xx, yy, zz, yz, xz, xy; engineering shear) of a full tangent
+VOIGT_ALL = (0, 1, 2, 3, 4, 5)
+_VOIGT_PAIRS = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
+
+
+def _check(name, value, ok, valid):
+    if not ok:
+        raise ValueError(f"{name} = {value!r} is out of range: valid is {valid}")
+
+
+@dataclass(frozen=True)
+class RevParams:
+    """Parameters of an REV material point (the ``[material] kind = "rev"`` keys, SI)."""
+
+    particles: int = 100             # spheres per REV
+    realizations: int = 1            # pool size K of distinct packings
+    seed: int = 0                    # realisation k uses seed + k
+    radius_min: float = 250e-6       # [m]
+    radius_max: float = 350e-6       # [m]
+    density: float = 2700.0          # [kg/m^3]
+    kn: float = 1e7                  # contact normal stiffness [N/m]
+    kt: float = 1e7                  # contact tangential stiffness [N/m]
+    friction: float = 0.5            # μ
+    bonds: bool = True
+    kn_coh: float = 1e7              # [N/m]
+    kt_coh: float = 1e7              # [N/m]
+    delta_n0: float = 2.5e-6         # [m]
+    delta_t0: float = 2.5e-6         # [m]
+    alpha: float = 4.0
+    chi_star: float = 1.0
+    tangent: str = "condensed"       # one of TANGENTS
+    inertial_number: float = 1e-3    # sets the DEM steps of a strain increment
+    min_load_steps: int = 20         # DEM steps of the loading phase, at least
+    max_load_steps: int = 200000     # more (a Gauss point losing its confinement) = refused
+    relax_tol: float = 1e-2          # unbalanced-force ratio ending the relaxation
+    relax_max_steps: int = 20000     # relaxation cap (deterministic)
+    check_every: int = 20            # relaxation check interval [steps]
+    perturbation: float = 3e-5       # strain step of the perturbation tangent [-] (bench/roughness.md)
+    local_damping: float = 0.4       # Cundall coefficient
+    dt_fraction: float = 0.2
+
+    def __post_init__(self):
+        _check("particles", self.particles, isinstance(self.particles, int) and self.particles >= 8,
+               "an integer >= 8")
+        _check("realizations", self.realizations,
+               isinstance(self.realizations, int) and self.realizations >= 1, "an integer >= 1")
+        _check("seed", self.seed, isinstance(self.seed, int) and self.seed >= 0, "an integer >= 0")
+        _check("tangent", self.tangent, self.tangent in TANGENTS, f"one of {TANGENTS}")
+        _check("bonds", self.bonds, isinstance(self.bonds, bool), "true or false")
+        for name in ("inertial_number", "relax_tol", "perturbation"):
+            v = getattr(self, name)
+            _check(name, v, isinstance(v, (int, float)) and math.isfinite(v) and v > 0, "> 0")
+        _check("inertial_number", self.inertial_number, self.inertial_number <= 0.1, "<= 0.1")
+        if isinstance(self.max_load_steps, int) and isinstance(self.min_load_steps, int):
+            _check("max_load_steps", self.max_load_steps,
+                   self.max_load_steps >= self.min_load_steps,
+                   f">= min_load_steps = {self.min_load_steps}")
+        for name in ("min_load_steps", "max_load_steps", "relax_max_steps", "check_every"):
+            v = getattr(self, name)
+            _check(name, v, isinstance(v, int) and v >= 1, "an integer >= 1")
+        try:  # the rev parameter classes check the rest (radii, stiffness, χ*, α, dt)
+            self.scene()
+        except ValueError as exc:  # name the key as the case file spells it
+            raise ValueError(_case_key(str(exc))) from None
+
+    def scene(self):
+        """(ParticleParams, ContactParams, BondParams, DynamicsParams) of the REVs."""
+        from .params import BondParams, ContactParams, DynamicsParams, ParticleParams
+        particles = ParticleParams(n_particles=self.particles, radius_min=self.radius_min,
+                                   radius_max=self.radius_max, density=self.density)
+        contact = ContactParams(kn=self.kn, kt=self.kt, friction=self.friction)
+        try:
+            bonds = BondParams(enabled=self.bonds, kn=self.kn_coh, kt=self.kt_coh,
+                               delta_n0=self.delta_n0, delta_t0=self.delta_t0,
+                               alpha=self.alpha, chi_star=self.chi_star)
+        except ValueError as exc:  # BondParams says kn/kt for the bond stiffnesses
+            name, sep, rest = str(exc).partition(" = ")
+            raise ValueError(f"{_BOND_KEYS.get(name, name)}{sep}{rest}") from None
+        return (particles, contact, bonds,
+                DynamicsParams(dt_fraction=self.dt_fraction, local_damping=self.local_damping))
+
+    @classmethod
+    def from_dict(cls, params: dict) -> "RevParams":
+        names = {f.name for f in fields(cls)}
+        for key in params:
+            if key not in names:
+                raise ValueError(f"unknown key 'material.{key}' for kind = 'rev' "
+                                 f"(valid: {sorted(names)})")
+        return cls(**params)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# rev parameter names that differ from the case keys, by the class that checks them
+_SCENE_KEYS = {"n_particles": "particles", "enabled": "bonds"}
+_BOND_KEYS = {"kn": "kn_coh", "kt": "kt_coh"}
+
+
+def _case_key(message: str) -> str:
+    name, sep, rest = message.partition(" = ")
+    if not sep:
+        return message
+    if name in _SCENE_KEYS:
+        return f"{_SCENE_KEYS[name]} = {rest}"
+    return message
+
+
+def prepare_realization(params: RevParams, k: int, sigma0: float):
+    """Prepared REV number k of the pool (deterministic, cached on disk)."""
+    from .prepare import prepare
+    particles, contact, bonds, dynamics = params.scene()
+    return prepare(particles, contact, bonds, dynamics, sigma0=sigma0, seed=params.seed + k)
+
+
+def pressure_of(assembly) -> float:
+    """Mean pressure −tr σ/3 of a state [Pa], at least 1 Pa (it sets a loading rate)."""
+    return max(-float(np.trace(_stress_of_state(assembly))) / 3.0, 1.0)
+
+
+def load_steps(assembly, params: RevParams, increment: np.ndarray, pressure: float) -> int:
+    """DEM steps for a strain increment (3,3): the rate that gives ``inertial_number`` at
+    the current mean pressure, at least ``min_load_steps``."""
+    magnitude = float(np.sqrt(np.sum(increment ** 2)))
+    d = 2.0 * assembly.particles.radius_mean
+    p = max(pressure, 1.0)
+    rate = params.inertial_number / (d * math.sqrt(assembly.particles.density / p))
+    n = int(math.ceil(magnitude / (rate * assembly.time_step)))
+    return max(params.min_load_steps, n)
+
+
+def load_and_relax(trial, strain, params: RevParams, pressure: float) -> dict:
+    """Deform ``trial`` (in place) to the total strain (3,3); the deform() output, whose
+    ``status`` is a :class:`RevStatus` (a vanished network included). The DEM part of
+    :func:`respond`, without the tangent (for studies of the response itself)."""
+    n = load_steps(trial, params, strain - trial.strain(), pressure)
+    if n > params.max_load_steps:
+        # the rate set by the inertial number at this (low) pressure would take too long:
+        # a refused call (the step is cut), not an iteration that stalls for hours
+        return not_run(trial, RevStatus.LOAD_STEP_CAP)
+    out = deform(trial, strain, n, relax_tol=params.relax_tol,
+                 relax_max_steps=params.relax_max_steps, check_every=params.check_every)
+    if out["status"] == RevStatus.OK and out["n_contacts"] == 0 \
+            and out["n_bonds"] - out["bonds_broken"] == 0:
+        out["status"] = RevStatus.NO_CONTACT_NETWORK  # zero stiffness
+    return out
+
+
+@dataclass
+class Response:
+    """What one REV call returns (see :func:`respond`)."""
+
+    trial: object            # the deformed, relaxed Assembly (commit it by keeping it)
+    stress: np.ndarray       # (3,3) Love–Weber stress [Pa], tension +
+    tangent: np.ndarray      # (6,6) ∂σ/∂e in 3D Voigt (xx, yy, zz, yz, xz, xy), eng. shear
+    status: RevStatus
+    pressure: float          # mean pressure of the trial state [Pa] (NaN if not run)
+    diagnostics: dict        # name → float, the names of DIAGNOSTICS
+
+
+def _perturbation_tangent(committed, strain, sigma, params: RevParams, pressure: float,
+                          columns):
+    """Finite differences of the REV's own response along the Voigt ``columns``:
+    (C6 (6,6), extra DEM steps, status of the first failing probe or OK)."""
+    h = params.perturbation
+    c6 = np.zeros((6, 6))
+    extra = 0
+    for col in columns:
+        p, q = _VOIGT_PAIRS[col]
+        e = np.array(strain, dtype=np.float64)
+        if p == q:
+            e[p, p] += h
+        else:  # engineering shear: γ + h, i.e. ε_pq = (2ε_pq + h)/2 (exact halving)
+            e[p, q] = e[q, p] = 0.5 * (2.0 * e[p, q] + h)
+        probe = committed.copy()
+        out = load_and_relax(probe, e, params, pressure)
+        extra += out["load_steps"] + out["relax_steps"]
+        if out["status"] != RevStatus.OK:
+            return np.zeros((6, 6)), extra, RevStatus(out["status"])
+        s_k = out["stress"]
+        for row, (i, j) in enumerate(_VOIGT_PAIRS):
+            c6[row, col] = (0.5 * (s_k[i, j] + s_k[j, i]) - 0.5 * (sigma[i, j] + sigma[j, i])) / h
+    return c6, extra, RevStatus.OK
+
+
+def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float, columns):
+    """(C6, extra DEM steps, status) of the chosen operator."""
+    if params.tangent == "perturbation":
+        return _perturbation_tangent(committed, strain, sigma, params, pressure, columns)
+    from . import tangent as tangents
+    try:
+        if params.tangent == "affine":
+            c6 = tangents.affine_tangent(trial)
+        else:
+            c6 = tangents.condensed_tangent(trial)
+    except (tangents.NoContactNetwork, np.linalg.LinAlgError):
+        return np.zeros((6, 6)), 0, RevStatus.TANGENT_FAILED
+    return c6, 0, RevStatus.OK
+
+
+def respond(committed, strain, params: RevParams, *, pressure: float | None = None,
+            columns=VOIGT_ALL) -> Response:
+    """One REV call: the committed state brought to the total strain ``strain`` (3,3)
+    (relative to ``h_ref``), relaxed, with its stress, tangent and status.
+
+    ``committed`` is never modified. ``pressure`` is the committed state's mean pressure
+    (it sets the loading rate; computed from the state when not given — pass the previous
+    :attr:`Response.pressure` to save a force evaluation). ``columns``: the Voigt columns
+    of the tangent a caller needs (a plane-strain caller needs (0, 1, 5)); only the
+    perturbation tangent pays per column, the others fill all six.
+    """
+    t0 = time.perf_counter()
+    strain = np.asarray(strain, dtype=np.float64)
+    if strain.shape != (3, 3):
+        raise ValueError(f"strain has shape {strain.shape}, expected (3, 3)")
+    trial = committed.copy()
+    refused = precheck(committed)  # NaN/Inf state, unstable time step: a status, no run
+    if refused:
+        out = not_run(trial, refused)
+        pressure = 1.0
+    else:
+        if pressure is None:
+            pressure = pressure_of(committed)
+        out = load_and_relax(trial, strain, params, pressure)
+    sigma = out["stress"]
+    status = RevStatus(out["status"])
+    dem_steps = out["load_steps"] + out["relax_steps"]
+    tangent = np.zeros((6, 6))
+    t_tangent = 0.0
+    if status == RevStatus.OK:
+        t1 = time.perf_counter()
+        tangent, extra, status = _tangent(committed, trial, strain, sigma, params, pressure,
+                                          columns)
+        t_tangent = time.perf_counter() - t1
+        dem_steps += extra
+        if status == RevStatus.OK and not np.all(np.isfinite(tangent)):
+            status = RevStatus.NON_FINITE
+    if status == RevStatus.OK and not np.all(np.isfinite(sigma)):  # a failure keeps its reason
+        status = RevStatus.NON_FINITE
+    nb = max(trial.n_bonds, 1)
+    diag = {
+        "sigma_zz": float(sigma[2, 2]),
+        "mean_damage": float(out["mean_damage"]),
+        "broken_fraction": float(out["bonds_broken"]) / nb if trial.n_bonds else 0.0,
+        "coordination": float(out["coordination"]),
+        "unbalanced": float(out["unbalanced"]),
+        "inertial_number": float(out["inertial_number"]),
+        "dem_steps": float(dem_steps),
+        "rev_seconds": time.perf_counter() - t0,       # wall time of this REV call
+        "tangent_seconds": t_tangent,                   # of which the tangent operator
+        "n_sliding": float(out["n_sliding"]),
+    }
+    return Response(trial, sigma, tangent, status, max(out["mean_pressure"], 1.0), diag)
