@@ -8,20 +8,28 @@ Knows materials only through :class:`MaterialPoints`; never imports ``rev`` or
     material = LinearElastic(ElasticParams(1e9, 0.25), problem.n_points,
                              initial_stress=[-20e6, -20e6, 0.0])
     result = run_steps(problem, material, LoadProgram([-0.01]), StepOptions(1e-3, 1e-6))
+
+Through a peak where the material response jumps (REV avalanches), ``StepOptions(...,
+strategy="floor")`` commits a stalled step only at a measured residual floor and under a
+cap, as ACCEPTED_AT_FLOOR, and :func:`step_summary` counts such steps (:mod:`fem.stepping`).
 """
 from fem.assembly import Assembler
 from fem.material import MaterialPoints, Status, check_response
+from fem.floor import Floor, measure_floor, noise_level
 from fem.materials import (DamageParams, ElasticParams, DeviatoricDamage, LinearElastic,
-                           plane_strain_stiffness)
+                           StaircaseParams, StaircaseSoftening, plane_strain_stiffness)
 from fem.mesh import ELEMENTS, biaxial_mesh, gauss_point_coordinates, make_basis, quadrature
-from fem.newton import NewtonOptions, NewtonResult, Reason, newton_solve
+from fem.newton import NewtonOptions, NewtonResult, Reason, linear_solve, newton_solve
 from fem.problem import Problem, biaxial_problem
-from fem.stepping import LoadProgram, RunResult, StepOptions, run_steps
+from fem.stepping import (STRATEGIES, LoadProgram, RunResult, StepOptions, controller_state,
+                          run_steps, step_summary)
 
 __all__ = [
     "Assembler", "MaterialPoints", "Status", "check_response",
-    "DamageParams", "ElasticParams", "DeviatoricDamage", "LinearElastic",
-    "plane_strain_stiffness", "ELEMENTS", "biaxial_mesh", "gauss_point_coordinates",
-    "make_basis", "quadrature", "NewtonOptions", "NewtonResult", "Reason", "newton_solve",
-    "Problem", "biaxial_problem", "LoadProgram", "RunResult", "StepOptions", "run_steps",
+    "DamageParams", "ElasticParams", "DeviatoricDamage", "LinearElastic", "StaircaseParams",
+    "StaircaseSoftening", "plane_strain_stiffness", "ELEMENTS", "biaxial_mesh",
+    "gauss_point_coordinates", "make_basis", "quadrature", "NewtonOptions", "NewtonResult",
+    "Reason", "linear_solve", "newton_solve", "Floor", "measure_floor", "noise_level",
+    "Problem", "biaxial_problem", "LoadProgram", "RunResult", "StepOptions", "STRATEGIES",
+    "controller_state", "run_steps", "step_summary",
 ]

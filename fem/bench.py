@@ -16,7 +16,7 @@ import numpy as np
 
 from fem.materials import DamageParams, DeviatoricDamage
 from fem.mesh import biaxial_mesh
-from fem.newton import _linear_solve
+from fem.newton import linear_solve
 from fem.problem import biaxial_problem
 
 
@@ -40,7 +40,7 @@ def bench(nx: int, ny: int, element: str = "Q1", repeat: int = 5) -> dict:
         t3 = time.perf_counter()
         K = asm.stiffness(tangent)
         t4 = time.perf_counter()
-        du = _linear_solve(K, -(f - problem.external_force), x, problem.dirichlet_dofs)
+        du = linear_solve(K, -(f - problem.external_force), x, problem.dirichlet_dofs)
         t5 = time.perf_counter()
         assert du is not None
         for key, dt in zip(times, (t1 - t0, t3 - t2, t4 - t3, t5 - t4)):

@@ -33,6 +33,12 @@ Contract
     in (0, 1) asks the step controller to redo the step with that fraction of the
     increment (it is honoured down to the minimum increment).
 
+``initial_tangent()`` (optional)
+    (ngp, 3, 3): the tangent of the prepared, undamaged state [Pa], the same whatever has
+    been committed since (it must survive ``load_state_dict``). Only the step strategy
+    ``"viscous"`` needs it (for its K0); ``run_steps`` refuses that strategy up front for
+    a material without it.
+
 A failed Gauss point reports a nonzero status (see :class:`Status`), never an exception;
 Newton turns it into ``Reason.DIVERGED_MATERIAL_FAILURE`` and the step controller cuts.
 """

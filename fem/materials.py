@@ -18,6 +18,21 @@ form (engineering shear).
   hardens, peaks and softens. Since ∂κ/∂ε = Pε/κ, on loading (κ ≥ κ_h, κ > κ0) the
   consistent tangent is ``K m mᵀ + (1 − D) 2μ P − 2μ D'(κ) (Pε)(Pε)ᵀ / κ``; otherwise the
   secant ``K m mᵀ + (1 − D) 2μ P``. ``tangent = "elastic"`` returns C instead (for tests).
+- :class:`StaircaseSoftening`: elasticity with a stress offset that drops by a known amount
+  ``J`` each time the same equivalent strain κ crosses one of evenly spaced thresholds
+  ``κ0, κ0 + Δκ, ...``: ``σ = σ0 + C ε + n(κ_h) J d``, ``d`` a unit Voigt direction,
+  ``n(κ_h) = min(max_jumps, ⌊(κ_h − κ0)/Δκ⌋ + 1)`` for ``κ_h ≥ κ0`` (else 0). The
+  response jumps by exactly ``J d`` (norm ``J``) at each threshold, irreversibly like damage,
+  and is linear elastic in between, so its tangent is ``C`` everywhere but at the jumps —
+  the analytic stand-in for the bond-breaking avalanches of a DEM REV. With the default
+  ``d = (0.5, 1, 0)/√1.25`` (compressive stress lost, mostly along y) a specimen
+  compressed along y softens in steps, and a jump *raises* the lateral stress σxx that
+  equilibrium must bring back to −σ3: the lateral strain, hence κ, must shrink again,
+  below the threshold just crossed. So past each threshold there is a window of loads
+  where the discrete problem of a homogeneous specimen has no root (κ at the root without
+  the jump is above the threshold, with it below) and Newton cycles across the jump, its
+  residual stuck at the jump's, as it stalls on REVs; a jump of every Gauss point changes
+  the residual by exactly ``J (∫Bᵀ d dΩ)_free``.
 """
 from __future__ import annotations
 
@@ -27,8 +42,8 @@ import numpy as np
 
 from fem.material import Status
 
-__all__ = ["ElasticParams", "DamageParams", "LinearElastic", "DeviatoricDamage",
-           "plane_strain_stiffness"]
+__all__ = ["ElasticParams", "DamageParams", "StaircaseParams", "LinearElastic",
+           "DeviatoricDamage", "StaircaseSoftening", "plane_strain_stiffness"]
 
 
 def _check_range(name: str, value: float, lo: float, hi: float, lo_open=False, hi_open=False):
@@ -82,6 +97,46 @@ class DamageParams:
             )
 
 
+@dataclass(frozen=True)
+class StaircaseParams:
+    """Elasticity whose stress offset drops by ``jump`` at evenly spaced thresholds of κ.
+
+    κ is the norm of the 3D strain deviator (as :class:`DamageParams`); see the module
+    docstring for the law.
+    """
+
+    young_modulus: float  # E [Pa]
+    poisson_ratio: float  # ν [-]
+    kappa0: float  # first threshold of κ [-]
+    kappa_step: float  # spacing Δκ of the thresholds [-]
+    jump: float  # J, the norm of each stress jump [Pa]
+    max_jumps: int = 1_000_000  # number of thresholds; past the last one the law is elastic
+    jump_direction: tuple = (0.5, 1.0, 0.0)  # d (Voigt stress), normalised here [-]
+
+    def __post_init__(self):
+        ElasticParams(self.young_modulus, self.poisson_ratio)
+        _check_range("kappa0", self.kappa0, 0.0, np.inf, hi_open=True)
+        _check_range("kappa_step", self.kappa_step, 0.0, np.inf, lo_open=True, hi_open=True)
+        _check_range("jump", self.jump, 0.0, np.inf, hi_open=True)
+        if int(self.max_jumps) != self.max_jumps or self.max_jumps < 0:
+            raise ValueError(f"max_jumps = {self.max_jumps!r} must be an integer >= 0")
+        d = np.asarray(self.jump_direction, dtype=np.float64)
+        if d.shape != (3,) or not np.all(np.isfinite(d)) or not np.any(d):
+            raise ValueError(f"jump_direction = {self.jump_direction!r} must be 3 finite "
+                             f"numbers, not all 0")
+        object.__setattr__(self, "jump_direction", tuple(float(x) for x in d / np.linalg.norm(d)))
+
+    def threshold(self, n: int) -> float:
+        """κ at which the n-th jump (n = 1, 2, ...) happens [-]."""
+        return self.kappa0 + (n - 1) * self.kappa_step
+
+    def jumps(self, kappa_h: np.ndarray) -> np.ndarray:
+        """n(κ_h): the number of thresholds at or below the history κ_h, (n,) int."""
+        kappa_h = np.asarray(kappa_h, dtype=np.float64)
+        n = np.floor((kappa_h - self.kappa0) / self.kappa_step) + 1.0
+        return np.where(kappa_h >= self.kappa0, np.clip(n, 0, self.max_jumps), 0).astype(np.int64)
+
+
 def plane_strain_stiffness(young_modulus: float, poisson_ratio: float) -> np.ndarray:
     """(3, 3) Voigt stiffness [Pa] for (εxx, εyy, γxy) -> (σxx, σyy, σxy)."""
     lam, mu = ElasticParams(young_modulus, poisson_ratio).lame
@@ -99,6 +154,14 @@ def _initial_stress_array(n_points: int, initial_stress) -> np.ndarray:
     if not np.all(np.isfinite(s0)):
         raise ValueError("initial_stress must be finite")
     return s0
+
+
+def _deviator_norm(strain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(in-plane deviator (ngp, 3), κ = |3D strain deviator| (ngp,)) of Voigt strains."""
+    volumetric = strain[:, 0] + strain[:, 1]
+    dev = strain @ _DEVIATOR
+    e_zz = -volumetric / 3.0
+    return dev, np.sqrt(dev[:, 0] ** 2 + dev[:, 1] ** 2 + e_zz ** 2 + 2.0 * dev[:, 2] ** 2)
 
 
 def _check_strain(strain: np.ndarray, n_points: int) -> np.ndarray:
@@ -125,6 +188,9 @@ class LinearElastic:
 
     def initial_stress(self) -> np.ndarray:
         return self._stress0.copy()
+
+    def initial_tangent(self) -> np.ndarray:
+        return np.broadcast_to(self.stiffness, (self.n_points, 3, 3)).copy()
 
     def evaluate(self, strain):
         strain = _check_strain(strain, self.n_points)
@@ -177,6 +243,10 @@ class DeviatoricDamage:
     def initial_stress(self) -> np.ndarray:
         return self._stress0.copy()
 
+    def initial_tangent(self) -> np.ndarray:
+        """C: the undamaged tangent (the ``damage`` of κ0 is 0) [Pa]."""
+        return np.broadcast_to(self.stiffness, (self.n_points, 3, 3)).copy()
+
     def evaluate(self, strain):
         p = self.params
         strain = _check_strain(strain, self.n_points)
@@ -210,6 +280,65 @@ class DeviatoricDamage:
         status = np.where(finite, Status.OK, Status.NOT_FINITE).astype(np.int64)
         diagnostics = {"damage": damage, "kappa": kappa_h, "sigma_zz": sigma_zz}
         return stress, tangent, status, diagnostics
+
+    def commit(self) -> None:
+        self._kappa_committed = self._kappa_trial.copy()
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"kappa": self._kappa_committed.copy(), "initial_stress": self._stress0.copy()}
+
+    def load_state_dict(self, state) -> None:
+        kappa = np.array(state["kappa"], dtype=np.float64)
+        if kappa.shape != (self.n_points,):
+            raise ValueError(f"kappa has shape {kappa.shape}, expected ({self.n_points},)")
+        self._kappa_committed = kappa
+        self._kappa_trial = kappa.copy()
+        self._stress0 = np.array(state["initial_stress"], dtype=np.float64)
+
+
+class StaircaseSoftening:
+    """``σ = σ0 + C ε + n(κ_h) J d``: stress jumps of a known size at κ thresholds.
+
+    State: the committed history ``kappa`` (n_points,) [-]; ``evaluate`` takes
+    ``κ_h = max(κ_committed, κ(ε))`` and ``commit`` adopts it, so a jump, once committed,
+    stays (unloading below the threshold keeps it). The tangent is ``C`` (exact between the
+    thresholds; a jump has no derivative to report). Diagnostics: ``jumps`` n, ``kappa``
+    κ_h, ``sigma_zz``.
+    """
+
+    def __init__(self, params: StaircaseParams, n_points: int, initial_stress=None,
+                 initial_sigma_zz: float = 0.0):
+        self.params = params
+        self.n_points = int(n_points)
+        self.stiffness = plane_strain_stiffness(params.young_modulus, params.poisson_ratio)
+        self._stress0 = _initial_stress_array(self.n_points, initial_stress)
+        self._sigma_zz0 = float(initial_sigma_zz)
+        self._offset = params.jump * np.array(params.jump_direction)  # J d [Pa]
+        self._kappa_committed = np.zeros(self.n_points)
+        self._kappa_trial = self._kappa_committed.copy()
+        self.suggested_step_factor = 1.0
+
+    def initial_stress(self) -> np.ndarray:
+        return self._stress0.copy()
+
+    def initial_tangent(self) -> np.ndarray:
+        return np.broadcast_to(self.stiffness, (self.n_points, 3, 3)).copy()
+
+    def evaluate(self, strain):
+        strain = _check_strain(strain, self.n_points)
+        finite = np.all(np.isfinite(strain), axis=1)
+        strain = np.where(finite[:, None], strain, 0.0)
+        lam, _ = ElasticParams(self.params.young_modulus, self.params.poisson_ratio).lame
+        _, kappa = _deviator_norm(strain)
+        kappa_h = np.maximum(self._kappa_committed, kappa)
+        n = self.params.jumps(kappa_h)
+        stress = self._stress0 + strain @ self.stiffness + n[:, None] * self._offset
+        tangent = np.broadcast_to(self.stiffness, (self.n_points, 3, 3)).copy()
+        self._kappa_trial = kappa_h
+        sigma_zz = self._sigma_zz0 + lam * (strain[:, 0] + strain[:, 1])
+        status = np.where(finite, Status.OK, Status.NOT_FINITE).astype(np.int64)
+        return stress, tangent, status, {"jumps": n.astype(np.float64), "kappa": kappa_h,
+                                         "sigma_zz": sigma_zz}
 
     def commit(self) -> None:
         self._kappa_committed = self._kappa_trial.copy()

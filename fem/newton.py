@@ -8,12 +8,27 @@ loads the body, including a pre-stressed specimen at rest).
 Convergence, checked once the prescribed displacements are imposed (after the first
 correction, or at once if they do not change):
 ``‖R_free‖ ≤ atol`` → CONVERGED_ATOL; ``‖R_free‖ ≤ rtol · reference`` → CONVERGED_RTOL;
-``‖δu‖ ≤ stol · ‖u‖`` → CONVERGED_STOL. Divergence: non-finite residual or material
-response → DIVERGED_NAN; a Gauss point with nonzero status → DIVERGED_MATERIAL_FAILURE;
-singular or non-finite linear solve → DIVERGED_LINEAR_SOLVE (see below); no sufficient decrease in the
-backtracking line search → DIVERGED_LINE_SEARCH; ``max_iterations`` corrections without
-convergence → DIVERGED_MAX_IT. Nothing here commits the material; the caller does that on
-convergence only.
+``‖δu_free‖ ≤ stol · ‖u_free‖`` *and* ``‖R_free‖ ≤ stol_rtol · reference`` →
+CONVERGED_STOL. (A step test alone says only that the iterates stopped moving — which an
+iteration stalled on a jumping material response also does — and measured against the
+whole ``‖u‖`` it is met by any small correction once the prescribed platen displacement
+dominates; so it needs the free DOFs and a residual bound of its own.) Divergence:
+non-finite residual or material response → DIVERGED_NAN; a Gauss point with nonzero
+status → DIVERGED_MATERIAL_FAILURE; singular or non-finite linear solve →
+DIVERGED_LINEAR_SOLVE (see below); no sufficient decrease in the backtracking line search
+→ DIVERGED_LINE_SEARCH; with ``stagnation_iterations = w > 0``, the lowest residual of the
+last w iterates not below ``STAGNATION_DECREASE`` × the lowest before them →
+DIVERGED_STAGNATION; ``max_iterations`` corrections without convergence →
+DIVERGED_MAX_IT. Nothing here commits the material; the caller does that. Whatever the
+reason, the result carries the iterate with the lowest residual (``best``) and the trail
+of iterates, for a step controller that accepts a step at a measured floor
+(:mod:`fem.stepping`); the ACCEPTED_* reasons are given there, never here.
+
+Regularisation (``viscous = η K0``, a sparse matrix): Newton then solves
+``R(u) + η K0 (u − u_start) = 0`` with the tangent ``K + η K0`` — a macro viscous force
+that pulls the iterate towards the committed displacement. Convergence and line search use
+that regularised residual; ``State.residual_norm`` and the rows' ``residual_norm`` stay the
+true out-of-balance force ``‖R_free‖`` (the rows add ``regularized_residual_norm``).
 
 Singular tangent (e.g. every REV of a region broken, a zero-stiffness law): SuperLU's
 "exactly singular" error, a non-finite solution, or a solution whose linear residual
@@ -38,43 +53,68 @@ from skfem import condense
 
 from fem.material import check_response
 
-__all__ = ["Reason", "NewtonOptions", "NewtonResult", "newton_solve", "evaluate_state"]
+__all__ = ["Reason", "NewtonOptions", "NewtonResult", "newton_solve", "evaluate_state",
+           "linear_solve"]
 
 
 class Reason(IntEnum):
-    """PETSc-SNES-like reason: positive converged, negative diverged, 0 still iterating."""
+    """PETSc-SNES-like reason: 0 still iterating, 2–4 converged at the stated tolerance,
+    10–12 committed without convergence under an explicit criterion (given by the step
+    controller, :mod:`fem.stepping`), negative diverged."""
 
     ITERATING = 0
     CONVERGED_ATOL = 2
     CONVERGED_RTOL = 3
     CONVERGED_STOL = 4
+    ACCEPTED_AT_FLOOR = 10  # best iterate at or below a measured residual floor, under a cap
+    ACCEPTED_CARRIED = 11  # best iterate under a cap, its out-of-balance carried on
+    ACCEPTED_REGULARIZED = 12  # converged on the viscous-regularised residual (η > 0)
     DIVERGED_LINEAR_SOLVE = -3
     DIVERGED_NAN = -4
     DIVERGED_MAX_IT = -5
     DIVERGED_LINE_SEARCH = -6
+    DIVERGED_STAGNATION = -7
     DIVERGED_MATERIAL_FAILURE = -10
+    DIVERGED_ABOVE_CAP = -11  # regularised solve converged, true residual above the cap
 
     @property
     def converged(self) -> bool:
+        """Strictly converged: the residual met atol, rtol or (stol and stol_rtol)."""
+        return 0 < self < 10
+
+    @property
+    def accepted(self) -> bool:
+        """Committed short of convergence, under one of the ACCEPTED_* criteria."""
+        return self >= 10
+
+    @property
+    def committed(self) -> bool:
+        """Converged or accepted: the step controller commits the state."""
         return self > 0
+
+
+STAGNATION_DECREASE = 0.99  # a new best residual must be below this × the previous best
 
 
 @dataclass(frozen=True)
 class NewtonOptions:
     atol: float = 1e-10  # absolute tolerance on ‖R_free‖ [N/m]
     rtol: float = 1e-8  # tolerance relative to the stated reference [-]
-    stol: float = 0.0  # step tolerance ‖δu‖ ≤ stol·‖u‖ [-]; 0 disables it
+    stol: float = 0.0  # step tolerance ‖δu_free‖ ≤ stol·‖u_free‖ [-]; 0 disables it
     max_iterations: int = 20  # corrections per increment
     line_search: bool = False  # backtracking on ‖R_free‖ (halving)
     line_search_max_halvings: int = 6
+    stol_rtol: float = 1e-6  # CONVERGED_STOL also needs ‖R_free‖ ≤ stol_rtol·reference [-]
+    stagnation_iterations: int = 0  # w > 0: stop when w iterates bring no new best; 0 = off
 
     def __post_init__(self):
-        for name in ("atol", "rtol", "stol"):
+        for name in ("atol", "rtol", "stol", "stol_rtol"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} = {value!r} is outside the valid range [0, inf)")
-        if self.atol == 0 and self.rtol == 0 and self.stol == 0:
-            raise ValueError("atol, rtol and stol are all 0: Newton could never converge")
+        if self.atol == 0 and self.rtol == 0 and (self.stol == 0 or self.stol_rtol == 0):
+            raise ValueError("atol, rtol and stol (or stol_rtol) are all 0: Newton could "
+                             "never converge")
         if int(self.max_iterations) != self.max_iterations or self.max_iterations < 1:
             raise ValueError(f"max_iterations = {self.max_iterations!r} must be an integer >= 1")
         if int(self.line_search_max_halvings) != self.line_search_max_halvings or \
@@ -82,6 +122,10 @@ class NewtonOptions:
             raise ValueError(
                 f"line_search_max_halvings = {self.line_search_max_halvings!r} must be an integer >= 1"
             )
+        if int(self.stagnation_iterations) != self.stagnation_iterations or \
+                self.stagnation_iterations < 0:
+            raise ValueError(f"stagnation_iterations = {self.stagnation_iterations!r} must be "
+                             f"an integer >= 0 (0 = off)")
 
 
 @dataclass
@@ -125,6 +169,9 @@ class NewtonResult:
     state: State  # the last evaluated iterate (the solution if converged)
     iterations: int  # corrections applied
     history: list = field(default_factory=list)  # one dict per row, see newton_solve
+    best: State | None = None  # lowest ‖R_free‖ among the candidates (see newton_solve)
+    trail: list = field(default_factory=list)  # (u, ‖R_free‖) of every candidate, in order
+    evaluations: int = 0  # material evaluations (line-search trials included)
 
     @property
     def converged(self) -> bool:
@@ -134,7 +181,14 @@ class NewtonResult:
 LINEAR_RESIDUAL_TOL = 1e-6  # relative residual of the linear solve beyond which K is singular
 
 
-def _linear_solve(K, rhs, x, dofs):
+def linear_solve(K, rhs, x, dofs):
+    """Solve ``K x = rhs`` for the DOFs not in ``dofs``, ``x[dofs]`` prescribed.
+
+    ``K`` sparse (n, n), ``rhs`` (n,), ``x`` (n,) holding the prescribed values, ``dofs``
+    the constrained indices. Returns the full (n,) solution, or ``None`` when the system is
+    singular: SuperLU's error, a non-finite solution, or a linear residual above
+    ``LINEAR_RESIDUAL_TOL`` relative to the right-hand side.
+    """
     with warnings.catch_warnings():
         warnings.simplefilter("error", spla.MatrixRankWarning)
         try:
@@ -153,9 +207,13 @@ def _linear_solve(K, rhs, x, dofs):
     return x_full if np.all(np.isfinite(x_full)) else None
 
 
+_linear_solve = linear_solve  # the former private name, still used by tests/test_validation.py
+
+
 def newton_solve(problem, material, u_start: np.ndarray, load: float,
                  options: NewtonOptions = NewtonOptions(),
-                 on_iteration: Callable[[dict], None] | None = None) -> NewtonResult:
+                 on_iteration: Callable[[dict], None] | None = None,
+                 viscous=None) -> NewtonResult:
     """Solve ``R(u) = 0`` with ``u_D = problem.dirichlet_values(load)``, from ``u_start``.
 
     ``u_start`` is the committed displacement; the first correction imposes the change of
@@ -164,76 +222,126 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
     ``iteration`` k, ``residual_norm`` ‖R_free(u_k)‖ [N/m], ``relative_residual``
     (÷ reference), ``increment_norm`` ‖δu_k‖ [m] of the correction computed at u_k (NaN
     for the last row), ``t_material`` [s] (material evaluations at u_k, line search
-    included) and ``t_assembly_solve`` [s].
+    included) and ``t_assembly_solve`` [s]; with ``viscous``, also
+    ``regularized_residual_norm`` [N/m].
+
+    ``viscous``: None, or a sparse (n_dofs, n_dofs) matrix η K0 [N/m²] (see the module
+    docstring). Candidates for ``best`` and ``trail``: every evaluated state (line-search
+    trials included) whose prescribed displacements are imposed and whose response is
+    finite with every status 0.
     """
     dofs = problem.dirichlet_dofs
+    free = problem.free_dofs
     u_D = problem.dirichlet_values(load)
     state = evaluate_state(problem, material, np.array(u_start, dtype=np.float64))
+    u_ref = state.u.copy()
+    evaluations = 1
     history: list[dict] = []
     du_D = u_D - state.u[dofs]
     prescribed_done = not np.any(du_D)
     t_material = state.t_material
     previous_step = np.inf
+    best: list = [None]
+    trail: list = []
+    merits: list = []
+
+    def solved_residual(s):
+        """The residual Newton drives to zero (n_dofs,): R, plus the viscous force."""
+        r = s.internal_force - problem.external_force
+        return r if viscous is None else r + viscous @ (s.u - u_ref)
+
+    def merit(s) -> float:
+        if viscous is None:
+            return s.residual_norm
+        return float(np.linalg.norm(solved_residual(s)[free]))
+
+    def candidate(s):
+        if s.finite and np.all(s.status == 0):
+            trail.append((s.u, s.residual_norm))
+            if best[0] is None or s.residual_norm < best[0].residual_norm:
+                best[0] = s
+
+    def finish(reason, k):
+        return NewtonResult(reason, state, k, history, best[0], trail, evaluations)
 
     def row(k, inc, t_solve):
         rec = {"iteration": k, "residual_norm": state.residual_norm,
                "relative_residual": state.residual_norm / state.reference_norm
                if state.reference_norm > 0 else np.nan,
                "increment_norm": inc, "t_material": t_material, "t_assembly_solve": t_solve}
+        if viscous is not None:
+            rec["regularized_residual_norm"] = merit(state)
         history.append(rec)
         if on_iteration is not None:
             on_iteration(rec)
 
+    if prescribed_done:
+        candidate(state)
     for k in range(options.max_iterations + 1):
         reason = Reason.ITERATING
+        r_k = merit(state)
+        if prescribed_done:
+            merits.append(r_k)
+        w = options.stagnation_iterations
         if np.any(state.status != 0):
             reason = Reason.DIVERGED_MATERIAL_FAILURE
         elif not state.finite:
             reason = Reason.DIVERGED_NAN
         elif prescribed_done:
-            if state.residual_norm <= options.atol:
+            if r_k <= options.atol:
                 reason = Reason.CONVERGED_ATOL
-            elif state.residual_norm <= options.rtol * state.reference_norm:
+            elif r_k <= options.rtol * state.reference_norm:
                 reason = Reason.CONVERGED_RTOL
-            elif k >= 2 and previous_step <= options.stol * np.linalg.norm(state.u):
+            elif k >= 2 and previous_step <= options.stol * np.linalg.norm(state.u[free]) \
+                    and r_k <= options.stol_rtol * state.reference_norm:
                 reason = Reason.CONVERGED_STOL
+            elif w and len(merits) > w and \
+                    min(merits[-w:]) > STAGNATION_DECREASE * min(merits[:-w]):
+                reason = Reason.DIVERGED_STAGNATION
         if reason == Reason.ITERATING and k == options.max_iterations:
             reason = Reason.DIVERGED_MAX_IT
         if reason != Reason.ITERATING:
             row(k, np.nan, 0.0)
-            return NewtonResult(reason, state, k, history)
+            return finish(reason, k)
 
         t0 = time.perf_counter()
         K = problem.assembler.stiffness(state.tangent)
         rhs = -(state.internal_force - problem.external_force)
+        if viscous is not None:
+            K = K + viscous
+            rhs = -solved_residual(state)
         x = np.zeros(problem.assembler.n_dofs)
         x[dofs] = du_D if not prescribed_done else 0.0
-        du = _linear_solve(K, rhs, x, dofs)
+        du = linear_solve(K, rhs, x, dofs)
         t_solve = time.perf_counter() - t0
         if du is None:
             row(k, np.nan, t_solve)
-            return NewtonResult(Reason.DIVERGED_LINEAR_SOLVE, state, k, history)
+            return finish(Reason.DIVERGED_LINEAR_SOLVE, k)
         step_norm = float(np.linalg.norm(du))
         row(k, step_norm, t_solve)
 
         trial = evaluate_state(problem, material, state.u + du)
+        evaluations += 1
+        candidate(trial)
         t_material = trial.t_material
         if options.line_search and prescribed_done:
             alpha, accepted = 1.0, False
             for halving in range(options.line_search_max_halvings + 1):
                 if trial.finite and np.all(trial.status == 0) and \
-                        trial.residual_norm < (1.0 - 1e-4 * alpha) * state.residual_norm:
+                        merit(trial) < (1.0 - 1e-4 * alpha) * r_k:
                     accepted = True
                     break
                 if halving == options.line_search_max_halvings:
                     break
                 alpha *= 0.5
                 trial = evaluate_state(problem, material, state.u + alpha * du)
+                evaluations += 1
+                candidate(trial)
                 t_material += trial.t_material
             if not accepted:
                 state = trial
                 row(k + 1, np.nan, 0.0)
-                return NewtonResult(Reason.DIVERGED_LINE_SEARCH, state, k + 1, history)
+                return finish(Reason.DIVERGED_LINE_SEARCH, k + 1)
             step_norm *= alpha
         state = trial
         previous_step = step_norm

@@ -21,6 +21,37 @@ run there (``RunResult.interrupted`` holds it): that is how a signal ends a run 
 Guards: a program going nowhere (zero duration) and a problem without Dirichlet DOFs are
 refused up front; a converged solve whose displacement is not finite is treated as
 ``DIVERGED_NAN`` and cut, so a NaN never reaches a committed state.
+
+Strategies (``StepOptions.strategy``) for a response that makes convergence impossible
+(DEM REVs near their peak; :class:`fem.materials.StaircaseSoftening`). None of them hides
+anything: a step committed without convergence gets its own reason, and every record
+carries the true out-of-balance force of its committed state against the *total* external
+and reaction forces (``residual_norm``, ``relative_residual``).
+
+- ``"strict"`` (default): only converged attempts are committed (the behaviour above).
+- ``"floor"``: when Newton stops on DIVERGED_MAX_IT, DIVERGED_STAGNATION or
+  DIVERGED_LINE_SEARCH, its best iterate (lowest ‖R_free‖) is committed as
+  ACCEPTED_AT_FLOOR iff its relative residual ≤ ``accept_cap`` and its residual ≤ a floor
+  measured at that step by probes (:func:`fem.floor.measure_floor`, ``floor_probes``
+  evaluations, ``floor_factor``); otherwise the attempt is cut as in strict mode.
+- ``"carry"``: as ``"floor"`` with the cap only, no floor (ACCEPTED_CARRIED): the
+  out-of-balance force of the committed state is carried into the next step, whose
+  residual is again computed against total forces, so it is corrected there.
+- ``"viscous"``: every solve adds ``η K0 (u − u_n)`` to the residual and ``η K0`` to the
+  tangent (η = ``viscosity``, K0 assembled from ``material.initial_tangent()``, u_n the
+  committed displacement); a converged attempt is committed as ACCEPTED_REGULARIZED if its
+  true relative residual (the viscous force left out of balance) is ≤ ``accept_cap``, and
+  is otherwise refused as DIVERGED_ABOVE_CAP and cut.
+
+An accepted state that is not the material's last evaluation (after probes, or when the
+best iterate was not the last one) is evaluated once more before ``commit()``; the
+decision is taken on that evaluation. Step records: the columns of
+:func:`_step_record` plus ``relative_residual``, ``floor`` [N/m] (the floor if it was
+measured for the committed attempt; 0.0 and ``floor_method`` "none" otherwise, so that
+every number in a record is finite), ``floor_method``, ``floor_evaluations`` (probe
+evaluations of the step, all attempts) and ``material_evaluations`` (every material
+evaluation of the step: Newton, line search, probes, re-evaluation). :func:`step_summary`
+counts them.
 """
 from __future__ import annotations
 
@@ -29,9 +60,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fem.floor import measure_floor
 from fem.newton import NewtonOptions, Reason, evaluate_state, newton_solve
 
-__all__ = ["LoadProgram", "StepOptions", "RunResult", "run_steps", "controller_state"]
+__all__ = ["LoadProgram", "StepOptions", "RunResult", "run_steps", "controller_state",
+           "step_summary", "STRATEGIES"]
+
+STRATEGIES = ("strict", "floor", "carry", "viscous")
+# Newton stops after which "floor" and "carry" may accept the best iterate
+ACCEPTABLE = (Reason.DIVERGED_MAX_IT, Reason.DIVERGED_STAGNATION, Reason.DIVERGED_LINE_SEARCH)
 
 
 @dataclass(frozen=True)
@@ -81,6 +118,11 @@ class StepOptions:
     grow_factor: float = 1.5  # increment multiplier after an easy step, >= 1
     easy_iterations: int = 4  # a step with at most this many iterations is easy
     max_steps: int = 100_000  # committed steps before giving up
+    strategy: str = "strict"  # "strict" | "floor" | "carry" | "viscous" (module docstring)
+    accept_cap: float = 2e-2  # floor, carry, viscous: largest relative residual accepted [-]
+    floor_factor: float = 8.0  # floor: floor = floor_factor · ECnoise noise level [-]
+    floor_probes: int = 6  # floor: m, residual evaluations along the probe line
+    viscosity: float = 0.0  # viscous: η of η·K0·(u − u_n) [-]
 
     def __post_init__(self):
         for name in ("initial_increment", "min_increment", "max_increment"):
@@ -100,6 +142,21 @@ class StepOptions:
             value = getattr(self, name)
             if int(value) != value or value < 1:
                 raise ValueError(f"{name} = {value!r} must be an integer >= 1")
+        if self.strategy not in STRATEGIES:
+            raise ValueError(f"strategy = {self.strategy!r} is not one of {STRATEGIES}")
+        if not (0 < self.accept_cap <= 1):
+            raise ValueError(f"accept_cap = {self.accept_cap!r} is outside the valid range (0, 1]")
+        if not (self.floor_factor > 0 and np.isfinite(self.floor_factor)):
+            raise ValueError(f"floor_factor = {self.floor_factor!r} is outside the valid range "
+                             f"(0, inf)")
+        if int(self.floor_probes) != self.floor_probes or not (4 <= self.floor_probes <= 64):
+            raise ValueError(f"floor_probes = {self.floor_probes!r} must be an integer in [4, 64]")
+        if not (self.viscosity >= 0 and np.isfinite(self.viscosity)):
+            raise ValueError(f"viscosity = {self.viscosity!r} is outside the valid range [0, inf)")
+        if (self.strategy == "viscous") != (self.viscosity > 0):
+            raise ValueError(f"viscosity = {self.viscosity!r} with strategy = {self.strategy!r}: "
+                             f"valid is viscosity in (0, inf) with strategy 'viscous' and "
+                             f"viscosity = 0 otherwise")
 
 
 @dataclass
@@ -110,6 +167,8 @@ class RunResult:
     u: np.ndarray  # committed displacement [m]
     steps: list = field(default_factory=list)  # committed step records (step 0 = initial)
     interrupted: str = ""  # why an on_commit observer stopped the run ("" = it did not)
+    failed_step_evaluations: int = 0  # material evaluations of the step that stopped the run
+    # (its attempts are in no step record; 0 when the run completed or was interrupted)
 
 
 def _notify(observers, method, *args):
@@ -129,6 +188,68 @@ def _step_record(problem, step, t, load, state, iterations, cuts, reason, wall):
             "residual_norm": state.residual_norm, "wall_time": wall}
 
 
+def _relative(state) -> float:
+    return state.residual_norm / max(state.reference_norm, 1e-300)  # as step 0's
+
+
+def _floor_columns(floor, floor_evaluations: int, material_evaluations: int) -> dict:
+    return {"floor": 0.0 if floor is None else float(floor.value),
+            "floor_method": "none" if floor is None else floor.method,
+            "floor_evaluations": int(floor_evaluations),
+            "material_evaluations": int(material_evaluations)}
+
+
+def step_summary(records) -> dict:
+    """Counts over step records (step 0 left out): ``steps``, ``converged_steps``,
+    ``accepted_steps`` (any ACCEPTED_* reason), ``accepted_by_reason`` {name: count},
+    ``max_accepted_relative_residual`` (0.0 when none), ``material_evaluations`` and
+    ``floor_evaluations`` (totals)."""
+    steps = [r for r in records if r["step"] > 0]
+    accepted = [r for r in steps if Reason[r["reason"]].accepted]
+    by_reason: dict = {}
+    for r in accepted:
+        by_reason[r["reason"]] = by_reason.get(r["reason"], 0) + 1
+    return {"steps": len(steps),
+            "converged_steps": sum(Reason[r["reason"]].converged for r in steps),
+            "accepted_steps": len(accepted), "accepted_by_reason": by_reason,
+            "max_accepted_relative_residual":
+                max((float(r["relative_residual"]) for r in accepted), default=0.0),
+            "material_evaluations": sum(int(r.get("material_evaluations", 0)) for r in steps),
+            "floor_evaluations": sum(int(r.get("floor_evaluations", 0)) for r in steps)}
+
+
+def _accept(problem, material, result, steps: StepOptions):
+    """Decide on the best iterate of a stalled solve (strategies "floor" and "carry").
+
+    Returns ``(reason or None, state to commit, floor or None, probe evaluations, all
+    evaluations)``; on acceptance the material's trial state is that state.
+    """
+    best = result.best
+    if best is None or result.reason not in ACCEPTABLE:
+        return None, None, None, 0, 0
+    relative = best.residual_norm / best.reference_norm if best.reference_norm > 0 else np.inf
+    if not relative <= steps.accept_cap:
+        return None, None, None, 0, 0  # above the cap: no probe can make it acceptable
+    floor, probe_evaluations = None, 0
+    if steps.strategy == "floor":
+        floor = measure_floor(problem, material, best, result.trail, steps.floor_probes,
+                              steps.floor_factor)
+        probe_evaluations = floor.evaluations
+        if not best.residual_norm <= floor.value:
+            return None, None, floor, probe_evaluations, probe_evaluations
+    state, evaluations = best, probe_evaluations
+    if probe_evaluations or best is not result.state:
+        state = evaluate_state(problem, material, best.u)  # the trial state to commit
+        evaluations += 1
+    relative = state.residual_norm / state.reference_norm if state.reference_norm > 0 else np.inf
+    ok = state.finite and np.all(state.status == 0) and relative <= steps.accept_cap and \
+        (floor is None or state.residual_norm <= floor.value)
+    if not ok:
+        return None, None, floor, probe_evaluations, evaluations
+    reason = Reason.ACCEPTED_AT_FLOOR if floor is not None else Reason.ACCEPTED_CARRIED
+    return reason, state, floor, probe_evaluations, evaluations
+
+
 def controller_state(step: int, t: float, increment: float, reason: Reason, u, records) -> dict:
     """The step controller between two steps: all :func:`run_steps` needs to continue."""
     return {"step": int(step), "time": float(t), "increment": float(increment),
@@ -144,14 +265,24 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
     ``observers`` may define ``on_iteration(row: dict)`` (every Newton row, with ``step``,
     ``attempt``, ``time``, ``load`` added) and ``on_step(record: dict, state)`` (every
     committed step, and step 0 for the initial state; ``state`` is a
-    :class:`fem.newton.State`), ``on_attempt(record: dict)`` (every attempt) and
-    ``on_commit(controller: dict) -> str | None`` (after every committed step, see the
-    module docstring). ``start``: a :func:`controller_state` to continue from (step 0 is
-    then neither evaluated nor reported again).
+    :class:`fem.newton.State`), ``on_attempt(record: dict)`` (every attempt: ``step``,
+    ``attempt``, ``time``, ``load``, ``increment``, ``iterations``, ``reason``,
+    ``material_step_factor``, ``committed``, ``relative_residual`` of the state it would
+    commit, ``floor``, ``floor_method``, and the step's ``floor_evaluations`` and
+    ``material_evaluations`` so far) and ``on_commit(controller: dict) -> str | None``
+    (after every committed step, see the module docstring). ``start``: a
+    :func:`controller_state` to continue from (step 0 is then neither evaluated nor
+    reported again).
     """
     if np.asarray(problem.dirichlet_dofs).size == 0:
         raise ValueError("the problem has no Dirichlet boundary (no prescribed DOF): its "
                          "stiffness is singular and no load can be applied")
+    viscous = None
+    if steps.strategy == "viscous":
+        if getattr(material, "initial_tangent", None) is None:
+            raise ValueError("strategy 'viscous' needs material.initial_tangent() (the "
+                             "(ngp, 3, 3) tangent of the prepared state) for K0")
+        viscous = steps.viscosity * problem.assembler.stiffness(material.initial_tangent())
     if start is None:
         u = np.zeros(problem.assembler.n_dofs)
         u[problem.dirichlet_dofs] = problem.dirichlet_values(program.start)
@@ -159,7 +290,8 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
         state0 = evaluate_state(problem, material, u)
         rec0 = _step_record(problem, 0, 0.0, program.start, state0, 0, 0, "INITIAL",
                             time.perf_counter() - t0)
-        rec0["relative_residual"] = state0.residual_norm / max(state0.reference_norm, 1e-300)
+        rec0["relative_residual"] = _relative(state0)
+        rec0.update(_floor_columns(None, 0, 1))
         records = [rec0]
         _notify(observers, "on_step", rec0, state0)
         t, increment, step = 0.0, steps.initial_increment, 0
@@ -182,6 +314,7 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                              f"at time {t:.6g} of {end:.6g}", u, records)
         step += 1
         cuts, attempt = 0, 0
+        evaluations, probe_evaluations = 0, 0
         t_step = time.perf_counter()
         try_inc = min(increment, steps.max_increment)
         while True:
@@ -195,18 +328,33 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                 _notify(observers, "on_iteration",
                         {"step": step, "attempt": _a, "time": _t, "load": _l, **row})
 
-            result = newton_solve(problem, material, u, load, newton, on_iteration)
+            result = newton_solve(problem, material, u, load, newton, on_iteration, viscous)
+            evaluations += result.evaluations
             if result.converged and not np.all(np.isfinite(result.state.u)):
                 result.reason = Reason.DIVERGED_NAN  # never commit a non-finite state
-            reason = result.reason
+            reason, state, floor = result.reason, result.state, None
+            if result.converged and viscous is not None:
+                relative = state.residual_norm / state.reference_norm \
+                    if state.reference_norm > 0 else np.inf
+                reason = Reason.ACCEPTED_REGULARIZED if relative <= steps.accept_cap \
+                    else Reason.DIVERGED_ABOVE_CAP
+            elif not result.converged and steps.strategy in ("floor", "carry"):
+                accepted, accepted_state, floor, n_probe, n_eval = _accept(
+                    problem, material, result, steps)
+                probe_evaluations += n_probe
+                evaluations += n_eval
+                if accepted is not None:
+                    reason, state = accepted, accepted_state
             factor = float(getattr(material, "suggested_step_factor", 1.0))
-            retry_smaller = result.converged and factor < 1.0 and dt > steps.min_increment * (1 + 1e-9)
+            retry_smaller = reason.committed and factor < 1.0 and dt > steps.min_increment * (1 + 1e-9)
             _notify(observers, "on_attempt",
                     {"step": step, "attempt": attempt, "time": t + dt, "load": load,
                      "increment": dt, "iterations": result.iterations, "reason": reason.name,
                      "material_step_factor": factor,
-                     "committed": bool(result.converged and not retry_smaller)})
-            if result.converged and not retry_smaller:
+                     "committed": bool(reason.committed and not retry_smaller),
+                     "relative_residual": _relative(state),
+                     **_floor_columns(floor, probe_evaluations, evaluations)})
+            if reason.committed and not retry_smaller:
                 break
             cuts += 1
             if retry_smaller:
@@ -217,18 +365,22 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                        f"{steps.min_increment:.3g} (step {step}, from time {t:.6g}, load "
                        f"{program.load(t):.6g}, towards load {load:.6g}); "
                        f"{len(records) - 1} steps committed")
-                return RunResult(False, reason, msg, u, records)
+                return RunResult(False, reason, msg, u, records,
+                                 failed_step_evaluations=evaluations)
             try_inc = max(dt * steps.cut_factor, steps.min_increment)
 
         material.commit()
-        u = result.state.u.copy()
+        u = state.u.copy()
         t = t + dt
-        rec = _step_record(problem, step, t, load, result.state, result.iterations, cuts,
+        rec = _step_record(problem, step, t, load, state, result.iterations, cuts,
                            reason.name, time.perf_counter() - t_step)
+        rec["relative_residual"] = _relative(state)
+        rec.update(_floor_columns(floor, probe_evaluations, evaluations))
         records.append(rec)
-        _notify(observers, "on_step", rec, result.state)
+        _notify(observers, "on_step", rec, state)
         increment = try_inc  # the nominal increment, not one clipped at a target
-        if result.iterations <= steps.easy_iterations and cuts == 0:
+        stalled = reason in (Reason.ACCEPTED_AT_FLOOR, Reason.ACCEPTED_CARRIED)
+        if result.iterations <= steps.easy_iterations and cuts == 0 and not stalled:
             increment = min(increment * steps.grow_factor, steps.max_increment)
         stop = None
         if any(getattr(obs, "on_commit", None) is not None for obs in observers):

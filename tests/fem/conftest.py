@@ -23,3 +23,10 @@ def distorted_mesh():
     def make(element, nx=4, ny=5, width=1.0, height=1.3):
         return distort(biaxial_mesh(width, height, nx, ny, element))
     return make
+
+
+
+@pytest.fixture
+def staircase():
+    from staircase_cases import make_staircase
+    return make_staircase

@@ -105,3 +105,95 @@ def test_options_are_checked():
         NewtonOptions(rtol=-1.0)
     with pytest.raises(ValueError, match="max_iterations"):
         NewtonOptions(max_iterations=0)
+
+
+def test_a_converged_solve_stops_at_the_first_iterate_that_meets_the_tolerance():
+    problem, material, u = damaged_specimen("consistent")
+    for rtol in (1e-6, 1e-9, 1e-12):
+        result = newton_solve(problem, material, u, -2.0e-3, NewtonOptions(rtol=rtol, atol=0.0))
+        assert result.reason == Reason.CONVERGED_RTOL
+        r = [row["relative_residual"] for row in result.history]
+        assert r[-1] <= rtol < r[-2], (rtol, r)
+        assert result.history[-1]["residual_norm"] == result.state.residual_norm
+        assert result.best is result.state  # the converged iterate is the lowest
+        assert result.evaluations == result.iterations + 1  # no line search
+
+
+def stalled(staircase, **options):
+    """One Newton solve from rest into the first no-root window of the smooth specimen."""
+    from staircase_cases import WINDOW_LOAD, jump_residual
+    problem, material = staircase()
+    result = newton_solve(problem, material, np.zeros(problem.assembler.n_dofs), WINDOW_LOAD,
+                          NewtonOptions(**options))
+    return problem, material, result, jump_residual(problem, material.params)
+
+
+def test_newton_cycles_across_a_jump_with_the_residual_of_the_jump(staircase):
+    problem, material, result, r_jump = stalled(staircase, max_iterations=10)
+    assert result.reason == Reason.DIVERGED_MAX_IT
+    # every iterate after the first correction sits on one side of the threshold, at the
+    # root of the other side's linear law: its residual is exactly the jump's
+    norms = np.array([row["residual_norm"] for row in result.history[1:]])
+    np.testing.assert_allclose(norms, r_jump, rtol=1e-9)
+    jumps = [material.evaluate(problem.assembler.strain(u))[3]["jumps"] for u, _ in result.trail]
+    assert {int(j.min()) for j in jumps} == {0, 1} and all(j.min() == j.max() for j in jumps)
+    assert result.best.residual_norm == min(r for _, r in result.trail)
+    assert len(result.trail) == result.iterations == result.evaluations - 1
+
+
+def test_stagnation_stops_early_with_its_own_reason(staircase):
+    problem, material, result, r_jump = stalled(staircase, max_iterations=20,
+                                                stagnation_iterations=3)
+    assert result.reason == Reason.DIVERGED_STAGNATION and not result.reason.committed
+    assert result.iterations == 4  # iterate 1 is the best; 2, 3, 4 bring nothing better
+    assert result.best.residual_norm == pytest.approx(r_jump, rel=1e-9)
+
+
+def test_stol_no_longer_declares_a_stalled_iteration_converged(staircase):
+    problem, material, result, r_jump = stalled(staircase, max_iterations=8, stol=0.2)
+    assert result.reason == Reason.DIVERGED_MAX_IT
+    rows = result.history
+    u_norm = np.linalg.norm(result.state.u)
+    # the former test ‖δu‖ <= stol·‖u‖ (total u, platen included) held from iterate 2 on,
+    # at a relative residual of about 1e-2: it would have "converged" there
+    assert all(row["increment_norm"] <= 0.2 * u_norm for row in rows[1:-1])
+    assert min(row["relative_residual"] for row in rows[1:]) > 5e-3
+    # on the free DOFs the corrections are not small, and the residual bound holds anyway
+    free = problem.free_dofs
+    assert result.state.residual_norm > 1e-6 * result.state.reference_norm
+    assert np.linalg.norm(result.trail[-1][0][free] - result.trail[-2][0][free]) > 0
+
+
+def test_stol_converges_where_the_residual_is_at_round_off():
+    problem, material, u = damaged_specimen("consistent")
+    result = newton_solve(problem, material, u, -2.0e-3,
+                          NewtonOptions(atol=0.0, rtol=0.0, stol=1e-10, max_iterations=30))
+    assert result.reason == Reason.CONVERGED_STOL and result.reason.converged
+    assert result.history[-1]["relative_residual"] <= 1e-6
+    strict = newton_solve(problem, material, u, -2.0e-3,
+                          NewtonOptions(atol=0.0, rtol=0.0, stol=1e-10, stol_rtol=1e-30,
+                                        max_iterations=30))
+    assert strict.reason == Reason.DIVERGED_MAX_IT  # the residual bound is part of STOL
+
+
+def test_reason_classes():
+    assert [r.name for r in Reason if r.converged] == ["CONVERGED_ATOL", "CONVERGED_RTOL",
+                                                       "CONVERGED_STOL"]
+    assert [r.name for r in Reason if r.accepted] == ["ACCEPTED_AT_FLOOR", "ACCEPTED_CARRIED",
+                                                      "ACCEPTED_REGULARIZED"]
+    assert all(r.committed == (r.converged or r.accepted) for r in Reason)
+    assert not any(r.committed for r in Reason if r.name.startswith("DIVERGED"))
+
+
+def test_linear_solve_is_public():
+    import fem
+    from fem.newton import _linear_solve, linear_solve
+    assert fem.linear_solve is linear_solve is _linear_solve
+
+
+@pytest.mark.parametrize("kwargs, name", [({"stol_rtol": -1.0}, "stol_rtol"),
+                                          ({"stagnation_iterations": -1}, "stagnation_iterations"),
+                                          ({"stagnation_iterations": 1.5}, "stagnation_iterations")])
+def test_new_newton_options_are_checked(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        NewtonOptions(**kwargs)
