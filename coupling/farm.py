@@ -2,7 +2,7 @@
 
 Both have the same interface, used by :class:`coupling.material.RevPoints`:
 ``evaluate(strain (ngp,3)) -> (stress, tangent, status, diagnostics)``, ``commit()``,
-``initial_stress()``, ``state_dict()``, ``load_state_dict()``, ``close()``, and for
+``initial_stress()``, ``initial_tangent()``, ``state_dict()``, ``load_state_dict()``, ``close()``, and for
 checkpoints ``save_checkpoint(directory, tag)`` / ``load_checkpoint(directory, description)``
 (:mod:`coupling.checkpoint`): each rank writes its own block of REVs to its own file, keyed
 by the Gauss-point range, and on restart reads the Gauss points it owns from whichever
@@ -73,6 +73,9 @@ class SerialFarm:
     def initial_stress(self):
         return self.cells.stress0.copy()
 
+    def initial_tangent(self):
+        return self.cells.initial_tangent()
+
     def state_dict(self):
         return self.cells.state_dict()
 
@@ -132,6 +135,8 @@ class MpiFarm:
                 return "ok", None
             if command == "initial_stress":
                 return "ok", self.cells.stress0
+            if command == "initial_tangent":
+                return "ok", self.cells.initial_tangent()
             if command == "state_dict":
                 return "ok", self.cells.state_dict()
             if command == "load_state_dict":
@@ -192,6 +197,9 @@ class MpiFarm:
 
     def initial_stress(self):
         return np.concatenate(self._call("initial_stress"))
+
+    def initial_tangent(self):
+        return np.concatenate(self._call("initial_tangent"))
 
     def state_dict(self):
         out = {}

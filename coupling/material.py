@@ -5,7 +5,7 @@ import sys
 
 import numpy as np
 
-from rev.status import describe
+from rev.status import RevStatus, describe
 
 from .farm import MpiFarm, SerialFarm, world
 from .rev_points import DIAGNOSTICS, RevParams
@@ -39,11 +39,21 @@ class RevPoints:
                   flush=True)
         return stress, tangent, status, diag
 
+    @staticmethod
+    def describe_status(code: int) -> str:
+        """The REV reason of a Gauss-point status (fem records it with the point)."""
+        return RevStatus(int(code)).name if int(code) in RevStatus._value2member_map_ \
+            else f"UNKNOWN_{int(code)}"
+
     def commit(self):
         self.farm.commit()
 
     def initial_stress(self):
         return self.farm.initial_stress()
+
+    def initial_tangent(self):
+        """K0 of the viscous strategy: the prepared REVs' condensed tangents (ngp, 3, 3)."""
+        return self.farm.initial_tangent()
 
     def state_dict(self):
         return self.farm.state_dict()

@@ -54,6 +54,7 @@ class RevCells:
 
     def __init__(self, params: RevParams, gauss_ids, sigma0: float):
         self.params = params
+        self.sigma0 = float(sigma0)
         self.gauss_ids = np.asarray(gauss_ids, dtype=np.int64)
         pool = {}
         self.committed = []
@@ -79,6 +80,22 @@ class RevCells:
         from rev import stress
         self.stress0 = np.array([tensor_to_stress(stress(a))[0] for a in self.committed]) \
             if self.committed else np.zeros((0, 3))
+
+    def initial_tangent(self) -> np.ndarray:
+        """(n_local, 3, 3) plane-strain tangent of every Gauss point's *prepared* REV — the
+        initial stiffness K0 of the viscous strategy of :mod:`fem.stepping`. Always the
+        condensed operator (whatever ``params.tangent``), from the prepared packings
+        (cached on disk), so a resumed run gets the same bits."""
+        from rev.tangent import condensed_tangent
+        by_realization = {}
+        out = np.zeros((len(self.gauss_ids), 3, 3))
+        for i, g in enumerate(self.gauss_ids):
+            k = int(g) % self.params.realizations
+            if k not in by_realization:
+                prepared = prepare_realization(self.params, k, self.sigma0)
+                by_realization[k] = tangent6_to_plane(condensed_tangent(prepared))
+            out[i] = by_realization[k]
+        return out
 
     def _point(self, i: int, strain: np.ndarray):
         """(trial, stress, tangent, status, diagnostics, pressure) of local point i."""

@@ -64,7 +64,7 @@ from fem.floor import measure_floor
 from fem.newton import NewtonOptions, Reason, evaluate_state, newton_solve
 
 __all__ = ["LoadProgram", "StepOptions", "RunResult", "run_steps", "controller_state",
-           "step_summary", "STRATEGIES"]
+           "step_summary", "material_failure", "STRATEGIES"]
 
 STRATEGIES = ("strict", "floor", "carry", "viscous")
 # Newton stops after which "floor" and "carry" may accept the best iterate
@@ -188,6 +188,22 @@ def _step_record(problem, step, t, load, state, iterations, cuts, reason, wall):
             "residual_norm": state.residual_norm, "wall_time": wall}
 
 
+def material_failure(material, state) -> str:
+    """Which Gauss point failed and why: ``"gauss point 5: NOT_BALANCED (+2 more)"``.
+
+    The reason is the material's own name for its status code
+    (``material.describe_status(code)``, optional; else ``"status <code>"``)."""
+    bad = np.flatnonzero(np.asarray(state.status))
+    if bad.size == 0:
+        return ""
+    g = int(bad[0])
+    code = int(state.status[g])
+    describe = getattr(material, "describe_status", None)
+    name = describe(code) if describe is not None else f"status {code}"
+    more = f" (+{bad.size - 1} more)" if bad.size > 1 else ""
+    return f"gauss point {g}: {name}{more}"
+
+
 def _relative(state) -> float:
     return state.residual_norm / max(state.reference_norm, 1e-300)  # as step 0's
 
@@ -268,7 +284,9 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
     :class:`fem.newton.State`), ``on_attempt(record: dict)`` (every attempt: ``step``,
     ``attempt``, ``time``, ``load``, ``increment``, ``iterations``, ``reason``,
     ``material_step_factor``, ``committed``, ``relative_residual`` of the state it would
-    commit, ``floor``, ``floor_method``, and the step's ``floor_evaluations`` and
+    commit, ``failure`` (for DIVERGED_MATERIAL_FAILURE: the first failed Gauss point and
+    its reason, :func:`material_failure`; else ""), ``floor``, ``floor_method``, and the
+    step's ``floor_evaluations`` and
     ``material_evaluations`` so far) and ``on_commit(controller: dict) -> str | None``
     (after every committed step, see the module docstring). ``start``: a
     :func:`controller_state` to continue from (step 0 is then neither evaluated nor
@@ -345,6 +363,8 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                 evaluations += n_eval
                 if accepted is not None:
                     reason, state = accepted, accepted_state
+            failure = material_failure(material, result.state) \
+                if reason == Reason.DIVERGED_MATERIAL_FAILURE else ""
             factor = float(getattr(material, "suggested_step_factor", 1.0))
             retry_smaller = reason.committed and factor < 1.0 and dt > steps.min_increment * (1 + 1e-9)
             _notify(observers, "on_attempt",
@@ -352,7 +372,7 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                      "increment": dt, "iterations": result.iterations, "reason": reason.name,
                      "material_step_factor": factor,
                      "committed": bool(reason.committed and not retry_smaller),
-                     "relative_residual": _relative(state),
+                     "relative_residual": _relative(state), "failure": failure,
                      **_floor_columns(floor, probe_evaluations, evaluations)})
             if reason.committed and not retry_smaller:
                 break
@@ -361,7 +381,8 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                 try_inc = max(dt * max(factor, 1e-3), steps.min_increment)
                 continue
             if dt <= steps.min_increment * (1 + 1e-9):
-                msg = (f"stopped: Newton {reason.name} at the minimum increment "
+                why = f" ({failure})" if failure else ""
+                msg = (f"stopped: Newton {reason.name}{why} at the minimum increment "
                        f"{steps.min_increment:.3g} (step {step}, from time {t:.6g}, load "
                        f"{program.load(t):.6g}, towards load {load:.6g}); "
                        f"{len(records) - 1} steps committed")

@@ -73,6 +73,8 @@ def test_a_persistent_rev_failure_stops_cleanly_at_the_minimum_increment(tmp_pat
     assert not result.completed
     assert result.reason.name == "DIVERGED_MATERIAL_FAILURE"
     assert "minimum increment" in result.message
+    # the record names the REV's own reason and the Gauss point
+    assert "gauss point 5: NOT_BALANCED" in result.message
     assert len(read_csv(out / "steps.csv")) == 1  # only the initial state: nothing committed
 
 

@@ -227,3 +227,20 @@ def test_prepared_rev_cache_key_depends_on_the_code(monkeypatch):
     old = prep.cache_key(*args)
     monkeypatch.setattr(prep, "_code_fingerprint", lambda: "new kernels")
     assert prep.cache_key(*args) != old
+
+
+def test_initial_tangent_is_the_condensed_tangent_of_each_prepared_packing():
+    from rev.point import prepare_realization
+    from rev.tangent import condensed_tangent
+    params = RevParams(particles=40, realizations=2, seed=5, tangent="affine")
+    cells = RevCells(params, np.arange(3), SIGMA0)
+    K0 = cells.initial_tangent()
+    for g in range(3):
+        expected = tangent6_to_plane(condensed_tangent(prepare_realization(params, g % 2,
+                                                                           SIGMA0)))
+        np.testing.assert_array_equal(K0[g], expected)
+    assert np.all(np.linalg.eigvalsh(0.5 * (K0 + np.swapaxes(K0, 1, 2))) > 0)
+    cells.evaluate(np.array([[-3e-4, 0.0, 0.0]] * 3))
+    cells.commit()  # the committed state moves on; K0 does not
+    np.testing.assert_array_equal(cells.initial_tangent(), K0)
+    assert RevPoints.describe_status(int(rev.RevStatus.LOAD_STEP_CAP)) == "LOAD_STEP_CAP"

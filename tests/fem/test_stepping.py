@@ -86,6 +86,9 @@ def test_material_failure_leads_to_a_cut_not_a_crash():
     assert result.completed
     reasons = [r["reason"] for r in log.rows]
     assert reasons[0] == "DIVERGED_MATERIAL_FAILURE"
+    # the attempt names the first failed Gauss point and the material's reason
+    assert log.rows[0]["failure"].startswith("gauss point 0: status 1 (+")
+    assert all(r["failure"] == "" for r in log.rows if r["committed"])
     assert all(r["increment"] <= 1.1e-3 for r in log.rows if r["committed"])
     assert result.steps[-1]["load"] == pytest.approx(-0.004)
 
@@ -99,6 +102,7 @@ def test_run_stops_cleanly_at_the_minimum_increment(tmp_path):
     assert not result.completed
     assert result.reason == Reason.DIVERGED_MATERIAL_FAILURE
     assert "minimum increment" in result.message
+    assert "(gauss point 0: status 1 (+" in result.message
     # the failed step is not committed; every committed one is on disk
     loads = [r["load"] for r in result.steps]
     assert -2.2e-3 <= loads[-1] < -2.2e-3 + 2.5e-4  # within a minimum increment of failure
