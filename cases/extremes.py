@@ -50,7 +50,7 @@ SCENES = {
 
 
 def make_case(name: str, args) -> dict:
-    from coupling import driver
+    from coupling.case import resolve_case
 
     raw = tomllib.loads((HERE / "biaxial_rev.toml").read_text())
     raw["name"] = name
@@ -65,7 +65,7 @@ def make_case(name: str, args) -> dict:
     raw["loading"].update(spec.get("loading", {}))
     if spec.get("steps") == "huge":
         raw["steps"].update(initial_increment=strain, max_increment=strain)
-    return driver.resolve_case(raw)
+    return resolve_case(raw)
 
 
 def _run(job):
@@ -137,14 +137,14 @@ def main(argv=None) -> int:
     if root.exists() and any(root.iterdir()) and not args.force:
         print(f"--out {root} exists and is not empty: pass --force", file=sys.stderr)
         return 2
-    from coupling import driver
+    from coupling.case import dump_toml
 
     cases = {name: make_case(name, args) for name in args.scenes}  # validate all first
     root.mkdir(parents=True, exist_ok=True)
     jobs = []
     for name, case in cases.items():
         path = root / f"{name}.toml"
-        path.write_text(driver.dump_toml(case))
+        path.write_text(dump_toml(case))
         jobs.append((path, root / name))
     # each job is a child process: threads only wait for them
     from concurrent.futures import ThreadPoolExecutor

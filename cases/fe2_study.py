@@ -87,7 +87,7 @@ def plan(args) -> list[dict]:
 def make_case(args, run: dict) -> dict:
     """The base case with the run's parameters (validated by the driver)."""
     import tomllib
-    from coupling import driver
+    from coupling.case import resolve_case
 
     raw = tomllib.loads(BASE_CASE.read_text())
     raw["name"] = run["name"]
@@ -99,7 +99,7 @@ def make_case(args, run: dict) -> dict:
     raw["steps"].update(initial_increment=args.initial_increment,
                         max_increment=args.max_increment, min_increment=args.min_increment)
     raw["newton"].update(rtol=args.rtol, max_iterations=args.max_iterations)
-    return driver.resolve_case(raw)
+    return resolve_case(raw)
 
 
 def finished(out: Path) -> bool:
@@ -126,7 +126,7 @@ def _run_one(job) -> tuple[str, float, int]:
 
 
 def run_all(args, runs: list[dict], root: Path) -> None:
-    from coupling import driver
+    from coupling.case import dump_toml
 
     jobs = []
     for r in runs:
@@ -137,7 +137,7 @@ def run_all(args, runs: list[dict], root: Path) -> None:
         out.mkdir(parents=True, exist_ok=True)
         case_path = root / "runs" / f"{r['name']}.toml"
         tmp = case_path.with_suffix(".toml.tmp")
-        tmp.write_text(driver.dump_toml(case))
+        tmp.write_text(dump_toml(case))
         os.replace(tmp, case_path)
         jobs.append((case_path, out))
     if not jobs:
@@ -362,10 +362,10 @@ def damage_map(root: Path, r: dict) -> str:
     import h5py
     import matplotlib.pyplot as plt
     from matplotlib.collections import PolyCollection
-    from coupling import driver
+    from coupling.case import load_case
 
     out = root / "runs" / r["name"]
-    case = driver.load_case(out / "case.toml")
+    case = load_case(out / "case.toml")
     last = r["committed_steps"]
     peak = r["peak_step"]
     dev = deviatoric_strain_fields(case, out / "fields.h5", [peak, last])

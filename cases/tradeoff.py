@@ -26,10 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
+from cases import fe2_study  # its runner and readers serve here too
+
 HERE = Path(__file__).resolve().parent
-if str(HERE) not in sys.path:
-    sys.path.insert(0, str(HERE))
-import fe2_study  # noqa: E402  (its runner and readers serve here too)
 
 BASELINE = dict(particles=100, inertial_number=1e-3, relax_tol=1e-2, tangent="condensed",
                 nx=1, ny=2, rtol=5e-4)
@@ -49,7 +48,7 @@ VARIANTS = {
 
 def make_case(name: str, settings: dict, axial_strain: float) -> dict:
     import tomllib
-    from coupling import driver
+    from coupling.case import resolve_case
 
     raw = tomllib.loads((HERE / "biaxial_rev.toml").read_text())
     raw["name"] = name
@@ -60,7 +59,7 @@ def make_case(name: str, settings: dict, axial_strain: float) -> dict:
     raw["loading"]["axial_strain"] = [-axial_strain]
     raw["newton"].update(rtol=settings["rtol"])
     raw["steps"].update(min_increment=1e-4)
-    return driver.resolve_case(raw)
+    return resolve_case(raw)
 
 
 def curve(out: Path, width: float):
@@ -92,7 +91,7 @@ def main(argv=None) -> int:
     if root.exists() and any(root.iterdir()) and not args.force:
         print(f"--out {root} exists and is not empty: pass --force to resume it", file=sys.stderr)
         return 2
-    from coupling import driver
+    from coupling.case import dump_toml
 
     settings = {"reference": ref}
     settings.update({v: dict(base, **VARIANTS[v]) for v in args.variants})
@@ -106,7 +105,7 @@ def main(argv=None) -> int:
         if fe2_study.finished(out):
             continue
         path = root / "runs" / f"{name}.toml"
-        path.write_text(driver.dump_toml(case))
+        path.write_text(dump_toml(case))
         jobs.append((path, out))
     if jobs:
         from concurrent.futures import ThreadPoolExecutor

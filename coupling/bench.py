@@ -123,21 +123,23 @@ class TimedPoints:
         self.inner.close()
 
 
-_LAST = []
-
-
-def _factory(params, ctx):
+def timed_kind(made: list) -> dict:
+    """``{KIND: factory}`` for ``extra_materials``: the ``rev`` points wrapped in a
+    :class:`TimedPoints`, each one appended to ``made``."""
     from coupling.material import rev_factory
-    points = TimedPoints(rev_factory(params, ctx))
-    _LAST.append(points)
-    return points
+
+    def factory(params, ctx):
+        points = TimedPoints(rev_factory(params, ctx))
+        made.append(points)
+        return points
+
+    return {KIND: factory}
 
 
-def reduced_case(case_path, steps: int) -> dict:
-    """The first ``steps`` load steps of the case at its initial increment."""
-    from coupling.driver import MATERIALS, register_material, resolve_case
-    if KIND not in MATERIALS:
-        register_material(KIND, _factory)
+def reduced_case(case_path, steps: int, extra_materials: dict) -> dict:
+    """The first ``steps`` load steps of the case at its initial increment, with
+    ``kind = KIND`` (``extra_materials``: :func:`timed_kind`)."""
+    from coupling.case import resolve_case
     raw = tomllib.loads(Path(case_path).read_text())
     if raw["material"]["kind"] != "rev":
         raise ValueError("coupling.bench needs a case with [material] kind = 'rev'")
@@ -146,7 +148,7 @@ def reduced_case(case_path, steps: int) -> dict:
     raw["loading"]["axial_strain"] = [-steps * inc]
     raw["steps"]["max_increment"] = inc
     raw.setdefault("output", {})["figures"] = False
-    return resolve_case(raw)
+    return resolve_case(raw, extra_materials)
 
 
 def _warm_up():
@@ -162,23 +164,25 @@ def worker(case_path, steps: int, out_dir, result_json) -> int:
     """Run the reduced case on every rank of the launcher's world (or serially)."""
     from coupling.driver import build, run_case
     from coupling.farm import world
-    case = reduced_case(case_path, steps)
+    made = []
+    kinds = timed_kind(made)
+    case = reduced_case(case_path, steps, kinds)
     _warm_up()
     comm = world()
     if comm is not None and comm.Get_rank() != 0:
-        _, material, *_ = build(case)
+        _, material, *_ = build(case, kinds)
         material.farm.serve()
         return 0
     t0 = time.perf_counter()
     try:
-        result = run_case(case, out_dir, force=True)
+        result = run_case(case, out_dir, force=True, extra_materials=kinds)
     except BaseException as exc:
         if comm is None:
             raise
         print(f"coupling.bench: error: {exc}", file=sys.stderr, flush=True)
         comm.Abort(2)
     t_total = time.perf_counter() - t0
-    points = _LAST[-1]
+    points = made[-1]
     summary = json.loads((Path(out_dir) / "summary.json").read_text())
     with open(Path(out_dir) / "newton.csv") as fh:
         rows = list(csv.DictReader(fh))
@@ -228,7 +232,6 @@ def run_ranks(case_path, steps, ranks, workdir, launcher="inprocess") -> dict:
     out_dir = Path(workdir) / f"run_n{ranks}_{launcher}"
     result_json = Path(workdir) / f"result_n{ranks}_{launcher}.json"
     if launcher == "inprocess":
-        _LAST.clear()
         worker(case_path, steps, out_dir, result_json)
     else:
         mpiexec = str(Path(sys.executable).parent / "mpiexec")
@@ -243,8 +246,8 @@ def run_ranks(case_path, steps, ranks, workdir, launcher="inprocess") -> dict:
 
 def run_cli(case_path, steps, ranks, workdir) -> float:
     """``mpiexec -n R fe2dem run`` of the reduced case (rev kind): its summary wall_time."""
-    from coupling.driver import dump_toml
-    case = reduced_case(case_path, steps)
+    from coupling.case import dump_toml
+    case = reduced_case(case_path, steps, timed_kind([]))
     case["material"]["kind"] = "rev"
     path = Path(workdir) / "reduced.toml"
     path.write_text(dump_toml(case))

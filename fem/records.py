@@ -1,49 +1,67 @@
-"""CSV records written as the run goes: one row per Newton iteration, one per step.
+"""CSV records written as the run goes: one row per Newton iteration, per step, per attempt.
 
-Both are step observers for :func:`fem.stepping.run_steps`; every row is flushed at once,
-so a run that stops (or is killed) leaves every row written so far intact.
+:class:`CsvRecorder` is a step observer for :func:`fem.stepping.run_steps`; every row is
+flushed at once, so a run that stops (or is killed) leaves every row written so far intact.
 """
 from __future__ import annotations
 
 import csv
 import math
 
-__all__ = ["NEWTON_COLUMNS", "STEP_COLUMNS", "CsvRecorder"]
+__all__ = ["NEWTON_COLUMNS", "STEP_COLUMNS", "ATTEMPT_COLUMNS", "CsvRecorder"]
 
 NEWTON_COLUMNS = ("step", "attempt", "iteration", "load", "residual_norm", "relative_residual",
                   "increment_norm", "t_material", "t_assembly_solve")
 STEP_COLUMNS = ("step", "time", "load", "axial_strain", "top_reaction", "iterations", "cuts",
                 "reason", "residual_norm", "wall_time")
+ATTEMPT_COLUMNS = ("step", "attempt", "load", "increment", "iterations", "reason",
+                   "material_step_factor", "committed")
 
 
 def _fmt(value):
+    # repr: the shortest text that reads back to the same float (records compare bitwise)
     if isinstance(value, float):
         return repr(value) if math.isfinite(value) else str(value)
     return value
 
 
 class CsvRecorder:
-    """Writes ``newton.csv`` (``on_iteration``) and ``steps.csv`` (``on_step``)."""
+    """Writes ``newton.csv`` (``on_iteration``), ``steps.csv`` (``on_step``) and, given
+    ``attempts_path``, ``attempts.csv`` (``on_attempt``).
 
-    def __init__(self, newton_path, steps_path):
-        self._files = [open(newton_path, "w", newline=""), open(steps_path, "w", newline="")]
-        self._newton = csv.DictWriter(self._files[0], NEWTON_COLUMNS, extrasaction="ignore")
-        self._steps = csv.DictWriter(self._files[1], STEP_COLUMNS, extrasaction="ignore")
-        self._newton.writeheader()
-        self._steps.writeheader()
-        for f in self._files:
-            f.flush()
+    ``append``: continue existing files (no header; after
+    :func:`coupling.checkpoint.truncate_outputs` on a resume) instead of starting them.
+    """
+
+    def __init__(self, newton_path, steps_path, attempts_path=None, *, append: bool = False):
+        tables = [("newton", newton_path, NEWTON_COLUMNS), ("steps", steps_path, STEP_COLUMNS)]
+        if attempts_path is not None:
+            tables.append(("attempts", attempts_path, ATTEMPT_COLUMNS))
+        self._files, self._writers = {}, {}
+        for name, path, columns in tables:
+            self._files[name] = open(path, "a" if append else "w", newline="")
+            self._writers[name] = csv.DictWriter(self._files[name], columns,
+                                                 extrasaction="ignore")
+            if not append:
+                self._writers[name].writeheader()
+                self._files[name].flush()
+
+    def _write(self, name: str, row: dict) -> None:
+        self._writers[name].writerow({k: _fmt(v) for k, v in row.items()})
+        self._files[name].flush()
 
     def on_iteration(self, row: dict) -> None:
-        self._newton.writerow({k: _fmt(v) for k, v in row.items()})
-        self._files[0].flush()
+        self._write("newton", row)
 
     def on_step(self, record: dict, state) -> None:
-        self._steps.writerow({k: _fmt(v) for k, v in record.items()})
-        self._files[1].flush()
+        self._write("steps", record)
+
+    def on_attempt(self, record: dict) -> None:
+        if "attempts" in self._files:
+            self._write("attempts", record)
 
     def close(self) -> None:
-        for f in self._files:
+        for f in self._files.values():
             f.close()
 
     def __enter__(self):

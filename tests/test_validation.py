@@ -19,6 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent / "coupling"))
 from rev_cases import tiny_case  # noqa: E402
 
 from coupling import driver, rev_points  # noqa: E402
+from coupling.case import dump_toml, resolve_case  # noqa: E402
 from fem import (ElasticParams, LinearElastic, LoadProgram, NewtonOptions, StepOptions,  # noqa: E402
                  biaxial_mesh, biaxial_problem, run_steps)
 from fem.newton import _linear_solve  # noqa: E402
@@ -82,7 +83,7 @@ def test_a_bad_case_is_refused_naming_key_value_range_and_touches_nothing(
     raw = rev_raw() if base == "rev" else elastic_raw()
     edit(raw)
     case = tmp_path / "bad.toml"
-    case.write_text(driver.dump_toml(raw))
+    case.write_text(dump_toml(raw))
     out = existing_output(tmp_path)
     before = snapshot(out)
     assert driver.main(["run", str(case), "--out", str(out), "--force", "--quiet"]) == 2
@@ -113,7 +114,7 @@ def test_a_resume_of_a_directory_with_a_bad_case_touches_nothing(tmp_path, capsy
     out = existing_output(tmp_path)
     raw = elastic_raw()
     raw["newton"] = {"rtol": -1.0}
-    (out / "case.toml").write_text(driver.dump_toml(raw))
+    (out / "case.toml").write_text(dump_toml(raw))
     before = snapshot(out)
     assert driver.main(["run", "--resume", str(out)]) == 2
     assert "rtol = -1.0" in capsys.readouterr().err
@@ -122,7 +123,7 @@ def test_a_resume_of_a_directory_with_a_bad_case_touches_nothing(tmp_path, capsy
 
 def test_run_case_checks_checkpoint_every(tmp_path):
     with pytest.raises(ValueError, match=r"checkpoint_every = -2 .*integer >= 0"):
-        driver.run_case(driver.resolve_case(elastic_raw()), tmp_path / "o", checkpoint_every=-2)
+        driver.run_case(resolve_case(elastic_raw()), tmp_path / "o", checkpoint_every=-2)
     assert not (tmp_path / "o").exists()
 
 

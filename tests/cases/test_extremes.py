@@ -1,19 +1,14 @@
 """Stability at the extremes (cases/extremes.py --tiny): every scene completes or stops
 with a clear reason, and nothing committed is NaN."""
 import csv
-import importlib.util
-from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "cases" / "extremes.py"
+from cases import extremes
 
 
 @pytest.fixture(scope="module")
 def rows(tmp_path_factory):
-    spec = importlib.util.spec_from_file_location("extremes", SCRIPT)
-    extremes = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(extremes)
     out = tmp_path_factory.mktemp("extremes")
     assert extremes.main(["--out", str(out), "--tiny", "--jobs", "2", "--force"]) == 0
     with open(out / "extremes.csv") as fh:

@@ -1,20 +1,10 @@
 """cases/fe2_study.py end to end at a tiny size: runs, analysis, figures, resume."""
 import csv
-import importlib.util
-from pathlib import Path
 
-SCRIPT = Path(__file__).resolve().parents[2] / "cases" / "fe2_study.py"
-
-
-def load():
-    spec = importlib.util.spec_from_file_location("fe2_study", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from cases import fe2_study as study
 
 
 def test_tiny_study_runs_analyses_and_resumes(tmp_path, capsys):
-    study = load()
     out = tmp_path / "study"
     args = ["--out", str(out), "--tiny", "--tangents", "condensed", "--axial-strain", "0.003",
             "--jobs", "2"]

@@ -1,27 +1,14 @@
 """cases/rev_study.py: the tiny study end to end (through a function call), resume,
 refusal of a non-empty DIR, failure isolation, argument checks, the fluctuation measure."""
 import csv
-import importlib.util
 import math
 import os
-import sys
 
 import numpy as np
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-SCRIPT = os.path.join(ROOT, "cases", "rev_study.py")
+from cases import rev_study as rs
 
-
-def _load():
-    spec = importlib.util.spec_from_file_location("rev_study", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["rev_study"] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-rs = _load()
 QUIET = lambda msg: None  # noqa: E731
 
 

@@ -1,15 +1,10 @@
 """cases/tradeoff.py at a tiny size: the reference, two settings, errors and costs."""
 import csv
-import importlib.util
-from pathlib import Path
 
-SCRIPT = Path(__file__).resolve().parents[2] / "cases" / "tradeoff.py"
+from cases import tradeoff
 
 
 def test_tiny_tradeoff_measures_error_and_cost_against_the_reference(tmp_path):
-    spec = importlib.util.spec_from_file_location("tradeoff", SCRIPT)
-    tradeoff = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tradeoff)
     out = tmp_path / "trade"
     assert tradeoff.main(["--out", str(out), "--tiny", "--variants", "baseline",
                           "tangent_affine", "--jobs", "2"]) == 0

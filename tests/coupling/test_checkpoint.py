@@ -16,6 +16,7 @@ import pytest
 
 from coupling import checkpoint as ckpt
 from coupling import driver
+from coupling.case import resolve_case
 from fem import run_steps
 from rev_cases import fields, mpiexec, restart_case
 
@@ -143,7 +144,7 @@ def test_sigterm_checkpoints_at_the_next_committed_step_and_exits_143(reference,
 def softening_case():
     raw = tomllib.loads((CASES / "biaxial_softening.toml").read_text())
     raw["output"] = {"xdmf": True, "figures": False}
-    return driver.resolve_case(raw)
+    return resolve_case(raw)
 
 
 def test_run_steps_continues_from_a_controller_state_bitwise():

@@ -1,6 +1,9 @@
-"""The case driver and ``fe2dem run``: validation, outputs, the material registry."""
+"""The case driver and ``fe2dem run``: validation, outputs, the default case, material kinds."""
 import csv
 import json
+import os
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -8,6 +11,8 @@ import numpy as np
 import pytest
 
 from coupling import driver
+from coupling.case import default_case, default_case_text, load_case, resolve_case
+from coupling.material_kinds import MATERIAL_KINDS
 
 CASES = Path(__file__).resolve().parents[2] / "cases"
 
@@ -33,7 +38,7 @@ def test_malformed_case_is_refused_naming_the_key(edit, message, tmp_path):
     raw = elastic_raw()
     edit(raw)
     with pytest.raises(ValueError, match=message):
-        driver.build(driver.resolve_case(raw))
+        driver.build(resolve_case(raw))
     assert not any(tmp_path.iterdir())
 
 
@@ -51,8 +56,8 @@ def test_elastic_case_runs_and_writes_everything(tmp_path):
     for name in ("case.toml", "steps.csv", "newton.csv", "attempts.csv", "fields.xdmf",
                  "fields.h5", "reaction.png", "iterations.png", "summary.json"):
         assert (out / name).is_file(), name
-    case = driver.load_case(CASES / "biaxial_elastic.toml")
-    assert driver.load_case(out / "case.toml") == case  # the resolved case round-trips
+    case = load_case(CASES / "biaxial_elastic.toml")
+    assert load_case(out / "case.toml") == case  # the resolved case round-trips
     with open(out / "steps.csv") as f:
         rows = list(csv.DictReader(f))
     m, s3 = case["material"], case["loading"]["confining_pressure"]
@@ -88,29 +93,60 @@ def test_softening_example_softens(tmp_path):
 
 
 def test_default_case_is_the_rev_biaxial_file():
-    assert driver.DEFAULT_CASE == (CASES / "biaxial_rev.toml").read_text()
-    case = driver.resolve_case(tomllib.loads(driver.DEFAULT_CASE))
+    assert default_case_text() == (CASES / "biaxial_rev.toml").read_text(encoding="utf-8")
+    case = default_case()
+    assert case == load_case(CASES / "biaxial_rev.toml")
     assert case["material"]["kind"] == "rev"
     assert case["loading"]["platens"] == "rough"
 
 
-def test_registered_material_kind_gets_the_gauss_points(tmp_path):
+def test_the_installed_package_finds_the_default_case_from_any_directory(tmp_path):
+    # the package data of the (editable) install, not this checkout's working directory
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    probe = "from coupling.case import default_case; print(default_case()['name'])"
+    out = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "biaxial_rev"
+
+
+def test_fe2dem_run_without_a_case_runs_the_default(tmp_path, monkeypatch):
+    ran = {}
+
+    class Done:
+        completed, interrupted, message = True, "", "completed"
+
+    def fake_run_case(case, out, **kwargs):
+        ran.update(case=case, out=out)
+        return Done()
+
+    monkeypatch.setattr(driver, "run_case", fake_run_case)
+    assert driver.main(["run", "--out", str(tmp_path / "d"), "--quiet"]) == 0
+    assert ran["case"] == default_case() and ran["out"] == tmp_path / "d"
+
+
+def test_builtin_material_kinds_are_fixed():
+    assert set(MATERIAL_KINDS) == {"elastic", "softening", "rev"}
+    with pytest.raises(TypeError):
+        MATERIAL_KINDS["test_kind"] = MATERIAL_KINDS["elastic"]
+
+
+def test_an_extra_material_kind_gets_the_gauss_points(tmp_path):
     seen = {}
 
     def factory(params, ctx):
         seen.update(n=ctx.n_points, ids=ctx.gauss_point_ids, xy=ctx.coordinates, s0=ctx.initial_stress)
-        return driver.MATERIALS["elastic"](params, ctx)
+        return MATERIAL_KINDS["elastic"](params, ctx)
 
-    driver.register_material("test_kind", factory)
-    try:
-        with pytest.raises(ValueError, match="already registered"):
-            driver.register_material("test_kind", factory)
-        raw = elastic_raw()
-        raw["material"]["kind"] = "test_kind"
-        result = driver.run_case(driver.resolve_case(raw), tmp_path / "r")
-    finally:
-        del driver.MATERIALS["test_kind"]
+    raw = elastic_raw()
+    raw["material"]["kind"] = "test_kind"
+    with pytest.raises(ValueError, match="material.kind"):
+        resolve_case(raw)  # not a built-in kind, and none passed
+    with pytest.raises(ValueError, match="'elastic' is a built-in kind"):
+        resolve_case(elastic_raw(), extra_materials={"elastic": factory})
+    extra = {"test_kind": factory}
+    result = driver.run_case(resolve_case(raw, extra), tmp_path / "r", extra_materials=extra)
     assert result.completed
+    assert "test_kind" not in MATERIAL_KINDS
     assert seen["n"] == 4 * 8 * 4 and np.array_equal(seen["ids"], np.arange(seen["n"]))
     assert seen["xy"].shape == (seen["n"], 2) and 0 < seen["xy"][:, 0].min() < seen["xy"][:, 0].max() < 0.05
     np.testing.assert_array_equal(seen["s0"], [-20e6, -20e6, 0.0])
@@ -123,5 +159,5 @@ def test_fe2dem_cli_dispatches_run(tmp_path):
     except ImportError as exc:  # rev's sub-command not importable yet
         pytest.skip(f"fe2dem CLI needs rev.cli: {exc}")
     args = parser.parse_args(["run", str(CASES / "biaxial_elastic.toml"), "--out", str(tmp_path / "c")])
-    assert args.func is driver._cli_run
+    assert args.func is driver.run_command
     assert cli.main(["run", str(CASES / "biaxial_elastic.toml"), "--out", str(tmp_path / "c"), "--quiet"]) == 0

@@ -1,0 +1,40 @@
+"""The figures of a run: ``reaction.png`` (−top reaction vs −axial strain) and
+``iterations.png`` (Newton iterations and cuts per committed step)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["write_figures"]
+
+
+def write_figures(out, records: list) -> None:
+    """Write both figures into directory ``out`` from the committed step records
+    (``RunResult.steps``; record 0 is the initial state)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    strain = np.array([r["axial_strain"] for r in records])
+    reaction = np.array([r["top_reaction"] for r in records])
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.plot(-strain, -reaction, "o-", ms=3)
+    ax.set_xlabel("−axial strain [-]")
+    ax.set_ylabel("−top reaction [N/m]")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "reaction.png", dpi=120)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    steps = [r["step"] for r in records[1:]]
+    ax.bar(steps, [r["iterations"] for r in records[1:]], label="Newton iterations")
+    ax.plot(steps, [r["cuts"] for r in records[1:]], "rx", label="cuts")
+    ax.set_xlabel("step")
+    ax.set_ylabel("count")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "iterations.png", dpi=120)
+    plt.close(fig)
