@@ -39,14 +39,18 @@ SCHEMA: dict[str, dict] = {
     "loading": {"confining_pressure": REQUIRED, "platens": "smooth", "axial_strain": REQUIRED},
     "steps": {"initial_increment": REQUIRED, "min_increment": REQUIRED,
               "max_increment": math.inf, "cut_factor": 0.5, "grow_factor": 1.5,
-              "easy_iterations": 4, "max_steps": 100_000},
-    "newton": {"atol": 1e-10, "rtol": 1e-8, "stol": 0.0, "max_iterations": 20,
-               "line_search": False},
+              "easy_iterations": 4, "max_steps": 100_000,
+              # through the peak (fem.stepping): strict | floor | carry | viscous
+              "strategy": "strict", "accept_cap": 2e-2, "floor_factor": 8.0,
+              "floor_probes": 6, "viscosity": 0.0},
+    "newton": {"atol": 1e-10, "rtol": 1e-8, "stol": 0.0, "stol_rtol": 1e-6,
+               "max_iterations": 20, "stagnation_iterations": 0, "line_search": False},
     "output": {"xdmf": True, "figures": True},
 }
 TYPES = {"element": str, "platens": str, "axial_strain": list, "line_search": bool,
          "xdmf": bool, "figures": bool, "nx": int, "ny": int, "easy_iterations": int,
-         "max_steps": int, "max_iterations": int}
+         "max_steps": int, "max_iterations": int, "strategy": str, "floor_probes": int,
+         "stagnation_iterations": int}
 
 DEFAULT_CASE = ("cases", "biaxial_rev.toml")  # (package, file): cases/biaxial_rev.toml
 

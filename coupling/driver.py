@@ -41,9 +41,12 @@ class _Progress:
 
     def on_step(self, record, state):
         if self.stream is not None and record["step"] > 0:
+            floor = f" floor {record['floor']:.3g}" if record.get("floor") else ""
             print(f"step {record['step']:4d}  axial strain {record['axial_strain']:+.4e}  "
                   f"reaction {record['top_reaction']:+.4e} N/m  it {record['iterations']:2d}  "
-                  f"cuts {record['cuts']}  {record['reason']}", file=self.stream, flush=True)
+                  f"cuts {record['cuts']}  {record['reason']}  "
+                  f"residual {record.get('relative_residual', float('nan')):.2e}{floor}",
+                  file=self.stream, flush=True)
 
 
 def _prepare_out(out: Path, force: bool) -> None:
@@ -98,7 +101,7 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
     ``extra_materials``: {kind: factory} besides the built-in kinds
     (:mod:`coupling.material_kinds`).
     """
-    from fem import run_steps
+    from fem import run_steps, step_summary
     from fem.output import XdmfSeries
     from fem.records import CsvRecorder
 
@@ -167,7 +170,10 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
                "interrupted": result.interrupted,
                "resumed_from_step": manifest["step"] if manifest else None,
                "last_checkpoint_step": checkpointer.last_step if checkpointer else None,
-               "wall_time": time.perf_counter() - t0}
+               "wall_time": time.perf_counter() - t0,
+               "strategy": case["steps"]["strategy"],
+               "failed_step_evaluations": result.failed_step_evaluations,
+               **step_summary(result.steps)}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return result
 
@@ -221,6 +227,12 @@ def run_command(args) -> int:
         # never leave worker ranks waiting: report, then end every rank
         print(f"fe2dem: error: {exc}", file=sys.stderr, flush=True)
         comm.Abort(2)
+    from fem import step_summary
+    books = step_summary(result.steps)
+    if books["accepted_steps"]:
+        print(f"{books['accepted_steps']} of {books['steps']} steps accepted without "
+              f"converging ({', '.join(f'{k} {v}' for k, v in books['accepted_by_reason'].items())}); "
+              f"largest accepted relative residual {books['max_accepted_relative_residual']:.3g}")
     print(f"{result.message}; output in {out}")
     if result.interrupted:
         print(f"fe2dem: continue with: fe2dem run --resume {out}", file=sys.stderr)

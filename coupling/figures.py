@@ -30,11 +30,19 @@ def write_figures(out, records: list) -> None:
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(5, 3.5))
     steps = [r["step"] for r in records[1:]]
-    ax.bar(steps, [r["iterations"] for r in records[1:]], label="Newton iterations")
+    accepted = [str(r["reason"]).startswith("ACCEPTED") for r in records[1:]]
+    colors = ["tab:orange" if a else "tab:blue" for a in accepted]
+    ax.bar(steps, [r["iterations"] for r in records[1:]], color=colors,
+           label="Newton iterations (orange: accepted, not converged)")
     ax.plot(steps, [r["cuts"] for r in records[1:]], "rx", label="cuts")
     ax.set_xlabel("step")
     ax.set_ylabel("count")
-    ax.legend()
+    ax.legend(fontsize=7)
+    n_acc = sum(accepted)
+    if n_acc:
+        worst = max(float(r["relative_residual"]) for r, a in zip(records[1:], accepted) if a)
+        ax.set_title(f"{n_acc} of {len(steps)} steps accepted below rtol; "
+                     f"largest relative residual {worst:.2e}", fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "iterations.png", dpi=120)
     plt.close(fig)

@@ -81,7 +81,7 @@ def make_farm(params: RevParams, n_points: int, sigma0: float, comm=None):
 
 
 def rev_factory(params: dict, ctx):
-    """Material factory of the driver registry (``coupling.driver.MATERIALS["rev"]``)."""
+    """Material factory of the driver registry (``coupling.material_kinds.MATERIAL_KINDS["rev"]``)."""
     rev_params = RevParams.from_dict(params)
     sigma0 = -float(ctx.initial_sigma_zz)
     if not sigma0 > 0:

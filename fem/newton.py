@@ -207,7 +207,6 @@ def linear_solve(K, rhs, x, dofs):
     return x_full if np.all(np.isfinite(x_full)) else None
 
 
-_linear_solve = linear_solve  # the former private name, still used by tests/test_validation.py
 
 
 def newton_solve(problem, material, u_start: np.ndarray, load: float,

@@ -19,10 +19,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent / "coupling"))
 from rev_cases import tiny_case  # noqa: E402
 
 from coupling import driver, rev_points  # noqa: E402
+from rev.point import load_and_relax  # noqa: E402
+from rev.status import RevStatus  # noqa: E402
 from coupling.case import dump_toml, resolve_case  # noqa: E402
 from fem import (ElasticParams, LinearElastic, LoadProgram, NewtonOptions, StepOptions,  # noqa: E402
                  biaxial_mesh, biaxial_problem, run_steps)
-from fem.newton import _linear_solve  # noqa: E402
+from fem.newton import linear_solve  # noqa: E402
 from fem.problem import Problem  # noqa: E402
 
 CASES = Path(__file__).resolve().parents[1] / "cases"
@@ -154,9 +156,9 @@ def test_nan_in_rev_positions_is_a_status_not_a_crash(rev_state):
     bad = committed.copy()
     bad.pos[3, 1] = np.nan
     from rev import deform
-    assert deform(bad.copy(), np.zeros((3, 3)), 10)["status"] == 2
+    assert deform(bad.copy(), np.zeros((3, 3)), 10)["status"] == RevStatus.NON_FINITE
     _, stress, tangent, status, _ = rev_points.evaluate_rev(bad, np.zeros(3), params)
-    assert status == rev_points.STATUS_NOT_FINITE
+    assert status == RevStatus.NON_FINITE
 
 
 def test_nan_appearing_during_the_rev_run_is_a_status(rev_state):
@@ -165,12 +167,12 @@ def test_nan_appearing_during_the_rev_run_is_a_status(rev_state):
     bad.vel[0, 0] = np.inf  # finite positions at first: the engine's guard catches it
     bad_is_finite = bad.is_finite()
     _, _, _, status, _ = rev_points.evaluate_rev(bad, np.array([-1e-4, 0, 0]), params)
-    assert not bad_is_finite and status == rev_points.STATUS_NOT_FINITE
+    assert not bad_is_finite and status == RevStatus.NON_FINITE
     bad = committed.copy()
     bad.is_finite = lambda: True  # skip the precheck: the kernel's guard must catch it
     bad.vel[0, 0] = np.inf
     from rev import deform
-    assert deform(bad, np.zeros((3, 3)), 10)["status"] == 2
+    assert deform(bad, np.zeros((3, 3)), 10)["status"] == RevStatus.NON_FINITE
 
 
 def test_a_time_step_above_the_stability_limit(rev_state):
@@ -185,9 +187,9 @@ def test_a_time_step_above_the_stability_limit(rev_state):
     fast = committed.copy()
     fast.time_step = 2.0 * limit  # e.g. a state file edited by hand
     out = deform(fast.copy(), np.zeros((3, 3)), 10)
-    assert out["status"] == 4 and out["load_steps"] == 0
+    assert out["status"] == RevStatus.UNSTABLE_TIME_STEP and out["load_steps"] == 0
     _, _, _, status, _ = rev_points.evaluate_rev(fast, np.zeros(3), params)
-    assert status == rev_points.STATUS_FAILED
+    assert status == RevStatus.UNSTABLE_TIME_STEP
 
 
 def test_an_rev_whose_contact_network_vanished_fails(rev_state):
@@ -197,8 +199,9 @@ def test_an_rev_whose_contact_network_vanished_fails(rev_state):
     strain = np.diag([0.2, 0.2, 0.2])  # fast, 20 % in every direction: no contact, no bond
     out = deform(torn, strain, 200, relax_tol=1e-2, relax_max_steps=100, check_every=20)
     assert out["n_contacts"] == 0 and out["bonds_broken"] == out["n_bonds"] > 0
-    assert rev_points._status(out) == rev_points.STATUS_FAILED
-    assert rev_points._status({**out, "status": 0}) == rev_points.STATUS_FAILED  # zero stiffness
+    # an REV call on the torn state (no further strain): its own reason, not "not balanced"
+    out = load_and_relax(torn.copy(), strain, params, 1.0)
+    assert out["status"] == RevStatus.NO_CONTACT_NETWORK
 
 
 # --- FE guards ------------------------------------------------------------------------
@@ -255,7 +258,7 @@ def test_a_numerically_singular_matrix_is_detected_by_the_solve_residual():
     rng = np.random.default_rng(0)
     b = rng.standard_normal((8, 7))
     singular = sp.csr_matrix(b @ b.T)  # rank 7: LU pivots are rounding noise, not zero
-    assert _linear_solve(singular, rng.standard_normal(8), np.zeros(8), np.array([], int)) is None
+    assert linear_solve(singular, rng.standard_normal(8), np.zeros(8), np.array([], int)) is None
     regular = sp.csr_matrix(b @ b.T + np.eye(8))
-    x = _linear_solve(regular, np.ones(8), np.zeros(8), np.array([], int))
+    x = linear_solve(regular, np.ones(8), np.zeros(8), np.array([], int))
     np.testing.assert_allclose(regular @ x, np.ones(8), rtol=1e-10)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from coupling import driver, rev_points
+from coupling.case import load_case
 from rev.status import RevStatus
 from rev_cases import fields, mpiexec, tiny_case
 
@@ -22,7 +23,7 @@ def run_tiny(tmp_path, name, **kw):
     case_file = tmp_path / f"{name}.toml"
     case_file.write_text(tiny_case(**kw))
     out = tmp_path / name
-    result = driver.run_case(driver.load_case(case_file), out)
+    result = driver.run_case(load_case(case_file), out)
     return result, out
 
 

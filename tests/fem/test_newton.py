@@ -187,8 +187,8 @@ def test_reason_classes():
 
 def test_linear_solve_is_public():
     import fem
-    from fem.newton import _linear_solve, linear_solve
-    assert fem.linear_solve is linear_solve is _linear_solve
+    from fem.newton import linear_solve
+    assert fem.linear_solve is linear_solve
 
 
 @pytest.mark.parametrize("kwargs, name", [({"stol_rtol": -1.0}, "stol_rtol"),
