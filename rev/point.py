@@ -176,9 +176,10 @@ def load_and_relax(trial, strain, params: RevParams, pressure: float) -> dict:
         return not_run(trial, RevStatus.LOAD_STEP_CAP)
     out = deform(trial, strain, n, relax_tol=params.relax_tol,
                  relax_max_steps=params.relax_max_steps, check_every=params.check_every)
-    if out["status"] == RevStatus.OK and out["n_contacts"] == 0 \
+    if out["status"] in (RevStatus.OK, RevStatus.NOT_BALANCED) and out["n_contacts"] == 0 \
             and out["n_bonds"] - out["bonds_broken"] == 0:
-        out["status"] = RevStatus.NO_CONTACT_NETWORK  # zero stiffness
+        # zero stiffness (a gas never balances either: the vanished network is the cause)
+        out["status"] = RevStatus.NO_CONTACT_NETWORK
     return out
 
 
