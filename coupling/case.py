@@ -42,7 +42,7 @@ SCHEMA: dict[str, dict] = {
               "easy_iterations": 4, "max_steps": 100_000,
               # through the peak (fem.stepping): strict | floor | carry | viscous
               "strategy": "strict", "accept_cap": 2e-2, "floor_factor": 8.0,
-              "floor_probes": 6, "viscosity": 0.0},
+              "floor_probes": 6, "viscosity": 0.0, "accept_max_increment": math.inf},
     "newton": {"atol": 1e-10, "rtol": 1e-8, "stol": 0.0, "stol_rtol": 1e-6,
                "max_iterations": 20, "stagnation_iterations": 0, "line_search": False},
     "output": {"xdmf": True, "figures": True},

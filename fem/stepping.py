@@ -34,6 +34,9 @@ and reaction forces (``residual_norm``, ``relative_residual``).
   ACCEPTED_AT_FLOOR iff its relative residual ≤ ``accept_cap`` and its residual ≤ a floor
   measured at that step by probes (:func:`fem.floor.measure_floor`, ``floor_probes``
   evaluations, ``floor_factor``); otherwise the attempt is cut as in strict mode.
+  With ``accept_max_increment`` < inf, a stalled attempt at a larger increment is cut
+  first (as in strict mode) and acceptance is considered only once the increment is at
+  most that value.
 - ``"carry"``: as ``"floor"`` with the cap only, no floor (ACCEPTED_CARRIED): the
   out-of-balance force of the committed state is carried into the next step, whose
   residual is again computed against total forces, so it is corrected there.
@@ -123,6 +126,7 @@ class StepOptions:
     floor_factor: float = 8.0  # floor: floor = floor_factor · ECnoise noise level [-]
     floor_probes: int = 6  # floor: m, residual evaluations along the probe line
     viscosity: float = 0.0  # viscous: η of η·K0·(u − u_n) [-]
+    accept_max_increment: float = np.inf  # floor, carry: accept only at increments ≤ this
 
     def __post_init__(self):
         for name in ("initial_increment", "min_increment", "max_increment"):
@@ -151,6 +155,9 @@ class StepOptions:
                              f"(0, inf)")
         if int(self.floor_probes) != self.floor_probes or not (4 <= self.floor_probes <= 64):
             raise ValueError(f"floor_probes = {self.floor_probes!r} must be an integer in [4, 64]")
+        if not (self.accept_max_increment > 0):
+            raise ValueError(f"accept_max_increment = {self.accept_max_increment!r} is outside "
+                             f"the valid range (0, inf]")
         if not (self.viscosity >= 0 and np.isfinite(self.viscosity)):
             raise ValueError(f"viscosity = {self.viscosity!r} is outside the valid range [0, inf)")
         if (self.strategy == "viscous") != (self.viscosity > 0):
@@ -356,7 +363,8 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                     if state.reference_norm > 0 else np.inf
                 reason = Reason.ACCEPTED_REGULARIZED if relative <= steps.accept_cap \
                     else Reason.DIVERGED_ABOVE_CAP
-            elif not result.converged and steps.strategy in ("floor", "carry"):
+            elif not result.converged and steps.strategy in ("floor", "carry") \
+                    and dt <= steps.accept_max_increment * (1 + 1e-9):
                 accepted, accepted_state, floor, n_probe, n_eval = _accept(
                     problem, material, result, steps)
                 probe_evaluations += n_probe
