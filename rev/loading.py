@@ -58,12 +58,18 @@ def deform(assembly: Assembly, strain, n_steps: int, *, relax_tol: float = 1e-3,
     status = loading.status
     relax_steps = 0
     if status == RevStatus.OK:
-        # land exactly on the target cell (the rate integration is exact up to rounding)
+        # land exactly on the target cell (the rate integration is exact up to rounding).
+        # ḣ is left as the loading set it: the engine applies a step's cell motion to the
+        # tangential springs at the next force evaluation, so the relaxation's first step
+        # is the one that carries the last loading step's affine increment (zeroing ḣ here
+        # would lose 1/n_steps of every tangential and bond-shear increment); the fixed
+        # control then sets ḣ = 0 from that step on.
         assembly.h[:] = (np.eye(3) + strain) @ assembly.h_ref
-        assembly.hdot[:] = 0.0
         relax = run(assembly, CellControl.fixed(), int(relax_max_steps), stop="balanced",
                     tol=relax_tol, check_every=check_every)
         relax_steps = relax.steps
+        if relax_steps == 0:  # no step took the cell motion: the state keeps none
+            assembly.hdot[:] = 0.0
         broken_opening += relax.broken_opening
         broken_shear += relax.broken_shear
         status = relax.status

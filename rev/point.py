@@ -228,7 +228,9 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
         if params.tangent == "affine":
             c6 = tangents.affine_tangent(trial)
         else:
-            c6 = tangents.condensed_tangent(trial)
+            # exact loading indicator: the bonds whose χ grew during this call
+            damaging = trial.bond_chi > committed.bond_chi if trial.n_bonds else None
+            c6 = tangents.condensed_tangent(trial, damaging=damaging)
     except (tangents.NoContactNetwork, np.linalg.LinAlgError):
         return np.zeros((6, 6)), 0, RevStatus.TANGENT_FAILED
     return c6, 0, RevStatus.OK

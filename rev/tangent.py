@@ -106,7 +106,8 @@ def _projector(n):
     return np.eye(3)[None] - n[:, :, None] * n[:, None, :]
 
 
-def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SURFACE_TOL):
+def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SURFACE_TOL,
+                  damaging=None):
     """All interactions with their stiffness: i, j (M,), d, n (M,3), lever arms ri, rj (M,),
     k (M,3,3) (dF_i = k·Δ). Contacts first, then intact bonds."""
     c = a.contact
@@ -146,7 +147,8 @@ def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SUR
             k = bond_stiffness(n, opening, a.bond_disp[alive], a.bond_chi[alive],
                                a.bond_damage[alive], b,
                                consistent=(not affine) and include_damage,
-                               surface_tol=surface_tol)
+                               surface_tol=surface_tol,
+                               damaging=None if damaging is None else damaging[alive])
             ri = 0.5 * (dist + a.radius[i] - a.radius[j])
             rj = 0.5 * (dist - a.radius[i] + a.radius[j])
             keep = np.any(k != 0.0, axis=(1, 2))
@@ -159,14 +161,17 @@ def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SUR
 
 
 def bond_stiffness(n, opening, disp, chi, damage, bonds, *, consistent=True,
-                   surface_tol=SURFACE_TOL):
+                   surface_tol=SURFACE_TOL, damaging=None):
     """3×3 stiffnesses (B,3,3) of intact bonds, dF_i = k·Δ (Δ: relative displacement of
     j's contact point w.r.t. i's; F_i the bond force on i).
 
     Secant/unloading: (1 − D)·K, K = kn_coh n⊗n + kt_coh (I − n⊗n).
 
-    ``consistent``: for a bond on its current damage surface (G_D(δn, |δt|, χ) >
-    −surface_tol) with χ* > 1, the consistent tangent of F = (1 − D(χ(δ)))·K·δ for a
+    ``consistent``: for a bond whose damage is growing with χ* > 1 — the bonds of the
+    mask ``damaging`` when it is given (exact: :func:`rev.respond` passes the bonds whose
+    χ grew during the call), else those on their current damage surface,
+    G_D(δn, |δt|, χ) > −surface_tol (a heuristic in units of G, kept for a state without
+    a call history) — the consistent tangent of F = (1 − D(χ(δ)))·K·δ for a
     loading increment (one that raises χ; an unloading increment sees the secant):
     with a = δn/δn0, b = |δt|/δt0, G = a/χ + (b/χ)^α − 1 = 0 kept on the surface,
 
@@ -198,8 +203,12 @@ def bond_stiffness(n, opening, disp, chi, damage, bonds, *, consistent=True,
     bb = ut / dt0
     chi = np.maximum(chi, 1.0)
     pw = (bb / chi) ** alpha
-    g_val = aa / chi + pw - 1.0
-    on = g_val > -surface_tol
+    if damaging is not None:
+        on = np.asarray(damaging, bool).reshape(-1)
+        if on.shape != chi.shape:
+            raise ValueError(f"damaging has {on.size} entries for {chi.size} bonds")
+    else:
+        on = aa / chi + pw - 1.0 > -surface_tol
     if not np.any(on):
         return k
     chi_o = chi[on]
@@ -259,11 +268,11 @@ def affine_tangent(assembly) -> np.ndarray:
     return np.einsum("mka,mkl,mlb->ab", B, k, B) / a.volume
 
 
-def _stiffness(a, include_sliding, include_damage, surface_tol=SURFACE_TOL):
+def _stiffness(a, include_sliding, include_damage, surface_tol=SURFACE_TOL, damaging=None):
     """Sparse stiffness (6N+6)² over [u_0, θ_0, u_1, θ_1, …, E(6)] and the DOF count."""
     i, j, d, n, ri, rj, k = _interactions(a, affine=False, include_sliding=include_sliding,
                                           include_damage=include_damage,
-                                          surface_tol=surface_tol)
+                                          surface_tol=surface_tol, damaging=damaging)
     m = i.size
     N = a.n_particles
     B = np.zeros((m, 3, 18))
@@ -290,7 +299,8 @@ def _stiffness(a, include_sliding, include_damage, surface_tol=SURFACE_TOL):
 
 def condensed_tangent(assembly, *, include_sliding: bool = True,
                       include_damage: bool = True,
-                      damage_surface_tol: float = SURFACE_TOL) -> np.ndarray:
+                      damage_surface_tol: float = SURFACE_TOL,
+                      damaging=None) -> np.ndarray:
     """Non-affine tangent by static condensation of the REV stiffness, (6,6) [Pa].
 
     Unknowns: translations u_i and small rotations θ_i of every particle and the macro
@@ -298,7 +308,9 @@ def condensed_tangent(assembly, *, include_sliding: bool = True,
     (see the module doc for Δ = B·q and the stiffnesses k; ``include_sliding`` and
     ``include_damage`` select the plastic sliding and the consistent damage tangents,
     otherwise every contact sticks and every bond has its secant (1 − D)·K;
-    ``damage_surface_tol``: bonds with G_D > −tol get the damage tangent). The
+    ``damaging``: bool per bond (all ``n_bonds``), the bonds whose χ grew during the call
+    that produced the state — they get the damage tangent; without it, the bonds with
+    G_D > −``damage_surface_tol`` do). The
     particles are brought to equilibrium at fixed E:
 
         C = (K_EE − K_Eu K_uu⁻¹ K_uE) / V.
@@ -315,7 +327,7 @@ def condensed_tangent(assembly, *, include_sliding: bool = True,
     bonds. Raises :class:`NoContactNetwork` without contacts and bonds.
     """
     a = assembly
-    K, N = _stiffness(a, include_sliding, include_damage, damage_surface_tol)
+    K, N = _stiffness(a, include_sliding, include_damage, damage_surface_tol, damaging)
     nu = 6 * N
     diag = K.diagonal()[:nu]
     scale = np.max(np.abs(diag[:nu].reshape(N, 6)), axis=0)   # per DOF kind
