@@ -1,0 +1,35 @@
+"""Numba's on-disk cache, keyed by the source of every kernel module.
+
+``@njit(cache=True)`` invalidates a cached function only when *its own* file changes: a
+kernel that inlines or calls a function of another file (``engine._step_loop`` calling
+``forces.step_forces``) keeps running the old callee after that file is edited (seen: a
+mutation of the bond force in forces.py had no effect until the cache was removed). So
+unless the user has chosen ``NUMBA_CACHE_DIR``, the cache lives in a directory named by a
+hash of all of ``rev``'s sources and the numba/numpy versions: any edit (a ``git pull``
+included) compiles afresh, and switching back to a known version finds its cache again.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+
+
+def source_hash() -> str:
+    import numba
+    import numpy as np
+    here = os.path.dirname(os.path.abspath(__file__))
+    h = hashlib.sha256(f"numba {numba.__version__} numpy {np.__version__}".encode())
+    for name in sorted(os.listdir(here)):
+        if name.endswith(".py"):
+            h.update(name.encode())
+            with open(os.path.join(here, name), "rb") as fh:
+                h.update(fh.read())
+    return h.hexdigest()[:16]
+
+
+def use_source_keyed_cache() -> None:
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return  # the user's choice
+    from numba.core import config
+    base = os.environ.get("FE2DEM_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "fe2dem"))
+    config.CACHE_DIR = os.path.join(base, "numba", source_hash())
