@@ -68,7 +68,9 @@ def make_case(name: str, args) -> dict:
     return resolve_case(raw)
 
 
-def _run(job):
+def run_child(job):
+    """``fe2dem run CASE --out OUT`` in a child process (one BLAS thread), its output in
+    ``OUT.log``: ``(name, exit code, seconds)``. ``job`` = (case path, out folder)."""
     case_path, out = job
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     t0 = time.perf_counter()
@@ -149,7 +151,7 @@ def main(argv=None) -> int:
     # each job is a child process: threads only wait for them
     from concurrent.futures import ThreadPoolExecutor
     with ThreadPoolExecutor(args.jobs) as pool:
-        results = list(pool.map(_run, jobs))
+        results = list(pool.map(run_child, jobs))
     width = next(iter(cases.values()))["mesh"]["width"]
     rows = [outcome(root / name, code, seconds, width) for name, code, seconds in results]
     with open(root / "extremes.csv", "w", newline="") as fh:

@@ -35,10 +35,7 @@ import argparse
 import csv
 import json
 import math
-import os
-import subprocess
 import sys
-import time
 import tomllib
 from pathlib import Path
 
@@ -79,17 +76,6 @@ def make_case(name: str, args) -> dict:
         if "accept_max_increment" in raw["steps"]:
             raw["steps"]["accept_max_increment"] *= 0.5
     return resolve_case(raw)
-
-
-def _run(job):
-    case_path, out = job
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-    t0 = time.perf_counter()
-    with open(out.parent / (out.name + ".log"), "w") as log:
-        proc = subprocess.run([sys.executable, "-m", "coupling.cli", "run", str(case_path),
-                               "--out", str(out), "--quiet", "--force"], stdout=log,
-                              stderr=subprocess.STDOUT, env=env)
-    return out.name, proc.returncode, time.perf_counter() - t0
 
 
 def read_csv(path: Path) -> list[dict]:
@@ -183,6 +169,7 @@ def main(argv=None) -> int:
         p.error(f"--axial-strain = {args.axial_strain} is out of range: valid is in (0, 0.5)")
     if args.jobs < 1:
         p.error(f"--jobs = {args.jobs} is out of range: valid is >= 1")
+    from cases.extremes import run_child
     from coupling.case import dump_toml
 
     root = Path(args.out)
@@ -197,7 +184,7 @@ def main(argv=None) -> int:
         jobs.append((path, root / name))
     from concurrent.futures import ThreadPoolExecutor
     with ThreadPoolExecutor(args.jobs) as pool:
-        for name, code, seconds in pool.map(_run, jobs):
+        for name, code, seconds in pool.map(run_child, jobs):
             print(f"  {name}: exit {code} after {seconds:.0f} s", flush=True)
     case0 = next(iter(cases.values()))
     n_points = 4 * case0["mesh"]["nx"] * case0["mesh"]["ny"]

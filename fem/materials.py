@@ -211,7 +211,26 @@ class LinearElastic:
         self._stress0 = np.array(state["initial_stress"], dtype=np.float64)
 
 
-class DeviatoricDamage:
+class _KappaHistory:
+    """Trial/commit of a history variable κ (n_points,) and the initial stress: the
+    ``commit``/``state_dict``/``load_state_dict`` of the history-dependent laws below."""
+
+    def commit(self) -> None:
+        self._kappa_committed = self._kappa_trial.copy()
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"kappa": self._kappa_committed.copy(), "initial_stress": self._stress0.copy()}
+
+    def load_state_dict(self, state) -> None:
+        kappa = np.array(state["kappa"], dtype=np.float64)
+        if kappa.shape != (self.n_points,):
+            raise ValueError(f"kappa has shape {kappa.shape}, expected ({self.n_points},)")
+        self._kappa_committed = kappa
+        self._kappa_trial = kappa.copy()
+        self._stress0 = np.array(state["initial_stress"], dtype=np.float64)
+
+
+class DeviatoricDamage(_KappaHistory):
     """Strain-driven deviatoric damage with softening and its exact consistent tangent.
 
     State: the committed history variable ``kappa`` (n_points,) [-]. ``evaluate`` computes a
@@ -281,22 +300,9 @@ class DeviatoricDamage:
         diagnostics = {"damage": damage, "kappa": kappa_h, "sigma_zz": sigma_zz}
         return stress, tangent, status, diagnostics
 
-    def commit(self) -> None:
-        self._kappa_committed = self._kappa_trial.copy()
-
-    def state_dict(self) -> dict[str, np.ndarray]:
-        return {"kappa": self._kappa_committed.copy(), "initial_stress": self._stress0.copy()}
-
-    def load_state_dict(self, state) -> None:
-        kappa = np.array(state["kappa"], dtype=np.float64)
-        if kappa.shape != (self.n_points,):
-            raise ValueError(f"kappa has shape {kappa.shape}, expected ({self.n_points},)")
-        self._kappa_committed = kappa
-        self._kappa_trial = kappa.copy()
-        self._stress0 = np.array(state["initial_stress"], dtype=np.float64)
 
 
-class StaircaseSoftening:
+class StaircaseSoftening(_KappaHistory):
     """``σ = σ0 + C ε + n(κ_h) J d``: stress jumps of a known size at κ thresholds.
 
     State: the committed history ``kappa`` (n_points,) [-]; ``evaluate`` takes
@@ -340,16 +346,3 @@ class StaircaseSoftening:
         return stress, tangent, status, {"jumps": n.astype(np.float64), "kappa": kappa_h,
                                          "sigma_zz": sigma_zz}
 
-    def commit(self) -> None:
-        self._kappa_committed = self._kappa_trial.copy()
-
-    def state_dict(self) -> dict[str, np.ndarray]:
-        return {"kappa": self._kappa_committed.copy(), "initial_stress": self._stress0.copy()}
-
-    def load_state_dict(self, state) -> None:
-        kappa = np.array(state["kappa"], dtype=np.float64)
-        if kappa.shape != (self.n_points,):
-            raise ValueError(f"kappa has shape {kappa.shape}, expected ({self.n_points},)")
-        self._kappa_committed = kappa
-        self._kappa_trial = kappa.copy()
-        self._stress0 = np.array(state["initial_stress"], dtype=np.float64)
