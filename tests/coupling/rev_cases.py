@@ -8,10 +8,14 @@ import pytest
 
 
 def mpiexec():
-    """The MPI launcher beside this interpreter (the pip-installed MPICH), or skip."""
-    exe = shutil.which("mpiexec", path=os.path.dirname(sys.executable)) or shutil.which("mpiexec")
+    """The MPI launcher beside this interpreter: the MPICH of the ``mpich`` wheel, a
+    dependency of fe2dem. Missing, it is a failed set-up, never a skipped test (the MPI
+    tests are what shows serial = MPI bitwise), and a system ``mpiexec`` elsewhere on PATH
+    is not used (an OpenMPI one refuses to run as root and speaks another PMI)."""
+    exe = shutil.which("mpiexec", path=os.path.dirname(sys.executable))
     if exe is None:
-        pytest.skip("mpiexec not found")
+        pytest.fail(f"mpiexec not found beside {sys.executable}: the mpich wheel (a "
+                    f"dependency of fe2dem) provides it; reinstall with pip install -e .")
     return exe
 
 
