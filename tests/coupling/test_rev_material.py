@@ -184,7 +184,7 @@ def test_a_tangent_that_cannot_be_formed_is_a_failed_gauss_point(monkeypatch):
     params = RevParams(particles=40, realizations=1, seed=5, tangent="condensed")
     cells = RevCells(params, np.arange(2), SIGMA0)
 
-    def singular(_):
+    def singular(*_, **__):
         raise tangent.NoContactNetwork("no contact network (test)")
 
     monkeypatch.setattr(tangent, "condensed_tangent", singular)
