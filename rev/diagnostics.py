@@ -7,8 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .engine import _bond_constants
-from .forces import compute_forces, output_buffers, N_CONTACTS, N_SLIDING, \
+from .forces import compute_forces, kernel_packs, output_buffers, N_CONTACTS, N_SLIDING, \
     SUM_CONTACT_FORCE, SUM_BOND_FORCE, N_BOND_FORCES
 from .neighbors import cell_list_pairs, transfer_history
 from .state import Assembly
@@ -16,21 +15,22 @@ from .state import Assembly
 
 def evaluate_forces(a: Assembly):
     """Forces of the current state without advancing any history:
-    (force (N,3) [N], torque (N,3) [N·m], stress_sum (3,3) = Σ F_i ⊗ d [N·m], counts, sums)."""
-    pair_i, pair_j, tang = a.pair_i, a.pair_j, a.tang
+    (force (N,3) [N], torque (N,3) [N·m], stress_sum (3,3) = Σ F_i ⊗ d [N·m], counts, sums).
+    ``counts[N_SLIDING]`` counts the contacts whose stored tangential force sits on the
+    Coulomb limit (not the engine's record ``a.sliding`` of the last step)."""
+    law, particles, contacts, bonds = kernel_packs(a)
+    pair_i = contacts.pair_i
     if a.needs_list:  # never stepped: evaluate on a fresh list (no history yet)
         skin = a.dynamics.skin * a.particles.radius_mean
         pair_i, pair_j = cell_list_pairs(a.pos, a.radius, a.h, skin)
-        tang = transfer_history(a.pair_i, a.pair_j, a.tang, pair_i, pair_j)
-    force, torque, stress_sum, stiff, counts, sums = output_buffers(a.n_particles)
-    kn_coh, kt_coh, dn0, dt0, alpha, chi_star = _bond_constants(a)
-    c = a.contact
-    compute_forces(a.pos, a.vel, a.spin, a.radius, a.h, np.zeros((3, 3)), pair_i, pair_j,
-                   tang, a.bond_i, a.bond_j, a.bond_ref, a.bond_disp, a.bond_chi,
-                   a.bond_damage, a.bond_mode.copy(), c.kn, c.kt, c.friction, kn_coh,
-                   kt_coh, dn0, dt0, alpha, chi_star, a.time_step, False,
-                   force, torque, stress_sum, stiff, counts, sums)
-    return force, torque, stress_sum, counts, sums
+        contacts = contacts._replace(
+            pair_i=pair_i, pair_j=pair_j,
+            tang=transfer_history(a.pair_i, a.pair_j, a.tang, pair_i, pair_j))
+    # the evaluation writes only its sliding flags: into a scratch array, not the state's
+    contacts = contacts._replace(sliding=np.zeros(pair_i.shape[0], np.int8))
+    out = output_buffers(a.n_particles)
+    compute_forces(law, particles, a.h, np.zeros((3, 3)), contacts, bonds, out, False)
+    return out.force, out.torque, out.stress_sum, out.counts, out.sums
 
 
 def stress(a: Assembly) -> np.ndarray:

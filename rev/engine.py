@@ -10,6 +10,12 @@ prescribed rate. The velocity gradient seen by the contacts is L = ḣ·h⁻¹.
 The Verlet list is rebuilt inside the loop when :func:`rev.neighbors.needs_rebuild`
 says so; no Python runs per step.
 
+The kernel :func:`_step_loop` takes typed packs: those of the force kernels
+(:func:`rev.forces.kernel_packs`: the law's constants, particles, contacts, bonds, and
+the outputs) and its own, :class:`Cell`, :class:`Dynamics` (run-constant integration
+parameters) and :class:`Control` (one run's cell control and stop rule), all built by
+:func:`run` from the Assembly.
+
 Stop rules (deterministic): ``STOP_STEPS`` runs exactly ``max_steps``; ``STOP_BALANCED``
 checks every ``check_every`` steps and stops when the unbalanced-force ratio is below
 ``tol`` and every stress-controlled component is within ``stress_tol`` (relative) of its
@@ -17,13 +23,14 @@ target, or at ``max_steps``.
 """
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
 
-from .forces import step_forces, output_buffers, N_CONTACTS, SUM_CONTACT_FORCE, \
-    SUM_BOND_FORCE, N_BOND_FORCES
+from .forces import Contacts, kernel_packs, output_buffers, scratch_of, step_forces, \
+    N_CONTACTS, SUM_CONTACT_FORCE, SUM_BOND_FORCE, N_BOND_FORCES
 from .neighbors import cell_list_pairs, cell_widths, inverse3, max_displacement2, rebuild_due, \
     transfer_history
 from .state import Assembly
@@ -84,21 +91,70 @@ class CellControl:
         return cls(mask, rate, target)
 
 
-@njit(cache=True, error_model="numpy")
-def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, ref_h,
-               pair_i, pair_j, tang,
-               bond_i, bond_j, bond_ref, bond_disp, bond_chi, bond_damage, bond_mode,
-               counters,
-               kn, kt, mu, kn_coh, kt_coh, delta_n0, delta_t0, alpha, chi_star,
-               dt, damping, skin, servo_gain, servo_integral, max_rate, servo_int,
-               controlled, rate, target, max_steps, stop_rule, tol, stress_tol, check_every,
-               force, torque, stress_sum, stiff_diag, counts, sums, report):
-    """Advance up to ``max_steps``; returns (steps_done, status, pair_i, pair_j, tang).
+Cell = namedtuple("Cell", ("h", "hdot", "h_ref", "servo_int"))
+Cell.__doc__ = """The periodic cell: h (3,3) [m], its rate hdot (3,3) [m/s], the zero-strain
+reference h_ref (3,3) and the servo's integral term servo_int (3,3) [1/s]."""
 
+Dynamics = namedtuple("Dynamics", ("damping", "skin", "servo_gain", "servo_integral",
+                                   "max_rate"))
+Dynamics.__doc__ = """Run-constant parameters of the integration (float64): Cundall damping
+[-], the Verlet skin [m], the servo's gain, integral gain [-] and rate cap [1/s]."""
+
+Control = namedtuple("Control", ("controlled", "rate", "target", "max_steps", "stop_rule",
+                                 "tol", "stress_tol", "check_every"))
+Control.__doc__ = """One run's cell control and stop rule: controlled (3,3) bool, rate (3,3)
+[1/s], target (3,3) [Pa] (:class:`CellControl`); max_steps, stop_rule (STOP_STEPS or
+STOP_BALANCED) and check_every (int64); tol, stress_tol (float64)."""
+
+
+@njit(cache=True, error_model="numpy")
+def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, counters,
+               report):
+    """Advance up to ``control.max_steps``; returns (steps_done, status, contacts), the
+    last the :class:`~rev.forces.Contacts` of the final Verlet list (rebuilt lists are new
+    arrays).
+
+    Packs: ``law`` :class:`~rev.contact_law.LawParams`, ``particles``
+    :class:`~rev.forces.Particles`, ``cell`` :class:`Cell`, ``contacts``
+    :class:`~rev.forces.Contacts`, ``bonds`` :class:`~rev.forces.Bonds` (its ``chi_grew``
+    is cleared here, then marks the bonds whose χ grew during this call), ``dynamics``
+    :class:`Dynamics`, ``control`` :class:`Control`, ``out`` :class:`~rev.forces.Outputs`;
+    counters (2,) int64 [step, rebuilds] advanced in place.
     ``report`` (8,) receives: [unbalanced ratio at the last check, max stress error of the
     servo components (relative), max |ε̇| used [1/s], number of broken-by-opening, broken-
     by-shear during the call, rebuilds during the call, 0, 0].
     """
+    pos = particles.pos
+    vel = particles.vel
+    spin = particles.spin
+    radius = particles.radius
+    h = cell.h
+    hdot = cell.hdot
+    h_ref = cell.h_ref
+    servo_int = cell.servo_int
+    ref_pos = contacts.ref_pos
+    ref_h = contacts.ref_h
+    force = out.force
+    torque = out.torque
+    stress_sum = out.stress_sum
+    stiff_diag = out.stiff_diag
+    counts = out.counts
+    sums = out.sums
+    controlled = control.controlled
+    rate = control.rate
+    target = control.target
+    max_steps = control.max_steps
+    stop_rule = control.stop_rule
+    tol = control.tol
+    stress_tol = control.stress_tol
+    check_every = control.check_every
+    dt = law.dt
+    damping = dynamics.damping
+    skin = dynamics.skin
+    servo_gain = dynamics.servo_gain
+    servo_integral = dynamics.servo_integral
+    max_rate = dynamics.max_rate
+    bonds.chi_grew[:] = 0
     n = pos.shape[0]
     n_broken_opening = 0
     n_broken_shear = 0
@@ -108,8 +164,8 @@ def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, r
     stress_err = 0.0
     edot = np.zeros((3, 3))
     L = np.zeros((3, 3))
-    dt_over_mass = dt / mass
-    dt_over_inertia = dt / inertia
+    dt_over_mass = dt / particles.mass
+    dt_over_inertia = dt / particles.inertia
     status = 1  # NOT_BALANCED until proven otherwise (STOP_BALANCED)
     if stop_rule == 0:
         status = 0
@@ -125,10 +181,9 @@ def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, r
     # a servo must be able to outrun the prescribed components (dilatancy)
     max_rate = max(max_rate, 4.0 * fastest)
     # scratch of the force kernel (touching pairs), grown with the Verlet list; ``was``
-    # = 1: any pair may hold a history (the list comes from outside this call)
-    touch = np.empty(pair_i.shape[0], np.int64)
-    geom = np.empty((pair_i.shape[0], 4))
-    was = np.ones(pair_i.shape[0], np.int8)
+    # = 1: any pair may hold a history (the list comes from outside this call); a rebuilt
+    # list starts with no sliding contact (every pair is re-flagged at the next step)
+    work = scratch_of(contacts.pair_i.shape[0])
     rmax = 0.0
     for i in range(n):
         if radius[i] > rmax:
@@ -144,14 +199,13 @@ def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, r
                 status = 3
                 break
             new_i, new_j = cell_list_pairs(pos, radius, h, skin)
-            tang = transfer_history(pair_i, pair_j, tang, new_i, new_j)
-            pair_i = new_i
-            pair_j = new_j
-            if pair_i.shape[0] > touch.shape[0]:
-                touch = np.empty(pair_i.shape[0] + pair_i.shape[0] // 8, np.int64)
-                geom = np.empty((touch.shape[0], 4))
-                was = np.empty(touch.shape[0], np.int8)
-            was[:] = 1
+            tang = transfer_history(contacts.pair_i, contacts.pair_j, contacts.tang, new_i,
+                                    new_j)
+            contacts = Contacts(new_i, new_j, tang, np.zeros(new_i.shape[0], np.int8),
+                                ref_pos, ref_h)
+            if new_i.shape[0] > work.touch.shape[0]:
+                work = scratch_of(new_i.shape[0] + new_i.shape[0] // 8)
+            work.was[:] = 1
             ref_pos[:, :] = pos
             ref_h[:, :] = h
             rebuilds += 1
@@ -164,11 +218,7 @@ def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, r
         # ---- convergence check (before moving, on the forces just computed)
         check = stop_rule == 1 and ((step + 1) % check_every == 0 or step + 1 == max_steps)
         need_stress = has_servo or check
-        step_forces(pos, vel, spin, radius, h, L, pair_i, pair_j, tang,
-                    bond_i, bond_j, bond_ref, bond_disp, bond_chi, bond_damage, bond_mode,
-                    kn, kt, mu, kn_coh, kt_coh, delta_n0, delta_t0, alpha, chi_star,
-                    dt, need_stress, check, force, torque, stress_sum, stiff_diag,
-                    counts, sums, touch, geom, was)
+        step_forces(law, particles, h, L, contacts, bonds, out, work, need_stress, check)
         n_broken_opening += counts[2]
         n_broken_shear += counts[3]
         volume = (h[0, 0] * (h[1, 1] * h[2, 2] - h[1, 2] * h[2, 1])
@@ -299,14 +349,7 @@ def _step_loop(pos, vel, spin, radius, mass, inertia, h, hdot, h_ref, ref_pos, r
     report[3] = n_broken_opening
     report[4] = n_broken_shear
     report[5] = rebuilds
-    return done, status, pair_i, pair_j, tang
-
-
-def _bond_constants(assembly: Assembly):
-    b = assembly.bonds
-    if not b.active or assembly.n_bonds == 0:
-        return 0.0, 0.0, 1.0, 1.0, 1.0, 1.0
-    return b.kn, b.kt, b.delta_n0, b.delta_t0, b.alpha, b.chi_star
+    return done, status, contacts
 
 
 @dataclass
@@ -345,21 +388,20 @@ def run(assembly: Assembly, control: CellControl, max_steps: int, *,
         # force a build at the first step: a reference configuration far away
         a.ref_pos[:] = a.pos + 0.5
         a.needs_list = False
-    c = a.contact
-    kn_coh, kt_coh, dn0, dt0, alpha, chi_star = _bond_constants(a)
-    skin = a.dynamics.skin * a.particles.radius_mean
-    force, torque, stress_sum, stiff_diag, counts, sums = output_buffers(a.n_particles)
+    law, particles, contacts, bonds = kernel_packs(a)
+    cell = Cell(a.h, a.hdot, a.h_ref, a.servo_int)
+    s = a.servo
+    dynamics = Dynamics(float(a.dynamics.local_damping),
+                        float(a.dynamics.skin * a.particles.radius_mean), float(s.gain),
+                        float(s.integral), float(s.max_strain_rate))
+    run_control = Control(control.stress_controlled, control.rate, control.target,
+                          int(max_steps), STOP_STEPS if stop == "steps" else STOP_BALANCED,
+                          float(tol), float(stress_tol), int(check_every))
     report = np.zeros(8)
-    done, status, a.pair_i, a.pair_j, a.tang = _step_loop(
-        a.pos, a.vel, a.spin, a.radius, a.mass, a.inertia, a.h, a.hdot, a.h_ref,
-        a.ref_pos, a.ref_h, a.pair_i, a.pair_j, a.tang,
-        a.bond_i, a.bond_j, a.bond_ref, a.bond_disp, a.bond_chi, a.bond_damage, a.bond_mode,
-        a.counters,
-        c.kn, c.kt, c.friction, kn_coh, kt_coh, dn0, dt0, alpha, chi_star,
-        a.time_step, a.dynamics.local_damping, skin, a.servo.gain, a.servo.integral,
-        a.servo.max_strain_rate, a.servo_int,
-        control.stress_controlled, control.rate, control.target, int(max_steps),
-        0 if stop == "steps" else 1, float(tol), float(stress_tol), int(check_every),
-        force, torque, stress_sum, stiff_diag, counts, sums, report)
+    done, status, contacts = _step_loop(law, particles, cell, contacts, bonds, dynamics,
+                                        run_control, output_buffers(a.n_particles),
+                                        a.counters, report)
+    a.pair_i, a.pair_j, a.tang, a.sliding = (contacts.pair_i, contacts.pair_j, contacts.tang,
+                                             contacts.sliding)
     return RunResult(int(done), int(status), float(report[0]), float(report[1]),
                      float(report[2]), int(report[3]), int(report[4]), int(report[5]))

@@ -146,6 +146,7 @@ def create_bonds(a: Assembly) -> None:
     a.bond_chi = np.ones(nb)
     a.bond_damage = np.zeros(nb)
     a.bond_mode = -np.ones(nb, np.int8)
+    a.bond_chi_grew = np.zeros(nb, np.int8)
 
 
 def _code_fingerprint() -> str:
@@ -154,8 +155,8 @@ def _code_fingerprint() -> str:
     import numba
     here = os.path.dirname(os.path.abspath(__file__))
     h = hashlib.sha256(f"numba {numba.__version__} numpy {np.__version__}".encode())
-    for name in ("forces.py", "engine.py", "neighbors.py", "damage.py", "state.py",
-                 "prepare.py", "params.py"):
+    for name in ("contact_law.py", "forces.py", "engine.py", "neighbors.py", "damage.py",
+                 "state.py", "prepare.py", "params.py"):
         with open(os.path.join(here, name), "rb") as fh:
             h.update(fh.read())
     return h.hexdigest()[:16]

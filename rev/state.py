@@ -31,7 +31,12 @@ _ARRAYS = (
     "bond_i", "bond_j", "bond_ref", "bond_disp", "bond_chi", "bond_damage", "bond_mode",
     # counters: [step, n_rebuilds]
     "counters",
+    # outputs of the last kernel call, read by the tangent (no influence on the future):
+    # the contacts the Coulomb cap held at the last step, the bonds whose χ grew
+    "sliding", "bond_chi_grew",
 )
+# arrays a state written before they existed may lack: (name, the list it is aligned with)
+_OPTIONAL = (("sliding", "pair_i"), ("bond_chi_grew", "bond_i"))
 _PARAMS = {
     "particles": ParticleParams,
     "contact": ContactParams,
@@ -70,7 +75,10 @@ class Assembly:
       configuration of the last neighbour-list build; bond_i, bond_j (B,) int32,
       bond_ref (B,) reference distance [m], bond_disp (B,3) accumulated tangential
       displacement [m], bond_chi (B,) χ, bond_damage (B,) D, bond_mode (B,) int8
-      (−1 alive, 0 broken by opening, 1 broken by shear); counters [step, rebuilds].
+      (−1 alive, 0 broken by opening, 1 broken by shear); counters [step, rebuilds];
+      sliding (M,) int8, 1 where the Coulomb cap held the contact at the last step of the
+      last run; bond_chi_grew (B,) int8, 1 where χ grew during the last run (the engine's
+      records for the tangent; they do not change the future).
     ``time_step`` [s] is fixed at construction from the parameters.
     """
 
@@ -111,6 +119,8 @@ class Assembly:
         self.bond_damage = np.zeros(0)
         self.bond_mode = np.zeros(0, np.int8)
         self.counters = np.zeros(2, np.int64)
+        self.sliding = np.zeros(0, np.int8)
+        self.bond_chi_grew = np.zeros(0, np.int8)
         self.time_step = float(time_step) if time_step is not None else self.stable_time_step()
         if not self.time_step_stable():
             raise ValueError(
@@ -189,7 +199,8 @@ class Assembly:
             self.bond_j = hi[k].astype(np.int32)
             for name, values in (("bond_ref", self.bond_ref), ("bond_disp", disp),
                                  ("bond_chi", self.bond_chi), ("bond_damage", self.bond_damage),
-                                 ("bond_mode", self.bond_mode)):
+                                 ("bond_mode", self.bond_mode),
+                                 ("bond_chi_grew", self.bond_chi_grew)):
                 setattr(self, name, np.ascontiguousarray(values[k]))
         if self.pair_i.size:
             pi, pj = new_id[self.pair_i], new_id[self.pair_j]
@@ -200,6 +211,7 @@ class Assembly:
             self.pair_i = lo[k].astype(np.int32)
             self.pair_j = hi[k].astype(np.int32)
             self.tang = np.ascontiguousarray(tang[k])
+            self.sliding = np.ascontiguousarray(self.sliding[k])
         self.needs_list = True
 
     def replace(self, **params) -> "Assembly":
@@ -251,8 +263,12 @@ class Assembly:
         new = object.__new__(cls)
         for key, kind in _PARAMS.items():
             setattr(new, key, kind.from_dict(meta[key], where=key))
+        optional = dict(_OPTIONAL)
         for name in _ARRAYS:
-            setattr(new, name, np.array(data[name]))
+            if name in optional and name not in data:
+                setattr(new, name, np.zeros(len(data[optional[name]]), np.int8))
+            else:
+                setattr(new, name, np.array(data[name]))
         new.time_step = float(meta["time_step"])
         new.needs_list = bool(meta["needs_list"])
         return new

@@ -5,7 +5,8 @@ on the integrator.
 """
 import numpy as np
 
-from rev.forces import compute_forces, N_COUNTS, N_SUMS
+from rev.contact_law import LawParams
+from rev.forces import Bonds, Contacts, Particles, compute_forces, output_buffers
 
 
 class Pair:
@@ -39,21 +40,21 @@ class Pair:
         self.bond_chi = np.ones(nb)
         self.bond_damage = np.zeros(nb)
         self.bond_mode = -np.ones(nb, np.int8)
+        self.bond_chi_grew = np.zeros(nb, np.int8)
+        self.sliding = np.zeros(1, np.int8)
 
     def forces(self, dt=1e-8, update=True, vgrad=None):
         pos = np.mod(self.x / self.box + 0.5, 1.0)
-        force = np.zeros((2, 3))
-        torque = np.zeros((2, 3))
-        stress_sum = np.zeros((3, 3))
-        stiff = np.zeros(3)
-        counts = np.zeros(N_COUNTS, np.int64)
-        sums = np.zeros(N_SUMS)
         b = self.bond
-        compute_forces(pos, self.vel, self.spin, self.radius, self.h,
-                       np.zeros((3, 3)) if vgrad is None else vgrad,
-                       self.pair_i, self.pair_j, self.tang, self.bond_i, self.bond_j,
-                       self.bond_ref, self.bond_disp, self.bond_chi, self.bond_damage,
-                       self.bond_mode, self.kn, self.kt, self.mu, b["kn"], b["kt"],
-                       b["delta_n0"], b["delta_t0"], b["alpha"], b["chi_star"], dt, update,
-                       force, torque, stress_sum, stiff, counts, sums)
-        return force, torque, stress_sum, counts
+        law = LawParams(*(float(v) for v in (self.kn, self.kt, self.mu, b["kn"], b["kt"],
+                                              b["delta_n0"], b["delta_t0"], b["alpha"],
+                                              b["chi_star"], dt)))
+        particles = Particles(pos, self.vel, self.spin, self.radius, np.ones(2), np.ones(2))
+        contacts = Contacts(self.pair_i, self.pair_j, self.tang, self.sliding, pos.copy(),
+                            self.h.copy())
+        bonds = Bonds(self.bond_i, self.bond_j, self.bond_ref, self.bond_disp, self.bond_chi,
+                      self.bond_damage, self.bond_mode, self.bond_chi_grew)
+        out = output_buffers(2)
+        compute_forces(law, particles, self.h, np.zeros((3, 3)) if vgrad is None else vgrad,
+                       contacts, bonds, out, update)
+        return out.force, out.torque, out.stress_sum, out.counts

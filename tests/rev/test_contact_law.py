@@ -194,3 +194,64 @@ def test_rigid_rotation_of_a_bonded_pair_changes_no_force_and_no_damage():
     assert p.bond_damage[0] == damage0
     np.testing.assert_allclose(np.linalg.norm(p.bond_disp[0]), np.linalg.norm(disp0), rtol=1e-10)
     np.testing.assert_allclose(f1[0], rot @ f0[0], atol=2e-3 * np.linalg.norm(f0[0]))
+
+
+def test_sliding_flag_is_written_at_each_evaluation_where_the_cap_applies():
+    overlap = 2e-6
+    p = Pair(x1=(2e-3 - overlap, 0, 0), mu=0.3)
+    p.vel[1] = (0.0, 0.0, 0.05)
+    seen = set()
+    for _ in range(1500):
+        _, _, _, counts = p.forces(dt=1e-8)
+        assert p.sliding[0] == counts[1]  # the kernel's record is its own count
+        seen.add(int(p.sliding[0]))
+    assert seen == {0, 1}  # sticking first, then sliding
+    p.vel[1] = (0.0, 0.0, -0.05)  # elastic unloading: no longer capped
+    p.forces(dt=1e-8)
+    assert p.sliding[0] == 0
+    p.vel[1] = (0.0, 0.0, 0.05)
+    for _ in range(10):
+        p.forces(dt=1e-8)
+    assert p.sliding[0] == 1
+    p.x[1] = (2e-3 + 1e-7, 0, 0)  # separation clears history and flag
+    p.forces(dt=1e-8)
+    assert p.sliding[0] == 0 and np.all(p.tang == 0.0)
+
+
+def test_chi_grew_marks_exactly_the_calls_where_chi_grows():
+    bond = dict(kn=1e7, kt=1e7, delta_n0=5e-6, delta_t0=5e-6, alpha=2.0, chi_star=3.0)
+    p = Pair(x0=(-1e-3, 0, 0), x1=(1e-3, 0, 0), bond=bond)
+    p.vel[1] = (0.0, 0.05, 0.0)
+    grew = 0
+    for _ in range(1500):
+        chi = p.bond_chi[0]
+        p.forces(dt=1e-7)
+        assert p.bond_chi_grew[0] == (p.bond_chi[0] > chi)
+        grew += int(p.bond_chi_grew[0])
+    assert grew > 0 and 0.0 < p.bond_damage[0] < 1.0
+    p.vel[1] = (0.0, -0.05, 0.0)  # unloading inside the current surface
+    p.forces(dt=1e-7)
+    assert p.bond_chi_grew[0] == 0
+
+
+def test_the_law_functions_alone():
+    from rev.contact_law import (LawParams, bond_force, normal_force, tangential_update,
+                                 at_coulomb_limit)
+    law = LawParams(kn=2e7, kt=1e7, mu=0.5, kn_coh=4e7, kt_coh=3e7, delta_n0=1e-6,
+                    delta_t0=1e-6, alpha=4.0, chi_star=2.0, dt=1e-8)
+    fn = normal_force(law, 1e-6)
+    assert fn == 2e7 * 1e-6
+    # a slip of 1 m/s along y for one step: Kt·v·dt = 0.1 N > μ·Fn = 10 N? no: stick
+    tang = np.zeros((1, 3))
+    t0, t1, t2, capped = tangential_update(law, tang, 0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+                                           0.0, fn)
+    assert not capped and (t0, t1, t2) == (0.0, 1e7 * 1e-8 * 1.0, 0.0)
+    assert tuple(tang[0]) == (t0, t1, t2)
+    tang[0] = (0.0, 0.0, 30.0)  # beyond μ·Fn = 10 N: capped to the limit
+    t0, t1, t2, capped = tangential_update(law, tang, 0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                           0.0, fn)
+    assert capped and np.isclose(t2, 10.0, rtol=1e-15) and t0 == t1 == 0.0
+    assert at_coulomb_limit(law, fn, t0, t1, t2)
+    k, f, u0, u1, u2 = bond_force(law, 0.25, 2e-7, 1e-7, 0.0, -1e-7)
+    assert (k, f) == (0.75 * 4e7, 0.75 * 4e7 * 2e-7)
+    assert (u0, u1, u2) == (0.75 * 3e7 * 1e-7, 0.0, 0.75 * 3e7 * -1e-7)

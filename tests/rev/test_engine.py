@@ -179,3 +179,41 @@ def test_spatial_sort_changes_numbering_not_physics(bonded_rev):
     run(b, CellControl.biaxial(-100.0, 20e6), 300)
     np.testing.assert_allclose(measure(b)["stress"], measure(a)["stress"], rtol=1e-6,
                                atol=1e-6 * 20e6)
+
+
+def test_law_pack_of_an_assembly(bonded_rev, frictional_rev):
+    from rev.contact_law import law_params
+    law = law_params(bonded_rev)
+    b, c = bonded_rev.bonds, bonded_rev.contact
+    assert law == (c.kn, c.kt, c.friction, b.kn, b.kt, b.delta_n0, b.delta_t0, b.alpha,
+                   b.chi_star, bonded_rev.time_step)
+    assert all(type(v) is float for v in law)
+    # no bonds: neutral cohesive constants (no bond is evaluated anyway)
+    assert law_params(frictional_rev)[3:9] == (0.0, 0.0, 1.0, 1.0, 1.0, 1.0)
+
+
+def test_run_records_sliding_contacts_and_the_bonds_whose_chi_grew(bonded_rev, tmp_path):
+    a = bonded_rev.copy()
+    control = CellControl.biaxial(-2000.0, 20e6)  # fast enough to damage within the call
+    run(a, control, 100)
+    before = a.copy()
+    run(a, control, 600)
+    assert a.sliding.dtype == np.int8 and a.sliding.shape == a.pair_i.shape
+    assert set(np.unique(a.sliding)) <= {0, 1} and a.sliding.any()
+    # a capped contact carries a tangential force: |Ft| = μ·Fn > 0
+    assert np.all(np.linalg.norm(a.tang[a.sliding == 1], axis=1) > 0.0)
+    # χ never decreases: "grew during the call" is exactly "larger than at its start"
+    grew = a.bond_chi > before.bond_chi
+    assert grew.any()
+    np.testing.assert_array_equal(a.bond_chi_grew, grew.astype(np.int8))
+    # the records travel with snapshots and files; a file without them loads as zeros
+    assert a.copy().bitwise_equal(a)
+    a.save(tmp_path / "rev.npz")
+    assert rev.Assembly.load(tmp_path / "rev.npz").bitwise_equal(a)
+    old = {k: v for k, v in a.state_dict().items() if k not in ("sliding", "bond_chi_grew")}
+    b = rev.Assembly.from_state_dict(old)
+    assert b.sliding.shape == a.pair_i.shape and not b.sliding.any()
+    assert b.bond_chi_grew.shape == a.bond_i.shape and not b.bond_chi_grew.any()
+    run(a, control, 50)
+    run(b, control, 50)
+    assert a.bitwise_equal(b)  # the records do not change the future
