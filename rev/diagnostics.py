@@ -46,7 +46,8 @@ def measure(a: Assembly) -> dict:
     Keys: ``stress`` (3,3) [Pa]; ``strain`` (3,3) relative to h_ref; ``unbalanced`` =
     mean |net force| / mean |interaction force| [-]; ``coordination`` = 2·contacts/N
     (geometric contacts only, rattlers included); ``mechanical_coordination`` over
-    particles with ≥ 2 contacts; ``n_contacts``, ``n_sliding``; ``kinetic_energy`` of the
+    particles with ≥ 2 contacts; ``n_contacts``, ``n_sliding`` (contacts at the Coulomb
+    limit at the kernel's last step); ``kinetic_energy`` of the
     fluctuating motion (translation + rotation) [J]; bond counts ``bonds_intact``
     (D = 0), ``bonds_damaged`` (0 < D < 1), ``bonds_broken``, split
     ``broken_opening``/``broken_shear``, ``mean_damage`` (over all bonds created,
@@ -73,7 +74,11 @@ def measure(a: Assembly) -> dict:
         "mean_pressure": float(-np.trace(s) / 3.0),
         "unbalanced": float(unbalanced),
         "n_contacts": int(counts[N_CONTACTS]),
-        "n_sliding": int(counts[N_SLIDING]),
+        # the contacts the kernel's Coulomb cap held at its last step (renumbered with the
+        # pairs by sort_spatially); without that record, the stored histories are tested
+        # against the cap at the current positions
+        "n_sliding": int(np.count_nonzero(a.sliding))
+        if a.sliding.shape == a.pair_i.shape and a.counters[0] > 0 else int(counts[N_SLIDING]),
         "coordination": 2.0 * counts[N_CONTACTS] / n,
         "mechanical_coordination": float(mech_z),
         "kinetic_energy": ke,

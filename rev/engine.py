@@ -41,6 +41,9 @@ STOP_STEPS, STOP_BALANCED = 0, 1
 OK, NOT_BALANCED, NON_FINITE, CELL_TOO_SMALL = (RevStatus.OK, RevStatus.NOT_BALANCED,
                                                 RevStatus.NON_FINITE, RevStatus.CELL_TOO_SMALL)
 STATUS_NAMES = {s: describe(s) for s in RevStatus}
+# the same codes as plain ints, for the compiled kernel (numba freezes module globals)
+_OK, _NOT_BALANCED, _NON_FINITE, _CELL_TOO_SMALL = int(OK), int(NOT_BALANCED), \
+    int(NON_FINITE), int(CELL_TOO_SMALL)
 
 
 @dataclass
@@ -166,9 +169,9 @@ def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, co
     L = np.zeros((3, 3))
     dt_over_mass = dt / particles.mass
     dt_over_inertia = dt / particles.inertia
-    status = 1  # NOT_BALANCED until proven otherwise (STOP_BALANCED)
+    status = _NOT_BALANCED  # until proven otherwise (STOP_BALANCED)
     if stop_rule == 0:
-        status = 0
+        status = _OK
     done = 0
     has_servo = False
     fastest = 0.0
@@ -196,7 +199,7 @@ def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, co
         if rebuild_due(dmax2, h, ref_h, rmax, skin):
             w = cell_widths(h)
             if w.min() < 2.0 * (2.0 * rmax + skin):
-                status = 3
+                status = _CELL_TOO_SMALL
                 break
             new_i, new_j = cell_list_pairs(pos, radius, h, skin)
             tang = transfer_history(contacts.pair_i, contacts.pair_j, contacts.tang, new_i,
@@ -254,7 +257,7 @@ def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, co
                 bad = True
                 break
         if bad:
-            status = 2
+            status = _NON_FINITE
             done = step
             break
         # ---- cell: strain rate per component, then ḣ = ε̇·h_ref (it needs the stress
@@ -341,7 +344,7 @@ def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, co
         counters[0] += 1
         done = step + 1
         if stop_now:
-            status = 0
+            status = _OK
             break
     report[0] = unbalanced
     report[1] = stress_err

@@ -231,7 +231,10 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
         else:
             # exact loading indicator: the bonds whose χ grew during this call
             damaging = trial.bond_chi > committed.bond_chi if trial.n_bonds else None
-            c6 = tangents.condensed_tangent(trial, damaging=damaging)
+            # the contacts the kernel's Coulomb cap held at the last step
+            sliding = trial.sliding.astype(bool) \
+                if not trial.needs_list and trial.sliding.shape == trial.pair_i.shape else None
+            c6 = tangents.condensed_tangent(trial, damaging=damaging, sliding=sliding)
     except (tangents.NoContactNetwork, np.linalg.LinAlgError):
         return np.zeros((6, 6)), 0, RevStatus.TANGENT_FAILED
     return c6, 0, RevStatus.OK
