@@ -1,7 +1,12 @@
 """Case files: the TOML schema of a scene, its validation and defaults, and the writer.
 
 A case has the sections below; every key is checked up front, and an unknown or mistyped
-key is an error naming it (a typo never falls back to a default)::
+key is an error naming it (a typo never falls back to a default). Every value is checked
+for its type (a bool is not a number), finiteness and a physically meaningful range
+(:data:`RANGES`) before any work; ``name`` is a folder name, never a path
+(:func:`check_name`); the built-in material kinds get their dataclass defaults written
+out, so the ``case.toml`` of a run holds every parameter. :func:`check_memory` refuses a
+case whose estimated size (:func:`case_size`) exceeds the available memory::
 
     name = "biaxial_softening"
     [mesh]      element ("Q1"|"Q2"|"T3"|"T6"), width [m], height [m], nx, ny
@@ -22,14 +27,16 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import tomllib
 from importlib import resources
 from pathlib import Path
 
 from coupling.material_kinds import material_factory
 
-__all__ = ["SCHEMA", "resolve_case", "load_case", "default_case", "default_case_text",
-           "build_options", "dump_toml"]
+__all__ = ["SCHEMA", "RANGES", "resolve_case", "load_case", "read_text", "default_case",
+           "default_case_text", "build_options", "dump_toml", "check_name", "case_size",
+           "check_memory", "available_memory"]
 
 REQUIRED = object()
 
@@ -55,25 +62,159 @@ TYPES = {"element": str, "platens": str, "axial_strain": list, "line_search": bo
 DEFAULT_CASE = ("cases", "biaxial_rev.toml")  # (package, file): cases/biaxial_rev.toml
 
 
-def _check_type(section: str, key: str, value):
-    want = TYPES.get(key, float)
-    where = f"'{section}.{key}'"
-    if want is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{where} must be a number, got {value!r}")
-        return float(value)
+# Physically meaningful ranges of the schema's numbers, checked after the type: (low,
+# high, low open, high open, unit). A key without an entry is only checked for type and
+# finiteness. Bounds are generous on purpose: they stop an absurd value (a 1e308 m
+# specimen, a -1e9 strain, an int64 mesh) before any allocation, not an unusual study.
+RANGES = {
+    "width": (1e-9, 1e3, False, False, "m"), "height": (1e-9, 1e3, False, False, "m"),
+    "nx": (1, 100_000, False, False, ""), "ny": (1, 100_000, False, False, ""),
+    "confining_pressure": (0.0, 1e12, False, False, "Pa"),
+    "axial_strain": (-1.0, 1.0, False, False, "(each target; negative in compression)"),
+    "initial_increment": (0.0, 1.0, True, False, ""),
+    "min_increment": (1e-12, 1.0, False, False, ""),
+    "max_increment": (0.0, math.inf, True, False, ""),
+    "cut_factor": (0.0, 1.0, True, True, ""), "grow_factor": (1.0, 100.0, False, False, ""),
+    "easy_iterations": (1, 10_000, False, False, ""),
+    "max_steps": (1, 10_000_000, False, False, ""),
+    "accept_cap": (0.0, 1.0, True, False, ""), "floor_factor": (0.0, 1e6, True, False, ""),
+    "floor_probes": (4, 64, False, False, ""), "viscosity": (0.0, 1e6, False, False, ""),
+    "atol": (0.0, 1e30, False, False, "N/m"), "rtol": (0.0, 1.0, False, False, ""),
+    "stol": (0.0, 1.0, False, False, ""), "stol_rtol": (0.0, 1.0, False, False, ""),
+    "max_iterations": (1, 10_000, False, False, ""),
+    "stagnation_iterations": (0, 10_000, False, False, ""),
+}
+# upper bounds of material parameters the material classes leave open (SI)
+MATERIAL_RANGES = {
+    "young_modulus": (0.0, 1e13, True, False, "Pa"),
+    "particles": (8, 10_000_000, False, False, "spheres per REV"),
+    "realizations": (1, 100_000, False, False, ""),
+    "seed": (0, 2**32 - 1, False, False, ""),
+}
+MAX_CASE_BYTES = 1 << 20  # a case file is a page of TOML, not a data set
+NAME_MAX = 100
+
+
+def _range_text(lo, hi, lo_open, hi_open, unit) -> str:
+    fmt = (lambda v: str(v)) if isinstance(lo, int) and isinstance(hi, int) else \
+        (lambda v: f"{v:g}")
+    text = f"{'(' if lo_open else '['}{fmt(lo)}, {fmt(hi)}{')' if hi_open else ']'}"
+    return f"{text} {unit}" if unit else text
+
+
+def check_range(where: str, value, spec) -> None:
+    """ValueError ``'<where>' = value is out of range: valid is [lo, hi] unit``."""
+    lo, hi, lo_open, hi_open, unit = spec
+    ok = (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
+    if not ok:
+        raise ValueError(f"{where} = {value!r} is out of range: valid is "
+                         f"{_range_text(lo, hi, lo_open, hi_open, unit)}")
+
+
+def _number(where: str, value, want=float):
+    """``value`` as a finite float (or an int for ``want=int``); a bool is not a number."""
     if want is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ValueError(f"{where} must be an integer, got {value!r}")
         return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{where} must be a number, got {value!r}")
+    value = float(value)
+    if math.isnan(value):
+        raise ValueError(f"{where} = nan is not a number (valid: a finite number)")
+    return value
+
+
+def _check_type(section: str, key: str, value):
+    want = TYPES.get(key, float)
+    where = f"'{section}.{key}'"
+    spec = RANGES.get(key)
+    if want in (float, int):
+        value = _number(where, value, want)
+        if want is float and math.isinf(value) and not (spec and math.isinf(spec[1])
+                                                        and value > 0):
+            raise ValueError(f"{where} = {value!r} is out of range: valid is a finite number")
+        if spec:
+            check_range(where, value, spec)
+        return value
     if want is list:
-        if not isinstance(value, list) or not value or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        if not isinstance(value, list) or not value:
             raise ValueError(f"{where} must be a non-empty list of numbers, got {value!r}")
-        return [float(v) for v in value]
+        if len(value) > 10_000:
+            raise ValueError(f"{where} has {len(value)} entries: valid is at most 10000")
+        out = []
+        for i, v in enumerate(value):
+            v = _number(f"{where}[{i}]", v)
+            if spec:
+                check_range(f"{where}[{i}]", v, spec)
+            out.append(v)
+        return out
     if not isinstance(value, want):
         raise ValueError(f"{where} must be a {want.__name__}, got {value!r}")
     return value
+
+
+def check_name(name) -> str:
+    """A case ``name`` is a folder name (the default ``runs/<name>``), never a path."""
+    if not isinstance(name, str):
+        raise ValueError(f"'name' must be a string, got {name!r}")
+    bad = (not name or name in (".", "..") or len(name) > NAME_MAX
+           or any(c in name for c in "/\\:") or any(ord(c) < 32 for c in name)
+           or name != name.strip())
+    if bad:
+        raise ValueError(f"'name' = {name!r} is not a name: valid is 1 to {NAME_MAX} "
+                         f"characters without '/', '\\', ':', control characters or "
+                         f"surrounding spaces, not '.' or '..' (use --out for a path)")
+    return name
+
+
+def _material_class(kind):
+    """The parameter dataclass of a built-in material kind (None for an extra kind)."""
+    if kind in ("elastic", "softening"):
+        from fem import DamageParams, ElasticParams
+        return ElasticParams if kind == "elastic" else DamageParams
+    if kind == "rev":
+        from rev.point import RevParams
+        return RevParams
+    return None
+
+
+def _resolve_material(material: dict) -> dict:
+    """The ``[material]`` table typed key by key against its kind's dataclass, with the
+    dataclass defaults filled in (so ``case.toml`` of a run holds every parameter)."""
+    import dataclasses
+
+    kind = material["kind"]
+    cls = _material_class(kind)
+    if cls is None:
+        return dict(material)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    out = {"kind": kind}
+    for key, value in material.items():
+        if key == "kind" or key not in fields:
+            continue  # unknown keys: the factory names them with the valid ones
+        where = f"'material.{key}'"
+        want = fields[key].type if isinstance(fields[key].type, str) else \
+            getattr(fields[key].type, "__name__", "")
+        if want in ("float", "int"):
+            value = _number(where, value, float if want == "float" else int)
+            if want == "float" and math.isinf(value):
+                raise ValueError(f"{where} = {value!r} is out of range: valid is a finite number")
+            if key in MATERIAL_RANGES:
+                check_range(where, value, MATERIAL_RANGES[key])
+        elif want == "bool" and not isinstance(value, bool):
+            raise ValueError(f"{where} must be true or false, got {value!r}")
+        elif want == "str" and not isinstance(value, str):
+            raise ValueError(f"{where} must be a string, got {value!r}")
+        out[key] = value
+    ordered = {"kind": kind}  # the dataclass's order, its defaults written out
+    for name, f in fields.items():
+        if name in out:
+            ordered[name] = out[name]
+        elif f.default is not dataclasses.MISSING:
+            ordered[name] = f.default
+    ordered.update({k: v for k, v in material.items() if k != "kind" and k not in fields})
+    return ordered
 
 
 def resolve_case(raw: dict, extra_materials=None) -> dict:
@@ -88,9 +229,7 @@ def resolve_case(raw: dict, extra_materials=None) -> dict:
     for key in raw:
         if key not in known:
             raise ValueError(f"unknown key '{key}' (valid: {sorted(known)})")
-    case: dict = {"name": raw.get("name", "case")}
-    if not isinstance(case["name"], str):
-        raise ValueError(f"'name' must be a string, got {case['name']!r}")
+    case: dict = {"name": check_name(raw.get("name", "case"))}
     for section, defaults in SCHEMA.items():
         given = raw.get(section, {})
         if not isinstance(given, dict):
@@ -113,19 +252,49 @@ def resolve_case(raw: dict, extra_materials=None) -> dict:
     if "kind" not in material:
         raise ValueError("missing key 'material.kind'")
     material_factory(material["kind"], extra_materials)
-    case["material"] = dict(material)
+    case["material"] = _resolve_material(material)
     build_options(case)  # range checks of every dataclass now, not mid-run
     return case
 
 
-def load_case(path, extra_materials=None) -> dict:
-    """The resolved case of a TOML file (:func:`resolve_case`)."""
+def read_text(path, what: str = "case file") -> str:
+    """The UTF-8 text of a small regular file; ValueError naming the file otherwise
+    (missing, a directory, a device such as /dev/zero, too large, not text)."""
     path = Path(path)
     try:
-        raw = tomllib.loads(path.read_text())
+        st = path.stat()
+    except OSError as exc:
+        raise ValueError(f"{what} {path}: {exc.strerror or exc}") from None
+    import stat
+    if stat.S_ISDIR(st.st_mode):
+        raise ValueError(f"{what} {path} is a directory, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"{what} {path} is not a regular file")
+    if st.st_size > MAX_CASE_BYTES:
+        raise ValueError(f"{what} {path} has {st.st_size} bytes: valid is at most "
+                         f"{MAX_CASE_BYTES} (a case is a page of TOML)")
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"{what} {path}: {exc.strerror or exc}") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{what} {path} is not UTF-8 text (byte {exc.start})") from None
+
+
+def load_case(path, extra_materials=None) -> dict:
+    """The resolved case of a TOML file (:func:`resolve_case`); ValueError names the file."""
+    path = Path(path)
+    text = read_text(path)
+    try:
+        raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML: {exc}") from None
-    return resolve_case(raw, extra_materials)
+    try:
+        return resolve_case(raw, extra_materials)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
 
 
 def default_case_text() -> str:
@@ -185,3 +354,90 @@ def dump_toml(case: dict) -> str:
         if isinstance(table, dict):
             lines += ["", f"[{key}]"] + [f"{k} = {_toml_value(v)}" for k, v in table.items()]
     return "\n".join(lines) + "\n"
+
+
+# --- sizes ----------------------------------------------------------------------------
+
+# measured (bench-like probes on Q1, 40-200 spheres): the FE side takes ~3.2 kB per
+# Gauss point at 2 DOFs per 4 points (sparse LU included); a prepared REV's arrays take
+# ~450 B per sphere, held about three times per Gauss point (committed, trial, one being
+# relaxed), and the preparation of a packing peaks at ~5 kB per sphere (candidate
+# positions of the random sequential addition)
+FE_BYTES_PER_GAUSS_POINT = 1000
+FE_BYTES_PER_DOF = 5000
+REV_BYTES_PER_SPHERE = 1500
+PREPARE_BYTES_PER_SPHERE = 5000
+_NODES_PER_CELL_SIDE = {"Q1": 1, "Q2": 2, "T3": 1, "T6": 2}
+_ELEMENTS_PER_CELL = {"Q1": 1, "Q2": 1, "T3": 2, "T6": 2}
+_QUADRATURE_POINTS = {"Q1": 4, "Q2": 9, "T3": 1, "T6": 3}  # fem.mesh.ELEMENTS
+
+
+def case_size(case: dict) -> dict:
+    """Counts and a memory estimate [bytes] of a resolved case, from its numbers alone
+    (nothing is allocated): ``n_gauss_points``, ``n_dofs``, ``fe_bytes``, ``rev_bytes``,
+    ``bytes``."""
+    m = case["mesh"]
+    element = m["element"]
+    n_gauss = m["nx"] * m["ny"] * _ELEMENTS_PER_CELL[element] * _QUADRATURE_POINTS[element]
+    k = _NODES_PER_CELL_SIDE[element]
+    n_dofs = 2 * (k * m["nx"] + 1) * (k * m["ny"] + 1)
+    fe = FE_BYTES_PER_GAUSS_POINT * n_gauss + FE_BYTES_PER_DOF * n_dofs
+    rev = 0
+    material = case["material"]
+    if material.get("kind") == "rev":
+        spheres = int(material.get("particles", 100))
+        rev = REV_BYTES_PER_SPHERE * spheres * n_gauss + PREPARE_BYTES_PER_SPHERE * spheres
+    return {"n_gauss_points": n_gauss, "n_dofs": n_dofs, "fe_bytes": fe, "rev_bytes": rev,
+            "bytes": fe + rev}
+
+
+def available_memory() -> int | None:
+    """Bytes this process may still allocate: MemAvailable, capped by a cgroup limit."""
+    limits = []
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                limits.append(int(line.split()[1]) * 1024)
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        cap = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+        used = int(Path("/sys/fs/cgroup/memory.current").read_text().strip())
+        if cap != "max":
+            limits.append(int(cap) - used)
+    except (OSError, ValueError):
+        pass
+    if not limits:
+        try:
+            limits.append(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+        except (OSError, ValueError, AttributeError):
+            return None
+    return max(min(limits), 0)
+
+
+def _gib(n: float) -> str:
+    return f"{n / 2**30:.3g} GiB"
+
+
+def check_memory(case: dict, share: float = 1.0) -> dict:
+    """Refuse a case whose estimate (:func:`case_size`) exceeds the available memory.
+
+    ``share``: the fraction of the REVs held on this machine (MPI ranks on other nodes
+    hold the rest). ValueError names the estimate, its parts and the keys to reduce.
+    """
+    size = case_size(case)
+    need = size["fe_bytes"] + share * size["rev_bytes"]
+    have = available_memory()
+    if have is not None and need > have:
+        m = case["mesh"]
+        parts = f"FE: {size['n_gauss_points']} Gauss points, {size['n_dofs']} DOFs ~ " \
+                f"{_gib(size['fe_bytes'])}"
+        keys = "'mesh.nx', 'mesh.ny'"
+        if size["rev_bytes"]:
+            parts += (f"; REVs: {size['n_gauss_points']} x {case['material']['particles']} "
+                      f"spheres x ~{REV_BYTES_PER_SPHERE} B ~ {_gib(share * size['rev_bytes'])}")
+            keys += ", 'material.particles'"
+        raise ValueError(f"the case needs about {_gib(need)} of memory ({parts}; mesh "
+                         f"{m['nx']} x {m['ny']} {m['element']}) but {_gib(have)} is "
+                         f"available: reduce {keys}")
+    return size

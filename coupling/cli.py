@@ -17,15 +17,50 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import re  # noqa: E402
 import sys  # noqa: E402
+
+# a value argparse would take for an option because it starts with '-' ("-1e-6"; argparse
+# itself recognises only "-1" and "-0.5" as negative numbers)
+_NEGATIVE = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.IGNORECASE)
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with the CLI's one-line errors: ``fe2dem: error: ...`` and exit code 2
+    (the usage is in ``--help``). A negative number given as a separate word to an option
+    gets the hint to write ``--flag=-1e-6``."""
+
+    def error(self, message):
+        argv = getattr(self, "_argv", None) or sys.argv[1:]
+        m = re.match(r"argument (\S+?)(/\S+)?: expected one argument", message)
+        if m:
+            flags = m.group(1).split("/")
+            for i, word in enumerate(argv[:-1]):
+                if word in flags and _NEGATIVE.match(argv[i + 1]):
+                    message += (f" (a negative value must be written {word}={argv[i + 1]})")
+                    break
+        said = re.match(r"argument \S+: (--\S+ = .*)$", message)
+        if said:  # the type= function named the flag already
+            message = said.group(1)
+        sub = self.prog.split(" ", 1)[1] if " " in self.prog else ""
+        see = f"see fe2dem {sub} --help" if sub else "see fe2dem --help"
+        _error_line(f"{message} ({see})")
+        sys.exit(2)
+
+
+def _error_line(message: str) -> None:
+    text = " ".join(str(message).split("\n")).strip()
+    print(f"fe2dem: error: {text}", file=sys.stderr, flush=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="fe2dem",
         description="FE² multiscale solver for bonded granular materials (FEM × periodic DEM).",
     )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser.add_argument("--debug", action="store_true",
+                        help="show the Python traceback of an error (after its one-line message)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
 
     from rev import cli as rev_cli
@@ -34,17 +69,65 @@ def build_parser() -> argparse.ArgumentParser:
     from coupling import driver
 
     driver.add_parser(sub)
+    for p in sub.choices.values():  # --debug after the sub-command too
+        _add_debug(p)
     return parser
 
 
+def _add_debug(p) -> None:
+    if any("--debug" in a.option_strings for a in p._actions):
+        return
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                   help="show the Python traceback of an error")
+    for action in p._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for q in action.choices.values():
+                _add_debug(q)
+
+
+def _describe(exc: BaseException) -> tuple[str, int]:
+    """(one-line message, exit code) of an exception that reached the top: 2 for bad
+    input (ValueError, a file that cannot be read or written), 1 for a runtime failure,
+    130 for an interrupt."""
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted", 130
+    if isinstance(exc, ValueError):
+        return str(exc), 2
+    if isinstance(exc, MemoryError):
+        return ("out of memory (the case is larger than this machine can hold: reduce "
+                "the mesh or the spheres per REV)"), 1
+    if isinstance(exc, OSError):
+        where = f": {exc.filename}" if exc.filename else ""
+        return f"{exc.strerror or exc}{where}", 1 if exc.errno not in (2, 13, 20, 21) else 2
+    return f"{type(exc).__name__}: {exc} (a failure inside fe2dem; run with --debug for " \
+           f"the traceback)", 1
+
+
 def main(argv: list[str] | None = None) -> int:
+    """``fe2dem``: parse, dispatch, and turn any exception into one line
+    ``fe2dem: error: ...`` on stderr (exit 2: bad input; 1: runtime failure); ``--debug``
+    adds the traceback."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    Parser._argv = argv
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a usage error, already reported in one line
+        return exc.code if isinstance(exc.code, int) else 2
+    finally:
+        Parser._argv = None
+    debug = getattr(args, "debug", False)
     try:
         return int(args.func(args) or 0)
-    except ValueError as exc:  # invalid parameters: a clear message, no traceback
-        print(f"fe2dem: error: {exc}", file=sys.stderr)
-        return 2
+    except SystemExit:
+        raise
+    except BaseException as exc:  # noqa: BLE001 - the one top-level handler
+        message, code = _describe(exc)
+        _error_line(message)
+        if debug:
+            import traceback
+            traceback.print_exception(exc)
+        return code
 
 
 if __name__ == "__main__":  # pragma: no cover

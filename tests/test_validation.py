@@ -62,15 +62,15 @@ BAD_INPUTS = [
     ("rev", lambda c: c["material"].update(chi_star=0.5), ["chi_star", "0.5", ">= 1"]),
     ("rev", lambda c: c["material"].update(alpha=0.5), ["alpha", "0.5", ">= 1"]),
     ("rev", lambda c: c["material"].update(dt_fraction=0.9), ["dt_fraction", "0.9", "(0, 0.5]"]),
-    ("rev", lambda c: c["material"].update(particles=4), ["particles", "4", ">= 8"]),
+    ("rev", lambda c: c["material"].update(particles=4), ["material.particles", "4", "[8, "]),
     ("rev", lambda c: c["material"].update(chi_starr=2.0), ["material.chi_starr", "valid"]),
     ("rev", lambda c: c["material"].update(density=math.nan), ["density", "nan", "finite"]),
     ("rev", lambda c: c["loading"].update(confining_pressure=-1.0),
-     ["confining_pressure", "-1.0", "[0, inf)"]),
+     ["loading.confining_pressure", "-1.0", "[0, 1e+12] Pa"]),
     ("elastic", lambda c: c["loading"].update(axial_strain=[0.0, 0.0]), ["goes nowhere", "0.0"]),
-    ("elastic", lambda c: c["steps"].update(min_increment=0.0), ["min_increment", "0.0", "(0, inf]"]),
+    ("elastic", lambda c: c["steps"].update(min_increment=0.0), ["steps.min_increment", "0.0", "[1e-12, 1]"]),
     ("elastic", lambda c: c["steps"].update(cut_factr=0.5), ["steps.cut_factr", "valid"]),
-    ("elastic", lambda c: c["mesh"].update(nx=0), ["nx", "0", ">= 1"]),
+    ("elastic", lambda c: c["mesh"].update(nx=0), ["mesh.nx", "0", "[1, 100000]"]),
     ("elastic", lambda c: c["mesh"].update(ny="8"), ["mesh.ny", "'8'", "integer"]),
     ("elastic", lambda c: c["mesh"].update(element="Q9"), ["mesh.element", "Q9", "one of"]),
     ("elastic", lambda c: c["material"].update(poisson_ratio=0.5), ["poisson_ratio", "0.5"]),
@@ -102,10 +102,8 @@ def test_a_bad_case_is_refused_naming_key_value_range_and_touches_nothing(
 def test_bad_cli_numbers_are_refused_and_touch_nothing(args, words, tmp_path, capsys):
     out = existing_output(tmp_path)
     before = snapshot(out)
-    with pytest.raises(SystemExit) as exc:
-        driver.main(["run", str(CASES / "biaxial_elastic.toml"), "--out", str(out), "--force"]
-                    + args)
-    assert exc.value.code == 2
+    assert driver.main(["run", str(CASES / "biaxial_elastic.toml"), "--out", str(out),
+                        "--force"] + args) == 2
     err = capsys.readouterr().err
     for word in words:
         assert word in err, (word, err)
@@ -119,7 +117,7 @@ def test_a_resume_of_a_directory_with_a_bad_case_touches_nothing(tmp_path, capsy
     (out / "case.toml").write_text(dump_toml(raw))
     before = snapshot(out)
     assert driver.main(["run", "--resume", str(out)]) == 2
-    assert "rtol = -1.0" in capsys.readouterr().err
+    assert "'newton.rtol' = -1.0" in capsys.readouterr().err
     assert snapshot(out) == before
 
 

@@ -178,8 +178,8 @@ def test_a_kill_while_writing_a_checkpoint_leaves_the_previous_one(tmp_path, mon
     calls = {"n": 0}
 
     def killed_in_the_third_manifest(path, text):
-        calls["n"] += 1
-        if calls["n"] == 3:  # step 3: its state files are written, its manifest half
+        calls["n"] += path.name == "manifest.json"
+        if calls["n"] == 4 and path.name == "manifest.json":  # steps 0, 1, 2, then 3: its state files written, its manifest half
             (path.parent / f".{path.name}.half.tmp").write_text(text[: len(text) // 2])
             raise KeyboardInterrupt("killed while writing the manifest")
         real(path, text)
@@ -208,7 +208,7 @@ def test_a_full_disk_skips_a_checkpoint_and_the_run_goes_on(tmp_path, monkeypatc
 
     def disk_full_after_step_2(path, arrays):
         calls["n"] += 1
-        if calls["n"] > 4:
+        if calls["n"] > 6:  # two files per checkpoint: steps 0, 1 and 2 written
             raise OSError(28, "No space left on device")
         real(path, arrays)
 
@@ -274,6 +274,9 @@ def test_resume_errors_leave_the_directory_untouched(tmp_path, capsys):
     assert driver.main(["run", str(CASES / "biaxial_elastic.toml"), "--resume", str(out)]) == 2
     assert "do not give a CASE" in capsys.readouterr().err
     assert driver.main(["run", "--resume", str(tmp_path / "nowhere")]) == 2
+    assert "no such run folder" in capsys.readouterr().err
+    (tmp_path / "nocase").mkdir()
+    assert driver.main(["run", "--resume", str(tmp_path / "nocase")]) == 2
     assert "case.toml" in capsys.readouterr().err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
@@ -285,3 +288,48 @@ def test_a_fresh_run_with_force_discards_an_old_checkpoint(tmp_path):
     assert (out / "checkpoint" / "manifest.json").exists()
     driver.run_case(case, out, force=True)
     assert not (out / "checkpoint").exists()
+
+
+def test_a_run_stopped_right_after_preparation_resumes_from_step_0_bitwise(tmp_path, monkeypatch):
+    case = softening_case()
+    ref, out = tmp_path / "ref", tmp_path / "run"
+    driver.run_case(case, ref)
+
+    class StopAt1:
+        def on_commit(self, ctrl):
+            return "stop" if ctrl["step"] == 1 else None
+
+    import fem
+    real = fem.run_steps
+    monkeypatch.setattr(fem, "run_steps", lambda p, m, prog, st, nw, obs, **kw:
+                        real(p, m, prog, st, nw, list(obs) + [StopAt1()], **kw))
+    driver.run_case(case, out, checkpoint_every=5)  # nothing due before step 5 but step 0
+    monkeypatch.setattr(fem, "run_steps", real)
+    manifest = ckpt.load_manifest(out)
+    assert manifest["step"] == 0 and len(read_csv(out / "steps.csv")) == 2
+    driver.run_case(case, out, resume=True, checkpoint_every=5)
+    assert_same_run(ref, out)
+
+
+def test_checkpoint_seconds_is_a_wall_time_interval(tmp_path, monkeypatch):
+    case = softening_case()
+    clock = {"t": 0.0}
+
+    def monotonic():  # every call is 1 s later
+        clock["t"] += 1.0
+        return clock["t"]
+
+    monkeypatch.setattr(ckpt.time, "monotonic", monotonic)
+    written = []
+    real = ckpt.Checkpointer.write
+    monkeypatch.setattr(ckpt.Checkpointer, "write",
+                        lambda self, c: (written.append(c["step"]), real(self, c)))
+    driver.run_case(case, tmp_path / "often", checkpoint_every=0, checkpoint_seconds=0.5)
+    steps = len(read_csv(tmp_path / "often" / "steps.csv")) - 1
+    assert written == list(range(steps + 1))  # step 0, then every committed step
+    written.clear()
+    driver.run_case(case, tmp_path / "rarely", checkpoint_every=0, checkpoint_seconds=3600)
+    assert written == [0]
+    written.clear()
+    driver.run_case(case, tmp_path / "never", checkpoint_every=0, checkpoint_seconds=0)
+    assert written == [] and not (tmp_path / "never" / "checkpoint").exists()

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from coupling import driver
-from coupling.case import default_case, default_case_text, load_case, resolve_case
+from coupling.case import default_case, default_case_text, dump_toml, load_case, resolve_case
 from coupling.material_kinds import MATERIAL_KINDS
 
 CASES = Path(__file__).resolve().parents[2] / "cases"
@@ -114,6 +114,7 @@ def test_fe2dem_run_without_a_case_runs_the_default(tmp_path, monkeypatch):
 
     class Done:
         completed, interrupted, message = True, "", "completed"
+        steps = [{"step": 0, "reason": "CONVERGED_ATOL"}]
 
     def fake_run_case(case, out, **kwargs):
         ran.update(case=case, out=out)
@@ -161,3 +162,162 @@ def test_fe2dem_cli_dispatches_run(tmp_path):
     args = parser.parse_args(["run", str(CASES / "biaxial_elastic.toml"), "--out", str(tmp_path / "c")])
     assert args.func is driver.run_command
     assert cli.main(["run", str(CASES / "biaxial_elastic.toml"), "--out", str(tmp_path / "c"), "--quiet"]) == 0
+
+
+# --- the output folder: --force, refusals, finished runs ---------------------------------
+
+def snapshot(root: Path) -> dict:
+    return {str(p.relative_to(root)): (p.read_bytes() if p.is_file() else None)
+            for p in sorted(root.rglob("*"))}
+
+
+def softening_case(**output):
+    raw = tomllib.loads((CASES / "biaxial_softening.toml").read_text())
+    raw["output"] = {"xdmf": True, "figures": False, **output}
+    return resolve_case(raw)
+
+
+def test_force_keeps_the_previous_run_aside_until_the_first_checkpoint(tmp_path, monkeypatch):
+    case = softening_case()
+    out = tmp_path / "run"
+    driver.run_case(case, out, checkpoint_every=2)
+    (out / "keep.txt").write_text("not a run file")
+    old_manifest = (out / "checkpoint" / "manifest.json").read_bytes()
+    seen = []
+    real = driver._discard
+
+    def discard(aside, stream=None):
+        if aside is not None and aside.exists():  # what the new run sets aside, when
+            seen.append((aside.name, (aside / "checkpoint" / "manifest.json").read_bytes(),
+                         json.loads((out / "checkpoint" / "manifest.json").read_text())["step"]))
+        real(aside, stream)
+
+    monkeypatch.setattr(driver, "_discard", discard)
+    driver.run_case(case, out, force=True, checkpoint_every=2)
+    # the old run survived until the new one's step-0 checkpoint, then went
+    assert seen == [(".previous-1", old_manifest, 0)]
+    assert not list(out.glob(".previous-*"))
+    assert (out / "keep.txt").read_text() == "not a run file"
+
+
+def test_force_puts_the_previous_run_back_when_the_new_one_fails_early(tmp_path, monkeypatch):
+    case = softening_case()
+    out = tmp_path / "run"
+    driver.run_case(case, out, checkpoint_every=2)
+    (out / "keep.txt").write_text("not a run file")
+    before = snapshot(out)
+    import fem
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("the new run failed before its first checkpoint")
+
+    monkeypatch.setattr(fem, "run_steps", boom)
+    with pytest.raises(RuntimeError, match="before its first checkpoint"):
+        driver.run_case(case, out, force=True, checkpoint_every=2)
+    assert snapshot(out) == before
+
+
+def test_force_that_cannot_move_the_previous_run_changes_nothing(tmp_path, monkeypatch):
+    case = softening_case()
+    out = tmp_path / "run"
+    driver.run_case(case, out, checkpoint_every=2)
+    before = snapshot(out)
+    real, calls = os.rename, {"n": 0}
+
+    def rename(src, dst):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise OSError(30, "Read-only file system")
+        real(src, dst)
+
+    monkeypatch.setattr(os, "rename", rename)
+    with pytest.raises(ValueError, match="cannot move the previous run .*nothing was changed"):
+        driver.run_case(case, out, force=True, checkpoint_every=2)
+    monkeypatch.setattr(os, "rename", real)
+    assert snapshot(out) == before
+
+
+def test_a_case_refused_while_building_leaves_no_folder(tmp_path, capsys):
+    raw = elastic_raw()
+    raw["material"]["young_modulos"] = 1.0  # caught by the material factory, in build()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(dump_toml(raw))
+    assert driver.main(["run", str(bad), "--out", str(tmp_path / "a" / "b" / "out")]) == 2
+    assert "material.young_modulos" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists()
+
+
+def test_rev_runs_announce_the_preparation_and_a_failed_one_leaves_no_folder(
+        tmp_path, monkeypatch, capsys):
+    import io
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from rev_cases import tiny_case
+    case = resolve_case(tomllib.loads(tiny_case()))
+
+    def no_packing(case, extra_materials=None):  # as a packing that cannot balance
+        raise ValueError("[material] the REVs cannot be prepared (test)")
+
+    monkeypatch.setattr(driver, "build", no_packing)
+    stream = io.StringIO()
+    with pytest.raises(ValueError, match="cannot be prepared"):
+        driver.run_case(case, tmp_path / "new" / "out", progress=stream)
+    assert stream.getvalue().startswith("preparing 8 REVs (3 packing(s) of 40 spheres")
+    assert not (tmp_path / "new").exists()
+
+
+def test_resuming_a_finished_run_says_so_and_changes_nothing(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert driver.main(["run", str(CASES / "biaxial_elastic.toml"), "--out", str(out),
+                        "--quiet"]) == 0
+    capsys.readouterr()
+    before = snapshot(out)
+    assert driver.main(["run", "--resume", str(out)]) == 0
+    assert "has finished" in capsys.readouterr().out
+    assert snapshot(out) == before
+
+
+def test_the_written_case_holds_every_parameter_and_reruns_the_same(tmp_path):
+    from rev.point import RevParams
+    rev = load_case(CASES / "biaxial_rev.toml")
+    assert set(rev["material"]) == {"kind"} | set(RevParams().to_dict())  # REV defaults too
+    assert RevParams.from_dict({k: v for k, v in rev["material"].items() if k != "kind"})
+    text = dump_toml(rev)
+    assert resolve_case(tomllib.loads(text)) == rev and "relax_max_steps = 20000" in text
+    first, again = tmp_path / "first", tmp_path / "again"
+    assert driver.main(["run", str(CASES / "biaxial_softening.toml"), "--out", str(first),
+                        "--quiet"]) == 0
+    assert "residual_stiffness = 0.001" in (first / "case.toml").read_text()
+    assert driver.main(["run", str(first / "case.toml"), "--out", str(again), "--quiet"]) == 0
+    assert (again / "case.toml").read_text() == (first / "case.toml").read_text()
+    drop = lambda p: [{k: v for k, v in r.items() if k != "wall_time"}
+                      for r in csv.DictReader(open(p))]
+    assert drop(again / "steps.csv") == drop(first / "steps.csv")
+
+
+def test_progress_lines_give_target_percentage_and_eta(tmp_path, capsys):
+    assert driver.main(["run", str(CASES / "biaxial_softening.toml"), "--out",
+                        str(tmp_path / "run")]) == 0
+    lines = [l for l in capsys.readouterr().out.splitlines() if l.startswith("step")]
+    assert len(lines) >= 3
+    assert all("target -0.01" in l and "%" in l and "ETA" in l for l in lines)
+    assert lines[-1].split("target -0.01")[1].split("%")[0].strip() == "100.0"
+
+
+def test_an_mpi_launcher_that_does_not_match_mpi4py_is_explained(monkeypatch):
+    monkeypatch.setenv("OMPI_COMM_WORLD_SIZE", "2")  # Open MPI's mpiexec, MPICH's mpi4py
+    monkeypatch.delenv("FE2DEM_MPI_CHECK", raising=False)
+    try:
+        from mpi4py import _mpiabi
+        library = _mpiabi._get_mpiabi()
+    except Exception:
+        pytest.skip("mpi4py cannot say which MPI it uses")
+    if library != "mpich":
+        pytest.skip(f"mpi4py uses {library}")
+    with pytest.raises(ValueError, match=r"openmpi mpiexec .* mpi4py uses mpich.*bin/mpiexec"):
+        driver.mpi_world()
+    # a launcher whose ranks all come up as singletons: N copies of one run, refused
+    monkeypatch.setenv("FE2DEM_MPI_CHECK", "0")
+    import coupling.farm
+    monkeypatch.setattr(coupling.farm, "world", lambda: None)
+    with pytest.raises(ValueError, match=r"launched as 2 ranks .* MPI sees one process.*mpich"):
+        driver.mpi_world()

@@ -34,8 +34,33 @@ def test_biaxial_cli_refuses_bad_input_and_keeps_existing_output(tmp_path, capsy
     assert "not empty" in capsys.readouterr().err
     assert main(["rev", "biaxial", "--chi-star", "0.5", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
-    assert "chi_star" in err and ">= 1" in err
+    assert "--chi-star = 0.5" in err and "[1," in err
     assert main(["rev", "biaxial", "--a-min=-1e-4", "--out", str(tmp_path / "y")]) == 2
-    assert "radius_min" in capsys.readouterr().err
+    assert "--a-min = -1e-4" in capsys.readouterr().err
     assert (out / "curve.csv").read_text() == "earlier result\n"
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--axial-strain=-0.004"], ["--axial-strain", "positive", "negative in compression"]),
+    (["--records", "1000000000"], ["--records", "100000"]),
+    (["--kn-coh", "nan"], ["--kn-coh = nan"]),
+    (["--delta0", "-1e-6"], ["--delta0=-1e-6"]),
+    (["--particles", "2"], ["--particles = 2", "[8,"]),
+])
+def test_biaxial_cli_refusals_name_the_flag_and_leave_no_folder(args, words, tmp_path, capsys):
+    out = tmp_path / "new" / "run"
+    assert main(["rev", "biaxial", "--out", str(out), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("fe2dem: error: ") and len(err.splitlines()) == 1
+    for word in words:
+        assert word in err, (word, err)
+    assert not (tmp_path / "new").exists()
+
+
+def test_a_packing_that_cannot_be_prepared_names_particles_and_leaves_no_folder(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["rev", "biaxial", "--particles", "10", "--records", "2", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("fe2dem: error: --particles 10: the REV cannot be prepared"), err
+    assert not out.exists()
