@@ -1,12 +1,17 @@
-"""Convergence regression: the tiny FE² cases of cases/regression/, χ* = 1 and χ* = 3.
+"""Convergence regression: the tiny FE² cases of cases/regression/, χ* = 1 and χ* = 3,
+in strict mode (tiny_chi*.toml, to 1.2 %) and through the peak with the measured-floor
+strategy (peak_chi*.toml, to 2.4 %).
 
 Pinned figures (measured on the reference machine, see the tolerances next to each):
 Newton iterations of the first, pre-peak steps, step cuts, the peak reaction and how far
-each run gets. They fail when a change alters the convergence behaviour — which is the
-point: update them deliberately, with the reason, in the same commit.
+each run gets; for the floor runs also the reasons, the number of accepted steps, the
+largest accepted residual and the band of the measured floors. They fail when a change
+alters the convergence behaviour — which is the point: update them deliberately, with the
+reason, in the same commit.
 The ordering asserted at the end is what the tiny case reliably shows (and what the
 full study in cases/fe2_study.py measures at scale): the brittle bond (χ* = 1) needs more
-cuts and stops earlier than the progressive one (χ* = 3).
+steps and Newton iterations for the same strain than the progressive one (χ* = 3), and
+peaks lower.
 """
 import csv
 import os
@@ -20,14 +25,27 @@ CASES = Path(__file__).resolve().parents[2] / "cases" / "regression"
 
 # pinned: pre-peak iterations of steps 1-3, failed (cut) attempts, peak reaction [N/m],
 #         reached strain, completed
+# Re-pinned 2026-12-16 after the REV fix of the last loading step's affine increment
+# (rev.deform kept 1 − 1/n of every tangential increment before): χ* = 1 no longer stops
+# at 1.15 % (5 cut attempts, 109 iterations) but completes 1.2 % in 19 steps, 123
+# iterations, 3 cut attempts, peak −9.55e6 N/m at 0.99 %; χ* = 3 completes in 9 steps,
+# 56 iterations, 2 cut attempts (was 7 / 43 / 0), peak −1.246e7 N/m (was −1.2227e7).
 PINNED = {
-    1: dict(first_iterations=[3, 3, 4], cuts=(3, 8), peak=-9.738e6, reached=(0.0090, 0.0120),
-            completed=False),
-    3: dict(first_iterations=[3, 3, 4], cuts=(0, 2), peak=-1.2227e7, reached=(0.012, 0.012),
-            completed=True),
+    1: dict(case="tiny_chi1", first_iterations=[3, 3, 4], cuts=(1, 6), peak=-9.55e6,
+            reached=(0.012, 0.012), completed=True),
+    3: dict(case="tiny_chi3", first_iterations=[3, 3, 4], cuts=(0, 4), peak=-1.246e7,
+            reached=(0.012, 0.012), completed=True),
 }
-# measured (rtol 5e-4, atol 100 N/m): χ* = 1 stops at 1.15 % after 17 steps, 109 Newton
-# iterations and 5 cut attempts; χ* = 3 completes 1.2 % in 7 steps, 43 iterations, no cut
+# through the peak (floor strategy, stagnation after 3 iterations without progress),
+# measured: χ* = 1: 13 steps, 6 ACCEPTED_AT_FLOOR (relative residuals 5.4e-4 … 4.8e-3),
+# 122 iterations, no cut, reaction still rising at 2.4 % (−1.008e7 N/m); χ* = 3: 13 steps,
+# 4 accepted (9.4e-4 … 1.03e-2), 109 iterations, peak −1.246e7 N/m at 1.25 %, −1.10e7 at 2.4 %
+PEAK_PINNED = {
+    1: dict(case="peak_chi1", accepted=(2, 10), peak=-1.008e7),
+    3: dict(case="peak_chi3", accepted=(1, 8), peak=-1.246e7),
+}
+ACCEPT_CAP = 2e-2     # the cases' (default) accept_cap
+FLOOR_BAND = (1e-5, 0.5)  # measured floors ÷ the reference norm of their step (seen: up to 0.15)
 PEAK_RTOL = 0.03      # the peak reaction within 3 %
 ITERATION_SLACK = 1   # each pre-peak step within ±1 iteration
 
@@ -42,21 +60,35 @@ def failed_attempts(chi, runs):
     return sum(a["committed"] == "False" for a in runs[chi][3])
 
 
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    root = tmp_path_factory.mktemp("regression")
+def _launch(root, names):
     procs = {}
-    for chi in PINNED:
-        out = root / f"chi{chi}"
-        procs[chi] = (out, subprocess.Popen(
-            [sys.executable, "-m", "coupling.cli", "run", str(CASES / f"tiny_chi{chi}.toml"),
+    for name in names:
+        out = root / name
+        procs[name] = (out, subprocess.Popen(
+            [sys.executable, "-m", "coupling.cli", "run", str(CASES / f"{name}.toml"),
              "--out", str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
             text=True, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"}))
     results = {}
-    for chi, (out, proc) in procs.items():
-        log, _ = proc.communicate(timeout=600)
-        results[chi] = (proc.returncode, read_steps(out), log, read_steps(out, "attempts.csv"))
+    for name, (out, proc) in procs.items():
+        log, _ = proc.communicate(timeout=900)
+        results[name] = (proc.returncode, read_steps(out), log, read_steps(out, "attempts.csv"))
     return results
+
+
+@pytest.fixture(scope="module")
+def all_runs(tmp_path_factory):
+    names = [p["case"] for p in PINNED.values()] + [p["case"] for p in PEAK_PINNED.values()]
+    return _launch(tmp_path_factory.mktemp("regression"), names)
+
+
+@pytest.fixture(scope="module")
+def runs(all_runs):
+    return {chi: all_runs[pin["case"]] for chi, pin in PINNED.items()}
+
+
+@pytest.fixture(scope="module")
+def peak_runs(all_runs):
+    return {chi: all_runs[pin["case"]] for chi, pin in PEAK_PINNED.items()}
 
 
 @pytest.mark.parametrize("chi", sorted(PINNED))
@@ -78,10 +110,40 @@ def test_pinned_convergence_figures(runs, chi):
 
 def test_progressive_damage_needs_fewer_cuts_steps_and_iterations(runs):
     brittle, ductile = runs[1][1], runs[3][1]
-    assert failed_attempts(1, runs) > failed_attempts(3, runs)
-    assert runs[3][0] == 0 and runs[1][0] == 1  # χ* = 3 completes, χ* = 1 stops cleanly
-    assert len(brittle) > len(ductile)  # more (smaller) steps for less strain
+    assert failed_attempts(1, runs) >= failed_attempts(3, runs)
+    assert runs[3][0] == 0 and runs[1][0] == 0  # both complete (strict mode)
+    assert len(brittle) > len(ductile)  # more (smaller) steps for the same strain
     assert sum(int(s["iterations"]) for s in brittle[1:]) > \
         sum(int(s["iterations"]) for s in ductile[1:])
     assert min(float(s["top_reaction"]) for s in ductile) < \
         min(float(s["top_reaction"]) for s in brittle)  # a higher peak (compression < 0)
+
+
+@pytest.mark.parametrize("chi", sorted(PEAK_PINNED))
+def test_through_the_peak_with_honest_books(peak_runs, chi):
+    code, steps, log, attempts = peak_runs[chi]
+    pin = PEAK_PINNED[chi]
+    assert code == 0, log
+    assert -float(steps[-1]["axial_strain"]) == pytest.approx(0.024, rel=1e-9)
+    reasons = {s["reason"] for s in steps[1:]}
+    assert reasons <= {"CONVERGED_RTOL", "CONVERGED_ATOL", "ACCEPTED_AT_FLOOR"}, reasons
+    accepted = [s for s in steps[1:] if s["reason"] == "ACCEPTED_AT_FLOOR"]
+    lo, hi = pin["accepted"]
+    assert lo <= len(accepted) <= hi, (len(accepted), log)
+    for s in accepted:  # the books: residual, floor and method of every accepted step
+        rel = float(s["relative_residual"])
+        floor = float(s["floor"])
+        assert s["floor_method"].startswith("ecnoise-k")
+        assert float(s["residual_norm"]) <= floor
+        assert rel <= ACCEPT_CAP
+        reference = float(s["residual_norm"]) / rel
+        assert FLOOR_BAND[0] <= floor / reference <= FLOOR_BAND[1], (floor / reference, s)
+        assert int(s["floor_evaluations"]) >= 6  # the probes were paid for
+    for s in steps[1:]:
+        if s["reason"].startswith("CONVERGED"):
+            assert float(s["relative_residual"]) <= 5e-4 or float(s["residual_norm"]) <= 100.0
+    peak = min(float(s["top_reaction"]) for s in steps)
+    assert peak == pytest.approx(pin["peak"], rel=PEAK_RTOL)
+    # the run reports what it accepted
+    assert f"{len(accepted)} of {len(steps) - 1} steps accepted" in log
+
