@@ -14,6 +14,8 @@ case whose estimated size (:func:`case_size`) exceeds the available memory::
     [loading]   confining_pressure σ3 [Pa], platens ("smooth"|"rough"),
                 axial_strain = [targets...] (negative in compression), visited from 0
     [steps]     initial_increment, min_increment, max_increment, cut_factor, grow_factor,
+                strategy (strict|floor|carry|viscous), accept_cap, floor_factor,
+                floor_probes, viscosity, accept_max_increment,
                 easy_iterations, max_steps   (increments in axial strain)
     [newton]    atol [N/m], rtol, stol, max_iterations, line_search
     [output]    xdmf (bool), figures (bool)
@@ -79,6 +81,7 @@ RANGES = {
     "max_steps": (1, 10_000_000, False, False, ""),
     "accept_cap": (0.0, 1.0, True, False, ""), "floor_factor": (0.0, 1e6, True, False, ""),
     "floor_probes": (4, 64, False, False, ""), "viscosity": (0.0, 1e6, False, False, ""),
+    "accept_max_increment": (0.0, math.inf, True, False, ""),
     "atol": (0.0, 1e30, False, False, "N/m"), "rtol": (0.0, 1.0, False, False, ""),
     "stol": (0.0, 1.0, False, False, ""), "stol_rtol": (0.0, 1.0, False, False, ""),
     "max_iterations": (1, 10_000, False, False, ""),

@@ -321,3 +321,11 @@ def test_an_mpi_launcher_that_does_not_match_mpi4py_is_explained(monkeypatch):
     monkeypatch.setattr(coupling.farm, "world", lambda: None)
     with pytest.raises(ValueError, match=r"launched as 2 ranks .* MPI sees one process.*mpich"):
         driver.mpi_world()
+
+
+def test_every_shipped_case_round_trips_through_its_resolved_toml():
+    """What a run writes as case.toml (every default resolved, inf included) must be a
+    case the validation accepts again (a study re-reads it)."""
+    for path in sorted(CASES.glob("*.toml")) + sorted((CASES / "regression").glob("*.toml")):
+        case = load_case(path)
+        assert resolve_case(tomllib.loads(dump_toml(case))) == case, path
