@@ -3,7 +3,6 @@ import csv
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import h5py
 import numpy as np
@@ -133,29 +132,3 @@ def test_an_analytic_case_under_mpiexec_is_refused(tmp_path):
     assert "without mpiexec" in proc.stderr
     assert not (tmp_path / "out").exists()
 
-
-@pytest.mark.mpi
-def test_the_floor_strategy_is_bitwise_the_same_serial_and_on_two_ranks(tmp_path):
-    """The through-the-peak path (stalled steps accepted at a probed floor) gives the
-    same bits on any number of ranks: the probes and the re-evaluation are evaluations
-    like any other."""
-    case = tmp_path / "case.toml"
-    src = (Path(__file__).resolve().parents[2] / "cases" / "regression" /
-           "peak_chi3.toml").read_text()
-    case.write_text(src.replace("axial_strain = [-0.024]", "axial_strain = [-0.0145]"))
-    outs = {}
-    for n in (1, 2):
-        out = tmp_path / f"n{n}"
-        if n == 1:
-            proc = subprocess.run([sys.executable, "-m", "coupling.cli", "run", str(case),
-                                   "--out", str(out), "--quiet"], capture_output=True,
-                                  text=True, timeout=600)
-        else:
-            proc = mpirun(n, ["run", str(case), "--out", str(out), "--quiet"], timeout=600)
-        assert proc.returncode == 0, proc.stderr
-        outs[n] = out
-    timing = {"wall_time", "t_material", "t_assembly_solve"}
-    steps = read_csv(outs[1] / "steps.csv", timing)
-    assert any(s["reason"] == "ACCEPTED_AT_FLOOR" for s in steps)  # the path is exercised
-    for name in ("steps.csv", "newton.csv", "attempts.csv"):
-        assert read_csv(outs[2] / name, timing) == read_csv(outs[1] / name, timing), name
