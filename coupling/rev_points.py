@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rev.point import DIAGNOSTICS, TANGENTS, RevParams, prepare_realization, pressure_of, \
-    respond
+from rev.point import DIAGNOSTICS, TANGENTS, RevParams, prepare_realization, \
+    pressure_from_stress, respond
 from rev.status import RevStatus
 
 from .voigt import PLANE_ROWS, strain_to_tensor, tangent6_to_plane, tensor_to_stress
@@ -75,10 +75,11 @@ class RevCells:
     def _measure_committed(self) -> None:
         """Stress and mean pressure of every committed state: one force evaluation each,
         at set-up and restart only (later pressures come with each response)."""
-        self.pressure = [pressure_of(a) for a in self.committed]
-        self.trial_pressure = [None] * len(self.committed)
         from rev import stress
-        self.stress0 = np.array([tensor_to_stress(stress(a))[0] for a in self.committed]) \
+        sigma = [stress(a) for a in self.committed]
+        self.pressure = [pressure_from_stress(s) for s in sigma]
+        self.trial_pressure = [None] * len(self.committed)
+        self.stress0 = np.array([tensor_to_stress(s)[0] for s in sigma]) \
             if self.committed else np.zeros((0, 3))
 
     def initial_tangent(self) -> np.ndarray:

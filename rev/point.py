@@ -27,7 +27,8 @@ from .loading import deform, not_run, precheck
 from .status import RevStatus
 
 __all__ = ["TANGENTS", "DIAGNOSTICS", "VOIGT_ALL", "RevParams", "Response", "respond",
-           "load_steps", "load_and_relax", "prepare_realization", "pressure_of"]
+           "load_steps", "load_and_relax", "prepare_realization", "pressure_of",
+           "pressure_from_stress"]
 
 TANGENTS = ("condensed", "affine", "perturbation")
 
@@ -149,9 +150,14 @@ def prepare_realization(params: RevParams, k: int, sigma0: float):
     return prepare(particles, contact, bonds, dynamics, sigma0=sigma0, seed=params.seed + k)
 
 
+def pressure_from_stress(sigma) -> float:
+    """Mean pressure −tr σ/3 of a stress (3,3) [Pa], at least 1 Pa (it sets a loading rate)."""
+    return max(-float(np.trace(sigma)) / 3.0, 1.0)
+
+
 def pressure_of(assembly) -> float:
-    """Mean pressure −tr σ/3 of a state [Pa], at least 1 Pa (it sets a loading rate)."""
-    return max(-float(np.trace(_stress_of_state(assembly))) / 3.0, 1.0)
+    """Mean pressure of a state (one force evaluation): :func:`pressure_from_stress`."""
+    return pressure_from_stress(_stress_of_state(assembly))
 
 
 def load_steps(assembly, params: RevParams, increment: np.ndarray, pressure: float) -> int:
