@@ -129,6 +129,9 @@ def add_parser(sub) -> None:
                    help="bond tangential stiffness [N/m] (default kt)")
     p.add_argument("--inertial", type=real("--inertial", 0, 0.1, lo_open=True),
                    default=d["inertial"], help="inertial number setting the axial strain rate")
+    p.add_argument("--hold-tol", type=real("--hold-tol", 0, 1, hi_open=True), default=0.005,
+                   help="the axial loading pauses while sigma_zz is off -sigma3 by more than "
+                        "this (relative; 0 = never pause; default 0.005)")
     p.add_argument("--records", type=integer("--records", 1, MAX_RECORDS),
                    default=d["records"], help="rows of curve.csv - 1")
     p.add_argument("--out", required=True, help="output directory")
@@ -252,7 +255,8 @@ def run_biaxial(args) -> int:
 
     try:
         table = biaxial(assembly, sigma3=args.sigma3, axial_strain=args.axial_strain,
-                        inertial=args.inertial, n_records=args.records, progress=progress)
+                        inertial=args.inertial, n_records=args.records, progress=progress,
+                        hold_tol=args.hold_tol)
     except ValueError as exc:
         raise ValueError(_flag_message(str(exc))) from None
     finally:
@@ -264,7 +268,9 @@ def run_biaxial(args) -> int:
             "bonds": bonds.to_dict(), "sigma3": args.sigma3, "axial_strain": args.axial_strain,
             "seed": args.seed, "inertial": args.inertial, "time_step": assembly.time_step,
             "steps": assembly.step, "prepare_seconds": t_prep,
-            "biaxial_seconds": float(table["wall_time"])}
+            "biaxial_seconds": float(table["wall_time"]), "hold_tol": args.hold_tol,
+            "servo_error_max": float(table["servo_error_max"].max()),
+            "held_steps": int(table["held_steps"].sum())}
 
     def write_meta(path):
         with open(path, "w") as fh:
@@ -274,6 +280,8 @@ def run_biaxial(args) -> int:
     q = table["sig_zz"] - table["sig_xx"]
     k = int(q.argmax())
     print(f"peak deviator {q[k] / 1e6:.2f} MPa at axial strain {-table['eps_xx'][k]:.4f}; "
+          f"sigma_zz held within {100 * meta['servo_error_max']:.2f} % of -sigma3 "
+          f"({meta['held_steps']} steps paused); "
           f"wrote {out}/curve.csv, curve.png ({table['wall_time']:.1f} s)")
     return 0
 

@@ -101,13 +101,16 @@ reference h_ref (3,3) and the servo's integral term servo_int (3,3) [1/s]."""
 Dynamics = namedtuple("Dynamics", ("damping", "skin", "servo_gain", "servo_integral",
                                    "max_rate"))
 Dynamics.__doc__ = """Run-constant parameters of the integration (float64): Cundall damping
-[-], the Verlet skin [m], the servo's gain, integral gain [-] and rate cap [1/s]."""
+[-], the Verlet skin [m], the servo's gain, integral gain [-] and rate cap [1/s] (:func:`servo_rate_cap`)."""
 
 Control = namedtuple("Control", ("controlled", "rate", "target", "max_steps", "stop_rule",
-                                 "tol", "stress_tol", "check_every"))
+                                 "tol", "stress_tol", "check_every", "hold_tol", "max_hold"))
 Control.__doc__ = """One run's cell control and stop rule: controlled (3,3) bool, rate (3,3)
 [1/s], target (3,3) [Pa] (:class:`CellControl`); max_steps, stop_rule (STOP_STEPS or
-STOP_BALANCED) and check_every (int64); tol, stress_tol (float64)."""
+STOP_BALANCED) and check_every (int64); tol, stress_tol (float64); hold_tol (float64) and
+max_hold (int64): while a servo component is off its target by more than hold_tol
+(relative; 0 = never), the prescribed components pause (rate 0) and the step does not
+count towards max_steps, for at most max_hold such steps in the run."""
 
 
 @njit(cache=True, error_model="numpy")
@@ -125,7 +128,9 @@ def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, co
     counters (2,) int64 [step, rebuilds] advanced in place.
     ``report`` (8,) receives: [unbalanced ratio at the last check, max stress error of the
     servo components (relative), max |ε̇| used [1/s], number of broken-by-opening, broken-
-    by-shear during the call, rebuilds during the call, 0, 0].
+    by-shear during the call, rebuilds during the call, steps held (prescribed components
+    paused, :data:`Control`), the largest relative servo error over every step (servo
+    runs only)].
     """
     pos = particles.pos
     vel = particles.vel
@@ -151,6 +156,7 @@ def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, co
     tol = control.tol
     stress_tol = control.stress_tol
     check_every = control.check_every
+    hold_tol = control.hold_tol
     dt = law.dt
     damping = dynamics.damping
     skin = dynamics.skin
@@ -194,7 +200,12 @@ def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, co
     # largest squared fluctuating displacement since the last build, measured while the
     # particles move (for the first step: measured here)
     dmax2 = max_displacement2(pos, ref_pos, h)
-    for step in range(max_steps):
+    held = 0
+    progress = 0  # steps that advanced the prescribed components
+    worst_servo = 0.0
+    for step in range(max_steps + control.max_hold):
+        if progress >= max_steps:  # only after held steps
+            break
         # ---- neighbour list
         if rebuild_due(dmax2, h, ref_h, rmax, skin):
             w = cell_widths(h)
@@ -263,6 +274,19 @@ def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, co
         # ---- cell: strain rate per component, then ḣ = ε̇·h_ref (it needs the stress
         # only, so it is done before the particles move: their loop then measures the
         # displacements in the new cell, for the next rebuild test)
+        hold = False
+        if has_servo:
+            servo_err = 0.0
+            for a in range(3):
+                for b in range(a, 3):
+                    if controlled[a, b]:
+                        sig = 0.5 * (stress_sum[a, b] + stress_sum[b, a]) / volume
+                        e = abs(sig - target[a, b]) / max(abs(target[a, b]), 1.0)
+                        if e > servo_err:
+                            servo_err = e
+            if servo_err > worst_servo:
+                worst_servo = servo_err
+            hold = hold_tol > 0.0 and servo_err > hold_tol and held < control.max_hold
         for a in range(3):
             for b in range(a, 3):
                 if controlled[a, b]:
@@ -287,7 +311,7 @@ def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, co
                     elif r < -max_rate:
                         r = -max_rate
                 else:
-                    r = rate[a, b]
+                    r = 0.0 if hold else rate[a, b]
                     servo_int[a, b] = 0.0
                 edot[a, b] = r
                 edot[b, a] = r
@@ -343,6 +367,10 @@ def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, co
                 dmax2 = d
         counters[0] += 1
         done = step + 1
+        if hold:
+            held += 1
+        else:
+            progress += 1
         if stop_now:
             status = _OK
             break
@@ -352,6 +380,8 @@ def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, co
     report[3] = n_broken_opening
     report[4] = n_broken_shear
     report[5] = rebuilds
+    report[6] = held
+    report[7] = worst_servo
     return done, status, contacts
 
 
@@ -365,20 +395,35 @@ class RunResult:
     broken_opening: int
     broken_shear: int
     rebuilds: int
+    held_steps: int = 0         # steps with the prescribed components paused (hold_tol)
+    worst_servo_error: float = 0.0  # largest relative servo error over every step
 
     @property
     def ok(self) -> bool:
         return self.status == OK
 
 
+def servo_rate_cap(a: Assembly, control: CellControl) -> float:
+    """The cap on a servo component's |ε̇| [1/s]: the rate of inertial number
+    ``a.servo.max_inertial_number`` at the largest servo target pressure (no servo: the
+    cap is unused; a zero target falls back to 1e-6·Kn/d, the stiffness's own stress)."""
+    targets = np.abs(control.target[control.stress_controlled])
+    floor = 1e-6 * a.contact.kn / (2.0 * a.particles.radius_mean)
+    pressure = max(float(targets.max()) if targets.size else 0.0, floor)
+    return a.inertial_rate(a.servo.max_inertial_number, pressure)
+
+
 def run(assembly: Assembly, control: CellControl, max_steps: int, *,
         stop: str = "steps", tol: float = 1e-3, stress_tol: float = 1e-2,
-        check_every: int = 100) -> RunResult:
+        check_every: int = 100, hold_tol: float = 0.0, max_hold: int = 0) -> RunResult:
     """Advance ``assembly`` in place under ``control``.
 
     ``stop = "steps"`` runs exactly ``max_steps``; ``stop = "balanced"`` stops at the first
     check (every ``check_every`` steps) where the unbalanced-force ratio is below ``tol``
     and the servo components are within ``stress_tol`` of their targets.
+    ``hold_tol`` > 0 (relative): while a servo component is further than that from its
+    target, the prescribed components pause and the step does not count towards
+    ``max_steps`` (at most ``max_hold`` such steps; :attr:`RunResult.held_steps`).
     """
     if stop not in ("steps", "balanced"):
         raise ValueError(f"stop = {stop!r} is out of range: valid is 'steps' or 'balanced'")
@@ -386,6 +431,10 @@ def run(assembly: Assembly, control: CellControl, max_steps: int, *,
         raise ValueError(f"max_steps = {max_steps!r} is out of range: valid is an integer >= 0")
     if not check_every >= 1:
         raise ValueError(f"check_every = {check_every!r} is out of range: valid is >= 1")
+    if not (np.isfinite(hold_tol) and hold_tol >= 0):
+        raise ValueError(f"hold_tol = {hold_tol!r} is out of range: valid is >= 0")
+    if not (isinstance(max_hold, (int, np.integer)) and max_hold >= 0):
+        raise ValueError(f"max_hold = {max_hold!r} is out of range: valid is an integer >= 0")
     a = assembly
     if a.needs_list:
         # force a build at the first step: a reference configuration far away
@@ -396,10 +445,11 @@ def run(assembly: Assembly, control: CellControl, max_steps: int, *,
     s = a.servo
     dynamics = Dynamics(float(a.dynamics.local_damping),
                         float(a.dynamics.skin * a.particles.radius_mean), float(s.gain),
-                        float(s.integral), float(s.max_strain_rate))
+                        float(s.integral), servo_rate_cap(a, control))
     run_control = Control(control.stress_controlled, control.rate, control.target,
                           int(max_steps), STOP_STEPS if stop == "steps" else STOP_BALANCED,
-                          float(tol), float(stress_tol), int(check_every))
+                          float(tol), float(stress_tol), int(check_every), float(hold_tol),
+                          int(max_hold))
     report = np.zeros(8)
     done, status, contacts = _step_loop(law, particles, cell, contacts, bonds, dynamics,
                                         run_control, output_buffers(a.n_particles),
@@ -407,4 +457,5 @@ def run(assembly: Assembly, control: CellControl, max_steps: int, *,
     a.pair_i, a.pair_j, a.tang, a.sliding = (contacts.pair_i, contacts.pair_j, contacts.tang,
                                              contacts.sliding)
     return RunResult(int(done), int(status), float(report[0]), float(report[1]),
-                     float(report[2]), int(report[3]), int(report[4]), int(report[5]))
+                     float(report[2]), int(report[3]), int(report[4]), int(report[5]),
+                     int(report[6]), float(report[7]))

@@ -24,8 +24,12 @@ CURVE_COLUMNS = (
     "step", "eps_xx", "eps_yy", "eps_zz", "sig_xx", "sig_yy", "sig_zz", "sig_xy",
     "sig_xz", "sig_yz", "unbalanced", "inertial_number", "coordination", "n_sliding",
     "kinetic_energy", "bonds_intact", "bonds_damaged", "bonds_broken", "broken_opening",
-    "broken_shear", "mean_damage",
+    "broken_shear", "mean_damage", "servo_error_max", "held_steps",
 )
+#: biaxial: the axial loading pauses while σzz is further than this from −σ3 (relative)
+HOLD_TOL = 0.005
+#: biaxial: the pauses of one record may take at most this many times its loading steps
+MAX_HOLD_FACTOR = 50
 
 
 def deform(assembly: Assembly, strain, n_steps: int, *, relax_tol: float = 1e-3,
@@ -107,13 +111,13 @@ def not_run(assembly: Assembly, status: int) -> dict:
 
 def biaxial_rate(assembly: Assembly, sigma3: float, inertial: float) -> float:
     """Axial strain rate [1/s] that gives the inertial number ``inertial`` at p = σ3."""
-    d = 2.0 * assembly.particles.radius_mean
-    return float(inertial / (d * np.sqrt(assembly.particles.density / sigma3)))
+    return assembly.inertial_rate(inertial, sigma3)
 
 
 def biaxial(assembly: Assembly, *, sigma3: float = 20e6, axial_strain: float = 0.05,
             strain_rate: float | None = None, steps: int | None = None,
-            inertial: float = 1e-3, n_records: int = 100, progress=None) -> dict:
+            inertial: float = 1e-3, n_records: int = 100, progress=None,
+            hold_tol: float = HOLD_TOL) -> dict:
     """Biaxial compression of ``assembly`` (advanced in place).
 
     ``axial_strain`` > 0 is the compressive axial strain to reach; the rate is
@@ -121,6 +125,12 @@ def biaxial(assembly: Assembly, *, sigma3: float = 20e6, axial_strain: float = 0
     giving inertial number ``inertial`` at p = σ3. Records ``n_records`` + 1 rows
     (including the start); strains are relative to the start of the test, tension
     positive (so eps_xx < 0). ``progress(done, total)`` is called after each record.
+
+    σzz is held at −σ3 through bond avalanches: while it is off by more than ``hold_tol``
+    (relative; 0 = never pause) the axial loading pauses and the servo alone acts, so the
+    path is the same strain path, travelled with stops. Each row records the largest
+    relative servo error over every step since the previous row (``servo_error_max``)
+    and the steps paused (``held_steps``).
     Returns a dict of arrays with the keys of ``CURVE_COLUMNS`` plus ``wall_time``.
     """
     for name, value, ok, valid in (
@@ -128,7 +138,8 @@ def biaxial(assembly: Assembly, *, sigma3: float = 20e6, axial_strain: float = 0
             ("axial_strain", axial_strain, np.isfinite(axial_strain) and 0 < axial_strain < 0.5,
              "in (0, 0.5)"),
             ("n_records", n_records, isinstance(n_records, int) and n_records >= 1, "an integer >= 1"),
-            ("inertial", inertial, np.isfinite(inertial) and 0 < inertial <= 0.1, "in (0, 0.1]")):
+            ("inertial", inertial, np.isfinite(inertial) and 0 < inertial <= 0.1, "in (0, 0.1]"),
+            ("hold_tol", hold_tol, np.isfinite(hold_tol) and 0 <= hold_tol < 1, "in [0, 1)")):
         if not ok:
             raise ValueError(f"{name} = {value!r} is out of range: valid is {valid}")
     dt = assembly.time_step
@@ -150,15 +161,18 @@ def biaxial(assembly: Assembly, *, sigma3: float = 20e6, axial_strain: float = 0
     rows = {k: [] for k in CURVE_COLUMNS}
     t0 = time.perf_counter()
 
-    def record(inertial_number_now):
+    def record(inertial_number_now, servo_error, held):
         m = measure(assembly)
+        # the worst over the steps (each measured before its move) and this state
+        servo_error = max(servo_error, abs(m["stress"][2, 2] + sigma3) / sigma3)
         e = m["strain"] - strain0
         s = m["stress"]
         values = dict(step=m["step"], eps_xx=e[0, 0], eps_yy=e[1, 1], eps_zz=e[2, 2],
                       sig_xx=s[0, 0], sig_yy=s[1, 1], sig_zz=s[2, 2], sig_xy=s[0, 1],
                       sig_xz=s[0, 2], sig_yz=s[1, 2], unbalanced=m["unbalanced"],
                       inertial_number=inertial_number_now, coordination=m["coordination"],
-                      n_sliding=m["n_sliding"], kinetic_energy=m["kinetic_energy"])
+                      n_sliding=m["n_sliding"], kinetic_energy=m["kinetic_energy"],
+                      servo_error_max=servo_error, held_steps=held)
         for key in ("bonds_intact", "bonds_damaged", "bonds_broken", "broken_opening",
                     "broken_shear", "mean_damage"):
             values[key] = m[key]
@@ -166,13 +180,20 @@ def biaxial(assembly: Assembly, *, sigma3: float = 20e6, axial_strain: float = 0
             rows[key].append(values[key])
         return m
 
-    m = record(0.0)
+    m = record(0.0, 0.0, 0)
+    max_hold = MAX_HOLD_FACTOR * per_record if hold_tol > 0 else 0
     for k in range(n_records):
-        result = run(assembly, control, per_record)
+        result = run(assembly, control, per_record, hold_tol=hold_tol, max_hold=max_hold)
         if not result.ok:
             raise RuntimeError(f"biaxial: the REV failed at record {k}: status {result.status}")
+        if result.steps - result.held_steps < per_record:
+            raise RuntimeError(
+                f"biaxial: sigma_zz could not be brought back within hold_tol = {hold_tol} "
+                f"of -sigma3 in {max_hold} paused steps at record {k} (servo error "
+                f"{result.stress_error:.2e}); a softer or smaller REV, or a larger hold_tol")
         p = max(-float(np.trace(m["stress"])) / 3.0, 1.0)
-        m = record(inertial_number(assembly, rate, p))
+        m = record(inertial_number(assembly, rate, p), result.worst_servo_error,
+                   result.held_steps)
         if progress is not None:
             progress(k + 1, n_records)
     table = {k: np.asarray(v) for k, v in rows.items()}

@@ -125,7 +125,13 @@ class BondParams(_Params):
 class DynamicsParams(_Params):
     """Time integration, damping and neighbour-list settings.
 
-    dt = dt_fraction · sqrt(m_min / k_max), with k_max = Kn + Kn_coh (bonded contact).
+    dt = dt_fraction · sqrt(m_min / k_max), with k_max = max(Kn + Kn_coh, Kt + Kt_coh)
+    (the bond terms only if bonded). That is a scale, not the stability limit: the
+    stiffest mode of a bonded packing is rotational, ω_max·sqrt(m_min/k_max) ≈ 4.1–4.3 on
+    the default REV, and leapfrog needs ω_max·dt < 2, so dt_fraction ≲ 0.47 there.
+    :func:`rev.prepare` measures ω_max on the prepared network and refuses a dt_fraction
+    above 2 / (1.1·ω_max·sqrt(m_min/k_max)) (:mod:`rev.stability`); the static range
+    below is only the ceiling.
     Damping is Cundall's local non-viscous damping: each component of the net force
     (and torque) on a particle is reduced by ``local_damping·|F|`` against the sign of
     the particle's fluctuating velocity (spin). It acts on the fluctuating motion only,
@@ -152,16 +158,21 @@ class ServoParams(_Params):
     gain · (σ_target − σ) / M, with M the current affine stiffness estimate of the
     packing along that component, plus an integral term (``integral`` · that increment,
     accumulated as a rate) so that a steady dilatancy is followed without lag; the rate
-    is clipped to ``max_strain_rate``.
+    is clipped to the one whose inertial number I = |ε̇|·d·sqrt(ρ/p) at the servo's
+    target pressure p is ``max_inertial_number`` (raised to 4× the fastest prescribed
+    rate). Every setting is dimensionless: scaling every stiffness and σ together, or
+    changing the length unit, leaves the servo's motion the same in the scene's own
+    time unit d·sqrt(ρ/p).
     """
 
-    gain: float = 0.02              # fraction of the stress error corrected per step [-]
-    integral: float = 0.05          # integral gain relative to ``gain``, per step [-]
-    max_strain_rate: float = 50.0   # cap on |ε̇| of a servo component [1/s] (raised to 4× the fastest prescribed rate)
+    gain: float = 0.02                 # fraction of the stress error corrected per step [-]
+    integral: float = 0.05             # integral gain relative to ``gain``, per step [-]
+    max_inertial_number: float = 3.5e-4  # cap on |ε̇| of a servo component, as I [-]
 
     def __post_init__(self):
-        for name in ("gain", "integral", "max_strain_rate"):
+        for name in ("gain", "integral", "max_inertial_number"):
             _finite(name, getattr(self, name))
         _check("gain", self.gain, 0 < self.gain <= 1, "in (0, 1]")
         _check("integral", self.integral, 0 <= self.integral <= 1, "in [0, 1]")
-        _check("max_strain_rate", self.max_strain_rate, self.max_strain_rate > 0, "> 0 1/s")
+        _check("max_inertial_number", self.max_inertial_number,
+               0 < self.max_inertial_number <= 1, "in (0, 1]")

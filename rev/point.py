@@ -164,9 +164,7 @@ def load_steps(assembly, params: RevParams, increment: np.ndarray, pressure: flo
     """DEM steps for a strain increment (3,3): the rate that gives ``inertial_number`` at
     the current mean pressure, at least ``min_load_steps``."""
     magnitude = float(np.sqrt(np.sum(increment ** 2)))
-    d = 2.0 * assembly.particles.radius_mean
-    p = max(pressure, 1.0)
-    rate = params.inertial_number / (d * math.sqrt(assembly.particles.density / p))
+    rate = assembly.inertial_rate(params.inertial_number, max(pressure, 1.0))
     n = int(math.ceil(magnitude / (rate * assembly.time_step)))
     return max(params.min_load_steps, n)
 

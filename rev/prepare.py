@@ -4,7 +4,7 @@ Protocol (deterministic by ``seed``):
 1. radii uniform in [a_min, a_max] and positions by random sequential addition (no
    overlap) in a cube at solid fraction 0.25;
 2. isotropic servo compression to σ0 with μ = 0 (a dense, isotropic packing), first at a
-   fast compaction rate, then (particles renumbered along a space-filling curve for
+   fast compaction rate (an inertial number), then (particles renumbered along a space-filling curve for
    memory locality) at the quasi-static rate of the scene until balanced;
 3. the target μ is switched on and the packing re-balanced at σ0;
 4. bonds are created between every pair closer than r_i + r_j + gap, each with its
@@ -24,14 +24,19 @@ from dataclasses import replace as dc_replace
 import numpy as np
 from numba import njit
 
-from .engine import CellControl, run
+from .engine import NON_FINITE, CellControl, run
 from .neighbors import cell_list_pairs
+from .stability import omega_max
 from .params import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
 from .state import Assembly
 
-PROTOCOL_VERSION = 3
+PROTOCOL_VERSION = 4
 LOOSE_FRACTION = 0.25
-COMPACTION_RATE = 2000.0     # strain-rate cap while the gas compacts [1/s]
+#: servo rate cap while the gas compacts, as an inertial number at σ0 [-] (2000 /s at the
+#: default scene); every setting of the protocol is dimensionless (ratios, inertial
+#: numbers, step counts), so scaling every stiffness and σ0 together or changing the
+#: length unit prepares the same packing in the scene's own units
+COMPACTION_INERTIAL_NUMBER = 0.014
 BALANCE_TOL = 1e-3           # unbalanced-force ratio at the end of each phase
 STRESS_TOL = 0.01            # relative stress error at the end of each phase
 
@@ -117,9 +122,29 @@ def loose_assembly(particles: ParticleParams, contact: ContactParams, bonds: Bon
     return Assembly(particles, contact, bonds, dynamics, servo, radius, pos, box * np.eye(3))
 
 
+def unstable_message(a: Assembly) -> str:
+    """The error for a dt_fraction above the stability limit of ``a``'s network."""
+    from .stability import NETWORK_MARGIN, OMEGA_DT_LIMIT
+    scale = float(np.sqrt(a.mass.min() / a._k_max()))
+    omega = a.reference_omega()
+    limit = OMEGA_DT_LIMIT / (NETWORK_MARGIN * omega * scale) if omega > 0 else float("nan")
+    return (f"dt_fraction = {a.dynamics.dt_fraction!r} is out of range for this packing: "
+            f"valid is in (0, {limit:.3f}] (its stiffest mode has "
+            f"omega_max*sqrt(m_min/k_max) = {omega * scale:.2f}; leapfrog needs "
+            f"omega_max*dt < 2, with a {NETWORK_MARGIN - 1:.0%} margin for the network's growth)")
+
+
 def _balance(a: Assembly, control: CellControl, max_steps: int, what: str):
     result = run(a, control, max_steps, stop="balanced", tol=BALANCE_TOL,
                  stress_tol=STRESS_TOL, check_every=200)
+    if result.status == NON_FINITE:
+        a.omega_ref = 0.0
+        if a.is_finite() and not a.time_step_stable():
+            raise ValueError(unstable_message(a))
+        raise ValueError(
+            f"preparation: {what} diverged (NaN/Inf): dt_fraction = "
+            f"{a.dynamics.dt_fraction!r} is probably above the stability limit of the "
+            f"packing (valid is typically <= 0.45)")
     if not result.ok:
         raise RuntimeError(
             f"preparation: {what} did not balance within {max_steps} steps "
@@ -132,7 +157,7 @@ def create_bonds(a: Assembly) -> None:
     b = a.bonds
     if not b.active:
         return
-    skin = max(b.gap, 1e-12)
+    skin = max(b.gap, 1e-12 * a.particles.radius_mean)
     pi, pj = cell_list_pairs(a.pos, a.radius, a.h, skin)
     ds = a.pos[pj] - a.pos[pi]
     ds -= np.floor(ds + 0.5)
@@ -156,7 +181,7 @@ def _code_fingerprint() -> str:
     here = os.path.dirname(os.path.abspath(__file__))
     h = hashlib.sha256(f"numba {numba.__version__} numpy {np.__version__}".encode())
     for name in ("contact_law.py", "forces.py", "engine.py", "neighbors.py", "damage.py",
-                 "state.py", "prepare.py", "params.py"):
+                 "state.py", "prepare.py", "params.py", "stability.py"):
         with open(os.path.join(here, name), "rb") as fh:
             h.update(fh.read())
     return h.hexdigest()[:16]
@@ -205,7 +230,8 @@ def prepare(particles: ParticleParams | None = None, contact: ContactParams | No
                        servo, seed)
     iso = CellControl.isotropic(sigma0)
     # 2. fast compaction of the gas, then quasi-static balance at sigma0 (μ = 0)
-    a.servo = dc_replace(servo, max_strain_rate=max(COMPACTION_RATE, servo.max_strain_rate))
+    a.servo = dc_replace(servo, max_inertial_number=max(COMPACTION_INERTIAL_NUMBER,
+                                                        servo.max_inertial_number))
     _balance(a, iso, max_steps, "frictionless compaction")
     a.sort_spatially()  # neighbours near in memory from here on
     a.servo = servo
@@ -215,6 +241,10 @@ def prepare(particles: ParticleParams | None = None, contact: ContactParams | No
     _balance(a, iso, max_steps, "balance at sigma0 with friction")
     # 4-5. bonds at the prepared state; zero strain here
     create_bonds(a)
+    # the stiffest mode of the bonded network bounds the time step of every later call
+    a.omega_ref = omega_max(a)
+    if not a.time_step_stable():
+        raise ValueError(unstable_message(a))
     a.vel[:] = 0.0
     a.spin[:] = 0.0
     a.hdot[:] = 0.0

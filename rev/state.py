@@ -4,11 +4,15 @@
 restored from it reproduces the same bits. ``save(path)`` / ``Assembly.load(path)`` write
 and read a single ``.npz`` (parameters as JSON inside it).
 
-Guards: the explicit integration is stable for dt ≤ ``MAX_DT_FRACTION``·sqrt(m_min/k_max)
-(:meth:`Assembly.max_stable_time_step`); constructing an Assembly with a larger explicit
-``time_step`` is a ValueError, and a state that has one anyway (loaded from a file, or
-edited) is refused by :func:`rev.deform` with a status (``UNSTABLE_TIME_STEP``), as is a
-state with NaN/Inf in its positions, velocities or cell (:meth:`Assembly.is_finite`).
+Guards: the explicit integration is stable for ω_max·dt < 2, ω_max the stiffest mode of
+the network (rotational on a bonded packing; :mod:`rev.stability`).
+:meth:`Assembly.max_stable_time_step` is 2 / (1.1·ω_ref), ω_ref measured on the prepared
+network (:func:`rev.prepare`; measured on first use for a state built otherwise), and at
+most ``MAX_DT_FRACTION``·sqrt(m_min/k_max), the ceiling for a state without a network yet.
+Constructing an Assembly with a larger explicit ``time_step`` is a ValueError, and a state
+that has one anyway (loaded from a file, or edited) is refused by :func:`rev.deform` with
+a status (``UNSTABLE_TIME_STEP``), as is a state with NaN/Inf in its positions,
+velocities or cell (:meth:`Assembly.is_finite`).
 """
 from __future__ import annotations
 
@@ -56,7 +60,7 @@ def _morton(x, y, z) -> np.ndarray:
     return key
 
 
-MAX_DT_FRACTION = 0.5  # dt ≤ this · sqrt(m_min / k_max); DynamicsParams.dt_fraction's cap
+MAX_DT_FRACTION = 0.5  # dt ≤ this · sqrt(m_min / k_max) without a network; dt_fraction's cap
 
 _FLOAT_STATE = ("pos", "vel", "spin", "h", "hdot", "h_ref", "servo_int", "tang", "bond_ref",
                 "bond_disp", "bond_chi", "bond_damage")
@@ -121,12 +125,13 @@ class Assembly:
         self.counters = np.zeros(2, np.int64)
         self.sliding = np.zeros(0, np.int8)
         self.bond_chi_grew = np.zeros(0, np.int8)
+        self.omega_ref = 0.0  # ω_max of the network [rad/s]; 0: not measured yet
         self.time_step = float(time_step) if time_step is not None else self.stable_time_step()
         if not self.time_step_stable():
             raise ValueError(
                 f"time_step = {self.time_step!r} is out of range: valid is in (0, "
                 f"{self.max_stable_time_step()!r}] s (= {MAX_DT_FRACTION}·sqrt(m_min/k_max) "
-                f"for these masses and stiffnesses)")
+                f"for these masses and stiffnesses, before a network exists)")
         self.needs_list = True  # no Verlet list yet: built before the first step
 
     # ----------------------------------------------------------------- physics
@@ -146,17 +151,41 @@ class Assembly:
     def step(self) -> int:
         return int(self.counters[0])
 
+    def inertial_time(self, pressure: float) -> float:
+        """The scene's time unit d_mean·sqrt(ρ/p) at mean pressure ``pressure`` [s]: a
+        strain rate ε̇ has the inertial number I = ε̇ · this."""
+        return 2.0 * self.particles.radius_mean * float(np.sqrt(self.particles.density / pressure))
+
+    def inertial_rate(self, inertial: float, pressure: float) -> float:
+        """The strain rate [1/s] whose inertial number is ``inertial`` at ``pressure`` [Pa]."""
+        return float(inertial / self.inertial_time(pressure))
+
     def _k_max(self) -> float:
         k = self.contact.kn + (self.bonds.kn if self.bonds.active else 0.0)
         return max(k, self.contact.kt + (self.bonds.kt if self.bonds.active else 0.0))
 
     def stable_time_step(self) -> float:
-        """dt = dt_fraction · sqrt(m_min / k_max), k_max = Kn (+ Kn_coh if bonded) [s]."""
+        """dt = dt_fraction · sqrt(m_min / k_max), k_max = max(Kn + Kn_coh, Kt + Kt_coh)
+        (the bond terms only if bonded) [s]."""
         return self.dynamics.dt_fraction * float(np.sqrt(self.mass.min() / self._k_max()))
 
+    def reference_omega(self) -> float:
+        """ω_ref [rad/s]: the stiffest mode of the network, measured once (at preparation,
+        or here on first use) and kept with the state; 0 while there is no network."""
+        if self.omega_ref == 0.0 and (self.pair_i.size or self.n_bonds):
+            from .stability import omega_max
+            self.omega_ref = omega_max(self)
+        return self.omega_ref
+
     def max_stable_time_step(self) -> float:
-        """The largest admissible dt: MAX_DT_FRACTION · sqrt(m_min / k_max) [s]."""
-        return MAX_DT_FRACTION * float(np.sqrt(self.mass.min() / self._k_max()))
+        """The largest admissible dt [s]: 2 / (NETWORK_MARGIN·ω_ref), and at most
+        MAX_DT_FRACTION · sqrt(m_min / k_max) (:mod:`rev.stability`)."""
+        from .stability import NETWORK_MARGIN, OMEGA_DT_LIMIT
+        ceiling = MAX_DT_FRACTION * float(np.sqrt(self.mass.min() / self._k_max()))
+        omega = self.reference_omega()
+        if omega > 0.0:
+            return min(ceiling, OMEGA_DT_LIMIT / (NETWORK_MARGIN * omega))
+        return ceiling
 
     def time_step_stable(self) -> bool:
         dt = self.time_step
@@ -225,6 +254,8 @@ class Assembly:
             if not isinstance(value, _PARAMS[key]):
                 raise ValueError(f"replace: {key} must be a {_PARAMS[key].__name__}")
             setattr(new, key, value)
+        if {"particles", "contact", "bonds"} & set(params):
+            new.omega_ref = 0.0  # other stiffnesses: measured again on first use
         new.time_step = min(new.time_step, new.stable_time_step())
         return new
 
@@ -236,6 +267,7 @@ class Assembly:
         for name in _PARAMS:
             setattr(new, name, getattr(self, name))
         new.time_step = self.time_step
+        new.omega_ref = self.omega_ref
         new.needs_list = self.needs_list
         return new
 
@@ -246,6 +278,7 @@ class Assembly:
         for name in _PARAMS:
             setattr(self, name, getattr(snapshot, name))
         self.time_step = snapshot.time_step
+        self.omega_ref = snapshot.omega_ref
         self.needs_list = snapshot.needs_list
 
     def state_dict(self) -> dict:
@@ -253,6 +286,7 @@ class Assembly:
         out = {name: getattr(self, name).copy() for name in _ARRAYS}
         meta = {key: getattr(self, key).to_dict() for key in _PARAMS}
         meta["time_step"] = self.time_step
+        meta["omega_ref"] = self.omega_ref
         meta["needs_list"] = self.needs_list
         out["meta_json"] = np.array(json.dumps(meta, sort_keys=True))
         return out
@@ -270,6 +304,7 @@ class Assembly:
             else:
                 setattr(new, name, np.array(data[name]))
         new.time_step = float(meta["time_step"])
+        new.omega_ref = float(meta.get("omega_ref", 0.0))  # absent before protocol 4
         new.needs_list = bool(meta["needs_list"])
         return new
 

@@ -176,12 +176,14 @@ def test_nan_appearing_during_the_rev_run_is_a_status(rev_state):
 def test_a_time_step_above_the_stability_limit(rev_state):
     params, committed = rev_state
     from rev import Assembly, deform
-    limit = committed.max_stable_time_step()
+    limit = committed.max_stable_time_step()  # the prepared network's stiffest mode
     assert committed.time_step <= limit
+    args = (committed.particles, committed.contact, committed.bonds, committed.dynamics,
+            committed.servo, committed.radius, committed.pos, committed.h)
+    ceiling = Assembly(*args).max_stable_time_step()  # no network yet: the static ceiling
+    assert limit < ceiling
     with pytest.raises(ValueError, match=r"time_step = .* is out of range: valid is in \(0, "):
-        Assembly(committed.particles, committed.contact, committed.bonds, committed.dynamics,
-                 committed.servo, committed.radius, committed.pos, committed.h,
-                 time_step=1.01 * limit)
+        Assembly(*args, time_step=1.01 * ceiling)
     fast = committed.copy()
     fast.time_step = 2.0 * limit  # e.g. a state file edited by hand
     out = deform(fast.copy(), np.zeros((3, 3)), 10)
@@ -194,7 +196,7 @@ def test_an_rev_whose_contact_network_vanished_fails(rev_state):
     params, committed = rev_state
     from rev import deform
     torn = committed.copy()
-    strain = np.diag([0.2, 0.2, 0.2])  # fast, 20 % in every direction: no contact, no bond
+    strain = np.diag([0.3, 0.3, 0.3])  # fast, 30 % in every direction: no contact, no bond
     out = deform(torn, strain, 200, relax_tol=1e-2, relax_max_steps=100, check_every=20)
     assert out["n_contacts"] == 0 and out["bonds_broken"] == out["n_bonds"] > 0
     # an REV call on the torn state (no further strain): its own reason, not "not balanced"

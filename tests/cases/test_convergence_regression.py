@@ -44,9 +44,15 @@ PINNED = {
 # last and moved by 7 % (−1.008e7 → −1.075e7 N/m) with the round-off-level change of the
 # faster tangent, hence the wider tolerance; χ* = 3: 13 steps, 4 accepted (9.4e-4 …
 # 1.03e-2), 109 iterations, peak −1.246e7 N/m at 1.25 %, −1.10e7 at 2.4 %
+# Re-pinned after the protocol-4 preparation (issue 12: dimensionless compaction and servo
+# rates, so every packing changed): χ* = 1: 13 steps, 6 accepted (5.2e-4 … 1.2e-2), 113
+# iterations, no cut, peak −1.063e7 N/m at 2.25 % (−1.038e7 at 2.4 %); χ* = 3: 13 steps,
+# 2 accepted (1.5e-3, 5.5e-3), 108 iterations, no cut, peak −1.444e7 N/m at 1.05 % (it
+# was −1.246e7 on the protocol-3 packings: +16 %, a 40-sphere packing's variability),
+# −1.198e7 at 2.4 % (−17 %)
 PEAK_PINNED = {
-    1: dict(case="peak_chi1", accepted=(2, 10), peak=-1.075e7, peak_rtol=0.08),
-    3: dict(case="peak_chi3", accepted=(1, 8), peak=-1.246e7, peak_rtol=0.03),
+    1: dict(case="peak_chi1", accepted=(2, 10), peak=-1.063e7, peak_rtol=0.08),
+    3: dict(case="peak_chi3", accepted=(1, 8), peak=-1.444e7, peak_rtol=0.03),
 }
 ACCEPT_CAP = 2e-2     # the cases' (default) accept_cap
 FLOOR_BAND = (1e-5, 0.5)  # measured floors ÷ the reference norm of their step (seen: up to 0.15)
@@ -127,8 +133,8 @@ def test_the_progressive_bond_peaks_higher_and_then_softens(runs):
     assert runs[3][0] == 0 and runs[1][0] == 0  # both pass the peak (floor strategy)
     r_brittle = [-float(s["top_reaction"]) for s in brittle]
     r_ductile = [-float(s["top_reaction"]) for s in ductile]
-    assert max(r_ductile) > 1.1 * max(r_brittle)  # measured: 1.246e7 against 1.075e7 N/m
-    assert r_ductile[-1] < 0.95 * max(r_ductile)  # softened after its peak (measured −12 %)
+    assert max(r_ductile) > 1.1 * max(r_brittle)  # measured: 1.444e7 against 1.063e7 N/m
+    assert r_ductile[-1] < 0.95 * max(r_ductile)  # softened after its peak (measured −17 %)
 
 
 def test_the_floor_path_is_bitwise_the_same_on_two_ranks(all_runs):

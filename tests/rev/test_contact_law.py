@@ -108,11 +108,41 @@ def test_rigid_rotation_changes_no_force(axis):
     p.vel[:] = 0.0
     p.spin[:] = 0.0
     f1, _, s1, _ = p.forces(dt=dt, update=False)
-    np.testing.assert_allclose(np.linalg.norm(p.tang[0]), np.linalg.norm(t_start), rtol=1e-10)
+    # (|t| is kept by the carry's rescaling whatever the rotation does: the magnitude is
+    # tested with force by test_slip_during_rigid_rotation_accumulates_exactly)
     np.testing.assert_allclose(p.tang[0], rot @ t_start, atol=2e-3 * np.linalg.norm(t_start))
     np.testing.assert_allclose(f1[0], rot @ f0[0], atol=2e-3 * np.linalg.norm(f0[0]))
     # the stress rotates as a tensor
     np.testing.assert_allclose(s1, rot @ s0 @ rot.T, atol=2e-3 * np.abs(s0).max())
+
+
+@pytest.mark.parametrize("axis", [(0, 0, 1), (0, 1, 0), (1, 1, 1)])
+def test_slip_during_rigid_rotation_accumulates_exactly(axis):
+    """Rotate a touching pair rigidly by 90° while j slips along a body-fixed tangent u
+    by s = 1e-7 m in total, from an empty history: the spring must hold Kt·s along
+    rot·u. The rigid motion (Ω×x up to 4e-3 m/s, 3e-3 m of travel) must add nothing:
+    a leak of 1e-4 of it would add 3e-7 m, three times the slip itself."""
+    overlap = 2e-6
+    x_start = np.array([(-1e-3 + overlap / 2, 0, 0), (1e-3 - overlap / 2, 0, 0)])
+    p = Pair(x0=tuple(x_start[0]), x1=tuple(x_start[1]), mu=10.0)
+    omega = 2.0 * np.asarray(axis, float) / np.linalg.norm(axis)  # rad/s
+    n_steps, total, slip = 4000, np.pi / 2, 1e-7
+    dt = total / (np.linalg.norm(omega) * n_steps)
+    u = np.cross((1.0, 0, 0), (0.3, 1.0, 0.5))
+    u /= np.linalg.norm(u)
+    speed = slip / (n_steps * dt)
+    for k in range(n_steps):
+        rot = rotation(omega, np.linalg.norm(omega) * dt * k)
+        body = x_start.copy()
+        body[1] += u * speed * dt * k
+        p.x = body @ rot.T
+        p.vel = np.cross(omega, p.x)
+        p.vel[1] += rot @ u * speed
+        p.spin[:] = omega
+        p.forces(dt=dt)
+    rot = rotation(omega, total)
+    np.testing.assert_allclose(np.linalg.norm(p.tang[0]), KT * slip, rtol=1e-3)
+    np.testing.assert_allclose(p.tang[0], KT * slip * (rot @ u), atol=2e-3 * KT * slip)
 
 
 def test_love_weber_stress_of_a_hand_made_configuration():

@@ -217,3 +217,23 @@ def test_run_records_sliding_contacts_and_the_bonds_whose_chi_grew(bonded_rev, t
     run(a, control, 50)
     run(b, control, 50)
     assert a.bitwise_equal(b)  # the records do not change the future
+
+
+def test_biaxial_holds_sigma3_through_bond_avalanches():
+    """A brittle (χ* = 1) 60-sphere REV to 2 %: its bonds break in avalanches, each of
+    which drops σzz by up to 24 % of σ3 at a record when the loading runs on (measured
+    when written). Pausing the axial loading while |σzz + σ3| > 0.5 % σ3 keeps every
+    record within 1 %; the rows report the worst servo error over all steps (the
+    transient of an avalanche, larger than at any record) and the steps paused."""
+    from rev.point import RevParams, prepare_realization
+    a0 = prepare_realization(RevParams(particles=60, chi_star=1.0), 0, 20e6)
+    held = rev.biaxial(a0.copy(), sigma3=20e6, axial_strain=0.02, n_records=10)
+    free = rev.biaxial(a0.copy(), sigma3=20e6, axial_strain=0.02, n_records=10, hold_tol=0.0)
+    for table in (held, free):
+        assert table["bonds_broken"][-1] > 0.3 * a0.n_bonds
+        np.testing.assert_allclose(table["eps_xx"], -np.linspace(0, 0.02, 11), rtol=1e-9, atol=1e-12)
+        dev = np.abs(table["sig_zz"] + 20e6) / 20e6
+        assert np.all(table["servo_error_max"][1:] >= dev[1:] - 1e-12)
+    assert np.abs(held["sig_zz"] + 20e6).max() < 0.01 * 20e6
+    assert held["held_steps"].sum() > 0 and free["held_steps"].sum() == 0
+    assert np.abs(free["sig_zz"] + 20e6).max() > 0.05 * 20e6
