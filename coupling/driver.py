@@ -18,7 +18,9 @@ the next committed step and stop (exit code 143/130). ``fe2dem run --resume DIR`
 continues the run in ``DIR`` from its last checkpoint (the case is ``DIR/case.toml``),
 serially or on any number of MPI ranks, and its records and fields are bitwise those of
 an uninterrupted run (wall times aside); a run that already finished is reported as such
-and left alone.
+and left alone; a run stopped before its first checkpoint (killed in its step-0
+evaluation, or run without checkpoints) starts again from ``DIR/case.toml``, as a fresh
+run of it, and says so.
 
 Safety: every input (case, flags, the manifest of a resume) is validated before ``DIR``
 is touched or any REV prepared; the case's estimated memory is checked against the
@@ -516,6 +518,16 @@ def mpi_world():
     return comm
 
 
+def _lost_steps(out: Path) -> str:
+    """', its N committed steps recomputed' when ``out/steps.csv`` holds steps past 0."""
+    try:
+        with open(out / "steps.csv", newline="") as fh:
+            n = sum(1 for _ in fh) - 2  # the header and step 0
+    except OSError:
+        return ""
+    return f"; its {n} committed step(s) are recomputed" if n > 0 else ""
+
+
 def run_command(args) -> int:
     """``fe2dem run``: rank 0 (or the only process) runs the case, worker ranks serve it."""
     from . import checkpoint as ckpt
@@ -543,15 +555,20 @@ def run_command(args) -> int:
             print(f"--resume {out}: the run has finished ({done.get('message', '')}); "
                   f"nothing to do, nothing changed")
             return 0 if done.get("completed") else 1
-        if not (ckpt.checkpoint_dir(out) / ckpt.MANIFEST).is_file():
-            raise ValueError(f"--resume {out}: no checkpoint ({ckpt.checkpoint_dir(out) / ckpt.MANIFEST} "
-                             f"does not exist: the run stopped before its first one); start "
-                             f"it again with: fe2dem run {out / 'case.toml'} --out {out} --force")
-        ckpt.load_manifest(out, RUN_CSV_FILES)  # every rank checks it before any REV is built
+        # no checkpoint: the run was stopped before its first one (in its step-0
+        # evaluation, or it ran with none asked for). Nothing committed can be continued,
+        # so it starts again from its case.toml: the same bits as a fresh run of it, its
+        # files set aside as --force does. Every rank decides alike (rank 0 changes
+        # nothing before the workers have built their REVs).
+        restart = not (ckpt.checkpoint_dir(out) / ckpt.MANIFEST).is_file()
+        if not restart:
+            ckpt.load_manifest(out, RUN_CSV_FILES)  # every rank checks it before any REV is built
     elif args.case is None:
+        restart = False
         case = default_case()
         out = Path(args.out) if args.out else Path("runs") / case["name"]
     else:
+        restart = False
         case = load_case(args.case)
         out = Path(args.out) if args.out else Path("runs") / case["name"]
     share = _local_share()
@@ -570,12 +587,17 @@ def run_command(args) -> int:
         _, material, *_ = build(case)
         material.farm.serve()
         return 0
+    if restart:
+        print(f"--resume {out}: no checkpoint yet (the run stopped before its first one, "
+              f"e.g. during its step-0 evaluation{_lost_steps(out)}): starting it again "
+              f"from {out / 'case.toml'}, as a fresh run of it", flush=True)
     try:
-        result = run_case(case, out, force=args.force,
+        result = run_case(case, out, force=args.force or restart,
                           progress=None if args.quiet else sys.stdout,
                           checkpoint_every=args.checkpoint_every,
                           checkpoint_seconds=args.checkpoint_seconds,
-                          resume=args.resume is not None, signals=True, memory_share=share)
+                          resume=args.resume is not None and not restart, signals=True,
+                          memory_share=share)
     except BaseException as exc:
         if comm is None:
             raise
@@ -645,7 +667,8 @@ def add_parser(sub) -> None:
                         "checkpoint")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its last "
                    "checkpoint (serially or on any number of MPI ranks); a finished run is "
-                   "reported and left unchanged")
+                   "reported and left unchanged; a run stopped before its first checkpoint "
+                   "starts again from DIR/case.toml")
     p.set_defaults(func=run_command)
 
 

@@ -118,6 +118,36 @@ def test_sigkill_under_mpiexec_then_resume_is_bitwise_the_uninterrupted_run(refe
     assert_same_run(ref, out)
 
 
+KILLED_IN_STEP_0 = """\
+import os, signal, sys
+import fem.stepping
+def killed(*args, **kwargs):  # the first evaluation of the prepared REVs: step 0
+    os.kill(os.getpid(), signal.SIGKILL)
+fem.stepping.evaluate_state = killed
+from coupling.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_a_run_killed_in_its_step_0_evaluation_resumes_from_its_case_bitwise(reference,
+                                                                              tmp_path):
+    """SIGKILL after preparation, before the step-0 checkpoint could exist: --resume
+    starts it again from DIR/case.toml (no --force needed) and says so."""
+    case, ref = reference
+    out = tmp_path / "killed"
+    proc = subprocess.run([sys.executable, "-c", KILLED_IN_STEP_0, "run", str(case), "--out",
+                           str(out), "--quiet", "--checkpoint-every", "1"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    assert (out / "case.toml").is_file() and manifest_step(out) == -1
+    assert read_csv(out / "steps.csv") == []  # the header only: step 0 never recorded
+    resumed = run(["--resume", str(out)])
+    assert "no checkpoint yet" in resumed.stdout and "starting it again" in resumed.stdout
+    assert_same_run(ref, out)
+    assert not list(out.glob(".previous-*"))
+    assert (out / "case.toml").read_text() == (ref / "case.toml").read_text()
+
+
 def test_sigterm_checkpoints_at_the_next_committed_step_and_exits_143(reference, tmp_path):
     case, ref = reference
     out = tmp_path / "term"
@@ -269,8 +299,13 @@ def test_resume_errors_leave_the_directory_untouched(tmp_path, capsys):
     (out / "case.toml").write_text((CASES / "biaxial_elastic.toml").read_text())
     (out / "steps.csv").write_text("precious\n")
     before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with pytest.raises(ValueError, match="no checkpoint"):  # the API never restarts
+        driver.run_case(driver.load_case(out / "case.toml"), out, resume=True)
+    (out / "case.toml").write_text((CASES / "biaxial_elastic.toml").read_text()
+                                   .replace("nx = 4", "nxx = 4"))
     assert driver.main(["run", "--resume", str(out)]) == 2
-    assert "no checkpoint" in capsys.readouterr().err
+    assert "mesh.nxx" in capsys.readouterr().err
+    (out / "case.toml").write_bytes(before["case.toml"])
     assert driver.main(["run", str(CASES / "biaxial_elastic.toml"), "--resume", str(out)]) == 2
     assert "do not give a CASE" in capsys.readouterr().err
     assert driver.main(["run", "--resume", str(tmp_path / "nowhere")]) == 2
