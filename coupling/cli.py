@@ -2,7 +2,7 @@
 
 Sub-commands are registered by the module that owns them, so that this file stays a
 dispatcher: ``fe2dem rev ...`` lives in :mod:`rev.cli`, ``fe2dem run ...`` in
-:mod:`coupling.driver`. Heavy imports (numba kernels, scikit-fem) happen only inside
+:mod:`coupling.driver`, ``fe2dem compare ...`` in :mod:`coupling.compare`. Heavy imports (numba kernels, scikit-fem) happen only inside
 the chosen sub-command.
 """
 from __future__ import annotations
@@ -69,6 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     from coupling import driver
 
     driver.add_parser(sub)
+    from coupling import compare
+
+    compare.add_parser(sub)
     for p in sub.choices.values():  # --debug after the sub-command too
         _add_debug(p)
     return parser

@@ -236,16 +236,17 @@ def _atomic_write(path: Path, text: str) -> None:
     _atomic_text(path, text)
 
 
-def _write_figures(out: Path, records) -> None:
-    """The figures, each rendered to a temporary folder and renamed into place: an
-    existing figure is replaced only by a complete one."""
+def _write_figures(out: Path) -> None:
+    """The figures of the run in ``out`` (from its records on disk, titled with its case:
+    :mod:`coupling.figures`), each rendered to a temporary folder and renamed into place:
+    an existing figure is replaced only by a complete one."""
     import tempfile
 
     from coupling.figures import write_figures
 
     tmp = Path(tempfile.mkdtemp(dir=out, prefix=".figures."))
     try:
-        write_figures(tmp, records)
+        write_figures(tmp, out)
         for p in tmp.iterdir():
             os.replace(p, out / p.name)
     finally:
@@ -427,7 +428,7 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
     _discard(aside)
     result.signal = checkpointer.signal if checkpointer is not None else None
     if case["output"]["figures"]:
-        _write_figures(out, result.steps)
+        _write_figures(out)
     summary = {"name": case["name"], "completed": result.completed, "reason": result.reason.name,
                "message": result.message, "n_steps": len(result.steps) - 1,
                "n_gauss_points": problem.n_points, "n_dofs": int(problem.assembler.n_dofs),

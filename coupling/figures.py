@@ -1,48 +1,343 @@
-"""The figures of a run: ``reaction.png`` (−top reaction vs −axial strain) and
-``iterations.png`` (Newton iterations and cuts per committed step)."""
+"""The figures of a run, and of several runs side by side, read from their run folders.
+
+A run folder (what ``fe2dem run`` writes) holds ``case.toml``, ``steps.csv``,
+``attempts.csv`` and ``newton.csv``; :func:`read_run` reads them into a :class:`Run`.
+Each figure is built by a function that returns the matplotlib ``Figure`` (nothing
+saved), so that what a reader sees — titles, axis labels, plotted data — can be checked:
+
+- :func:`reaction_figure`: −top reaction [MN/m] vs −axial strain [%], steps accepted
+  without converging marked;
+- :func:`iterations_figure`: Newton iterations per step, the committed attempt's and,
+  stacked on it and drawn distinctly, those spent by refused (cut) attempts, including the
+  attempts of a last step that was never committed;
+- :func:`residuals_figure`: the relative residual of every Newton iterate along the run
+  (``newton.csv``), iterates of refused attempts marked.
+
+Every title names the run (the case's name, and the folder when it differs) and its key
+parameters (:func:`case_parameters`: material kind, χ* and spheres per REV for ``rev``,
+σ3, mesh, strategy). ``fe2dem run`` writes ``reaction.png`` and ``iterations.png`` of its
+own folder (:func:`write_figures`); ``fe2dem compare`` overlays runs
+(:func:`write_comparison`, :mod:`coupling.compare`).
+"""
 from __future__ import annotations
 
+import csv
+import tomllib
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_figures"]
+__all__ = ["Run", "read_run", "case_parameters", "reaction_figure", "iterations_figure",
+           "residuals_figure", "write_figures", "write_comparison", "RUN_FIGURES",
+           "COMPARE_FIGURES"]
+
+RUN_FIGURES = ("reaction.png", "iterations.png")
+COMPARE_FIGURES = ("reaction.png", "iterations.png", "residuals.png")
+REFUSED = "refused (cut) attempts"
 
 
-def write_figures(out, records: list) -> None:
-    """Write both figures into directory ``out`` from the committed step records
-    (``RunResult.steps``; record 0 is the initial state)."""
+def _number(text):
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return text
+
+
+def _read_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+@dataclass
+class Run:
+    """One run folder's records. ``steps``: rows of ``steps.csv`` (row 0: the initial
+    state); ``attempts``/``newton``: rows of ``attempts.csv``/``newton.csv`` ([] when
+    absent); ``case``: the parsed ``case.toml`` ({} when absent or unreadable)."""
+
+    folder: Path
+    steps: list[dict]
+    attempts: list[dict] = field(default_factory=list)
+    newton: list[dict] = field(default_factory=list)
+    case: dict = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        """The case's name, and the folder's in parentheses when it differs."""
+        name = self.case.get("name") if isinstance(self.case.get("name"), str) else None
+        folder = self.folder.resolve().name or str(self.folder)
+        if not name:
+            return folder
+        return name if name == folder else f"{name} ({folder})"
+
+    @property
+    def parameters(self) -> str:
+        return case_parameters(self.case)
+
+    @property
+    def label(self) -> str:
+        p = self.parameters
+        return f"{self.name}: {p}" if p else self.name
+
+
+def read_run(folder) -> Run:
+    """The records of run folder ``folder``; ValueError if it is not one (no
+    ``steps.csv``, or one that cannot be read as a run's)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ValueError(f"{folder} is not a run folder (no such folder)")
+    path = folder / "steps.csv"
+    if not path.is_file():
+        raise ValueError(f"{folder} is not a run folder (no steps.csv)")
+    try:
+        steps = _read_csv(path)
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise ValueError(f"{folder} is not a run folder ({path} cannot be read: {exc})") from None
+    needed = ("step", "axial_strain", "top_reaction", "iterations", "cuts", "reason")
+    if not steps or any(k not in steps[0] for k in needed) or not all(
+            isinstance(r.get(k), float) for r in steps for k in needed if k != "reason"):
+        raise ValueError(f"{folder} is not a run folder ({path} holds no step records with "
+                         f"the columns {', '.join(needed)})")
+    tables = {}
+    for name in ("attempts", "newton"):
+        try:
+            tables[name] = _read_csv(folder / f"{name}.csv")
+        except (OSError, UnicodeDecodeError, csv.Error):
+            tables[name] = []
+    try:
+        case = tomllib.loads((folder / "case.toml").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        case = {}
+    return Run(folder, steps, tables["attempts"], tables["newton"], case)
+
+
+def _g(value, unit: str = "", scale: float = 1.0) -> str:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return str(value)
+    return f"{value / scale:.4g}{unit}"
+
+
+def case_parameters(case: dict) -> str:
+    """The key parameters of a (resolved or raw) case in one line: material kind (χ*,
+    spheres per REV and realizations for ``rev``), σ3, mesh, strategy; keys missing from
+    ``case`` are left out."""
+    parts = []
+    material = case.get("material") if isinstance(case.get("material"), dict) else {}
+    kind = material.get("kind")
+    if kind is not None:
+        parts.append(f"material {kind}")
+    if kind == "rev":
+        if "chi_star" in material:
+            parts.append(f"χ* = {_g(material['chi_star'])}")
+        if "particles" in material:
+            parts.append(f"{material['particles']} spheres/REV")
+        if "realizations" in material:
+            parts.append(f"{material['realizations']} packing(s)")
+    loading = case.get("loading") if isinstance(case.get("loading"), dict) else {}
+    if "confining_pressure" in loading:
+        parts.append(f"σ3 = {_g(loading['confining_pressure'], ' MPa', 1e6)}")
+    mesh = case.get("mesh") if isinstance(case.get("mesh"), dict) else {}
+    if all(k in mesh for k in ("nx", "ny")):
+        parts.append(f"{mesh['nx']}×{mesh['ny']} {mesh.get('element', '')}".rstrip())
+    steps = case.get("steps") if isinstance(case.get("steps"), dict) else {}
+    parts.append(f"strategy {steps.get('strategy', 'strict')}" if case else "")
+    return ", ".join(p for p in parts if p)
+
+
+def _title(runs: list[Run], what: str) -> str:
+    if len(runs) == 1:
+        return f"{runs[0].name} — {what}\n{runs[0].parameters}"
+    return f"{len(runs)} runs — {what}"
+
+
+def _accepted(row) -> bool:
+    return str(row.get("reason", "")).startswith("ACCEPTED")
+
+
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    return plt
 
-    out = Path(out)
-    strain = np.array([r["axial_strain"] for r in records])
-    reaction = np.array([r["top_reaction"] for r in records])
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.plot(-strain, -reaction, "o-", ms=3)
-    ax.set_xlabel("−axial strain [-]")
-    ax.set_ylabel("−top reaction [N/m]")
+
+def _legend(ax):
+    """The legend below the axes, where it hides no data."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(0.0, -0.16), frameon=False)
+
+
+def reaction_figure(runs: list[Run]):
+    """−top reaction [MN/m] vs −axial strain [%] of every run (one line each, labelled
+    with :attr:`Run.label` when several); steps accepted below rtol ringed."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4) if len(runs) > 1 else (6, 4))
+    for run in runs:
+        strain = np.array([-100.0 * r["axial_strain"] for r in run.steps])
+        reaction = np.array([-1e-6 * r["top_reaction"] for r in run.steps])
+        line, = ax.plot(strain, reaction, "o-", ms=3,
+                        label=run.label if len(runs) > 1 else None)
+        accepted = np.array([_accepted(r) for r in run.steps])
+        if accepted.any():
+            ax.plot(strain[accepted], reaction[accepted], "o", ms=7, mfc="none",
+                    color="tab:orange" if len(runs) == 1 else line.get_color(),
+                    label="accepted without converging" if run is runs[0] else None)
+    ax.set_xlabel("−axial strain [%]")
+    ax.set_ylabel("−top reaction [MN/m]")
+    ax.set_title(_title(runs, "reaction vs axial strain"), fontsize=8)
     ax.grid(alpha=0.3)
+    _legend(ax)
     fig.tight_layout()
-    fig.savefig(out / "reaction.png", dpi=120)
-    plt.close(fig)
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    steps = [r["step"] for r in records[1:]]
-    accepted = [str(r["reason"]).startswith("ACCEPTED") for r in records[1:]]
-    colors = ["tab:orange" if a else "tab:blue" for a in accepted]
-    ax.bar(steps, [r["iterations"] for r in records[1:]], color=colors,
-           label="Newton iterations (orange: accepted, not converged)")
-    ax.plot(steps, [r["cuts"] for r in records[1:]], "rx", label="cuts")
+    return fig
+
+
+def iteration_counts(run: Run) -> dict:
+    """Per step (1, 2, ...): the committed attempt's Newton iterations, those of the
+    refused attempts, and the number of refused attempts (from ``attempts.csv``; without
+    it, from ``steps.csv``, which does not count the refused attempts' iterations). A
+    step that was attempted but never committed (the run stopped there) has 0 committed
+    iterations and ``committed`` False."""
+    committed_steps = run.steps[1:]
+    n = len(committed_steps)
+    if run.attempts:
+        n = max(n, max(int(a["step"]) for a in run.attempts))
+    counts = {"step": np.arange(1, n + 1), "committed_iterations": np.zeros(n),
+              "refused_iterations": np.zeros(n), "refused_attempts": np.zeros(n, int),
+              "accepted": np.zeros(n, bool), "committed": np.zeros(n, bool)}
+    for r in committed_steps:
+        i = int(r["step"]) - 1
+        counts["committed"][i] = True
+        counts["accepted"][i] = _accepted(r)
+        counts["committed_iterations"][i] = r["iterations"]
+        counts["refused_attempts"][i] = int(r["cuts"])
+    if run.attempts:
+        counts["refused_attempts"][:] = 0
+        for a in run.attempts:
+            i = int(a["step"]) - 1
+            if str(a.get("committed")) == "True":
+                counts["committed_iterations"][i] = a["iterations"]
+            else:
+                counts["refused_iterations"][i] += a["iterations"]
+                counts["refused_attempts"][i] += 1
+    return counts
+
+
+def iterations_figure(runs: list[Run]):
+    """Newton iterations per step: the committed attempt's as a solid bar (orange when
+    the step was accepted without converging, for one run), the refused attempts'
+    stacked on it, hatched and red-edged, with the number of refused attempts above
+    (``×n``); nothing is drawn for a step without cuts."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.5, 4) if len(runs) > 1 else (6, 4))
+    width = 0.8 / len(runs)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    refused_labelled = False
+    for k, run in enumerate(runs):
+        c = iteration_counts(run)
+        x = c["step"] + (k - (len(runs) - 1) / 2) * width
+        color = colors[k % len(colors)]
+        if len(runs) == 1:
+            face = ["tab:orange" if a else "tab:blue" for a in c["accepted"]]
+            label = "committed attempt (orange: accepted, not converged)"
+        else:
+            face, label = color, run.label
+        ax.bar(x, c["committed_iterations"], width, color=face, label=label)
+        cut = c["refused_attempts"] > 0
+        if cut.any():
+            ax.bar(x[cut], c["refused_iterations"][cut], width,
+                   bottom=c["committed_iterations"][cut], color="white",
+                   edgecolor="tab:red", hatch="///", linewidth=0.8,
+                   label=None if refused_labelled else REFUSED)
+            refused_labelled = True
+            for xi, top, n in zip(x[cut], (c["committed_iterations"] + c["refused_iterations"])[cut],
+                                  c["refused_attempts"][cut]):
+                ax.annotate(f"×{n}", (xi, top), ha="center", va="bottom", fontsize=6,
+                            color="tab:red")
     ax.set_xlabel("step")
-    ax.set_ylabel("count")
-    ax.legend(fontsize=7)
-    n_acc = sum(accepted)
-    if n_acc:
-        worst = max(float(r["relative_residual"]) for r, a in zip(records[1:], accepted) if a)
-        ax.set_title(f"{n_acc} of {len(steps)} steps accepted below rtol; "
-                     f"largest relative residual {worst:.2e}", fontsize=8)
+    ax.set_ylabel("Newton iterations")
+    books = []
+    for run in runs:
+        c = iteration_counts(run)
+        n_acc = int(c["accepted"].sum())
+        text = f"{int(c['refused_attempts'].sum())} refused attempts " \
+               f"({int(c['refused_iterations'].sum())} iterations)"
+        if n_acc:
+            worst = max(float(r["relative_residual"]) for r in run.steps[1:] if _accepted(r))
+            text += f"\n{n_acc} of {int(c['committed'].sum())} steps accepted below rtol, " \
+                    f"largest relative residual {worst:.2e}"
+        books.append(text)
+    title = _title(runs, "Newton iterations per step")
+    if len(runs) == 1:
+        title += "\n" + books[0]
+    ax.set_title(title, fontsize=8)
+    _legend(ax)
     fig.tight_layout()
-    fig.savefig(out / "iterations.png", dpi=120)
-    plt.close(fig)
+    return fig
+
+
+def residual_history(run: Run) -> dict:
+    """Every Newton iterate of ``newton.csv`` in order: ``iterate`` (0, 1, ...),
+    ``relative_residual``, ``refused`` (the iterate belongs to an attempt that was not
+    committed, by ``attempts.csv``) and ``step``."""
+    committed = {(int(a["step"]), int(a["attempt"])) for a in run.attempts
+                 if str(a.get("committed")) == "True"}
+    rows = [r for r in run.newton if isinstance(r.get("relative_residual"), float)]
+    refused = np.array([bool(run.attempts) and (int(r["step"]), int(r["attempt"]))
+                        not in committed for r in rows], bool)
+    return {"iterate": np.arange(len(rows)),
+            "relative_residual": np.array([r["relative_residual"] for r in rows]),
+            "refused": refused, "step": np.array([int(r["step"]) for r in rows], int)}
+
+
+def residuals_figure(runs: list[Run]):
+    """The relative residual ‖R‖/‖R_ref‖ of every Newton iterate along each run (log
+    scale), iterates of refused attempts marked ×."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.5, 4) if len(runs) > 1 else (6, 4))
+    refused_labelled = False
+    for run in runs:
+        h = residual_history(run)
+        y = np.where(h["relative_residual"] > 0, h["relative_residual"], np.nan)
+        line, = ax.plot(h["iterate"], y, ".-", ms=2, lw=0.7, label=run.label)
+        if h["refused"].any():
+            ax.plot(h["iterate"][h["refused"]], y[h["refused"]], "x", ms=4,
+                    color=line.get_color(),
+                    label=None if refused_labelled else f"iterates of {REFUSED}")
+            refused_labelled = True
+    ax.set_yscale("log")
+    ax.set_xlabel("Newton iterate along the run (every attempt)")
+    ax.set_ylabel("relative residual")
+    ax.set_title(_title(runs, "residual history"), fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    _legend(ax)
+    fig.tight_layout()
+    return fig
+
+
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+    try:
+        fig.savefig(path, dpi=120)
+    finally:
+        plt.close(fig)
+
+
+def write_figures(out, run_folder=None) -> None:
+    """Write ``reaction.png`` and ``iterations.png`` of the run in ``run_folder``
+    (default: ``out``) into directory ``out``."""
+    run = read_run(out if run_folder is None else run_folder)
+    out = Path(out)
+    _save(reaction_figure([run]), out / "reaction.png")
+    _save(iterations_figure([run]), out / "iterations.png")
+
+
+def write_comparison(out, runs: list[Run]) -> list[Path]:
+    """Write :data:`COMPARE_FIGURES` of ``runs`` overlaid into directory ``out``."""
+    out = Path(out)
+    paths = []
+    for name, draw in zip(COMPARE_FIGURES, (reaction_figure, iterations_figure,
+                                            residuals_figure)):
+        _save(draw(runs), out / name)
+        paths.append(out / name)
+    return paths
