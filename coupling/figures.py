@@ -94,8 +94,10 @@ def read_run(folder) -> Run:
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise ValueError(f"{folder} is not a run folder ({path} cannot be read: {exc})") from None
     needed = ("step", "axial_strain", "top_reaction", "iterations", "cuts", "reason")
-    if not steps or any(k not in steps[0] for k in needed) or not all(
-            isinstance(r.get(k), float) for r in steps for k in needed if k != "reason"):
+    complete = lambda r: all(isinstance(r.get(k), float) for k in needed if k != "reason")
+    if steps and not complete(steps[-1]):
+        steps = steps[:-1]  # a row cut short by a kill
+    if not steps or any(k not in steps[0] for k in needed) or not all(map(complete, steps)):
         raise ValueError(f"{folder} is not a run folder ({path} holds no step records with "
                          f"the columns {', '.join(needed)})")
     tables = {}

@@ -126,6 +126,9 @@ def test_iterations_figure_draws_the_refused_attempts_apart_from_the_committed(t
     assert "40 spheres/REV" in t and "strategy strict" in t
     assert "3 refused attempts (21 iterations)" in t and "1 of 3 steps accepted" in t
     assert "[%]" in saved["reaction.png"].axes[0].get_xlabel()
+    with open(folder / "steps.csv", "a") as fh:  # a row cut short by a kill
+        fh.write("4,0.004,-0.004,-0.0")
+    assert len(read_run(folder).steps) == 4
 
 
 # --- fe2dem compare ----------------------------------------------------------------------
