@@ -12,7 +12,8 @@ Protocol (deterministic by ``seed``):
 5. the strain reference h_ref is set to the prepared cell.
 
 Prepared assemblies are cached on disk (``$FE2DEM_CACHE`` or ``~/.cache/fe2dem``) under a
-hash of every parameter, the seed and this protocol's version.
+hash of every parameter that changes the packing (not the bond strengths δn0, δt0, α, χ*:
+:func:`preparing_bond_fields`), the seed, this protocol's version and the code.
 """
 from __future__ import annotations
 
@@ -187,13 +188,21 @@ def _code_fingerprint() -> str:
     return h.hexdigest()[:16]
 
 
+def preparing_bond_fields(bonds: BondParams) -> dict:
+    """The bond parameters that change a prepared packing: whether bonds exist, their
+    stiffnesses (through the time step and the measured ω_max) and the creation gap. The
+    strengths δn0, δt0, α and χ* act only once the REV is loaded (bonds are created last,
+    at zero force, with χ = 1), so a χ* or δ0 series shares one packing per seed."""
+    return {"active": bonds.active, "kn": bonds.kn, "kt": bonds.kt, "gap": bonds.gap}
+
+
 def cache_key(particles, contact, bonds, dynamics, servo, sigma0, seed) -> str:
     payload = {
         "version": PROTOCOL_VERSION,
         "code": _code_fingerprint(),
         "particles": particles.to_dict(), "contact": contact.to_dict(),
-        "bonds": bonds.to_dict(), "dynamics": dynamics.to_dict(), "servo": servo.to_dict(),
-        "sigma0": float(sigma0), "seed": int(seed),
+        "bonds": preparing_bond_fields(bonds), "dynamics": dynamics.to_dict(),
+        "servo": servo.to_dict(), "sigma0": float(sigma0), "seed": int(seed),
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:24]
 
@@ -224,7 +233,10 @@ def prepare(particles: ParticleParams | None = None, contact: ContactParams | No
         key = cache_key(particles, contact, bonds, dynamics, servo, sigma0, seed)
         path = os.path.join(cache_dir(), f"rev-{key}.npz")
         if os.path.exists(path):
-            return Assembly.load(path)
+            a = Assembly.load(path)
+            # the entry may come from a scene with other bond strengths (same packing)
+            a.bonds = bonds
+            return a
 
     a = loose_assembly(particles, dc_replace(contact, friction=0.0), bonds, dynamics,
                        servo, seed)

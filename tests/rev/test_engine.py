@@ -237,3 +237,20 @@ def test_biaxial_holds_sigma3_through_bond_avalanches():
     assert np.abs(held["sig_zz"] + 20e6).max() < 0.01 * 20e6
     assert held["held_steps"].sum() > 0 and free["held_steps"].sum() == 0
     assert np.abs(free["sig_zz"] + 20e6).max() > 0.05 * 20e6
+
+
+def test_bond_strengths_share_one_prepared_packing(tmp_path, monkeypatch):
+    """χ*, α, δn0 and δt0 act only once the REV is loaded (bonds are created last, at
+    zero force): a χ* or δ0 series prepares each packing once (issue 13), and the shared
+    entry is bitwise what an uncached preparation of either scene gives."""
+    monkeypatch.setenv("FE2DEM_CACHE", str(tmp_path))
+    pp = ParticleParams(n_particles=30)
+    scenes = [BondParams(chi_star=2.0), BondParams(chi_star=3.0, alpha=2.0, delta_n0=5e-6)]
+    cached = [prepare(pp, bonds=b, sigma0=20e6, seed=4) for b in scenes]
+    assert len(list(tmp_path.glob("rev-*.npz"))) == 1
+    fresh = prepare(pp, bonds=scenes[1], sigma0=20e6, seed=4, cache=False)
+    assert cached[1].bitwise_equal(fresh) and cached[0].bitwise_equal(fresh)
+    assert cached[0].bonds == scenes[0] and cached[1].bonds == scenes[1]
+    # a bond stiffness changes the time step, hence the packing: its own entry
+    prepare(pp, bonds=BondParams(kn=2e7, chi_star=2.0), sigma0=20e6, seed=4)
+    assert len(list(tmp_path.glob("rev-*.npz"))) == 2
