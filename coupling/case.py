@@ -173,9 +173,10 @@ def check_name(name) -> str:
 
 def _material_class(kind):
     """The parameter dataclass of a built-in material kind (None for an extra kind)."""
-    if kind in ("elastic", "softening"):
-        from fem import DamageParams, ElasticParams
-        return ElasticParams if kind == "elastic" else DamageParams
+    if kind in ("elastic", "softening", "staircase"):
+        from fem import DamageParams, ElasticParams, StaircaseParams
+        return {"elastic": ElasticParams, "softening": DamageParams,
+                "staircase": StaircaseParams}[kind]
     if kind == "rev":
         from rev.point import RevParams
         return RevParams
@@ -209,13 +210,17 @@ def _resolve_material(material: dict) -> dict:
             raise ValueError(f"{where} must be true or false, got {value!r}")
         elif want == "str" and not isinstance(value, str):
             raise ValueError(f"{where} must be a string, got {value!r}")
+        elif want == "tuple":  # a TOML array (e.g. staircase.jump_direction)
+            if not isinstance(value, (list, tuple)):
+                raise ValueError(f"{where} must be an array of numbers, got {value!r}")
+            value = [_number(f"{where}[{i}]", v, float) for i, v in enumerate(value)]
         out[key] = value
     ordered = {"kind": kind}  # the dataclass's order, its defaults written out
     for name, f in fields.items():
         if name in out:
             ordered[name] = out[name]
         elif f.default is not dataclasses.MISSING:
-            ordered[name] = f.default
+            ordered[name] = list(f.default) if isinstance(f.default, tuple) else f.default
     ordered.update({k: v for k, v in material.items() if k != "kind" and k not in fields})
     return ordered
 

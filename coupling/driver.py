@@ -34,6 +34,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import sys
 import time
@@ -611,7 +612,12 @@ def run_command(args) -> int:
         print(f"{books['accepted_steps']} of {books['steps']} steps accepted without "
               f"converging ({', '.join(f'{k} {v}' for k, v in books['accepted_by_reason'].items())}); "
               f"largest accepted relative residual {books['max_accepted_relative_residual']:.3g}")
-    print(f"{result.message}; output in {out}")
+    # fem's load parameter ("time" t) is the compressive axial strain −ε_yy: say so
+    message = re.sub(r"(to |\()time (\S+?)( of (\S+?))?(\)|$)",
+                     lambda m: f"{m[1]}axial strain {-float(m[2]):.6g}"
+                               + (f" of {-float(m[4]):.6g}" if m[4] else "") + m[5],
+                     result.message)
+    print(f"{message}; output in {out}")
     if result.interrupted:
         print(f"fe2dem: continue with: fe2dem run --resume {out}", file=sys.stderr)
         return 128 + int(result.signal) if result.signal else 1

@@ -61,6 +61,13 @@ def _softening(params: dict, ctx: MaterialContext):
                            ctx.initial_stress, ctx.initial_sigma_zz)
 
 
+def _staircase(params: dict, ctx: MaterialContext):
+    from fem import StaircaseParams, StaircaseSoftening
+
+    return StaircaseSoftening(_dataclass_params(StaircaseParams, params, "staircase"),
+                              ctx.n_points, ctx.initial_stress, ctx.initial_sigma_zz)
+
+
 def _rev(params: dict, ctx: MaterialContext):
     from coupling.material import rev_factory
 
@@ -68,7 +75,7 @@ def _rev(params: dict, ctx: MaterialContext):
 
 
 MATERIAL_KINDS: Mapping[str, MaterialFactory] = MappingProxyType(
-    {"elastic": _elastic, "softening": _softening, "rev": _rev})
+    {"elastic": _elastic, "softening": _softening, "staircase": _staircase, "rev": _rev})
 
 
 def material_factory(kind, extra_materials: Mapping[str, MaterialFactory] | None = None

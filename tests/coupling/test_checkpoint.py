@@ -368,3 +368,42 @@ def test_checkpoint_seconds_is_a_wall_time_interval(tmp_path, monkeypatch):
     written.clear()
     driver.run_case(case, tmp_path / "never", checkpoint_every=0, checkpoint_seconds=0)
     assert written == [] and not (tmp_path / "never" / "checkpoint").exists()
+
+
+KILL_AFTER_MANIFEST = """\
+import os, signal, sys, json
+from coupling import checkpoint
+write = checkpoint._atomic_text
+def write_then_die(path, text):  # SIGKILL right after the checkpoint of step K is complete
+    write(path, text)
+    if str(path).endswith("manifest.json") and json.loads(text)["step"] == int(os.environ["K"]):
+        os.kill(os.getpid(), signal.SIGKILL)
+checkpoint._atomic_text = write_then_die
+from coupling.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_sigkill_on_the_floor_path_then_resume_is_bitwise(tmp_path):
+    """The analytic staircase case (cases/biaxial_staircase.toml) through its jumps with
+    strategy = "floor": killed right after the checkpoint of the step that follows its
+    first ACCEPTED_AT_FLOOR step, resumed, it ends bitwise where the uninterrupted run
+    does (the floor's probes and the accepted best iterate are restored from the step
+    boundary like any other step)."""
+    text = (CASES / "biaxial_staircase.toml").read_text().replace("xdmf = false", "xdmf = true")
+    case = tmp_path / "case.toml"
+    case.write_text(text)
+    run([str(case), "--out", str(tmp_path / "ref")])
+    steps = read_csv(tmp_path / "ref" / "steps.csv")
+    accepted = [int(s["step"]) for s in steps if s["reason"] == "ACCEPTED_AT_FLOOR"]
+    assert len(accepted) >= 2, steps
+    k = accepted[0] + 1
+    out = tmp_path / "killed"
+    proc = subprocess.run([sys.executable, "-c", KILL_AFTER_MANIFEST, "run", str(case), "--out",
+                           str(out), "--quiet", "--checkpoint-every", "1"],
+                          capture_output=True, text=True, timeout=300, env={**os.environ, "K": str(k)})
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    assert manifest_step(out) == k and not (out / "summary.json").exists()
+    run(["--resume", str(out)])
+    assert_same_run(tmp_path / "ref", out)
+    assert [s["reason"] for s in read_csv(out / "steps.csv")].count("ACCEPTED_AT_FLOOR") == len(accepted)

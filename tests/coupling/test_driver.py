@@ -126,7 +126,7 @@ def test_fe2dem_run_without_a_case_runs_the_default(tmp_path, monkeypatch):
 
 
 def test_builtin_material_kinds_are_fixed():
-    assert set(MATERIAL_KINDS) == {"elastic", "softening", "rev"}
+    assert set(MATERIAL_KINDS) == {"elastic", "softening", "staircase", "rev"}
     with pytest.raises(TypeError):
         MATERIAL_KINDS["test_kind"] = MATERIAL_KINDS["elastic"]
 
