@@ -17,7 +17,8 @@ case whose estimated size (:func:`case_size`) exceeds the available memory::
                 strategy (strict|floor|carry|viscous), accept_cap, floor_factor,
                 floor_probes, viscosity, accept_max_increment,
                 easy_iterations, max_steps   (increments in axial strain)
-    [newton]    atol [N/m], rtol, stol, max_iterations, line_search
+    [newton]    atol [N/m], rtol, stol, stol_rtol, max_iterations, stagnation_iterations,
+                line_search, tangent_every (1 full Newton, K > 1 modified, 0 once per solve)
     [output]    xdmf (bool), figures (bool)
 
 The default case (``fe2dem run`` without CASE) is the one file ``cases/biaxial_rev.toml``,
@@ -53,13 +54,15 @@ SCHEMA: dict[str, dict] = {
               "strategy": "strict", "accept_cap": 2e-2, "floor_factor": 8.0,
               "floor_probes": 6, "viscosity": 0.0, "accept_max_increment": math.inf},
     "newton": {"atol": 1e-10, "rtol": 1e-8, "stol": 0.0, "stol_rtol": 1e-6,
-               "max_iterations": 20, "stagnation_iterations": 0, "line_search": False},
+               "max_iterations": 20, "stagnation_iterations": 0, "line_search": False,
+               # 1 full Newton; K > 1 re-form the tangent every K iterations; 0 once per solve
+               "tangent_every": 1},
     "output": {"xdmf": True, "figures": True},
 }
 TYPES = {"element": str, "platens": str, "axial_strain": list, "line_search": bool,
          "xdmf": bool, "figures": bool, "nx": int, "ny": int, "easy_iterations": int,
          "max_steps": int, "max_iterations": int, "strategy": str, "floor_probes": int,
-         "stagnation_iterations": int}
+         "stagnation_iterations": int, "tangent_every": int}
 
 DEFAULT_CASE = ("cases", "biaxial_rev.toml")  # (package, file): cases/biaxial_rev.toml
 
@@ -86,6 +89,7 @@ RANGES = {
     "stol": (0.0, 1.0, False, False, ""), "stol_rtol": (0.0, 1.0, False, False, ""),
     "max_iterations": (1, 10_000, False, False, ""),
     "stagnation_iterations": (0, 10_000, False, False, ""),
+    "tangent_every": (0, 10_000, False, False, "(0 = once per solve, 1 = full Newton)"),
 }
 # upper bounds of material parameters the material classes leave open (SI)
 MATERIAL_RANGES = {

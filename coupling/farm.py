@@ -1,7 +1,9 @@
 """Where the REVs live: one process (:class:`SerialFarm`) or MPI ranks (:class:`MpiFarm`).
 
 Both have the same interface, used by :class:`coupling.material.RevPoints`:
-``evaluate(strain (ngp,3)) -> (stress, tangent, status, diagnostics)``, ``commit()``,
+``evaluate(strain (ngp,3), tangent=True) -> (stress, tangent, status, diagnostics)``,
+``form_tangent(strain) -> (tangent, status, diagnostics)`` (the tangents of the last
+evaluation, formed now where ``tangent=False`` skipped them), ``commit()``,
 ``initial_stress()``, ``initial_tangent()``, ``state_dict()``, ``load_state_dict()``, ``close()``, and for
 checkpoints ``save_checkpoint(directory, tag)`` / ``load_checkpoint(directory, description)``
 (:mod:`coupling.checkpoint`): each rank writes its own block of REVs to its own file, keyed
@@ -11,8 +13,9 @@ files hold them (so the number of ranks may change between the two).
 MPI: every rank owns a fixed contiguous block of Gauss points [lo, hi), resident for the
 whole run (REVs are prepared on the rank that owns them, seeds from the Gauss-point id).
 Rank 0 runs the FE solver and is the only caller of the interface; the other ranks sit
-in :meth:`MpiFarm.serve`. Per Newton iteration only the strains go out (one broadcast)
-and stress/tangent/status/diagnostics come back (one gather), concatenated in rank
+in :meth:`MpiFarm.serve`. Per evaluation only the strains and the tangent flag go out
+(one broadcast) and stress/tangent/status/diagnostics come back (one gather); a tangent
+formed afterwards is one more broadcast (the strains, checked) and gather; concatenated in rank
 order = Gauss-point order, so results are bitwise those of a serial run. An exception
 on any rank travels back in the gather and is raised on rank 0 with its Gauss-point id;
 rank 0 then stops every rank, so nothing hangs.
@@ -61,11 +64,22 @@ class SerialFarm:
         self.cells = cells_class()(params, np.arange(n_points), sigma0)
         self.timings = {"evaluate": 0.0, "communication": 0.0}
 
-    def evaluate(self, strain):
+    def evaluate(self, strain, tangent: bool = True):
         t0 = time.perf_counter()
-        out = self.cells.evaluate(np.asarray(strain, dtype=np.float64))
+        out = self.cells.evaluate(np.asarray(strain, dtype=np.float64), tangent=bool(tangent))
         self.timings["evaluate"] += time.perf_counter() - t0
         return out
+
+    def form_tangent(self, strain):
+        t0 = time.perf_counter()
+        out = self.cells.form_tangent(np.asarray(strain, dtype=np.float64))
+        self.timings["evaluate"] += time.perf_counter() - t0
+        return out
+
+    @property
+    def tangents_formed(self) -> int:
+        """REV tangents formed so far (every block): a cost counter."""
+        return int(self.cells.tangents_formed)
 
     def commit(self):
         self.cells.commit()
@@ -128,8 +142,13 @@ class MpiFarm:
     # ---- the work each rank does on its own block
     def _local(self, command, payload):
         try:
-            if command == "evaluate":
-                return "ok", self.cells.evaluate(payload[self.lo:self.hi])
+            if command == "evaluate":  # payload: (strain (ngp, 3), tangent flag)
+                strain, tangent = payload
+                return "ok", self.cells.evaluate(strain[self.lo:self.hi], tangent=tangent)
+            if command == "form_tangent":  # payload: the strain of that evaluation
+                return "ok", self.cells.form_tangent(payload[self.lo:self.hi])
+            if command == "tangents_formed":
+                return "ok", int(self.cells.tangents_formed)
             if command == "commit":
                 self.cells.commit()
                 return "ok", None
@@ -184,13 +203,26 @@ class MpiFarm:
             self.comm.gather(self._local(command, payload), root=0)
 
     # ---- the interface (rank 0)
-    def evaluate(self, strain):
-        parts = self._call("evaluate", np.ascontiguousarray(strain, dtype=np.float64))
+    def evaluate(self, strain, tangent: bool = True):
+        parts = self._call("evaluate", (np.ascontiguousarray(strain, dtype=np.float64),
+                                        bool(tangent)))
         stress = np.concatenate([p[0] for p in parts])
         tangent = np.concatenate([p[1] for p in parts])
         status = np.concatenate([p[2] for p in parts])
         diag = {k: np.concatenate([p[3][k] for p in parts]) for k in DIAGNOSTICS}
         return stress, tangent, status, diag
+
+    def form_tangent(self, strain):
+        parts = self._call("form_tangent", np.ascontiguousarray(strain, dtype=np.float64))
+        tangent = np.concatenate([p[0] for p in parts])
+        status = np.concatenate([p[1] for p in parts])
+        diag = {k: np.concatenate([p[2][k] for p in parts]) for k in DIAGNOSTICS}
+        return tangent, status, diag
+
+    @property
+    def tangents_formed(self) -> int:
+        """REV tangents formed so far on every rank: a cost counter."""
+        return int(sum(self._call("tangents_formed")))
 
     def commit(self):
         self._call("commit")

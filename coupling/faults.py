@@ -31,11 +31,11 @@ class FaultyCells(RevCells):
         super().__init__(*args, **kwargs)
         self.fault = parse(os.environ["FE2DEM_INJECT_FAULT"])
 
-    def _point(self, i, strain):
+    def _point(self, i, strain, tangent=True):
         gid, kind = self.fault
         if self.gauss_ids[i] == gid and kind == "raise":
             raise RuntimeError("injected fault (FE2DEM_INJECT_FAULT)")
-        out = super()._point(i, strain)
+        out = super()._point(i, strain, tangent)
         if self.gauss_ids[i] == gid:
             out = out[:3] + (int(RevStatus.NOT_BALANCED),) + out[4:]
         return out

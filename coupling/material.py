@@ -24,20 +24,34 @@ class RevPoints:
         self.n_points = n_points
         self.suggested_step_factor = 1.0
         self.last_diagnostics = None
+        self._last_strain = None  # of the last evaluate (form_tangent's)
 
-    def evaluate(self, strain):
+    def evaluate(self, strain, tangent: bool = True):
+        """``tangent=False``: residual only — no REV forms its tangent (the returned one is
+        NaN); :meth:`form_tangent` forms them afterwards if they are needed."""
         strain = np.asarray(strain, dtype=np.float64)
         if strain.shape != (self.n_points, 3):
             raise ValueError(f"strain has shape {strain.shape}, expected ({self.n_points}, 3)")
-        stress, tangent, status, diag = self.farm.evaluate(strain)
+        stress, tangent, status, diag = self.farm.evaluate(strain, tangent=tangent)
         self.last_diagnostics = diag
-        failed = np.flatnonzero(status)
-        if failed.size:  # divergence is data; say where, Newton decides what to do
-            shown = ", ".join(f"{g} ({describe(status[g])})" for g in failed[:10])
-            more = f" and {failed.size - 10} more" if failed.size > 10 else ""
-            print(f"fe2dem: REV failure at Gauss point(s) {shown}{more}", file=sys.stderr,
-                  flush=True)
+        self._last_strain = strain.copy()
+        _report_failures(status)
         return stress, tangent, status, diag
+
+    def form_tangent(self):
+        """(tangent (ngp,3,3), status (ngp,), diagnostics) of the last :meth:`evaluate`,
+        the tangents it skipped formed now (see :mod:`fem.material`)."""
+        if getattr(self, "_last_strain", None) is None:
+            raise RuntimeError("form_tangent() before evaluate()")
+        tangent, status, diag = self.farm.form_tangent(self._last_strain)
+        self.last_diagnostics = diag
+        _report_failures(status)
+        return tangent, status, diag
+
+    @property
+    def tangents_formed(self) -> int:
+        """REV tangents formed so far (all Gauss points, all ranks): a cost counter."""
+        return self.farm.tangents_formed
 
     @staticmethod
     def describe_status(code: int) -> str:
@@ -70,6 +84,15 @@ class RevPoints:
 
     def close(self):
         self.farm.close()
+
+
+def _report_failures(status) -> None:
+    failed = np.flatnonzero(status)
+    if failed.size:  # divergence is data; say where, Newton decides what to do
+        shown = ", ".join(f"{g} ({describe(status[g])})" for g in failed[:10])
+        more = f" and {failed.size - 10} more" if failed.size > 10 else ""
+        print(f"fe2dem: REV failure at Gauss point(s) {shown}{more}", file=sys.stderr,
+              flush=True)
 
 
 def make_farm(params: RevParams, n_points: int, sigma0: float, comm=None):

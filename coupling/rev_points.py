@@ -8,6 +8,12 @@ to plane-strain Voigt; ``commit`` makes the trial states the committed ones. The
 module is what runs on each block of REVs. The status of a Gauss point is its REV's
 :class:`rev.RevStatus` code (0 ok; the nonzero codes name the reason).
 
+Residual only: ``evaluate(strain, tangent=False)`` makes no tangent (``rev.respond`` with
+``columns=()``) and returns a NaN tangent; ``form_tangent(strain)`` forms the tangents of
+that last evaluation afterwards (the same bits as ``tangent=True`` would have given, its
+status TANGENT_FAILED or NON_FINITE where it fails), so a caller pays for a tangent only
+where it uses one (:mod:`fem.newton`).
+
 REVs per Gauss point: ``realizations = K`` prepared packings with seeds ``seed + k``;
 Gauss point g gets realisation ``g mod K`` (K = 1: one REV cloned everywhere).
 """
@@ -15,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rev.point import DIAGNOSTICS, TANGENTS, RevParams, prepare_realization, \
+from rev.point import DIAGNOSTICS, TANGENTS, RevParams, form_tangent, prepare_realization, \
     pressure_from_stress, respond
 from rev.status import RevStatus
 
@@ -70,6 +76,9 @@ class RevCells:
         # under way), and the residual of a converged step must stay what it was
         self.committed_response = [None] * len(self.committed)
         self.trial_response = [None] * len(self.committed)
+        # the 3×3 stress of a trial evaluated without its tangent (None: none pending)
+        self.trial_pending = [None] * len(self.committed)
+        self.tangents_formed = 0  # REV tangents formed (successfully) by this block: a cost counter
         self._measure_committed()
 
     def _measure_committed(self) -> None:
@@ -98,46 +107,102 @@ class RevCells:
             out[i] = by_realization[k]
         return out
 
-    def _point(self, i: int, strain: np.ndarray):
-        """(trial, stress, tangent, status, diagnostics, pressure) of local point i."""
+    def _point(self, i: int, strain: np.ndarray, tangent: bool = True):
+        """(trial, stress, tangent, status, diagnostics, pressure, 3×3 stress or None) of
+        local point i; without ``tangent`` the tangent is NaN and the 3×3 stress is what
+        :meth:`form_tangent` needs (None when nothing is pending: a cached response)."""
         cached = self.committed_response[i]
         if cached is not None and np.array_equal(cached[0], strain):
             d = dict(cached[4])
             d["dem_steps"] = 0.0
             d["rev_seconds"] = d["tangent_seconds"] = 0.0
-            return self.committed[i], cached[1], cached[2], cached[3], d, self.pressure[i]
-        return _plane(respond(self.committed[i], strain_to_tensor(strain), self.params,
-                              pressure=self.pressure[i], columns=PLANE_ROWS))
+            return self.committed[i], cached[1], cached[2], cached[3], d, self.pressure[i], \
+                None
+        r = respond(self.committed[i], strain_to_tensor(strain), self.params,
+                    pressure=self.pressure[i], columns=PLANE_ROWS if tangent else ())
+        if tangent and r.status == RevStatus.OK:
+            self.tangents_formed += 1
+        pending = r.stress if not tangent and r.status == RevStatus.OK else None
+        return _plane(r) + (pending,)
 
-    def evaluate(self, strain: np.ndarray):
-        """strain (n_local, 3) → stress (n,3), tangent (n,3,3), status (n,), diag {name: (n,)}."""
+    def evaluate(self, strain: np.ndarray, tangent: bool = True):
+        """strain (n_local, 3) → stress (n,3), tangent (n,3,3), status (n,), diag {name: (n,)};
+        ``tangent=False``: the tangent is NaN (see :meth:`form_tangent`)."""
         n = len(self.committed)
         stress = np.zeros((n, 3))
-        tangent = np.zeros((n, 3, 3))
+        tangents = np.zeros((n, 3, 3))
         status = np.zeros(n, np.int64)
         diag = {k: np.zeros(n) for k in DIAGNOSTICS}
         for i in range(n):
             try:
-                trial, s, c, st, d, p = self._point(i, strain[i])
+                trial, s, c, st, d, p, pending = self._point(i, strain[i], tangent)
             except Exception as exc:  # an REV bug or bad state: name the Gauss point
                 raise RevError(int(self.gauss_ids[i]), f"{type(exc).__name__}: {exc}") from exc
             self.trial[i] = trial
             self.trial_pressure[i] = p
             self.trial_response[i] = (np.array(strain[i], dtype=np.float64), s, c, st, d)
-            stress[i], tangent[i], status[i] = s, c, st
+            self.trial_pending[i] = pending
+            stress[i], status[i] = s, st
+            tangents[i] = c if tangent else np.nan
             for k in DIAGNOSTICS:
                 diag[k][i] = d[k]
-        return stress, tangent, status, diag
+        return stress, tangents, status, diag
+
+    def form_tangent(self, strain: np.ndarray):
+        """The tangents of the last :meth:`evaluate`, formed now where it skipped them:
+        tangent (n,3,3), status (n,), diag {name: (n,)} (that evaluation's, with the
+        tangent's cost added to ``dem_steps``, ``rev_seconds``, ``tangent_seconds``).
+
+        ``strain`` (n_local, 3) must be that evaluation's (checked: a tangent of another
+        state must never be formed by mistake). A Gauss point whose tangent fails gets
+        TANGENT_FAILED (or NON_FINITE, or a perturbation probe's status)."""
+        n = len(self.committed)
+        tangents = np.zeros((n, 3, 3))
+        status = np.zeros(n, np.int64)
+        diag = {k: np.zeros(n) for k in DIAGNOSTICS}
+        for i in range(n):
+            response = self.trial_response[i]
+            if response is None or not np.array_equal(response[0], strain[i]):
+                raise RuntimeError(f"form_tangent() at Gauss point {int(self.gauss_ids[i])}: "
+                                   f"not the strain of the last evaluate()")
+            e, s, c, st, d = response
+            sigma = self.trial_pending[i]
+            if sigma is not None:
+                try:
+                    c6, extra, st, seconds = form_tangent(
+                        self.committed[i], self.trial[i], strain_to_tensor(e), sigma,
+                        self.params, pressure=self.pressure[i], columns=PLANE_ROWS)
+                except Exception as exc:
+                    raise RevError(int(self.gauss_ids[i]),
+                                   f"{type(exc).__name__}: {exc}") from exc
+                self.tangents_formed += st == RevStatus.OK
+                c = tangent6_to_plane(c6)
+                st = int(st)
+                d = dict(d)
+                d["dem_steps"] += float(extra)
+                d["rev_seconds"] += seconds
+                d["tangent_seconds"] += seconds
+                self.trial_response[i] = (e, s, c, st, d)
+                self.trial_pending[i] = None
+            tangents[i], status[i] = c, st
+            for k in DIAGNOSTICS:
+                diag[k][i] = d[k]
+        return tangents, status, diag
 
     def commit(self) -> None:
         if any(t is None for t in self.trial):
             raise RuntimeError("commit() before evaluate(): no trial state to commit")
+        if any(p is not None for p in self.trial_pending):
+            # the committed response is the next step's predictor: it must hold its tangent
+            raise RuntimeError("commit() of a state whose tangent was not formed: call "
+                               "form_tangent() first")
         self.committed = self.trial
         self.committed_response = self.trial_response
         self.pressure = self.trial_pressure
         self.trial = [None] * len(self.committed)
         self.trial_response = [None] * len(self.committed)
         self.trial_pressure = [None] * len(self.committed)
+        self.trial_pending = [None] * len(self.committed)
 
     def state_dict(self) -> dict:
         out = {}
@@ -170,6 +235,7 @@ class RevCells:
                 self.committed_response[i] = None
         self.trial = [None] * len(self.committed)
         self.trial_response = [None] * len(self.committed)
+        self.trial_pending = [None] * len(self.committed)
         self._measure_committed()
 
 

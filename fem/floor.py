@@ -98,7 +98,8 @@ def measure_floor(problem, material, best, trail, probes: int, factor: float) ->
     far = recent[int(np.argmax(spread))]
     rows = [(best.internal_force - problem.external_force)[free]]
     for i in range(1, probes + 1):
-        s = evaluate_state(problem, material, best.u + (i / probes) * (far - best.u))
+        s = evaluate_state(problem, material, best.u + (i / probes) * (far - best.u),
+                           tangent=False)  # a residual is all a probe needs
         if not (s.finite and np.all(s.status == 0)):  # no noise level from a failed point
             return Floor(0.0, np.nan, 0, max(spread) / probes, i, "ecnoise-probe-failed")
         rows.append((s.internal_force - problem.external_force)[free])

@@ -33,6 +33,19 @@ Contract
     in (0, 1) asks the step controller to redo the step with that fraction of the
     increment (it is honoured down to the minimum increment).
 
+``evaluate(strain, tangent=False)`` and ``form_tangent()`` (optional, together)
+    Residual only: a material whose tangent is costly (an REV's is most of its call) may
+    offer ``form_tangent()``; then ``evaluate`` takes the keyword ``tangent``, and with
+    ``tangent=False`` it forms no tangent and returns a NaN one (never to be assembled:
+    :func:`fem.newton.form_tangent` guards it). ``form_tangent()`` returns
+    ``(tangent (ngp, 3, 3), status (ngp,), diagnostics)`` of the *last* ``evaluate``,
+    forming now what it skipped — the same bits as ``tangent=True`` would have given; its
+    status is nonzero where the tangent could not be formed, and its diagnostics are that
+    evaluation's with the tangent's cost added. ``commit()`` may require the committed
+    state's tangent formed (an REV returns it as the next step's predictor). Newton
+    evaluates every state of such a material without its tangent and forms it only
+    where it assembles a stiffness (:func:`fem.newton.newton_solve`); a material without
+    ``form_tangent`` is always evaluated as ``evaluate(strain)``.
 ``initial_tangent()`` (optional)
     (ngp, 3, 3): the tangent of the prepared, undamaged state [Pa], the same whatever has
     been committed since (it must survive ``load_state_dict``). Only the step strategy
@@ -49,7 +62,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["MaterialPoints", "Status", "check_response"]
+__all__ = ["MaterialPoints", "Status", "check_response", "forms_tangent_later"]
 
 
 class Status(IntEnum):
@@ -78,6 +91,11 @@ class MaterialPoints(Protocol):
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None: ...
 
     def initial_stress(self) -> np.ndarray: ...
+
+
+def forms_tangent_later(material) -> bool:
+    """Whether ``material`` offers residual-only evaluations (``form_tangent``)."""
+    return callable(getattr(material, "form_tangent", None))
 
 
 def check_response(response, n_points: int):

@@ -30,6 +30,18 @@ that pulls the iterate towards the committed displacement. Convergence and line 
 that regularised residual; ``State.residual_norm`` and the rows' ``residual_norm`` stay the
 true out-of-balance force ``‖R_free‖`` (the rows add ``regularized_residual_norm``).
 
+Tangents (``tangent_every = K``): full Newton (K = 1, the default) assembles the stiffness
+from the tangent of every iterate; modified Newton re-forms it at the iterates
+k = 0, K, 2K, ... of the solve (K > 1) or only at k = 0 (K = 0) and reuses the last one
+in between — never across solves: each attempt of a step starts with a fresh tangent, so
+nothing of it outlives the step (or a checkpoint). A material with ``form_tangent``
+(:mod:`fem.material`: the REVs) is evaluated without its tangent everywhere here, and
+the tangent of an iterate is formed (:func:`form_tangent`) only where a stiffness is
+assembled from it: line-search trials that are not taken, the last iterate and the
+iterates that reuse a stiffness cost no tangent. A tangent that cannot be formed is a
+material failure of that iterate. A material without ``form_tangent`` is evaluated with
+its tangent as always. The rows say where one was formed (``tangent_formed``).
+
 Singular tangent (e.g. every REV of a region broken, a zero-stiffness law): SuperLU's
 "exactly singular" error, a non-finite solution, or a solution whose linear residual
 ``‖A·x − b‖ > LINEAR_RESIDUAL_TOL · ‖b‖`` (a numerically singular matrix: the factors
@@ -51,10 +63,10 @@ import numpy as np
 import scipy.sparse.linalg as spla
 from skfem import condense
 
-from fem.material import check_response
+from fem.material import check_response, forms_tangent_later
 
 __all__ = ["Reason", "NewtonOptions", "NewtonResult", "newton_solve", "evaluate_state",
-           "linear_solve"]
+           "form_tangent", "linear_solve"]
 
 
 class Reason(IntEnum):
@@ -106,6 +118,7 @@ class NewtonOptions:
     line_search_max_halvings: int = 6
     stol_rtol: float = 1e-6  # CONVERGED_STOL also needs ‖R_free‖ ≤ stol_rtol·reference [-]
     stagnation_iterations: int = 0  # w > 0: stop when w iterates bring no new best; 0 = off
+    tangent_every: int = 1  # 1 full Newton; K > 1 re-form every K iterates; 0 only at k = 0
 
     def __post_init__(self):
         for name in ("atol", "rtol", "stol", "stol_rtol"):
@@ -126,6 +139,11 @@ class NewtonOptions:
                 self.stagnation_iterations < 0:
             raise ValueError(f"stagnation_iterations = {self.stagnation_iterations!r} must be "
                              f"an integer >= 0 (0 = off)")
+        if isinstance(self.tangent_every, bool) or \
+                int(self.tangent_every) != self.tangent_every or self.tangent_every < 0:
+            raise ValueError(f"tangent_every = {self.tangent_every!r} must be an integer >= 0 "
+                             f"(1 = full Newton, K > 1 = every K iterations, 0 = once per "
+                             f"solve)")
 
 
 @dataclass
@@ -143,24 +161,63 @@ class State:
     reference_norm: float
     t_material: float
     finite: bool
+    tangent_formed: bool = True  # False: ``tangent`` is NaN, see form_tangent
 
 
-def evaluate_state(problem, material, u: np.ndarray) -> State:
-    """Evaluate the material at ``u`` and the residual norms (no side effect on commits)."""
+def evaluate_state(problem, material, u: np.ndarray, tangent: bool = True) -> State:
+    """Evaluate the material at ``u`` and the residual norms (no side effect on commits).
+
+    ``tangent=False``: residual only, for a material with ``form_tangent``
+    (:mod:`fem.material`); the state's tangent is then NaN until :func:`form_tangent`.
+    Any other material is evaluated with its tangent (the keyword is ignored).
+    """
     asm = problem.assembler
     strain = asm.strain(u)
+    later = not tangent and forms_tangent_later(material)
     t0 = time.perf_counter()
-    response = material.evaluate(strain)
+    response = material.evaluate(strain, tangent=False) if later else material.evaluate(strain)
     t_material = time.perf_counter() - t0
     stress, tangent, status, diagnostics = check_response(response, asm.n_points)
-    finite = bool(np.all(np.isfinite(stress)) and np.all(np.isfinite(tangent)))
+    finite = bool(np.all(np.isfinite(stress)) and (later or np.all(np.isfinite(tangent))))
     f_int = asm.internal_force(np.where(np.isfinite(stress), stress, 0.0))
     r = f_int - problem.external_force
     r_norm = float(np.linalg.norm(r[problem.free_dofs]))
     ref = float(np.sqrt(np.sum(problem.external_force[problem.free_dofs] ** 2)
                         + np.sum(r[problem.dirichlet_dofs] ** 2)))
+    if later:
+        tangent = np.full_like(tangent, np.nan)  # whatever came back: never assembled
     return State(u, strain, stress, tangent, status, diagnostics, f_int, r_norm, ref,
-                 t_material, finite and np.isfinite(r_norm))
+                 t_material, finite and np.isfinite(r_norm), tangent_formed=not later)
+
+
+def form_tangent(material, state: State) -> float:
+    """Form the tangent of ``state``, the material's *last* evaluation, in place (nothing
+    if it has one): ``tangent``, ``status`` (a Gauss point whose tangent failed gets its
+    nonzero code), ``finite`` and ``diagnostics`` (the tangent's cost added) are updated.
+    Returns the seconds it took."""
+    if state.tangent_formed:
+        return 0.0
+    t0 = time.perf_counter()
+    tangent, status, diagnostics = material.form_tangent()
+    seconds = time.perf_counter() - t0
+    n = state.stress.shape[0]
+    _, tangent, status, diagnostics = check_response(
+        (state.stress, tangent, status, diagnostics), n)
+    state.tangent = tangent
+    state.status = np.where(np.asarray(state.status) != 0, state.status, status)
+    state.diagnostics = {**state.diagnostics, **diagnostics}
+    state.finite = bool(state.finite and np.all(np.isfinite(tangent)))
+    state.t_material += seconds
+    state.tangent_formed = True
+    return seconds
+
+
+def _stiffness(problem, state: State):
+    """The FE stiffness of a state's tangent; refuses a tangent that was never formed."""
+    if not state.tangent_formed:
+        raise RuntimeError("Newton: assembling a stiffness from a tangent that was not "
+                           "formed (an evaluation with tangent=False)")
+    return problem.assembler.stiffness(state.tangent)
 
 
 @dataclass
@@ -172,6 +229,7 @@ class NewtonResult:
     best: State | None = None  # lowest ‖R_free‖ among the candidates (see newton_solve)
     trail: list = field(default_factory=list)  # (u, ‖R_free‖) of every candidate, in order
     evaluations: int = 0  # material evaluations (line-search trials included)
+    tangents: int = 0  # iterates whose tangent was formed and assembled
 
     @property
     def converged(self) -> bool:
@@ -221,8 +279,10 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
     ``iteration`` k, ``residual_norm`` ‖R_free(u_k)‖ [N/m], ``relative_residual``
     (÷ reference), ``increment_norm`` ‖δu_k‖ [m] of the correction computed at u_k (NaN
     for the last row), ``t_material`` [s] (material evaluations at u_k, line search
-    included) and ``t_assembly_solve`` [s]; with ``viscous``, also
-    ``regularized_residual_norm`` [N/m].
+    included, and the forming of its tangent), ``t_assembly_solve`` [s] and
+    ``tangent_formed`` (whether the stiffness of the correction at u_k was assembled from
+    u_k's tangent; False where it was reused, ``options.tangent_every``, and in the last
+    row); with ``viscous``, also ``regularized_residual_norm`` [N/m].
 
     ``viscous``: None, or a sparse (n_dofs, n_dofs) matrix η K0 [N/m²] (see the module
     docstring). Candidates for ``best`` and ``trail``: every evaluated state (line-search
@@ -232,9 +292,13 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
     dofs = problem.dirichlet_dofs
     free = problem.free_dofs
     u_D = problem.dirichlet_values(load)
-    state = evaluate_state(problem, material, np.array(u_start, dtype=np.float64))
+    state = evaluate_state(problem, material, np.array(u_start, dtype=np.float64),
+                           tangent=False)
     u_ref = state.u.copy()
     evaluations = 1
+    tangents = 0
+    stiffness = None  # the last assembled (regularised) stiffness, reused between formings
+    every = options.tangent_every
     history: list[dict] = []
     du_D = u_D - state.u[dofs]
     prescribed_done = not np.any(du_D)
@@ -261,13 +325,14 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
                 best[0] = s
 
     def finish(reason, k):
-        return NewtonResult(reason, state, k, history, best[0], trail, evaluations)
+        return NewtonResult(reason, state, k, history, best[0], trail, evaluations, tangents)
 
-    def row(k, inc, t_solve):
+    def row(k, inc, t_solve, formed=False):
         rec = {"iteration": k, "residual_norm": state.residual_norm,
                "relative_residual": state.residual_norm / state.reference_norm
                if state.reference_norm > 0 else np.nan,
-               "increment_norm": inc, "t_material": t_material, "t_assembly_solve": t_solve}
+               "increment_norm": inc, "t_material": t_material, "t_assembly_solve": t_solve,
+               "tangent_formed": bool(formed)}
         if viscous is not None:
             rec["regularized_residual_norm"] = merit(state)
         history.append(rec)
@@ -303,23 +368,34 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
             row(k, np.nan, 0.0)
             return finish(reason, k)
 
+        formed = stiffness is None or (every > 0 and k % every == 0)
+        if formed:
+            t_material += form_tangent(material, state)  # `state` is the last evaluation
+            tangents += 1
+            reason = Reason.DIVERGED_MATERIAL_FAILURE if np.any(state.status != 0) else \
+                Reason.DIVERGED_NAN if not state.finite else Reason.ITERATING
+            if reason != Reason.ITERATING:
+                row(k, np.nan, 0.0, formed)
+                return finish(reason, k)
         t0 = time.perf_counter()
-        K = problem.assembler.stiffness(state.tangent)
         rhs = -(state.internal_force - problem.external_force)
+        if formed:
+            stiffness = _stiffness(problem, state)
+            if viscous is not None:
+                stiffness = stiffness + viscous
         if viscous is not None:
-            K = K + viscous
             rhs = -solved_residual(state)
         x = np.zeros(problem.assembler.n_dofs)
         x[dofs] = du_D if not prescribed_done else 0.0
-        du = linear_solve(K, rhs, x, dofs)
+        du = linear_solve(stiffness, rhs, x, dofs)
         t_solve = time.perf_counter() - t0
         if du is None:
-            row(k, np.nan, t_solve)
+            row(k, np.nan, t_solve, formed)
             return finish(Reason.DIVERGED_LINEAR_SOLVE, k)
         step_norm = float(np.linalg.norm(du))
-        row(k, step_norm, t_solve)
+        row(k, step_norm, t_solve, formed)
 
-        trial = evaluate_state(problem, material, state.u + du)
+        trial = evaluate_state(problem, material, state.u + du, tangent=False)
         evaluations += 1
         candidate(trial)
         t_material = trial.t_material
@@ -333,7 +409,7 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
                 if halving == options.line_search_max_halvings:
                     break
                 alpha *= 0.5
-                trial = evaluate_state(problem, material, state.u + alpha * du)
+                trial = evaluate_state(problem, material, state.u + alpha * du, tangent=False)
                 evaluations += 1
                 candidate(trial)
                 t_material += trial.t_material

@@ -48,13 +48,18 @@ and reaction forces (``residual_norm``, ``relative_residual``).
 
 An accepted state that is not the material's last evaluation (after probes, or when the
 best iterate was not the last one) is evaluated once more before ``commit()``; the
-decision is taken on that evaluation. Step records: the columns of
+decision is taken on that evaluation. Tangents (:mod:`fem.newton`): the initial state,
+the probes and that re-evaluation are residual-only evaluations of a material with
+``form_tangent``; the state about to be committed gets its tangent formed (the next
+step's first iterate starts from it), and a tangent that fails there makes the attempt
+a DIVERGED_MATERIAL_FAILURE, cut like any other. Step records: the columns of
 :func:`_step_record` plus ``relative_residual``, ``floor`` [N/m] (the floor if it was
 measured for the committed attempt; 0.0 and ``floor_method`` "none" otherwise, so that
 every number in a record is finite), ``floor_method``, ``floor_evaluations`` (probe
-evaluations of the step, all attempts) and ``material_evaluations`` (every material
-evaluation of the step: Newton, line search, probes, re-evaluation). :func:`step_summary`
-counts them.
+evaluations of the step, all attempts), ``material_evaluations`` (every material
+evaluation of the step: Newton, line search, probes, re-evaluation) and
+``tangent_formations`` (tangents the step formed: Newton's, all attempts, and the
+committed state's). :func:`step_summary` counts them.
 """
 from __future__ import annotations
 
@@ -64,7 +69,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fem.floor import measure_floor
-from fem.newton import NewtonOptions, Reason, evaluate_state, newton_solve
+from fem.newton import NewtonOptions, Reason, evaluate_state, form_tangent, newton_solve
 
 __all__ = ["LoadProgram", "StepOptions", "RunResult", "run_steps", "controller_state",
            "step_summary", "material_failure", "STRATEGIES"]
@@ -215,18 +220,20 @@ def _relative(state) -> float:
     return state.residual_norm / max(state.reference_norm, 1e-300)  # as step 0's
 
 
-def _floor_columns(floor, floor_evaluations: int, material_evaluations: int) -> dict:
+def _floor_columns(floor, floor_evaluations: int, material_evaluations: int,
+                   tangent_formations: int = 0) -> dict:
     return {"floor": 0.0 if floor is None else float(floor.value),
             "floor_method": "none" if floor is None else floor.method,
             "floor_evaluations": int(floor_evaluations),
-            "material_evaluations": int(material_evaluations)}
+            "material_evaluations": int(material_evaluations),
+            "tangent_formations": int(tangent_formations)}
 
 
 def step_summary(records) -> dict:
     """Counts over step records (step 0 left out): ``steps``, ``converged_steps``,
     ``accepted_steps`` (any ACCEPTED_* reason), ``accepted_by_reason`` {name: count},
     ``max_accepted_relative_residual`` (0.0 when none), ``material_evaluations`` and
-    ``floor_evaluations`` (totals)."""
+    ``floor_evaluations`` and ``tangent_formations`` (totals)."""
     steps = [r for r in records if r["step"] > 0]
     accepted = [r for r in steps if Reason[r["reason"]].accepted]
     by_reason: dict = {}
@@ -238,7 +245,8 @@ def step_summary(records) -> dict:
             "max_accepted_relative_residual":
                 max((float(r["relative_residual"]) for r in accepted), default=0.0),
             "material_evaluations": sum(int(r.get("material_evaluations", 0)) for r in steps),
-            "floor_evaluations": sum(int(r.get("floor_evaluations", 0)) for r in steps)}
+            "floor_evaluations": sum(int(r.get("floor_evaluations", 0)) for r in steps),
+            "tangent_formations": sum(int(r.get("tangent_formations", 0)) for r in steps)}
 
 
 def _accept(problem, material, result, steps: StepOptions):
@@ -262,7 +270,8 @@ def _accept(problem, material, result, steps: StepOptions):
             return None, None, floor, probe_evaluations, probe_evaluations
     state, evaluations = best, probe_evaluations
     if probe_evaluations or best is not result.state:
-        state = evaluate_state(problem, material, best.u)  # the trial state to commit
+        # the trial state to commit (its tangent is formed before the commit)
+        state = evaluate_state(problem, material, best.u, tangent=False)
         evaluations += 1
     relative = state.residual_norm / state.reference_norm if state.reference_norm > 0 else np.inf
     ok = state.finite and np.all(state.status == 0) and relative <= steps.accept_cap and \
@@ -312,7 +321,7 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
         u = np.zeros(problem.assembler.n_dofs)
         u[problem.dirichlet_dofs] = problem.dirichlet_values(program.start)
         t0 = time.perf_counter()
-        state0 = evaluate_state(problem, material, u)
+        state0 = evaluate_state(problem, material, u, tangent=False)  # never committed
         rec0 = _step_record(problem, 0, 0.0, program.start, state0, 0, 0, "INITIAL",
                             time.perf_counter() - t0)
         rec0["relative_residual"] = _relative(state0)
@@ -339,7 +348,7 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                              f"at time {t:.6g} of {end:.6g}", u, records)
         step += 1
         cuts, attempt = 0, 0
-        evaluations, probe_evaluations = 0, 0
+        evaluations, probe_evaluations, tangents = 0, 0, 0
         t_step = time.perf_counter()
         try_inc = min(increment, steps.max_increment)
         while True:
@@ -355,6 +364,7 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
 
             result = newton_solve(problem, material, u, load, newton, on_iteration, viscous)
             evaluations += result.evaluations
+            tangents += result.tangents
             if result.converged and not np.all(np.isfinite(result.state.u)):
                 result.reason = Reason.DIVERGED_NAN  # never commit a non-finite state
             reason, state, floor = result.reason, result.state, None
@@ -371,17 +381,24 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                 evaluations += n_eval
                 if accepted is not None:
                     reason, state = accepted, accepted_state
-            failure = material_failure(material, result.state) \
-                if reason == Reason.DIVERGED_MATERIAL_FAILURE else ""
             factor = float(getattr(material, "suggested_step_factor", 1.0))
             retry_smaller = reason.committed and factor < 1.0 and dt > steps.min_increment * (1 + 1e-9)
+            if reason.committed and not retry_smaller and not state.tangent_formed:
+                form_tangent(material, state)  # the next step's first iterate needs it
+                tangents += 1
+                if np.any(state.status != 0):
+                    reason = Reason.DIVERGED_MATERIAL_FAILURE
+                elif not state.finite:
+                    reason = Reason.DIVERGED_NAN
+            failure = material_failure(material, state) \
+                if reason == Reason.DIVERGED_MATERIAL_FAILURE else ""
             _notify(observers, "on_attempt",
                     {"step": step, "attempt": attempt, "time": t + dt, "load": load,
                      "increment": dt, "iterations": result.iterations, "reason": reason.name,
                      "material_step_factor": factor,
                      "committed": bool(reason.committed and not retry_smaller),
                      "relative_residual": _relative(state), "failure": failure,
-                     **_floor_columns(floor, probe_evaluations, evaluations)})
+                     **_floor_columns(floor, probe_evaluations, evaluations, tangents)})
             if reason.committed and not retry_smaller:
                 break
             cuts += 1
@@ -404,7 +421,7 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
         rec = _step_record(problem, step, t, load, state, result.iterations, cuts,
                            reason.name, time.perf_counter() - t_step)
         rec["relative_residual"] = _relative(state)
-        rec.update(_floor_columns(floor, probe_evaluations, evaluations))
+        rec.update(_floor_columns(floor, probe_evaluations, evaluations, tangents))
         records.append(rec)
         _notify(observers, "on_step", rec, state)
         increment = try_inc  # the nominal increment, not one clipped at a target

@@ -27,7 +27,7 @@ from .loading import deform, not_run, precheck
 from .status import RevStatus
 
 __all__ = ["TANGENTS", "DIAGNOSTICS", "VOIGT_ALL", "RevParams", "Response", "respond",
-           "load_steps", "load_and_relax", "prepare_realization", "pressure_of",
+           "form_tangent", "load_steps", "load_and_relax", "prepare_realization", "pressure_of",
            "pressure_from_stress"]
 
 TANGENTS = ("condensed", "affine", "perturbation")
@@ -246,6 +246,25 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
     return c6, 0, RevStatus.OK
 
 
+def form_tangent(committed, trial, strain, stress, params: RevParams, *, pressure: float,
+                 columns=VOIGT_ALL):
+    """The tangent of a :func:`respond` call: ``(C6 (6,6), extra DEM steps, status,
+    seconds)``, status OK, TANGENT_FAILED or NON_FINITE (or a perturbation probe's).
+
+    ``committed``, ``strain`` (3,3), ``pressure`` and ``columns`` as given to
+    :func:`respond`, ``trial`` and ``stress`` (3,3) what it returned (a call with
+    ``columns=()`` whose status is OK): the same bits as the tangent that call would have
+    formed. Neither state is modified.
+    """
+    t1 = time.perf_counter()
+    strain = np.asarray(strain, dtype=np.float64)
+    tangent, extra, status = _tangent(committed, trial, strain, stress, params, pressure,
+                                      columns)
+    if status == RevStatus.OK and not np.all(np.isfinite(tangent)):
+        status = RevStatus.NON_FINITE
+    return tangent, extra, status, time.perf_counter() - t1
+
+
 def respond(committed, strain, params: RevParams, *, pressure: float | None = None,
             columns=VOIGT_ALL) -> Response:
     """One REV call: the committed state brought to the total strain ``strain`` (3,3)
@@ -255,7 +274,10 @@ def respond(committed, strain, params: RevParams, *, pressure: float | None = No
     (it sets the loading rate; computed from the state when not given — pass the previous
     :attr:`Response.pressure` to save a force evaluation). ``columns``: the Voigt columns
     of the tangent a caller needs (a plane-strain caller needs (0, 1, 5)); only the
-    perturbation tangent pays per column, the others fill all six.
+    perturbation tangent pays per column, the others fill all six. ``columns=()``: no
+    tangent work at all — :attr:`Response.tangent` is NaN (it cannot be used by mistake)
+    and the status says nothing about the tangent; :func:`form_tangent` forms it later,
+    the same bits as if it had been asked for here.
     """
     t0 = time.perf_counter()
     strain = np.asarray(strain, dtype=np.float64)
@@ -273,16 +295,12 @@ def respond(committed, strain, params: RevParams, *, pressure: float | None = No
     sigma = out["stress"]
     status = RevStatus(out["status"])
     dem_steps = out["load_steps"] + out["relax_steps"]
-    tangent = np.zeros((6, 6))
+    tangent = np.zeros((6, 6)) if len(columns) else np.full((6, 6), np.nan)
     t_tangent = 0.0
-    if status == RevStatus.OK:
-        t1 = time.perf_counter()
-        tangent, extra, status = _tangent(committed, trial, strain, sigma, params, pressure,
-                                          columns)
-        t_tangent = time.perf_counter() - t1
+    if status == RevStatus.OK and len(columns):
+        tangent, extra, status, t_tangent = form_tangent(
+            committed, trial, strain, sigma, params, pressure=pressure, columns=columns)
         dem_steps += extra
-        if status == RevStatus.OK and not np.all(np.isfinite(tangent)):
-            status = RevStatus.NON_FINITE
     if status == RevStatus.OK and not np.all(np.isfinite(sigma)):  # a failure keeps its reason
         status = RevStatus.NON_FINITE
     nb = max(trial.n_bonds, 1)

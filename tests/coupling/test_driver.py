@@ -33,6 +33,10 @@ def elastic_raw():
     (lambda c: c["steps"].update(cut_factor=2.0), "cut_factor"),
     (lambda c: c["mesh"].update(width=-1.0), "width"),
     (lambda c: c["material"].update(poisson_ratio=0.7), "poisson_ratio"),
+    (lambda c: c.setdefault("newton", {}).update(tangent_every=-1),
+     r"'newton.tangent_every' = -1 is out of range: valid is \[0, 10000\]"),
+    (lambda c: c.setdefault("newton", {}).update(tangent_every=2.5),
+     "'newton.tangent_every' must be an integer"),
 ])
 def test_malformed_case_is_refused_naming_the_key(edit, message, tmp_path):
     raw = elastic_raw()

@@ -115,6 +115,31 @@ def test_serial_and_mpi_runs_are_bitwise_identical(tmp_path):
 
 
 @pytest.mark.mpi
+def test_modified_newton_serial_and_mpi_runs_are_bitwise_identical(tmp_path):
+    """tangent_every = 0: the residual-only evaluations and the tangents formed later
+    travel through the MPI farm as they run serially."""
+    case = tmp_path / "case.toml"
+    case.write_text(tiny_case(tangent="condensed", strain=-0.003) + "tangent_every = 0\n")
+    outs = {}
+    for n in (1, 2):
+        out = tmp_path / f"n{n}"
+        args = ["run", str(case), "--out", str(out), "--quiet"]
+        proc = subprocess.run([sys.executable, "-m", "coupling.cli"] + args,
+                              capture_output=True, text=True, timeout=300) if n == 1 \
+            else mpirun(n, args)
+        assert proc.returncode == 0, proc.stderr
+        outs[n] = out
+    timing = {"wall_time", "t_material", "t_assembly_solve"}
+    for name in ("steps.csv", "newton.csv", "attempts.csv"):
+        assert read_csv(outs[2] / name, timing) == read_csv(outs[1] / name, timing), name
+    newton = read_csv(outs[1] / "newton.csv")
+    assert {r["tangent_formed"] for r in newton} == {"True", "False"}
+    assert all(r["tangent_formed"] == ("True" if r["iteration"] == "0" else "False")
+               for r in newton)
+    assert load_case(outs[1] / "case.toml")["newton"]["tangent_every"] == 0
+
+
+@pytest.mark.mpi
 def test_an_error_on_a_worker_rank_ends_the_run_with_its_gauss_point(tmp_path):
     case = tmp_path / "case.toml"
     case.write_text(tiny_case())

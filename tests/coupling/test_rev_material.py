@@ -244,3 +244,45 @@ def test_initial_tangent_is_the_condensed_tangent_of_each_prepared_packing():
     cells.commit()  # the committed state moves on; K0 does not
     np.testing.assert_array_equal(cells.initial_tangent(), K0)
     assert RevPoints.describe_status(int(rev.RevStatus.LOAD_STEP_CAP)) == "LOAD_STEP_CAP"
+
+
+@pytest.mark.parametrize("tangent", ["condensed", "perturbation"])
+def test_a_residual_only_evaluation_forms_the_same_tangent_later(tangent):
+    """evaluate(tangent=False) then form_tangent() = evaluate(): the same bits; the NaN
+    tangent in between cannot be committed, nor a tangent formed for another strain."""
+    params = RevParams(particles=40, realizations=2, seed=5, chi_star=2.0, tangent=tangent)
+    eager, lazy = RevCells(params, np.arange(2), SIGMA0), RevCells(params, np.arange(2), SIGMA0)
+    e = np.array([[-4e-4, 1e-4, 0.0], [-3e-4, 0.0, 1e-4]])
+    s1, c1, st1, d1 = eager.evaluate(e)
+    s2, c2, st2, d2 = lazy.evaluate(e, tangent=False)
+    np.testing.assert_array_equal(s2, s1)
+    np.testing.assert_array_equal(st2, st1)
+    assert np.all(np.isnan(c2)) and np.all(d2["tangent_seconds"] == 0)
+    assert lazy.tangents_formed == 0
+    with pytest.raises(RuntimeError, match="tangent was not formed"):
+        lazy.commit()
+    with pytest.raises(RuntimeError, match="not the strain"):
+        lazy.form_tangent(e + 1e-6)
+    c3, st3, d3 = lazy.form_tangent(e)
+    np.testing.assert_array_equal(c3, c1)
+    np.testing.assert_array_equal(st3, st1)
+    np.testing.assert_array_equal(d3["dem_steps"], d1["dem_steps"])  # perturbation probes
+    assert lazy.tangents_formed == eager.tangents_formed == 2
+    np.testing.assert_array_equal(lazy.form_tangent(e)[0], c1)  # formed once, kept
+    assert lazy.tangents_formed == 2
+    eager.commit()
+    lazy.commit()
+    # the predictor of the next step: the committed response, tangent included
+    for a, b in zip(lazy.evaluate(e)[:3], eager.evaluate(e)[:3]):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_respond_without_columns_does_no_tangent_work(monkeypatch):
+    from rev import tangent
+    params = RevParams(particles=40, realizations=1, seed=5, tangent="condensed")
+    prepared = point.prepare_realization(params, 0, SIGMA0)
+    monkeypatch.setattr(tangent, "condensed_tangent", lambda *_, **__: 1 / 0)
+    r = rev.respond(prepared, strain_to_tensor(np.array([-1e-4, 0.0, 0.0])), params,
+                    columns=())
+    assert r.status == RevStatus.OK and np.all(np.isnan(r.tangent))
+    assert r.diagnostics["tangent_seconds"] == 0.0
