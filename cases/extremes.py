@@ -17,8 +17,10 @@ Usage::
     python cases/extremes.py --out DIR [--tiny] [--jobs 2] [--axial-strain 0.01]
 
 ``DIR/extremes.csv`` and ``DIR/extremes.md``: per scene the outcome (completed, or the
-stop reason and message), committed steps, cuts, the axial strain reached, the peak
-reaction, bonds broken at the end, and the NaN check (every committed record and field
+stop reason and message), committed steps, cuts, the steps accepted without converging
+(the case's strategy; the default case's is ``floor``) and their largest relative
+residual, the axial strain reached, the peak reaction and its strain, the reach as a
+multiple of the peak strain, bonds broken at the end, and the NaN check (every committed record and field
 finite). A run never commits NaN: the check is an assertion of the study, not a hope.
 """
 from __future__ import annotations
@@ -97,6 +99,8 @@ def outcome(out: Path, code: int, seconds: float, width: float) -> dict:
         attempts = list(csv.DictReader(fh))
     values = np.array([[float(s["axial_strain"]), float(s["top_reaction"]),
                         float(s["residual_norm"])] for s in steps])
+    peak_row = int(values[:, 1].argmin())
+    accepted = [s for s in steps[1:] if s["reason"].startswith("ACCEPTED")]
     finite = bool(np.all(np.isfinite(values)))
     broken = math.nan
     if (out / "fields.h5").exists():
@@ -113,13 +117,19 @@ def outcome(out: Path, code: int, seconds: float, width: float) -> dict:
                failed_attempts=sum(a["committed"] == "False" for a in attempts),
                reached_axial_strain=-float(steps[-1]["axial_strain"]),
                peak_stress_Pa=float(-values[:, 1].min() / width),
+               peak_axial_strain=-float(values[peak_row, 0]),
+               reach_over_peak=(values[-1, 0] / values[peak_row, 0]) if values[peak_row, 0] else math.nan,
+               accepted_steps=len(accepted),
+               max_accepted_relative_residual=max(
+                   (float(s["relative_residual"]) for s in accepted), default=0.0),
                broken_fraction_end=broken, all_finite=finite)
     return row
 
 
 COLUMNS = ("scene", "completed", "reason", "committed_steps", "failed_attempts",
-           "reached_axial_strain", "peak_stress_Pa", "broken_fraction_end", "all_finite",
-           "exit_code", "wall_time", "message")
+           "accepted_steps", "max_accepted_relative_residual", "reached_axial_strain",
+           "peak_stress_Pa", "peak_axial_strain", "reach_over_peak", "broken_fraction_end",
+           "all_finite", "exit_code", "wall_time", "message")
 
 
 def main(argv=None) -> int:
@@ -161,13 +171,18 @@ def main(argv=None) -> int:
     lines = ["# Stability at the extremes", "",
              f"Specimen: {'tiny (1×2 Q1, 30 spheres)' if args.tiny else 'cases/biaxial_rev.toml'}, "
              f"axial strain {abs(args.axial_strain) * 100:g} %.", "",
-             "| scene | outcome | steps | failed attempts | reached [%] | peak [MPa] | broken at end | all finite | wall [s] |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| scene | outcome | steps | failed attempts | accepted (max res.) | reached [%] | "
+             "peak [MPa] at [%] | reached / peak strain | broken at end | all finite | wall [s] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         outcome_text = "completed" if r.get("completed") else f"stopped: {r.get('reason')}"
         lines.append(f"| {r['scene']} | {outcome_text} | {r.get('committed_steps', '')} | "
-                     f"{r.get('failed_attempts', '')} | {100 * r.get('reached_axial_strain', math.nan):.3f} | "
-                     f"{r.get('peak_stress_Pa', math.nan) / 1e6:.2f} | "
+                     f"{r.get('failed_attempts', '')} | {r.get('accepted_steps', '')} "
+                     f"({r.get('max_accepted_relative_residual', math.nan):.2g}) | "
+                     f"{100 * r.get('reached_axial_strain', math.nan):.3f} | "
+                     f"{r.get('peak_stress_Pa', math.nan) / 1e6:.2f} at "
+                     f"{100 * r.get('peak_axial_strain', math.nan):.2f} | "
+                     f"{r.get('reach_over_peak', math.nan):.2f} | "
                      f"{r.get('broken_fraction_end', math.nan):.3f} | {r.get('all_finite')} | {r['wall_time']} |")
     lines += ["", "Messages:", ""] + [f"- {r['scene']}: {r.get('message', '')}" for r in rows]
     (root / "extremes.md").write_text("\n".join(lines) + "\n")
