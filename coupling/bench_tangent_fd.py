@@ -56,6 +56,10 @@ __all__ = ["REGIMES", "H_GRID", "COLUMNS", "OPERATORS", "plane_call", "biaxial_p
 SIGMA3 = 20e6
 COLUMNS = ("exx", "eyy", "gxy")
 OPERATORS = ("condensed", "secant", "elastic", "affine")
+#: experimental variants of the condensed operator (``--variants``; not in the CSV): the
+#: Coulomb coupling −μ·Kn·s⊗n of the sliding contacts (``coupled``), and with it the
+#: contacts within 10 % of the cone counted as sliding (``coupled_band``)
+VARIANTS = ("coupled", "coupled_band")
 #: FD steps tried, smallest first
 H_GRID = (1e-7, 2e-7, 5e-7, 1e-6, 2e-6, 5e-6, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4)
 
@@ -198,8 +202,9 @@ def fd_columns(committed, eps, sigma, params, pressure, h, signs):
     return fd, info
 
 
-def operators(committed, response) -> dict:
-    """The plane-strain 3×3 operators of a base call: name → C."""
+def operators(committed, response, variants=False) -> dict:
+    """The plane-strain 3×3 operators of a base call: name → C (with ``variants``, also
+    those of :data:`VARIANTS`)."""
     trial = response.trial
     damaging = trial.bond_chi > committed.bond_chi if trial.n_bonds else None
     sliding = trial.sliding.astype(bool) \
@@ -211,6 +216,11 @@ def operators(committed, response) -> dict:
         "elastic": tangent6_to_plane(condensed_tangent(trial, include_sliding=False,
                                                        include_damage=False)),
         "affine": tangent6_to_plane(affine_tangent(trial)),
+        **({"coupled": tangent6_to_plane(condensed_tangent(
+                trial, damaging=damaging, sliding=sliding, coulomb_coupling=True)),
+            "coupled_band": tangent6_to_plane(condensed_tangent(
+                trial, damaging=damaging, sliding=sliding, coulomb_coupling=True,
+                cone_band=0.1))} if variants else {}),
     }
 
 
@@ -223,14 +233,14 @@ def relative_errors(C, fd):
 
 def validate(committed, eps, params: RevParams, pressure: float, signs, *, h=None,
              noise_target=0.01, h_min=1e-6, noise_spacing=1e-7, noise_points=6,
-             extras=True) -> dict:
+             extras=True, variants=False) -> dict:
     """Tangents of the REV call at ``eps`` (plane Voigt) from ``committed`` against forward
     FD of the call, per column and in Frobenius norm (see the module doc). ``h`` None:
     chosen from the measured noise (:func:`choose_h`); given: the noise is still measured
     when ``noise_points`` > 0. ``extras``: also the FD at 2h and backward."""
     params = replace(params, tangent="condensed")
     base, sigma = plane_call(committed, eps, params, pressure)
-    ops = operators(committed, base)
+    ops = operators(committed, base, variants)
     # probes: the same call with the cheap affine operator (the stress does not depend on
     # the tangent asked for: checked bitwise on the base strain)
     probe = replace(params, tangent="affine")
@@ -281,7 +291,8 @@ def _path(params: RevParams, target, path_increment: float):
 
 
 def run_case(regime: str, particles: int, seed: int, *, increment=1e-4, path_increment=5e-4,
-             noise_target=0.01, h_min=1e-6, noise_spacing=1e-7, noise_points=6) -> dict:
+             noise_target=0.01, h_min=1e-6, noise_spacing=1e-7, noise_points=6,
+             variants=False) -> dict:
     """One regime × packing: path, committed state, :func:`validate` at a step from it."""
     changes, target, own_increment = REGIMES[regime]
     increment = own_increment or increment
@@ -293,7 +304,7 @@ def run_case(regime: str, particles: int, seed: int, *, increment=1e-4, path_inc
     signs = np.array([-1.0, 1.0 if step["ratio"] >= 0 else -1.0, 1.0])
     out = validate(step["state"], step["eps"] + increment * d, params, step["pressure"], signs,
                    noise_target=noise_target, h_min=h_min, noise_spacing=noise_spacing,
-                   noise_points=noise_points)
+                   noise_points=noise_points, variants=variants)
     out.update(regime=regime, particles=particles, seed=seed, chi_star=params.chi_star,
                bonds=params.bonds, committed_eps=step["eps"], committed_sigma=step["sigma"],
                path_peak=peak, path_steps=len(steps) - 1, committed_index=index,
@@ -433,6 +444,8 @@ def main(argv=None):
                     help="add the rows to DIR/tangent_fd.csv (the tables cover all of it)")
     ap.add_argument("--tables-only", action="store_true",
                     help="only rewrite the table from DIR/tangent_fd.csv")
+    ap.add_argument("--variants", action="store_true",
+                    help="also measure the experimental operators (printed, not in the CSV)")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     csv_path = os.path.join(args.out, "tangent_fd.csv")
@@ -447,7 +460,7 @@ def main(argv=None):
                                     path_increment=args.path_increment,
                                     noise_target=args.noise_target, h_min=args.h_min,
                                     noise_spacing=args.noise_spacing,
-                                    noise_points=args.noise_points)
+                                    noise_points=args.noise_points, variants=args.variants)
                     new = rows_of(case)
                     rows += new
                     e = case["errors"]
@@ -457,7 +470,9 @@ def main(argv=None):
                           f"condensed {np.array2string(100 * e['condensed'][0], precision=2)} % "
                           f"(F {100 * e['condensed'][1]:.2f}), secant F "
                           f"{100 * e['secant'][1]:.2f}, affine F {100 * e['affine'][1]:.1f} % "
-                          f"[{case['seconds']:.0f} s]", flush=True)
+                          f"[{case['seconds']:.0f} s]"
+                          + "".join(f", {m} F {100 * e[m][1]:.1f} %" for m in VARIANTS if m in e),
+                          flush=True)
                     write_csv(csv_path, rows)
     table = tables(rows)
     with open(os.path.join(args.out, "tangent_fd_table.md"), "w") as f:

@@ -31,6 +31,8 @@ __all__ = ["TANGENTS", "DIAGNOSTICS", "VOIGT_ALL", "RevParams", "Response", "res
            "pressure_from_stress"]
 
 TANGENTS = ("condensed", "affine", "perturbation")
+#: the refined sliding tangent is used only within this relative distance of the standard
+REFINED_TANGENT_TRUST = 0.5
 
 DIAGNOSTICS = ("sigma_zz", "mean_damage", "broken_fraction", "coordination", "unbalanced",
                "inertial_number", "dem_steps", "rev_seconds", "tangent_seconds", "n_sliding")
@@ -66,6 +68,11 @@ class RevParams:
     alpha: float = 4.0
     chi_star: float = 1.0
     tangent: str = "condensed"       # one of TANGENTS
+    # condensed tangent, sliding contacts (bench/tangent_fd.md): count as sliding also the
+    # contacts within this fraction of their Coulomb cone (relaxation backs contacts that
+    # slid during the call 1-10 % inside it), and add the Coulomb coupling -mu*Kn s(x)n
+    sliding_band: float = 0.0
+    coulomb_coupling: bool = False
     inertial_number: float = 1e-3    # sets the DEM steps of a strain increment
     min_load_steps: int = 20         # DEM steps of the loading phase, at least
     max_load_steps: int = 200000     # more (a Gauss point losing its confinement) = refused
@@ -84,6 +91,11 @@ class RevParams:
         _check("seed", self.seed, isinstance(self.seed, int) and self.seed >= 0, "an integer >= 0")
         _check("tangent", self.tangent, self.tangent in TANGENTS, f"one of {TANGENTS}")
         _check("bonds", self.bonds, isinstance(self.bonds, bool), "true or false")
+        _check("coulomb_coupling", self.coulomb_coupling,
+               isinstance(self.coulomb_coupling, bool), "true or false")
+        _check("sliding_band", self.sliding_band,
+               isinstance(self.sliding_band, (int, float)) and 0 <= self.sliding_band < 1,
+               "in [0, 1)")
         for name in ("inertial_number", "relax_tol", "perturbation"):
             v = getattr(self, name)
             _check(name, v, isinstance(v, (int, float)) and math.isfinite(v) and v > 0, "> 0")
@@ -239,6 +251,16 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
             sliding = trial.sliding.astype(bool) \
                 if not trial.needs_list and trial.sliding.shape == trial.pair_i.shape else None
             c6 = tangents.condensed_tangent(trial, damaging=damaging, sliding=sliding)
+            if params.sliding_band > 0 or params.coulomb_coupling:
+                # the refined sliding branch; kept only where it stays near the standard
+                # one (a non-associated coupling can make K_uu nearly singular: measured
+                # once at 366 % error against FD, bench/tangent_fd.md)
+                c6r = tangents.condensed_tangent(trial, damaging=damaging, sliding=sliding,
+                                                 cone_band=params.sliding_band,
+                                                 coulomb_coupling=params.coulomb_coupling)
+                if np.all(np.isfinite(c6r)) and \
+                        np.linalg.norm(c6r - c6) <= REFINED_TANGENT_TRUST * np.linalg.norm(c6):
+                    c6 = c6r
     except (tangents.NoContactNetwork, np.linalg.LinAlgError):
         return np.zeros((6, 6)), 0, RevStatus.TANGENT_FAILED
     return c6, 0, RevStatus.OK

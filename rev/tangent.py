@@ -117,7 +117,7 @@ def _projector(n):
 
 
 def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SURFACE_TOL,
-                  damaging=None, sliding=None):
+                  damaging=None, sliding=None, cone_band=0.0, coulomb_coupling=False):
     """All interactions with their stiffness: i, j (M,), d, n (M,3), lever arms ri, rj (M,),
     k (M,3,3) (dF_i = k·Δ). Contacts first, then intact bonds. ``sliding``: bool per
     Verlet pair of ``a`` (the contacts the Coulomb cap hit), replacing the |t| ≥ μFn test."""
@@ -147,10 +147,14 @@ def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SUR
                     slide = (t2 >= fmax * fmax * (1.0 - 1e-12)) & (fmax > 0.0)
                 else:
                     slide = sliding[touch] & (fmax > 0.0) & (t2 > 0.0)
+                if cone_band > 0.0:  # relaxed back inside the cone by less than the band
+                    slide |= (t2 >= (fmax * (1.0 - cone_band)) ** 2) & (fmax > 0.0) & (t2 > 0.0)
                 free = fmax <= 0.0            # μ = 0: no tangential force, no stiffness
                 if np.any(slide):
                     s = t[slide] / np.sqrt(t2[slide])[:, None]
                     k[slide] -= c.kt * s[:, :, None] * s[:, None, :]
+                    if coulomb_coupling:  # Ft = μ·Fn·s: dFt_i = −μ·Kn·s (n·Δ)
+                        k[slide] -= (c.friction * c.kn) * s[:, :, None] * n[slide][:, None, :]
                 if np.any(free):
                     k[free] = c.kn * nn[free]
             ri = 0.5 * (dist + a.radius[i] - a.radius[j])
@@ -779,13 +783,14 @@ def _residual(X, diag, k_ab, k_ba, k_ue, pair_a, pair_b):
 
 # ------------------------------------------------------------------- the operator
 def _blocks(a, include_sliding, include_damage, surface_tol=SURFACE_TOL, damaging=None,
-            sliding=None):
+            sliding=None, cone_band=0.0, coulomb_coupling=False):
     """The REV stiffness in 6×6 blocks (see :func:`_assemble_blocks`) with its pairs:
     (diag, k_ab, k_ba, k_ue, k_eu, k_ee, pair_a, pair_b)."""
     i, j, d, n, ri, rj, k = _interactions(a, affine=False, include_sliding=include_sliding,
                                           include_damage=include_damage,
                                           surface_tol=surface_tol, damaging=damaging,
-                                          sliding=sliding)
+                                          sliding=sliding, cone_band=cone_band,
+                                          coulomb_coupling=coulomb_coupling)
     N = a.n_particles
     i = i.astype(np.int64)
     j = j.astype(np.int64)
@@ -815,7 +820,8 @@ def _particle_graph(pair_a, pair_b, n_particles):
 def condensed_tangent(assembly, *, include_sliding: bool = True,
                       include_damage: bool = True,
                       damage_surface_tol: float = SURFACE_TOL,
-                      damaging=None, sliding=None) -> np.ndarray:
+                      damaging=None, sliding=None, cone_band: float = 0.0,
+                      coulomb_coupling: bool = False) -> np.ndarray:
     """Non-affine tangent by static condensation of the REV stiffness, (6,6) [Pa].
 
     Unknowns: translations u_i and small rotations θ_i of every particle and the macro
@@ -853,7 +859,8 @@ def condensed_tangent(assembly, *, include_sliding: bool = True,
     """
     a = assembly
     diag, k_ab, k_ba, k_ue, k_eu, k_ee, pair_a, pair_b = _blocks(
-        a, include_sliding, include_damage, damage_surface_tol, damaging, sliding)
+        a, include_sliding, include_damage, damage_surface_tol, damaging, sliding, cone_band,
+        coulomb_coupling)
     N = a.n_particles
     d = np.diagonal(diag, axis1=1, axis2=2)                     # (N,6)
     scale = np.max(np.abs(d), axis=0)                           # per DOF kind
