@@ -31,8 +31,6 @@ __all__ = ["TANGENTS", "DIAGNOSTICS", "VOIGT_ALL", "RevParams", "Response", "res
            "pressure_from_stress"]
 
 TANGENTS = ("condensed", "affine", "perturbation")
-#: the refined sliding tangent is used only within this relative distance of the standard
-REFINED_TANGENT_TRUST = 0.5
 
 DIAGNOSTICS = ("sigma_zz", "mean_damage", "broken_fraction", "coordination", "unbalanced",
                "inertial_number", "dem_steps", "rev_seconds", "tangent_seconds", "n_sliding")
@@ -70,9 +68,10 @@ class RevParams:
     tangent: str = "condensed"       # one of TANGENTS
     # condensed tangent, sliding contacts (bench/tangent_fd.md): count as sliding also the
     # contacts within this fraction of their Coulomb cone (relaxation backs contacts that
-    # slid during the call 1-10 % inside it), and add the Coulomb coupling -mu*Kn s(x)n
-    sliding_band: float = 0.0
-    coulomb_coupling: bool = False
+    # slid during the call 1-10 % inside it), and add the Coulomb coupling -mu*Kn s(x)n;
+    # 0 and false give the standard branch (the contacts the cap held at the last step)
+    sliding_band: float = 0.1
+    coulomb_coupling: bool = True
     inertial_number: float = 1e-3    # sets the DEM steps of a strain increment
     min_load_steps: int = 20         # DEM steps of the loading phase, at least
     max_load_steps: int = 200000     # more (a Gauss point losing its confinement) = refused
@@ -250,17 +249,17 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
             # the contacts the kernel's Coulomb cap held at the last step
             sliding = trial.sliding.astype(bool) \
                 if not trial.needs_list and trial.sliding.shape == trial.pair_i.shape else None
-            c6 = tangents.condensed_tangent(trial, damaging=damaging, sliding=sliding)
-            if params.sliding_band > 0 or params.coulomb_coupling:
-                # the refined sliding branch; kept only where it stays near the standard
-                # one (a non-associated coupling can make K_uu nearly singular: measured
-                # once at 366 % error against FD, bench/tangent_fd.md)
-                c6r = tangents.condensed_tangent(trial, damaging=damaging, sliding=sliding,
-                                                 cone_band=params.sliding_band,
-                                                 coulomb_coupling=params.coulomb_coupling)
-                if np.all(np.isfinite(c6r)) and \
-                        np.linalg.norm(c6r - c6) <= REFINED_TANGENT_TRUST * np.linalg.norm(c6):
-                    c6 = c6r
+            refined = params.sliding_band > 0 or params.coulomb_coupling
+            c6 = tangents.condensed_tangent(trial, damaging=damaging, sliding=sliding,
+                                            cone_band=params.sliding_band,
+                                            coulomb_coupling=params.coulomb_coupling)
+            # the refined sliding branch is non-associated: K_uu can come near a singular
+            # point and the condensation returns nonsense (once in 15 states, 366 % off
+            # against FD: bench/tangent_fd.md). A condensed stiffness relaxes the particles,
+            # so it is not stiffer than the affine one; where it is, the standard branch
+            if refined and not (np.all(np.isfinite(c6)) and np.linalg.norm(c6)
+                                <= np.linalg.norm(tangents.affine_tangent(trial))):
+                c6 = tangents.condensed_tangent(trial, damaging=damaging, sliding=sliding)
     except (tangents.NoContactNetwork, np.linalg.LinAlgError):
         return np.zeros((6, 6)), 0, RevStatus.TANGENT_FAILED
     return c6, 0, RevStatus.OK

@@ -32,10 +32,12 @@ CASES = Path(__file__).resolve().parents[2] / "cases" / "regression"
 # χ* = 1 in 19 steps, 123 iterations, 3 cut attempts, peak −9.55e6 N/m at 0.99 %; χ* = 3 in
 # 9 steps, 56 iterations, 2 cut attempts, peak −1.246e7 N/m. The suite now pins the runs
 # through the peak instead (the strict mode's refusal is tested in tests/fem).
+# With the refined sliding tangent (RevParams.sliding_band = 0.1, coulomb_coupling =
+# true; bench/tangent_fd.md) the first steps take 2 iterations instead of 3, 3, 4.
 PINNED = {
-    1: dict(case="peak_chi1", first_iterations=[3, 3, 4], cuts=(0, 6), reached=(0.024, 0.024),
+    1: dict(case="peak_chi1", first_iterations=[2, 2, 2], cuts=(0, 6), reached=(0.024, 0.024),
             completed=True),
-    3: dict(case="peak_chi3", first_iterations=[3, 3, 4], cuts=(0, 6), reached=(0.024, 0.024),
+    3: dict(case="peak_chi3", first_iterations=[2, 2, 2], cuts=(0, 6), reached=(0.024, 0.024),
             completed=True),
 }
 # through the peak (floor strategy, stagnation after 3 iterations without progress),
@@ -49,9 +51,13 @@ PINNED = {
 # iterations, no cut, peak −1.063e7 N/m at 2.25 % (−1.038e7 at 2.4 %); χ* = 3: 13 steps,
 # 2 accepted (1.5e-3, 5.5e-3), 108 iterations, no cut, peak −1.444e7 N/m at 1.05 % (it
 # was −1.246e7 on the protocol-3 packings: +16 %, a 40-sphere packing's variability),
-# −1.198e7 at 2.4 % (−17 %)
+# −1.198e7 at 2.4 % (−17 %).
+# Then the refined sliding tangent (same REV responses, a better Newton operator): χ* = 1:
+# 13 steps, 4 accepted (3.4e-3 … 6.9e-3), 83 iterations (−27 %), peak −1.086e7 N/m at
+# 2.05 %; χ* = 3: 13 steps, 2 accepted (1.4e-3, 1.4e-3), 72 iterations (−33 %), peak
+# −1.444e7 N/m at 1.05 % (unchanged), −1.189e7 at 2.4 %
 PEAK_PINNED = {
-    1: dict(case="peak_chi1", accepted=(2, 10), peak=-1.063e7, peak_rtol=0.08),
+    1: dict(case="peak_chi1", accepted=(2, 10), peak=-1.086e7, peak_rtol=0.08),
     3: dict(case="peak_chi3", accepted=(1, 8), peak=-1.444e7, peak_rtol=0.03),
 }
 ACCEPT_CAP = 2e-2     # the cases' (default) accept_cap
