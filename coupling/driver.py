@@ -71,7 +71,9 @@ def _duration(seconds: float) -> str:
 class _Progress:
     """One line per committed step: step, strain, reaction, Newton books, then the target
     of the current leg, the percentage of the program done and an ETA from this process's
-    pace. On a TTY the line is rewritten in place; elsewhere (a log) plain lines."""
+    pace; a line per refused (cut) attempt as it happens. On a TTY the line is rewritten
+    in place and follows every Newton iteration (attempt, iteration, residual); elsewhere
+    (a log) plain lines, one per step and per cut.""" 
 
     def __init__(self, stream, program=None):
         self.stream = stream
@@ -112,6 +114,30 @@ class _Progress:
         if self.tty:
             print(f"\r{line}\033[K", end="", file=self.stream, flush=True)
             self._open = True
+        else:
+            print(line, file=self.stream, flush=True)
+
+    def on_iteration(self, row):
+        """On a TTY, the live line follows Newton: step, attempt, iteration, residual."""
+        if self.stream is None or not self.tty:
+            return
+        line = (f"step {row['step']:4d}  attempt {row['attempt']}  load {row['load']:+.4e}  "
+                f"Newton it {row['iteration']:2d}  residual "
+                f"{row.get('relative_residual', float('nan')):.2e}")
+        print(f"\r{line}\033[K", end="", file=self.stream, flush=True)
+        self._open = True
+
+    def on_attempt(self, record):
+        """A refused (cut) attempt gets its own line as it happens, on a TTY and in logs."""
+        if self.stream is None or record["committed"]:
+            return
+        why = f" ({record['failure']})" if record.get("failure") else ""
+        line = (f"step {record['step']:4d}  attempt {record['attempt']} refused: "
+                f"{record['reason']}{why} after {record['iterations']} iterations at "
+                f"increment {record['increment']:.3g}; cutting")
+        if self.tty:
+            print(f"\r{line}\033[K", file=self.stream, flush=True)
+            self._open = False
         else:
             print(line, file=self.stream, flush=True)
 

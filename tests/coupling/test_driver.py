@@ -333,3 +333,34 @@ def test_every_shipped_case_round_trips_through_its_resolved_toml():
     for path in sorted(CASES.glob("*.toml")) + sorted((CASES / "regression").glob("*.toml")):
         case = load_case(path)
         assert resolve_case(tomllib.loads(dump_toml(case))) == case, path
+
+
+def test_progress_shows_cut_attempts_as_they_happen_and_follows_newton_on_a_tty(tmp_path, capsys):
+    """A log gets one plain line per refused attempt (the strict staircase is cut at its
+    first jump, then stops); a terminal also gets the live Newton iteration and residual."""
+    import io
+    text = (CASES / "biaxial_staircase.toml").read_text().replace('strategy = "floor"',
+                                                                  'strategy = "strict"')
+    case = tmp_path / "strict.toml"
+    case.write_text(text)
+    assert driver.main(["run", str(case), "--out", str(tmp_path / "run")]) == 1
+    out = capsys.readouterr().out
+    refused = [l for l in out.splitlines() if " refused: " in l]
+    attempts = list(csv.DictReader(open(tmp_path / "run" / "attempts.csv")))
+    assert len(refused) == sum(a["committed"] == "False" for a in attempts) > 0
+    assert all("cutting" in l and "iterations at increment" in l for l in refused)
+    assert "Newton it" not in out  # not a terminal: no live lines in the log
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+    tty = Tty()
+    progress = driver._Progress(tty)
+    progress.on_iteration({"step": 3, "attempt": 2, "load": -1e-3, "iteration": 4,
+                           "relative_residual": 1.5e-3})
+    progress.on_attempt({"step": 3, "attempt": 2, "committed": False, "reason": "DIVERGED_MAX_IT",
+                         "iterations": 15, "increment": 5e-5})
+    progress.close()
+    shown = tty.getvalue()
+    assert "\rstep    3  attempt 2" in shown and "Newton it  4  residual 1.50e-03" in shown
+    assert "attempt 2 refused: DIVERGED_MAX_IT after 15 iterations at increment 5e-05" in shown
