@@ -88,6 +88,6 @@ def material_factory(kind, extra_materials: Mapping[str, MaterialFactory] | None
         raise ValueError(f"extra material kind {clash[0]!r} is a built-in kind "
                          f"(built-in: {sorted(MATERIAL_KINDS)})")
     kinds = {**MATERIAL_KINDS, **extra}
-    if kind not in kinds:
+    if not isinstance(kind, str) or kind not in kinds:
         raise ValueError(f"'material.kind' = {kind!r} is not one of {sorted(kinds)}")
     return kinds[kind]
