@@ -63,6 +63,7 @@ PEAK_PINNED = {
 ACCEPT_CAP = 2e-2     # the cases' (default) accept_cap
 FLOOR_BAND = (1e-5, 0.5)  # measured floors ÷ the reference norm of their step (seen: up to 0.15)
 ITERATION_SLACK = 1   # each pre-peak step within ±1 iteration
+MPI_TARGET = 0.019    # the mpiexec -n 2 run of peak_chi3 (a prefix of the serial path)
 
 
 def read_steps(out, name="steps.csv"):
@@ -83,11 +84,18 @@ def _mpiexec():
 
 
 def _launch(root, jobs):
-    """jobs: {name: (case name, ranks)}; all run at once."""
+    """jobs: {name: (case name, ranks[, target axial strain])}; all run at once."""
     procs = {}
-    for name, (case, ranks) in jobs.items():
+    for name, (case, ranks, *target) in jobs.items():
         out = root / name
-        cmd = [sys.executable, "-m", "coupling.cli", "run", str(CASES / f"{case}.toml"),
+        path = CASES / f"{case}.toml"
+        if target:  # the same case carried to a shorter target (a prefix of its path)
+            text = path.read_text().replace("axial_strain = [-0.024]",
+                                            f"axial_strain = [{-target[0]!r}]")
+            assert text != path.read_text()
+            path = root / f"{name}.toml"
+            path.write_text(text)
+        cmd = [sys.executable, "-m", "coupling.cli", "run", str(path),
                "--out", str(out), "--quiet"]
         if ranks > 1:
             cmd = [_mpiexec(), "-n", str(ranks)] + cmd
@@ -104,8 +112,10 @@ def _launch(root, jobs):
 
 @pytest.fixture(scope="module")
 def all_runs(tmp_path_factory):
+    # the MPI run stops at 1.9 %, after the two floor-accepted steps (1.65 and 1.85 %):
+    # its steps up to 1.85 % are a prefix of the serial path (suite time)
     jobs = {"peak_chi1": ("peak_chi1", 1), "peak_chi3": ("peak_chi3", 1),
-            "peak_chi3_mpi2": ("peak_chi3", 2)}
+            "peak_chi3_mpi2": ("peak_chi3", 2, MPI_TARGET)}
     return _launch(tmp_path_factory.mktemp("regression"), jobs)
 
 
@@ -145,19 +155,25 @@ def test_the_progressive_bond_peaks_higher_and_then_softens(runs):
 
 def test_the_floor_path_is_bitwise_the_same_on_two_ranks(all_runs):
     """Stalled steps accepted at a probed floor give the same bits serially and under
-    mpiexec -n 2 (the probes and the re-evaluation are evaluations like any other)."""
+    mpiexec -n 2 (the probes and the re-evaluation are evaluations like any other). The
+    MPI run goes to 1.9 %: every step before its last (clipped to the target) is a step
+    of the serial run, bit for bit."""
     code, _, log, _, out1 = all_runs["peak_chi3"]
     code2, _, log2, _, out2 = all_runs["peak_chi3_mpi2"]
     assert code == 0 and code2 == 0, log2
 
-    def rows(path):
+    def rows(path, last):
         with open(path) as fh:
             return [{k: v for k, v in r.items() if k not in ("wall_time", "t_material",
                                                               "t_assembly_solve")}
-                    for r in csv.DictReader(fh)]
+                    for r in csv.DictReader(fh) if int(r["step"]) <= last]
+    mpi_steps = rows(out2 / "steps.csv", 10 ** 9)
+    assert -float(mpi_steps[-1]["axial_strain"]) == pytest.approx(MPI_TARGET, rel=1e-9)
+    shared = int(mpi_steps[-1]["step"]) - 1  # the last MPI step is clipped to its target
     for name in ("steps.csv", "newton.csv", "attempts.csv"):
-        assert rows(out2 / name) == rows(out1 / name), name
-    assert any(r["reason"] == "ACCEPTED_AT_FLOOR" for r in rows(out1 / "steps.csv"))
+        assert rows(out2 / name, shared) == rows(out1 / name, shared), name
+    accepted = [r for r in rows(out2 / "steps.csv", shared) if r["reason"] == "ACCEPTED_AT_FLOOR"]
+    assert len(accepted) >= 1, "the shared prefix holds no floor-accepted step"
 
 
 @pytest.mark.parametrize("chi", sorted(PEAK_PINNED))
