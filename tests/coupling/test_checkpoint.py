@@ -255,22 +255,31 @@ def test_a_full_disk_skips_a_checkpoint_and_the_run_goes_on(tmp_path, monkeypatc
     assert_same_run(ref, out)
 
 
+def run_stopped_at(monkeypatch, step, case, out, **kwargs):
+    """``driver.run_case(case, out, **kwargs)`` stopped by an observer right after the
+    commit of ``step`` (as a signal would stop it); returns its result."""
+    import fem
+
+    class StopAt:
+        def on_commit(self, ctrl):
+            return "stop" if ctrl["step"] == step else None
+
+    real = fem.run_steps
+    monkeypatch.setattr(fem, "run_steps", lambda p, m, prog, st, nw, obs, **kw:
+                        real(p, m, prog, st, nw, list(obs) + [StopAt()], **kw))
+    try:
+        return driver.run_case(case, out, **kwargs)
+    finally:
+        monkeypatch.setattr(fem, "run_steps", real)
+
+
 def test_resume_drops_rows_written_after_the_checkpoint(tmp_path, monkeypatch):
     case = softening_case()
     ref, out = tmp_path / "ref", tmp_path / "run"
     driver.run_case(case, ref)
 
-    class StopAt:
-        def on_commit(self, ctrl):
-            return "stop" if ctrl["step"] == 4 else None
-
     # checkpoints every 3 steps; the run goes on to step 4 (rows and fields past step 3)
-    import fem
-    real = fem.run_steps
-    monkeypatch.setattr(fem, "run_steps", lambda p, m, prog, st, nw, obs, **kw:
-                        real(p, m, prog, st, nw, list(obs) + [StopAt()], **kw))
-    result = driver.run_case(case, out, checkpoint_every=3)
-    monkeypatch.setattr(fem, "run_steps", real)
+    result = run_stopped_at(monkeypatch, 4, case, out, checkpoint_every=3)
     assert result.interrupted and len(read_csv(out / "steps.csv")) == 5
     with h5py.File(out / "fields.h5") as f:
         assert "step4" in f
@@ -330,16 +339,7 @@ def test_a_run_stopped_right_after_preparation_resumes_from_step_0_bitwise(tmp_p
     ref, out = tmp_path / "ref", tmp_path / "run"
     driver.run_case(case, ref)
 
-    class StopAt1:
-        def on_commit(self, ctrl):
-            return "stop" if ctrl["step"] == 1 else None
-
-    import fem
-    real = fem.run_steps
-    monkeypatch.setattr(fem, "run_steps", lambda p, m, prog, st, nw, obs, **kw:
-                        real(p, m, prog, st, nw, list(obs) + [StopAt1()], **kw))
-    driver.run_case(case, out, checkpoint_every=5)  # nothing due before step 5 but step 0
-    monkeypatch.setattr(fem, "run_steps", real)
+    run_stopped_at(monkeypatch, 1, case, out, checkpoint_every=5)  # nothing due but step 0
     manifest = ckpt.load_manifest(out)
     assert manifest["step"] == 0 and len(read_csv(out / "steps.csv")) == 2
     driver.run_case(case, out, resume=True, checkpoint_every=5)
