@@ -638,10 +638,12 @@ def run_command(args) -> int:
         print(f"{books['accepted_steps']} of {books['steps']} steps accepted without "
               f"converging ({', '.join(f'{k} {v}' for k, v in books['accepted_by_reason'].items())}); "
               f"largest accepted relative residual {books['max_accepted_relative_residual']:.3g}")
-    # fem's load parameter ("time" t) is the compressive axial strain −ε_yy: say so
-    message = re.sub(r"(to |\()time (\S+?)( of (\S+?))?(\)|$)",
-                     lambda m: f"{m[1]}axial strain {-float(m[2]):.6g}"
-                               + (f" of {-float(m[4]):.6g}" if m[4] else "") + m[5],
+    # fem's load parameter ("time" t) is the compressive axial strain −ε_yy: say so, in
+    # every message of fem.run_steps (completed, interrupted, stopped)
+    number = r"(-?\d[\d.]*(?:e[+-]?\d+)?)"
+    message = re.sub(rf"\btime {number}(?: of {number})?",
+                     lambda m: f"axial strain {-float(m[1]):.6g}"
+                               + (f" of {-float(m[2]):.6g}" if m[2] else ""),
                      result.message)
     print(f"{message}; output in {out}")
     if result.interrupted:

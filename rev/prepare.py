@@ -125,10 +125,10 @@ def loose_assembly(particles: ParticleParams, contact: ContactParams, bonds: Bon
 
 def unstable_message(a: Assembly) -> str:
     """The error for a dt_fraction above the stability limit of ``a``'s network."""
-    from .stability import NETWORK_MARGIN, OMEGA_DT_LIMIT
+    from .stability import NETWORK_MARGIN
     scale = float(np.sqrt(a.mass.min() / a._k_max()))
     omega = a.reference_omega()
-    limit = OMEGA_DT_LIMIT / (NETWORK_MARGIN * omega * scale) if omega > 0 else float("nan")
+    limit = a.max_stable_time_step() / scale  # the guard's own bound, as a dt_fraction
     return (f"dt_fraction = {a.dynamics.dt_fraction!r} is out of range for this packing: "
             f"valid is in (0, {limit:.3f}] (its stiffest mode has "
             f"omega_max*sqrt(m_min/k_max) = {omega * scale:.2f}; leapfrog needs "

@@ -81,7 +81,7 @@ def _spring_blocks(a, springs):
     b[:, :, 6:9] = eye
     b[:, :, 9:12] = lj[:, None, None] * skew
     scale = np.empty((m, 12))
-    for k, (p, lo) in enumerate(((i, 0), (j, 6))):
+    for p, lo in ((i, 0), (j, 6)):
         scale[:, lo:lo + 3] = 1.0 / np.sqrt(a.mass[p])[:, None]
         scale[:, lo + 3:lo + 6] = 1.0 / np.sqrt(a.inertia[p])[:, None]
     b *= scale[:, None, :]
