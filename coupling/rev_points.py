@@ -15,7 +15,11 @@ status TANGENT_FAILED or NON_FINITE where it fails), so a caller pays for a tang
 where it uses one (:mod:`fem.newton`).
 
 REVs per Gauss point: ``realizations = K`` prepared packings with seeds ``seed + k``;
-Gauss point g gets realisation ``g mod K`` (K = 1: one REV cloned everywhere).
+Gauss point g gets realisation ``g mod K`` (``assignment = "cyclic"``, the default; on a
+structured mesh that repeats along rows, a columnar pattern) or one drawn at random from
+(seed, g) (``assignment = "random"``: a spatially uncorrelated imperfection, the same on
+any number of ranks since each point's draw depends on its own id only). K = 1: one REV
+cloned everywhere.
 """
 from __future__ import annotations
 
@@ -28,7 +32,7 @@ from rev.status import RevStatus
 from .voigt import PLANE_ROWS, strain_to_tensor, tangent6_to_plane, tensor_to_stress
 
 __all__ = ["DIAGNOSTICS", "TANGENTS", "RevParams", "RevCells", "RevError", "evaluate_rev",
-           "prepare_realization"]
+           "prepare_realization", "realization_of"]
 
 
 def _plane(r):
@@ -45,6 +49,16 @@ def evaluate_rev(committed, strain, params: RevParams, pressure: float | None = 
     state's mean pressure (computed from the state when not given)."""
     return _plane(respond(committed, strain_to_tensor(strain), params, pressure=pressure,
                           columns=PLANE_ROWS))[:5]
+
+
+def realization_of(g: int, params: RevParams) -> int:
+    """The realisation (0 .. K-1) of Gauss point g under ``params.assignment``."""
+    K = params.realizations
+    if K == 1:
+        return 0
+    if params.assignment == "random":
+        return int(np.random.default_rng([params.seed, 0x7E5E, int(g)]).integers(K))
+    return int(g) % K
 
 
 class RevError(RuntimeError):
@@ -65,7 +79,7 @@ class RevCells:
         pool = {}
         self.committed = []
         for g in self.gauss_ids:
-            k = int(g) % params.realizations
+            k = realization_of(g, params)
             if k not in pool:
                 pool[k] = prepare_realization(params, k, sigma0)
             self.committed.append(pool[k].copy())
@@ -100,7 +114,7 @@ class RevCells:
         by_realization = {}
         out = np.zeros((len(self.gauss_ids), 3, 3))
         for i, g in enumerate(self.gauss_ids):
-            k = int(g) % self.params.realizations
+            k = realization_of(g, self.params)
             if k not in by_realization:
                 prepared = prepare_realization(self.params, k, self.sigma0)
                 by_realization[k] = tangent6_to_plane(condensed_tangent(prepared))

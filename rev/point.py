@@ -40,6 +40,9 @@ VOIGT_ALL = (0, 1, 2, 3, 4, 5)
 _VOIGT_PAIRS = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
 
 
+ASSIGNMENTS = ("cyclic", "random")  # realisation per Gauss point: g mod K, or seeded random
+
+
 def _check(name, value, ok, valid):
     if not ok:
         raise ValueError(f"{name} = {value!r} is out of range: valid is {valid}")
@@ -52,6 +55,9 @@ class RevParams:
     particles: int = 100             # spheres per REV
     realizations: int = 1            # pool size K of distinct packings
     seed: int = 0                    # realisation k uses seed + k
+    # which realisation a Gauss point g gets (coupling/rev_points.py): "cyclic" g mod K,
+    # "random" drawn per g from (seed, g), the same on any number of ranks
+    assignment: str = "cyclic"
     radius_min: float = 250e-6       # [m]
     radius_max: float = 350e-6       # [m]
     density: float = 2700.0          # [kg/m^3]
@@ -89,6 +95,8 @@ class RevParams:
                isinstance(self.realizations, int) and self.realizations >= 1, "an integer >= 1")
         _check("seed", self.seed, isinstance(self.seed, int) and self.seed >= 0, "an integer >= 0")
         _check("tangent", self.tangent, self.tangent in TANGENTS, f"one of {TANGENTS}")
+        _check("assignment", self.assignment, self.assignment in ASSIGNMENTS,
+               f"one of {ASSIGNMENTS}")
         _check("bonds", self.bonds, isinstance(self.bonds, bool), "true or false")
         _check("coulomb_coupling", self.coulomb_coupling,
                isinstance(self.coulomb_coupling, bool), "true or false")

@@ -145,6 +145,45 @@ def test_rev_params_reject_bad_values():
         RevParams(particles=2)
     with pytest.raises(ValueError, match="material.partciles"):
         RevParams.from_dict({"partciles": 10})
+    with pytest.raises(ValueError, match=r"assignment = 'shuffled' .*'cyclic', 'random'"):
+        RevParams(assignment="shuffled")
+
+
+def test_random_assignment_is_uncorrelated_seeded_and_independent_of_the_blocks():
+    from coupling.rev_points import realization_of
+    cyclic = RevParams(realizations=16, seed=3)
+    rand = RevParams(realizations=16, seed=3, assignment="random")
+    ids = np.arange(512)  # the band specimen: 8 x 16 Q1, 32 Gauss points per row
+    k = np.array([realization_of(g, rand) for g in ids])
+    np.testing.assert_array_equal([realization_of(g, cyclic) for g in ids], ids % 16)
+    # every packing used, none dominating (expected 32 each; a binomial 5-sigma band)
+    counts = np.bincount(k, minlength=16)
+    assert counts.min() >= 8 and counts.max() <= 60, counts
+    # no row repeats the row before it (cyclic: every row is the same sequence)
+    rows = k.reshape(16, 32)
+    assert not any(np.array_equal(rows[i], rows[i + 1]) for i in range(15))
+    # neighbours along a row are not a fixed shift of each other (cyclic: k[g+1] = k[g]+1)
+    assert np.mean((k[1:] - k[:-1]) % 16 == 1) < 0.2
+    # the draw is the point's own: the same whatever else is asked, and the seed matters
+    np.testing.assert_array_equal([realization_of(g, rand) for g in ids[::-1]], k[::-1])
+    other = np.array([realization_of(g, RevParams(realizations=16, seed=4,
+                                                   assignment="random")) for g in ids])
+    assert np.mean(other == k) < 0.2
+    assert realization_of(7, RevParams(realizations=1, assignment="random")) == 0
+
+
+def test_each_rev_block_holds_the_packing_its_points_are_assigned():
+    from coupling.rev_points import realization_of
+    from rev.point import prepare_realization
+    params = RevParams(particles=40, realizations=2, seed=5, assignment="random")
+    ids = np.arange(6)
+    want = [realization_of(g, params) for g in ids]
+    assert want != [g % 2 for g in ids]  # the draw differs from the cyclic one here
+    pool = {k: prepare_realization(params, k, SIGMA0) for k in set(want)}
+    for lo, hi in ((0, 6), (0, 2), (2, 6)):  # one block, or two ranks' blocks
+        cells = RevCells(params, ids[lo:hi], SIGMA0)
+        for a, g in zip(cells.committed, ids[lo:hi]):
+            np.testing.assert_array_equal(a.positions(), pool[want[g]].positions())
 
 
 def test_a_failing_rev_reports_its_status_not_an_exception(monkeypatch, capsys):
