@@ -629,9 +629,15 @@ def run_command(args) -> int:
     except BaseException as exc:
         if comm is None:
             raise
-        # never leave worker ranks waiting: report, then end every rank
-        print(f"fe2dem: error: {exc}", file=sys.stderr, flush=True)
-        comm.Abort(2)
+        # never leave worker ranks waiting: report as the serial run would (a second
+        # signal is a KeyboardInterrupt: "interrupted", 130), then end every rank
+        from .cli import _describe
+        message, code = _describe(exc)
+        print(f"fe2dem: error: {message}", file=sys.stderr, flush=True)
+        if isinstance(exc, KeyboardInterrupt):
+            print(f"fe2dem: continue with: fe2dem run --resume {out}", file=sys.stderr,
+                  flush=True)
+        comm.Abort(code)
     from fem import step_summary
     books = step_summary(result.steps)
     if books["accepted_steps"]:
