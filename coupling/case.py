@@ -18,7 +18,8 @@ case whose estimated size (:func:`case_size`) exceeds the available memory::
                 floor_probes, viscosity, accept_max_increment,
                 easy_iterations, max_steps   (increments in axial strain)
     [newton]    atol [N/m], rtol, stol, stol_rtol, max_iterations, stagnation_iterations,
-                line_search, tangent_every (1 full Newton, K > 1 modified, 0 once per solve)
+                line_search, tangent_every (1 full Newton, K > 1 modified, 0 once per solve),
+                anderson (m > 0: Anderson acceleration of the corrections, depth m; 0 off)
     [output]    xdmf (bool), figures (bool)
 
 The default case (``fe2dem run`` without CASE) is the one file ``cases/biaxial_rev.toml``,
@@ -56,13 +57,16 @@ SCHEMA: dict[str, dict] = {
     "newton": {"atol": 1e-10, "rtol": 1e-8, "stol": 0.0, "stol_rtol": 1e-6,
                "max_iterations": 20, "stagnation_iterations": 0, "line_search": False,
                # 1 full Newton; K > 1 re-form the tangent every K iterations; 0 once per solve
-               "tangent_every": 1},
+               "tangent_every": 1,
+               # m > 0: Anderson-mix each correction with the last m (fem.newton); 0 off
+               "anderson": 0},
     "output": {"xdmf": True, "figures": True},
 }
 TYPES = {"element": str, "platens": str, "axial_strain": list, "line_search": bool,
          "xdmf": bool, "figures": bool, "nx": int, "ny": int, "easy_iterations": int,
          "max_steps": int, "max_iterations": int, "strategy": str, "floor_probes": int,
-         "stagnation_iterations": int, "tangent_every": int}
+         "stagnation_iterations": int, "tangent_every": int,
+         "anderson": int}
 
 DEFAULT_CASE = ("cases", "biaxial_rev.toml")  # (package, file): cases/biaxial_rev.toml
 
@@ -90,6 +94,7 @@ RANGES = {
     "max_iterations": (1, 10_000, False, False, ""),
     "stagnation_iterations": (0, 10_000, False, False, ""),
     "tangent_every": (0, 10_000, False, False, "(0 = once per solve, 1 = full Newton)"),
+    "anderson": (0, 10, False, False, "(history depth; 0 = off)"),
 }
 # upper bounds of material parameters the material classes leave open (SI)
 MATERIAL_RANGES = {

@@ -42,6 +42,15 @@ iterates that reuse a stiffness cost no tangent. A tangent that cannot be formed
 material failure of that iterate. A material without ``form_tangent`` is evaluated with
 its tangent as always. The rows say where one was formed (``tangent_formed``).
 
+Anderson acceleration (``anderson = m > 0``): every correction after the one that imposes
+the prescribed displacements is mixed with the last m corrections and iterates
+(:class:`_Anderson`, type II: the least-squares combination of the past corrections that
+best cancels the current one), for a tangent that is systematically off — a damaged
+REV's, a reused one of modified Newton — where plain Newton converges only linearly. It
+costs no material evaluation (a small least-squares problem on the free DOFs); a mixed
+correction that is not finite or is over ANDERSON_GROWTH times the plain one falls back
+to the plain one. ``anderson = 0`` (the default) leaves every bit of the plain path.
+
 Singular tangent (e.g. every REV of a region broken, a zero-stiffness law): SuperLU's
 "exactly singular" error, a non-finite solution, or a solution whose linear residual
 ``‖A·x − b‖ > LINEAR_RESIDUAL_TOL · ‖b‖`` (a numerically singular matrix: the factors
@@ -106,6 +115,39 @@ class Reason(IntEnum):
 
 
 STAGNATION_DECREASE = 0.99  # a new best residual must be below this × the previous best
+ANDERSON_MAX = 10  # the deepest Anderson history accepted
+ANDERSON_GROWTH = 10.0  # a mixed correction longer than this × the plain one is not used
+
+
+class _Anderson:
+    """Anderson acceleration (type II, mixing 1) of the fixed-point map u ↦ u + δu(u), δu
+    the Newton correction, on the free DOFs: with the last m pairs (u_i, f_i = δu_i),
+    γ = argmin ‖f_k − ΔF γ‖₂ and the correction used is f_k − (ΔU + ΔF) γ (Walker & Ni
+    2011). A tangent off by a factor (a damaged REV's, a reused one) leaves plain Newton
+    converging linearly; the mixing recovers the missing part from the corrections seen.
+    Safeguard: a mixed correction that is not finite or longer than ANDERSON_GROWTH × the
+    plain one is replaced by the plain one and the history restarts."""
+
+    def __init__(self, depth: int):
+        self.depth = depth
+        self.u: list = []
+        self.f: list = []
+
+    def correction(self, u: np.ndarray, f: np.ndarray) -> np.ndarray:
+        mixed = f
+        if self.u:
+            dU = np.column_stack([b - a for a, b in zip(self.u, self.u[1:] + [u])])
+            dF = np.column_stack([b - a for a, b in zip(self.f, self.f[1:] + [f])])
+            gamma = np.linalg.lstsq(dF, f, rcond=1e-10)[0]
+            mixed = f - (dU + dF) @ gamma
+            if not (np.all(np.isfinite(mixed))
+                    and np.linalg.norm(mixed) <= ANDERSON_GROWTH * np.linalg.norm(f)):
+                mixed = f
+                self.u, self.f = [], []
+        # m differences need m + 1 pairs: the current one and the m before it
+        self.u = (self.u + [u.copy()])[-self.depth:]
+        self.f = (self.f + [f.copy()])[-self.depth:]
+        return mixed
 
 
 @dataclass(frozen=True)
@@ -119,6 +161,7 @@ class NewtonOptions:
     stol_rtol: float = 1e-6  # CONVERGED_STOL also needs ‖R_free‖ ≤ stol_rtol·reference [-]
     stagnation_iterations: int = 0  # w > 0: stop when w iterates bring no new best; 0 = off
     tangent_every: int = 1  # 1 full Newton; K > 1 re-form every K iterates; 0 only at k = 0
+    anderson: int = 0  # m > 0: Anderson-mix each correction with the last m; 0 = off
 
     def __post_init__(self):
         for name in ("atol", "rtol", "stol", "stol_rtol"):
@@ -144,6 +187,10 @@ class NewtonOptions:
             raise ValueError(f"tangent_every = {self.tangent_every!r} must be an integer >= 0 "
                              f"(1 = full Newton, K > 1 = every K iterations, 0 = once per "
                              f"solve)")
+        if isinstance(self.anderson, bool) or int(self.anderson) != self.anderson or \
+                not 0 <= self.anderson <= ANDERSON_MAX:
+            raise ValueError(f"anderson = {self.anderson!r} is out of range: valid is an "
+                             f"integer in [0, {ANDERSON_MAX}] (0 = off)")
 
 
 @dataclass
@@ -299,6 +346,7 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
     tangents = 0
     stiffness = None  # the last assembled (regularised) stiffness, reused between formings
     every = options.tangent_every
+    anderson = _Anderson(options.anderson) if options.anderson else None
     history: list[dict] = []
     du_D = u_D - state.u[dofs]
     prescribed_done = not np.any(du_D)
@@ -392,6 +440,8 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
         if du is None:
             row(k, np.nan, t_solve, formed)
             return finish(Reason.DIVERGED_LINEAR_SOLVE, k)
+        if anderson is not None and prescribed_done:  # not the correction imposing u_D
+            du[free] = anderson.correction(state.u[free], du[free])
         step_norm = float(np.linalg.norm(du))
         row(k, step_norm, t_solve, formed)
 

@@ -1,6 +1,6 @@
 """Convergence regression: the tiny FE² cases of cases/regression/, χ* = 1 and χ* = 3,
 in strict mode (tiny_chi*.toml, to 1.2 %) and through the peak with the measured-floor
-strategy (peak_chi*.toml, to 2.4 %).
+strategy (peak_chi*.toml: χ* = 1 to 2.4 %, χ* = 3 to 3.2 %, three times its peak strain).
 
 Pinned figures (measured on the reference machine, see the tolerances next to each):
 Newton iterations of the first, pre-peak steps, step cuts, the peak reaction and how far
@@ -15,6 +15,7 @@ peaks lower.
 """
 import csv
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -37,7 +38,7 @@ CASES = Path(__file__).resolve().parents[2] / "cases" / "regression"
 PINNED = {
     1: dict(case="peak_chi1", first_iterations=[2, 2, 2], cuts=(0, 6), reached=(0.024, 0.024),
             completed=True),
-    3: dict(case="peak_chi3", first_iterations=[2, 2, 2], cuts=(0, 6), reached=(0.024, 0.024),
+    3: dict(case="peak_chi3", first_iterations=[2, 2, 2], cuts=(0, 6), reached=(0.032, 0.032),
             completed=True),
 }
 # through the peak (floor strategy, stagnation after 3 iterations without progress),
@@ -56,9 +57,15 @@ PINNED = {
 # 13 steps, 4 accepted (3.4e-3 … 6.9e-3), 83 iterations (−27 %), peak −1.086e7 N/m at
 # 2.05 %; χ* = 3: 13 steps, 2 accepted (1.4e-3, 1.4e-3), 72 iterations (−33 %), peak
 # −1.444e7 N/m at 1.05 % (unchanged), −1.189e7 at 2.4 %
+# χ* = 3 then carried to 3.2 % (3.05 × its peak strain, issue 14): 17 steps, 3 accepted
+# (max 1.8e-3), 99 iterations, 137 material evaluations, no cut, the same peak, −1.198e7
+# N/m at 3.2 % (−17 %). χ* = 1 stays at 2.4 %: its 40-sphere REVs, their bonds broken
+# early, harden by friction to a peak at about 2 % (−1.086e7 N/m at 2.05 %, −1.08e7 at
+# 2.4 %), so three times its peak strain is beyond 6 %, more than the suite can afford.
 PEAK_PINNED = {
-    1: dict(case="peak_chi1", accepted=(2, 10), peak=-1.086e7, peak_rtol=0.08),
-    3: dict(case="peak_chi3", accepted=(1, 8), peak=-1.444e7, peak_rtol=0.03),
+    1: dict(case="peak_chi1", accepted=(2, 10), peak=-1.086e7, peak_rtol=0.08, target=0.024),
+    3: dict(case="peak_chi3", accepted=(1, 8), peak=-1.444e7, peak_rtol=0.03, target=0.032,
+            peak_strain=0.0105, end_ratio=(0.78, 0.88)),
 }
 ACCEPT_CAP = 2e-2     # the cases' (default) accept_cap
 FLOOR_BAND = (1e-5, 0.5)  # measured floors ÷ the reference norm of their step (seen: up to 0.15)
@@ -90,8 +97,8 @@ def _launch(root, jobs):
         out = root / name
         path = CASES / f"{case}.toml"
         if target:  # the same case carried to a shorter target (a prefix of its path)
-            text = path.read_text().replace("axial_strain = [-0.024]",
-                                            f"axial_strain = [{-target[0]!r}]")
+            text = re.sub(r"axial_strain = \[-[0-9.]+\]", f"axial_strain = [{-target[0]!r}]",
+                          path.read_text())
             assert text != path.read_text()
             path = root / f"{name}.toml"
             path.write_text(text)
@@ -181,7 +188,7 @@ def test_through_the_peak_with_honest_books(peak_runs, chi):
     code, steps, log, attempts, _ = peak_runs[chi]
     pin = PEAK_PINNED[chi]
     assert code == 0, log
-    assert -float(steps[-1]["axial_strain"]) == pytest.approx(0.024, rel=1e-9)
+    assert -float(steps[-1]["axial_strain"]) == pytest.approx(pin["target"], rel=1e-9)
     reasons = {s["reason"] for s in steps[1:]}
     assert reasons <= {"CONVERGED_RTOL", "CONVERGED_ATOL", "ACCEPTED_AT_FLOOR"}, reasons
     accepted = [s for s in steps[1:] if s["reason"] == "ACCEPTED_AT_FLOOR"]
@@ -201,6 +208,12 @@ def test_through_the_peak_with_honest_books(peak_runs, chi):
             assert float(s["relative_residual"]) <= 5e-4 or float(s["residual_norm"]) <= 100.0
     peak = min(float(s["top_reaction"]) for s in steps)
     assert peak == pytest.approx(pin["peak"], rel=pin["peak_rtol"])
+    if "peak_strain" in pin:  # reached three times the peak strain, on the softened branch
+        at = next(-float(s["axial_strain"]) for s in steps if float(s["top_reaction"]) == peak)
+        assert at == pytest.approx(pin["peak_strain"], abs=2.5e-3)
+        assert -float(steps[-1]["axial_strain"]) >= 3 * at - 1e-12
+        lo, hi = pin["end_ratio"]
+        assert lo <= float(steps[-1]["top_reaction"]) / peak <= hi  # measured 0.83
     # the run reports what it accepted
     assert f"{len(accepted)} of {len(steps) - 1} steps accepted" in log
 

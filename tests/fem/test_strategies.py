@@ -293,3 +293,27 @@ def test_viscous_needs_the_initial_tangent(staircase):
     with pytest.raises(ValueError, match="initial_tangent"):
         run_steps(problem, material, LoadProgram([-1e-3]),
                   StepOptions(1e-4, 1e-6, strategy="viscous", viscosity=0.1))
+
+
+def test_relative_residual_of_gauss_point_noise_grows_as_one_over_root_h():
+    """Why the cases' accept_cap scales with the mesh: the same independent stress noise at
+    every Gauss point (an REV avalanche per point, of a given size) gives a relative
+    residual that grows as 1/√h — the free-DOF norm of the noise forces is independent of
+    h, the reference (the norm of the nodal reactions) shrinks as √h. Measured: 8.4e-3,
+    1.26e-2, 1.67e-2, 2.41e-2 on 2×4 … 16×32 for 1 % noise at σ3 = 20 MPa."""
+    from fem import biaxial_mesh, biaxial_problem
+    rel = []
+    for n in (2, 4, 8, 16):
+        problem = biaxial_problem(biaxial_mesh(0.05, 0.1, n, 2 * n), "Q1", 20e6, "rough")
+        asm, rng = problem.assembler, np.random.default_rng(0)
+        stress = np.tile([-20e6, -26e6, 0.0], (problem.n_points, 1))
+        f0 = asm.internal_force(stress)
+        r0 = f0 - problem.external_force
+        reference = np.sqrt(np.sum(problem.external_force[problem.free_dofs] ** 2)
+                            + np.sum(r0[problem.dirichlet_dofs] ** 2))
+        noise = [np.linalg.norm((asm.internal_force(stress + 0.2e6 * rng.normal(
+            size=stress.shape)) - f0)[problem.free_dofs]) for _ in range(30)]
+        rel.append(np.mean(noise) / reference)
+    ratios = np.array(rel[1:]) / np.array(rel[:-1])  # h halves at each
+    np.testing.assert_allclose(ratios, np.sqrt(2), rtol=0.12)
+    assert rel[2] / rel[0] == pytest.approx(2.0, rel=0.15)  # 2×4 → 8×16: twice

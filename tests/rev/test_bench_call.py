@@ -1,0 +1,38 @@
+"""rev.bench_call: the split of an REV call's DEM steps and the rate comparison."""
+import csv
+
+import numpy as np
+import pytest
+
+from rev import bench_call
+
+
+def test_strain_path_is_the_plane_strain_compression_it_says():
+    path = bench_call.strain_path(1e-3, 3e-3, 0.3)
+    assert len(path) == 3
+    np.testing.assert_allclose(path[-1], np.diag([0.3 * 3e-3, -3e-3, 0.0]))
+    assert all(np.count_nonzero(e - np.diag(np.diag(e))) == 0 for e in path)
+
+
+def test_loading_steps_scale_inversely_with_the_inertial_number(tmp_path, capsys):
+    out = tmp_path / "calls.csv"
+    assert bench_call.main(["--n", "40", "--seeds", "5", "--inertial", "5e-4", "1e-3",
+                            "--strain", "0.002", "--csv", str(out)]) == 0
+    rows = {float(r["inertial_number"]): r for r in csv.DictReader(out.open())}
+    slow, fast = rows[5e-4], rows[1e-3]
+    assert int(slow["calls"]) == int(fast["calls"]) == 2
+    # n = ceil(|Δε| / (rate·dt)), rate ∝ I: twice the rate, half the steps (± the ceiling)
+    ratio = float(slow["load_steps"]) / float(fast["load_steps"])
+    assert ratio == pytest.approx(2.0, abs=0.05)
+    assert float(slow["relax_steps"]) >= 0 and float(fast["relax_steps"]) >= 0
+    # the reference against itself differs by nothing; the faster rate by something
+    assert float(slow["max_stress_diff"]) == 0.0 and float(slow["peak_diff"]) == 0.0
+    assert float(fast["max_stress_diff"]) > 0.0
+    assert "reference I = 0.0005" in capsys.readouterr().out
+
+
+def test_bad_arguments_are_refused_by_name():
+    with pytest.raises(SystemExit):
+        bench_call.main(["--strain", "0"])
+    with pytest.raises(SystemExit):
+        bench_call.main(["--increment", "2e-3", "--strain", "1e-3"])
