@@ -16,6 +16,8 @@ import sys
 import tempfile
 import time
 
+import numpy as np
+
 DEFAULTS = dict(particles=1000, sigma3=20e6, axial_strain=0.05, seed=0, a_min=250e-6,
                 a_max=350e-6, density=2700.0, kn=1e7, kt=1e7, friction=0.5, chi_star=1.0,
                 delta0=2.5e-6, alpha=4.0, inertial=1e-3, records=100)
@@ -270,6 +272,9 @@ def run_biaxial(args) -> int:
             "steps": assembly.step, "prepare_seconds": t_prep,
             "biaxial_seconds": float(table["wall_time"]), "hold_tol": args.hold_tol,
             "servo_error_max": float(table["servo_error_max"].max()),
+            # the records' own error (what the curve is made of), not the step transients
+            "row_servo_error_max": float(np.max(np.abs(table["sig_zz"] + args.sigma3))
+                                         / args.sigma3),
             "held_steps": int(table["held_steps"].sum())}
 
     def write_meta(path):
@@ -280,8 +285,9 @@ def run_biaxial(args) -> int:
     q = table["sig_zz"] - table["sig_xx"]
     k = int(q.argmax())
     print(f"peak deviator {q[k] / 1e6:.2f} MPa at axial strain {-table['eps_xx'][k]:.4f}; "
-          f"sigma_zz held within {100 * meta['servo_error_max']:.2f} % of -sigma3 "
-          f"({meta['held_steps']} steps paused); "
+          f"sigma_zz within {100 * meta['row_servo_error_max']:.2f} % of -sigma3 at every "
+          f"row (worst single-step transient {100 * meta['servo_error_max']:.2f} %, "
+          f"{meta['held_steps']} steps paused); "
           f"wrote {out}/curve.csv, curve.png ({table['wall_time']:.1f} s)")
     return 0
 

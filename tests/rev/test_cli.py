@@ -1,5 +1,6 @@
 """`fe2dem rev biaxial` end to end on a tiny REV."""
 import csv
+import json
 import os
 
 import pytest
@@ -24,6 +25,11 @@ def test_biaxial_cli_writes_curve_and_figure(tmp_path):
     assert float(rows[-1]["eps_yy"]) == 0.0
     assert int(rows[0]["bonds_intact"]) > 0
     assert os.path.getsize(out / "curve.png") > 1000
+    # run.json: the rows' servo error (what the curve is made of) and the worst step's
+    meta = json.loads((out / "run.json").read_text())
+    rows_err = max(abs(float(r["sig_zz"]) + 20e6) / 20e6 for r in rows)
+    assert meta["row_servo_error_max"] == pytest.approx(rows_err, rel=1e-12)
+    assert meta["servo_error_max"] >= meta["row_servo_error_max"] - 1e-15
 
 
 def test_biaxial_cli_refuses_bad_input_and_keeps_existing_output(tmp_path, capsys):
