@@ -334,7 +334,8 @@ def build_options(case: dict) -> dict:
     for section, cls, kwargs in (
             ("steps", StepOptions, case["steps"]),
             ("newton", NewtonOptions, case["newton"]),
-            ("loading", LoadProgram, {"targets": tuple(case["loading"]["axial_strain"])})):
+            ("loading", LoadProgram, {"targets": tuple(case["loading"]["axial_strain"]),
+                                       "name": "axial strain"})):
         try:
             built[section] = cls(**kwargs)
         except ValueError as exc:

@@ -34,7 +34,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 import shutil
 import sys
 import time
@@ -644,14 +643,7 @@ def run_command(args) -> int:
         print(f"{books['accepted_steps']} of {books['steps']} steps accepted without "
               f"converging ({', '.join(f'{k} {v}' for k, v in books['accepted_by_reason'].items())}); "
               f"largest accepted relative residual {books['max_accepted_relative_residual']:.3g}")
-    # fem's load parameter ("time" t) is the compressive axial strain −ε_yy: say so, in
-    # every message of fem.run_steps (completed, interrupted, stopped)
-    number = r"(-?\d[\d.]*(?:e[+-]?\d+)?)"
-    message = re.sub(rf"\btime {number}(?: of {number})?",
-                     lambda m: f"axial strain {-float(m[1]):.6g}"
-                               + (f" of {-float(m[2]):.6g}" if m[2] else ""),
-                     result.message)
-    print(f"{message}; output in {out}")
+    print(f"{result.message}; output in {out}")
     if result.interrupted:
         print(f"fe2dem: continue with: fe2dem run --resume {out}", file=sys.stderr)
         return 128 + int(result.signal) if result.signal else 1

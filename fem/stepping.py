@@ -83,6 +83,7 @@ ACCEPTABLE = (Reason.DIVERGED_MAX_IT, Reason.DIVERGED_STAGNATION, Reason.DIVERGE
 class LoadProgram:
     targets: tuple  # successive values of the load reached in turn [load units]
     start: float = 0.0  # load at time 0
+    name: str = "load"  # what the load is, in the run's messages (e.g. "axial strain")
 
     def __post_init__(self):
         targets = tuple(float(t) for t in np.atleast_1d(self.targets))
@@ -91,6 +92,8 @@ class LoadProgram:
         if not all(np.isfinite(t) for t in targets) or not np.isfinite(self.start):
             raise ValueError("targets and start must be finite")
         object.__setattr__(self, "targets", targets)
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"name = {self.name!r} must be a non-empty string")
         if all(t == float(self.start) for t in targets):
             raise ValueError(f"targets = {list(targets)!r} all equal the start load "
                              f"{float(self.start)!r}: the program goes nowhere (valid: at "
@@ -181,6 +184,13 @@ class RunResult:
     interrupted: str = ""  # why an on_commit observer stopped the run ("" = it did not)
     failed_step_evaluations: int = 0  # material evaluations of the step that stopped the run
     # (its attempts are in no step record; 0 when the run completed or was interrupted)
+
+
+def _where(program: LoadProgram, t: float) -> str:
+    """Where a run stands, in its messages: the load by its name and the share of the
+    program's path (time ÷ duration) — the load alone is ambiguous once a program turns."""
+    return (f"{program.name} {program.load(t):.6g}, {100 * t / program.duration:.3g} % of "
+            f"the load program")
 
 
 def _notify(observers, method, *args):
@@ -345,7 +355,7 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
     while t < end - tiny:
         if step >= steps.max_steps:
             return RunResult(False, reason, f"stopped: max_steps = {steps.max_steps} reached "
-                             f"at time {t:.6g} of {end:.6g}", u, records)
+                             f"at {_where(program, t)}", u, records)
         step += 1
         cuts, attempt = 0, 0
         evaluations, probe_evaluations, tangents = 0, 0, 0
@@ -408,9 +418,8 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
             if dt <= steps.min_increment * (1 + 1e-9):
                 why = f" ({failure})" if failure else ""
                 msg = (f"stopped: Newton {reason.name}{why} at the minimum increment "
-                       f"{steps.min_increment:.3g} (step {step}, from time {t:.6g}, load "
-                       f"{program.load(t):.6g}, towards load {load:.6g}); "
-                       f"{len(records) - 1} steps committed")
+                       f"{steps.min_increment:.3g} (step {step}, from {_where(program, t)}, "
+                       f"towards {load:.6g}); {len(records) - 1} steps committed")
                 return RunResult(False, reason, msg, u, records,
                                  failed_step_evaluations=evaluations)
             try_inc = max(dt * steps.cut_factor, steps.min_increment)
@@ -436,7 +445,7 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                 said = fn(ctrl) if fn is not None else None
                 stop = stop or said
         if stop:
-            return RunResult(False, reason, f"interrupted: {stop} after step {step} (time "
-                             f"{t:.6g} of {end:.6g})", u, records, interrupted=str(stop))
-    return RunResult(True, reason, f"completed: {len(records) - 1} steps to time {t:.6g}",
-                     u, records)
+            return RunResult(False, reason, f"interrupted: {stop} after step {step} "
+                             f"({_where(program, t)})", u, records, interrupted=str(stop))
+    return RunResult(True, reason, f"completed: {len(records) - 1} steps to "
+                     f"{program.name} {program.load(t):.6g}", u, records)

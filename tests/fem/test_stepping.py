@@ -148,3 +148,31 @@ def test_step_options_are_checked():
         StepOptions(1e-3, 1e-6, cut_factor=1.0)
     with pytest.raises(ValueError, match="min_increment"):
         StepOptions(1e-3, 1e-2)
+
+
+def test_messages_name_the_load_and_state_the_load_not_the_path_length():
+    """A turning program (compress, unload, compress): its time (the path length) is not
+    its load; every message says the load by the program's name, and where in the
+    program it stands."""
+    problem = biaxial_problem(biaxial_mesh(0.05, 0.1, 1, 2), "Q1", S3, "smooth")
+    material = LinearElastic(ElasticParams(1e9, 0.25), problem.n_points,
+                             initial_stress=[-S3, -S3, 0.0])
+    program = LoadProgram([-2e-3, -1e-3, -3e-3], name="axial strain")
+    done = run_steps(problem, material, program, StepOptions(1e-3, 1e-6, 1e-3),
+                     NewtonOptions(rtol=1e-10))
+    assert done.completed
+    assert done.message == f"completed: {len(done.steps) - 1} steps to axial strain -0.003"
+
+    class StopAfter:
+        def on_commit(self, ctrl):
+            return "asked" if ctrl["step"] == 3 else None  # t = 3e-3 of 5e-3, on the way back
+
+    material = LinearElastic(ElasticParams(1e9, 0.25), problem.n_points,
+                             initial_stress=[-S3, -S3, 0.0])
+    stopped = run_steps(problem, material, program, StepOptions(1e-3, 1e-6, 1e-3),
+                        NewtonOptions(rtol=1e-10), observers=[StopAfter()])
+    assert stopped.interrupted == "asked"
+    assert "after step 3 (axial strain -0.001, 60 % of the load program)" in stopped.message
+    assert "time" not in stopped.message and "time" not in done.message
+    with pytest.raises(ValueError, match="name = ''"):
+        LoadProgram([-1e-3], name="")
