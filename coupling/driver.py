@@ -628,14 +628,19 @@ def run_command(args) -> int:
     except BaseException as exc:
         if comm is None:
             raise
-        # never leave worker ranks waiting: report as the serial run would (a second
-        # signal is a KeyboardInterrupt: "interrupted", 130), then end every rank
-        from .cli import _describe
+        # never leave worker ranks waiting: report as the serial run's top level does
+        # (one line, the same exit code; a second signal is a KeyboardInterrupt:
+        # "interrupted", 130, and the last checkpoint stands), then end every rank
+        from .cli import _describe, _error_line
         message, code = _describe(exc)
-        print(f"fe2dem: error: {message}", file=sys.stderr, flush=True)
+        _error_line(message)
+        if getattr(args, "debug", False):
+            import traceback
+            traceback.print_exception(exc)
         if isinstance(exc, KeyboardInterrupt):
             print(f"fe2dem: continue with: fe2dem run --resume {out}", file=sys.stderr,
                   flush=True)
+        sys.stderr.flush()
         comm.Abort(code)
     from fem import step_summary
     books = step_summary(result.steps)

@@ -129,7 +129,7 @@ class _Anderson:
     plain one is replaced by the plain one and the history restarts."""
 
     def __init__(self, depth: int):
-        self.depth = depth
+        self.depth = int(depth)
         self.u: list = []
         self.f: list = []
 
@@ -187,8 +187,8 @@ class NewtonOptions:
             raise ValueError(f"tangent_every = {self.tangent_every!r} must be an integer >= 0 "
                              f"(1 = full Newton, K > 1 = every K iterations, 0 = once per "
                              f"solve)")
-        if isinstance(self.anderson, bool) or int(self.anderson) != self.anderson or \
-                not 0 <= self.anderson <= ANDERSON_MAX:
+        if not isinstance(self.anderson, (int, np.integer)) or isinstance(self.anderson, bool) \
+                or not 0 <= self.anderson <= ANDERSON_MAX:
             raise ValueError(f"anderson = {self.anderson!r} is out of range: valid is an "
                              f"integer in [0, {ANDERSON_MAX}] (0 = off)")
 

@@ -8,8 +8,8 @@ This benchmark walks a strain path the way a converged FE² run does — one cal
 increment, each committed — for several inertial numbers, and prints per call:
 
 - DEM steps split into loading and relaxation, DEM and tangent milliseconds;
-- the response's distance from the slowest (most quasi-static) inertial number of the
-  list, the reference: the largest stress difference along the path over the reference's
+- the response's distance from the first inertial number of the list, the reference
+  (put the slowest, most quasi-static one first): the largest stress difference along the path over the reference's
   peak deviator, the peak deviator's relative difference and the peak strain's shift.
 
 The path is plane strain (εzz = 0) with εyy = −k·Δ and εxx = +``lateral``·k·Δ, the axial
@@ -119,6 +119,10 @@ def main(argv=None) -> int:
             ap.error(f"--{name} = {getattr(args, name)!r} is out of range: valid is > 0")
     if args.strain < args.increment:
         ap.error(f"--strain = {args.strain!r} is out of range: valid is >= --increment")
+    calls = args.strain / args.increment
+    if abs(calls - round(calls)) > 1e-9 * calls:
+        ap.error(f"--strain = {args.strain!r} is out of range: valid is a whole multiple of "
+                 f"--increment = {args.increment!r}")
     path = strain_path(args.increment, args.strain, args.lateral)
     rows = []
     # compile the kernels (numba) before anything is timed: one call of the smallest REV

@@ -156,7 +156,7 @@ def test_random_assignment_is_uncorrelated_seeded_and_independent_of_the_blocks(
     ids = np.arange(512)  # the band specimen: 8 x 16 Q1, 32 Gauss points per row
     k = np.array([realization_of(g, rand) for g in ids])
     np.testing.assert_array_equal([realization_of(g, cyclic) for g in ids], ids % 16)
-    # every packing used, none dominating (expected 32 each; a binomial 5-sigma band)
+    # every packing used, none dominating (expected 32 each, sd 5.5: a band of about ±5 sd)
     counts = np.bincount(k, minlength=16)
     assert counts.min() >= 8 and counts.max() <= 60, counts
     # no row repeats the row before it (cyclic: every row is the same sequence)

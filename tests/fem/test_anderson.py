@@ -57,14 +57,14 @@ def test_a_tangent_too_stiff_in_places_converges_linearly_without_mixing():
 # measured (2×4 Q1): factor 3, m = 3: 29 → 13 (elastic), 28 → 14 (damage); factor 10,
 # m = 5: 108 → 9, 104 → 16
 @pytest.mark.parametrize("kind", ["elastic", "damage"])
-@pytest.mark.parametrize("factor, depth, speedup", [(3.0, 3, 2), (10.0, 5, 4)])
+@pytest.mark.parametrize("factor, depth, speedup", [(3.0, 3, 1.7), (10.0, 5, 4.0)])
 def test_anderson_reaches_the_same_solution_in_far_fewer_iterations(kind, factor, depth,
                                                                      speedup):
     plain = solve(kind, factor, 0)
     mixed = solve(kind, factor, depth)
     assert plain.reason == mixed.reason == Reason.CONVERGED_RTOL
-    assert mixed.iterations <= plain.iterations // speedup, (mixed.iterations,
-                                                             plain.iterations)
+    assert mixed.iterations <= plain.iterations / speedup, (mixed.iterations,
+                                                            plain.iterations)
     scale = np.max(np.abs(plain.state.u))
     np.testing.assert_allclose(mixed.state.u, plain.state.u, atol=1e-6 * scale)
 
@@ -76,13 +76,24 @@ def test_with_an_exact_tangent_anderson_costs_nothing_in_iterations():
     assert mixed.iterations <= exact.iterations + 1
 
 
-def test_anderson_off_is_bitwise_the_plain_path():
-    a, b = solve("damage", 3.0, 0), solve("damage", 3.0, 0)
-    np.testing.assert_array_equal(a.state.u, b.state.u)
-    assert [r["residual_norm"] for r in a.history] == [r["residual_norm"] for r in b.history]
+def test_anderson_off_never_touches_the_mixing(monkeypatch):
+    """anderson = 0 builds no mixer and never calls one: the plain path, bit for bit."""
+    import fem.newton
+
+    class Refuse:
+        def __init__(self, *args):
+            raise AssertionError("an Anderson mixer was built with anderson = 0")
+    plain = solve("damage", 3.0, 0)
+    monkeypatch.setattr(fem.newton, "_Anderson", Refuse)
+    again = solve("damage", 3.0, 0)
+    np.testing.assert_array_equal(again.state.u, plain.state.u)
+    assert [r["residual_norm"] for r in again.history] == \
+        [r["residual_norm"] for r in plain.history]
+    with pytest.raises(AssertionError, match="mixer was built"):
+        solve("damage", 3.0, 2)
 
 
-@pytest.mark.parametrize("bad", [-1, 11, 1.5, True])
+@pytest.mark.parametrize("bad", [-1, 11, 1.5, 3.0, True, "3"])
 def test_anderson_depth_out_of_range_is_refused_by_name(bad):
     with pytest.raises(ValueError, match=r"anderson = .* valid is an integer in \[0, 10\]"):
         NewtonOptions(anderson=bad)

@@ -31,8 +31,12 @@ def test_loading_steps_scale_inversely_with_the_inertial_number(tmp_path, capsys
     assert "reference I = 0.0005" in capsys.readouterr().out
 
 
-def test_bad_arguments_are_refused_by_name():
+@pytest.mark.parametrize("argv, words", [
+    (["--strain", "0"], "--strain = 0.0 is out of range: valid is > 0"),
+    (["--increment", "2e-3", "--strain", "1e-3"], "valid is >= --increment"),
+    (["--increment", "1e-3", "--strain", "1.5e-3"], "a whole multiple of --increment"),
+])
+def test_bad_arguments_are_refused_by_name(argv, words, capsys):
     with pytest.raises(SystemExit):
-        bench_call.main(["--strain", "0"])
-    with pytest.raises(SystemExit):
-        bench_call.main(["--increment", "2e-3", "--strain", "1e-3"])
+        bench_call.main(argv)
+    assert words in capsys.readouterr().err
