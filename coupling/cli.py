@@ -106,6 +106,18 @@ def _describe(exc: BaseException) -> tuple[str, int]:
            f"the traceback)", 1
 
 
+def report_error(exc: BaseException, debug: bool = False) -> int:
+    """The one report of an exception that reached the top (the serial run's and rank 0's
+    under MPI): one line ``fe2dem: error: ...`` on stderr, the traceback with ``debug``;
+    returns the exit code of :func:`_describe`."""
+    message, code = _describe(exc)
+    _error_line(message)
+    if debug:
+        import traceback
+        traceback.print_exception(exc)
+    return code
+
+
 def main(argv: list[str] | None = None) -> int:
     """``fe2dem``: parse, dispatch, and turn any exception into one line
     ``fe2dem: error: ...`` on stderr (exit 2: bad input; 1: runtime failure); ``--debug``
@@ -125,12 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit:
         raise
     except BaseException as exc:  # noqa: BLE001 - the one top-level handler
-        message, code = _describe(exc)
-        _error_line(message)
-        if debug:
-            import traceback
-            traceback.print_exception(exc)
-        return code
+        return report_error(exc, debug)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -631,12 +631,8 @@ def run_command(args) -> int:
         # never leave worker ranks waiting: report as the serial run's top level does
         # (one line, the same exit code; a second signal is a KeyboardInterrupt:
         # "interrupted", 130, and the last checkpoint stands), then end every rank
-        from .cli import _describe, _error_line
-        message, code = _describe(exc)
-        _error_line(message)
-        if getattr(args, "debug", False):
-            import traceback
-            traceback.print_exception(exc)
+        from .cli import report_error
+        code = report_error(exc, getattr(args, "debug", False))
         if isinstance(exc, KeyboardInterrupt):
             print(f"fe2dem: continue with: fe2dem run --resume {out}", file=sys.stderr,
                   flush=True)

@@ -39,7 +39,9 @@ from .point import RevParams, load_steps, prepare_realization, pressure_from_str
 from .status import RevStatus
 
 SIGMA3 = 20e6
-PLANE_ROWS = (0, 1, 5)  # the Voigt columns a plane-strain caller asks for
+# the Voigt columns a plane-strain caller asks for (coupling.voigt.PLANE_ROWS; rev does not
+# import coupling, the layer above it)
+PLANE_ROWS = (0, 1, 5)
 
 
 def strain_path(increment: float, total: float, lateral: float) -> list[np.ndarray]:
@@ -56,9 +58,9 @@ def strain_path(increment: float, total: float, lateral: float) -> list[np.ndarr
 
 def walk(params: RevParams, seed: int, path, tangent: bool = True) -> dict:
     """One REV (realisation ``seed`` of the pool) along ``path``, committing every call."""
-    committed = prepare_realization(replace(params, seed=0), seed, SIGMA3)
+    committed = prepare_realization(replace(params, seed=seed), 0, SIGMA3)
     pressure = None
-    sig, load, relax, dem_ms, tan_ms, status = [], [], [], [], [], []
+    sig, load, relax, dem_ms, tan_ms = [], [], [], [], []
     for strain in path:
         p = pressure if pressure is not None else pressure_from_stress(stress(committed))
         n_load = load_steps(committed, params, strain - committed.strain(), p)
@@ -67,7 +69,6 @@ def walk(params: RevParams, seed: int, path, tangent: bool = True) -> dict:
                     columns=PLANE_ROWS if tangent else ())
         wall = time.perf_counter() - t0
         d = r.diagnostics
-        status.append(int(r.status))
         if r.status != RevStatus.OK:
             break
         sig.append(r.stress.copy())
@@ -78,7 +79,7 @@ def walk(params: RevParams, seed: int, path, tangent: bool = True) -> dict:
         committed, pressure = r.trial, r.pressure
     return {"stress": np.array(sig), "load_steps": np.array(load),
             "relax_steps": np.array(relax), "dem_ms": np.array(dem_ms),
-            "tangent_ms": np.array(tan_ms), "status": status}
+            "tangent_ms": np.array(tan_ms)}
 
 
 def deviator(stress: np.ndarray) -> np.ndarray:
