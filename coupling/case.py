@@ -16,7 +16,8 @@ case whose estimated size (:func:`case_size`) exceeds the available memory::
     [steps]     initial_increment, min_increment, max_increment, cut_factor, grow_factor,
                 strategy (strict|floor|carry|viscous), accept_cap, floor_factor,
                 floor_probes, viscosity, accept_max_increment,
-                easy_iterations, max_steps   (increments in axial strain)
+                easy_iterations, grow_after (K > 0: grow also after K uncut steps at
+                one increment; 0 off), max_steps   (increments in axial strain)
     [newton]    atol [N/m], rtol, stol, stol_rtol, max_iterations, stagnation_iterations,
                 line_search, tangent_every (1 full Newton, K > 1 modified, 0 once per solve),
                 anderson (m > 0: Anderson acceleration of the corrections, depth m; 0 off)
@@ -50,7 +51,7 @@ SCHEMA: dict[str, dict] = {
     "loading": {"confining_pressure": REQUIRED, "platens": "smooth", "axial_strain": REQUIRED},
     "steps": {"initial_increment": REQUIRED, "min_increment": REQUIRED,
               "max_increment": math.inf, "cut_factor": 0.5, "grow_factor": 1.5,
-              "easy_iterations": 4, "max_steps": 100_000,
+              "easy_iterations": 4, "grow_after": 0, "max_steps": 100_000,
               # through the peak (fem.stepping): strict | floor | carry | viscous
               "strategy": "strict", "accept_cap": 2e-2, "floor_factor": 8.0,
               "floor_probes": 6, "viscosity": 0.0, "accept_max_increment": math.inf},
@@ -64,7 +65,7 @@ SCHEMA: dict[str, dict] = {
 }
 TYPES = {"element": str, "platens": str, "axial_strain": list, "line_search": bool,
          "xdmf": bool, "figures": bool, "nx": int, "ny": int, "easy_iterations": int,
-         "max_steps": int, "max_iterations": int, "strategy": str, "floor_probes": int,
+         "grow_after": int, "max_steps": int, "max_iterations": int, "strategy": str, "floor_probes": int,
          "stagnation_iterations": int, "tangent_every": int,
          "anderson": int}
 
@@ -85,6 +86,7 @@ RANGES = {
     "max_increment": (0.0, math.inf, True, False, ""),
     "cut_factor": (0.0, 1.0, True, True, ""), "grow_factor": (1.0, 100.0, False, False, ""),
     "easy_iterations": (1, 10_000, False, False, ""),
+    "grow_after": (0, 10_000, False, False, "(0 = off)"),
     "max_steps": (1, 10_000_000, False, False, ""),
     "accept_cap": (0.0, 1.0, True, False, ""), "floor_factor": (0.0, 1e6, True, False, ""),
     "floor_probes": (4, 64, False, False, ""), "viscosity": (0.0, 1e6, False, False, ""),

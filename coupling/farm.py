@@ -11,7 +11,8 @@ by the Gauss-point range, and on restart reads the Gauss points it owns from whi
 files hold them (so the number of ranks may change between the two).
 
 MPI: every rank owns a fixed contiguous block of Gauss points [lo, hi), resident for the
-whole run (REVs are prepared on the rank that owns them, seeds from the Gauss-point id).
+whole run (each packing of the pool is prepared on one rank and broadcast to the ranks
+whose Gauss points use it; seeds from the realisation number).
 Rank 0 runs the FE solver and is the only caller of the interface; the other ranks sit
 in :meth:`MpiFarm.serve`. Per evaluation only the strains and the tangent flag go out
 (one broadcast) and stress/tangent/status/diagnostics come back (one gather); a tangent
@@ -30,7 +31,7 @@ import time
 
 import numpy as np
 
-from .rev_points import DIAGNOSTICS, RevError, RevParams, cells_class
+from .rev_points import DIAGNOSTICS, RevError, RevParams, cells_class, shared_pool
 
 _LAUNCHER_SIZE_VARS = ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS")
 
@@ -127,13 +128,17 @@ class MpiFarm:
         self.size = comm.Get_size()
         self.n_points = n_points
         self.lo, self.hi = block(n_points, self.rank, self.size)
-        error = None
-        try:
-            self.cells = cells_class()(params, np.arange(self.lo, self.hi), sigma0)
-        except Exception as exc:  # e.g. a preparation that failed on this rank
-            self.cells = None
-            error = f"rank {self.rank}: preparing Gauss points {self.lo}..{self.hi - 1}: {exc}"
-        errors = [e for e in comm.allgather(error) if e]
+        # each packing prepared once, on one rank, and broadcast (was: by every rank
+        # that needs it, so 2 ranks took as long as one to prepare)
+        pool, error = shared_pool(comm, params, sigma0,
+                                  [block(n_points, r, self.size) for r in range(self.size)])
+        self.cells = None
+        if error is None:
+            try:
+                self.cells = cells_class()(params, np.arange(self.lo, self.hi), sigma0, pool)
+            except Exception as exc:  # e.g. a preparation that failed on this rank
+                error = f"rank {self.rank}: preparing Gauss points {self.lo}..{self.hi - 1}: {exc}"
+        errors = list(dict.fromkeys(e for e in comm.allgather(error) if e))  # once each
         if errors:
             raise RuntimeError("; ".join(errors))
         self.timings = {"evaluate": 0.0, "communication": 0.0}

@@ -32,7 +32,7 @@ from rev.status import RevStatus
 from .voigt import PLANE_ROWS, strain_to_tensor, tangent6_to_plane, tensor_to_stress
 
 __all__ = ["DIAGNOSTICS", "TANGENTS", "RevParams", "RevCells", "RevError", "evaluate_rev",
-           "prepare_realization", "realization_of"]
+           "prepare_realization", "realization_of", "shared_pool"]
 
 
 def _plane(r):
@@ -61,6 +61,37 @@ def realization_of(g: int, params: RevParams) -> int:
     return int(g) % K
 
 
+def shared_pool(comm, params: RevParams, sigma0: float, blocks) -> tuple[dict, str | None]:
+    """The packings this rank's Gauss points need, each prepared once on one rank of
+    ``comm`` and broadcast (the preparation is deterministic by seed: the same bits on
+    any rank). ``blocks``: the [lo, hi) of every rank. The needed realisations, in
+    ascending order, are dealt to the ranks in turn. Returns (this rank's packings by
+    realisation, the first preparation error seen on any rank or None); every rank
+    returns, whatever failed, so nothing hangs."""
+    rank, size = comm.Get_rank(), comm.Get_size()
+    users = {}
+    for r, (lo, hi) in enumerate(blocks):
+        for g in range(lo, hi):
+            users.setdefault(realization_of(g, params), set()).add(r)
+    mine, error = {}, None
+    needed = sorted(users)
+    for i, k in enumerate(needed):
+        owner = i % size
+        if owner == rank:
+            try:
+                got = ("ok", prepare_realization(params, k, sigma0))
+            except Exception as exc:  # travels to every rank below
+                got = ("error", f"rank {rank}: preparing packing {k}: {exc}")
+        else:
+            got = None
+        got = comm.bcast(got, root=owner)
+        if got[0] == "error":
+            error = error or got[1]
+        elif rank in users[k]:
+            mine[k] = got[1]
+    return mine, error
+
+
 class RevError(RuntimeError):
     """An exception inside one REV, with its Gauss-point id."""
 
@@ -72,11 +103,14 @@ class RevError(RuntimeError):
 class RevCells:
     """The REVs of a contiguous block of Gauss points [lo, hi), resident in one process."""
 
-    def __init__(self, params: RevParams, gauss_ids, sigma0: float):
+    def __init__(self, params: RevParams, gauss_ids, sigma0: float, pool=None):
+        """``pool``: prepared packings by realisation number, already at hand (the MPI
+        farm prepares each once across its ranks, :func:`shared_pool`); the others are
+        prepared here."""
         self.params = params
         self.sigma0 = float(sigma0)
         self.gauss_ids = np.asarray(gauss_ids, dtype=np.int64)
-        pool = {}
+        pool = dict(pool or {})
         self.committed = []
         for g in self.gauss_ids:
             k = realization_of(g, params)

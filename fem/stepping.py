@@ -9,7 +9,12 @@ the minimum increment that fails stops the run with ``completed = False`` and th
 after the observers have seen every committed step. After a converged attempt, a material
 whose ``suggested_step_factor`` is < 1 gets the step redone with that fraction (not below
 the minimum increment). After ``easy_iterations`` or fewer iterations the increment grows
-by ``grow_factor`` up to ``max_increment``.
+by ``grow_factor`` up to ``max_increment``. With ``grow_after`` = K > 0 it also grows after
+K consecutive steps committed without a cut at the same increment, however many iterations
+they took and whatever their reason (a run past its peak, whose steps are never "easy",
+otherwise keeps the smallest increment a cut ever gave it); the K steps are read from the
+records (each step's time increment and cuts), so a resumed run decides as the
+uninterrupted one.
 
 Restart: after every committed step, observers with ``on_commit(controller)`` get the
 controller state (:func:`controller_state`: ``step``, ``time``, ``increment``, ``reason``,
@@ -128,6 +133,7 @@ class StepOptions:
     cut_factor: float = 0.5  # increment multiplier after a failure, in (0, 1)
     grow_factor: float = 1.5  # increment multiplier after an easy step, >= 1
     easy_iterations: int = 4  # a step with at most this many iterations is easy
+    grow_after: int = 0  # K > 0: also grow after K uncut steps at one increment; 0 off
     max_steps: int = 100_000  # committed steps before giving up
     strategy: str = "strict"  # "strict" | "floor" | "carry" | "viscous" (module docstring)
     accept_cap: float = 2e-2  # floor, carry, viscous: largest relative residual accepted [-]
@@ -154,6 +160,9 @@ class StepOptions:
             value = getattr(self, name)
             if int(value) != value or value < 1:
                 raise ValueError(f"{name} = {value!r} must be an integer >= 1")
+        if int(self.grow_after) != self.grow_after or self.grow_after < 0:
+            raise ValueError(f"grow_after = {self.grow_after!r} must be an integer >= 0 "
+                             f"(0 = off)")
         if self.strategy not in STRATEGIES:
             raise ValueError(f"strategy = {self.strategy!r} is not one of {STRATEGIES}")
         if not (0 < self.accept_cap <= 1):
@@ -290,6 +299,22 @@ def _accept(problem, material, result, steps: StepOptions):
         return None, None, floor, probe_evaluations, evaluations
     reason = Reason.ACCEPTED_AT_FLOOR if floor is not None else Reason.ACCEPTED_CARRIED
     return reason, state, floor, probe_evaluations, evaluations
+
+
+def calm_steps(records, increment: float, limit: int) -> int:
+    """How many of the last committed steps (at most ``limit``) were taken at
+    ``increment`` without a cut: the trailing run of records whose time step equals it
+    (to 1e-9) and whose ``cuts`` is 0 (step 0, the initial state, never counts)."""
+    n = 0
+    for i in range(len(records) - 1, 0, -1):
+        rec, prev = records[i], records[i - 1]
+        dt = float(rec["time"]) - float(prev["time"])
+        if int(rec["cuts"]) != 0 or abs(dt - increment) > 1e-9 * increment:
+            break
+        n += 1
+        if n >= limit:
+            break
+    return n
 
 
 def controller_state(step: int, t: float, increment: float, reason: Reason, u, records) -> dict:
@@ -436,6 +461,9 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
         increment = try_inc  # the nominal increment, not one clipped at a target
         stalled = reason in (Reason.ACCEPTED_AT_FLOOR, Reason.ACCEPTED_CARRIED)
         if result.iterations <= steps.easy_iterations and cuts == 0 and not stalled:
+            increment = min(increment * steps.grow_factor, steps.max_increment)
+        elif steps.grow_after and increment < steps.max_increment and \
+                calm_steps(records, increment, steps.grow_after) >= steps.grow_after:
             increment = min(increment * steps.grow_factor, steps.max_increment)
         stop = None
         if any(getattr(obs, "on_commit", None) is not None for obs in observers):

@@ -157,3 +157,70 @@ def test_an_analytic_case_under_mpiexec_is_refused(tmp_path):
     assert "without mpiexec" in proc.stderr
     assert not (tmp_path / "out").exists()
 
+
+
+POOL_SCRIPT = """
+import hashlib, json, sys
+import numpy as np
+from coupling import farm, rev_points
+from coupling.rev_points import RevParams
+made = []
+real = rev_points.prepare_realization
+def counting(params, k, sigma0):
+    made.append(k)
+    if k == int(sys.argv[2]):
+        raise RuntimeError("injected preparation failure")
+    return real(params, k, sigma0)
+rev_points.prepare_realization = counting
+params = RevParams(particles=int(sys.argv[1]), realizations=3, seed=5, chi_star=2.0)
+comm = farm.world()
+try:
+    f = farm.MpiFarm(comm, params, 8, 20e6)
+    state = f.cells.state_dict()
+    digest = {k: hashlib.sha256(np.ascontiguousarray(v).tobytes()).hexdigest()
+              for k, v in state.items()}
+    row = {"rank": comm.Get_rank(), "made": made, "digest": digest}
+except RuntimeError as exc:
+    row = {"rank": comm.Get_rank(), "made": made, "error": str(exc)}
+with open(f"{sys.argv[3]}/rank{comm.Get_rank()}.json", "w") as fh:  # one file per rank
+    json.dump(row, fh)
+"""
+
+
+@pytest.mark.mpi
+def test_each_packing_is_prepared_once_across_ranks_and_arrives_bitwise(tmp_path):
+    """The MPI farm deals the pool's packings to the ranks (3 packings, 2 ranks: 0 and 2
+    on rank 0, 1 on rank 1), prepares each once and broadcasts it: every rank's REVs are
+    bit for bit those of a serial block, and nothing is prepared twice."""
+    import hashlib
+    import json
+
+    script = tmp_path / "pool.py"
+    script.write_text(POOL_SCRIPT)
+    proc = subprocess.run([mpiexec(), "-n", "2", sys.executable, str(script), "40", "-1", str(tmp_path)],
+                          capture_output=True, text=True, timeout=300,
+                          env=dict(os.environ))  # the suite's packing cache
+    assert proc.returncode == 0, proc.stderr
+    ranks = {r: json.loads((tmp_path / f"rank{r}.json").read_text()) for r in (0, 1)}
+    assert sorted(ranks[0]["made"]) == [0, 2] and ranks[1]["made"] == [1]
+    serial = rev_points.RevCells(rev_points.RevParams(particles=40, realizations=3, seed=5,
+                                                      chi_star=2.0), np.arange(8), 20e6)
+    want = {k: hashlib.sha256(np.ascontiguousarray(v).tobytes()).hexdigest()
+            for k, v in serial.state_dict().items()}
+    got = {**ranks[0]["digest"], **ranks[1]["digest"]}
+    assert set(ranks[0]["digest"]).isdisjoint(ranks[1]["digest"])
+    assert got == want
+
+
+@pytest.mark.mpi
+def test_a_packing_that_fails_on_one_rank_fails_on_every_rank_without_hanging(tmp_path):
+    script = tmp_path / "pool.py"
+    script.write_text(POOL_SCRIPT)
+    proc = subprocess.run([mpiexec(), "-n", "2", sys.executable, str(script), "40", "1", str(tmp_path)],
+                          capture_output=True, text=True, timeout=120,
+                          env=dict(os.environ))  # the suite's packing cache
+    assert proc.returncode == 0, proc.stderr
+    import json
+    rows = [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in (0, 1)]
+    for r in rows:  # rank 1's error reached both ranks, and rank 0 did not wait for it
+        assert "rank 1: preparing packing 1: injected preparation failure" in r["error"], r

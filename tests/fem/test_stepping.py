@@ -176,3 +176,55 @@ def test_messages_name_the_load_and_state_the_load_not_the_path_length():
     assert "time" not in stopped.message and "time" not in done.message
     with pytest.raises(ValueError, match="name = ''"):
         LoadProgram([-1e-3], name="")
+
+
+def _increments(steps):
+    return [b["time"] - a["time"] for a, b in zip(steps[:-1], steps[1:])]
+
+
+def test_grow_after_k_uncut_steps_even_when_no_step_is_easy():
+    """easy_iterations = 1 (the softening steps of this specimen take 3-4 iterations):
+    after its cuts the increment does not grow again until the specimen is elastic-like
+    again, unless grow_after = 2, which grows it by grow_factor after every two uncut steps
+    at one increment — and the end state is the same (a homogeneous specimen under
+    monotonic load is path independent)."""
+    program = LoadProgram([-0.012])
+    runs = {}
+    for k in (0, 2):
+        problem, material = softening_specimen()
+        runs[k] = run_steps(problem, material, program,
+                            StepOptions(0.006, 1e-7, easy_iterations=1, grow_after=k),
+                            NewtonOptions(rtol=1e-12, max_iterations=4))
+        assert runs[k].completed, runs[k].message
+    for k, run in runs.items():
+        steps, inc = run.steps, _increments(run.steps)
+        calm_growths = 0
+        for i in range(1, len(inc) - 1):  # inc[i]: record i + 1; the last one is clipped
+            if inc[i] <= inc[i - 1] * (1 + 1e-9):
+                continue
+            assert inc[i] == pytest.approx(1.5 * inc[i - 1], rel=1e-12)
+            if steps[i]["iterations"] <= 1:
+                continue  # grown by the easy rule
+            # grown without an easy step: only grow_after does that, after two uncut
+            # steps (records i and i - 1) at one increment
+            assert k == 2, (k, i)
+            assert i >= 2 and inc[i - 2] == pytest.approx(inc[i - 1], rel=1e-12)
+            assert steps[i]["cuts"] == 0 and steps[i - 1]["cuts"] == 0
+            calm_growths += 1
+        assert calm_growths >= (2 if k else 0)
+    assert len(runs[2].steps) < len(runs[0].steps)
+    assert runs[2].steps[-1]["top_reaction"] == pytest.approx(
+        runs[0].steps[-1]["top_reaction"], rel=1e-9)
+
+
+def test_calm_steps_reads_the_records():
+    from fem.stepping import calm_steps
+    recs = [dict(time=0.0, cuts=0)]
+    for t, c in ((1e-3, 0), (1.5e-3, 1), (2e-3, 0), (2.5e-3, 0), (3e-3, 0)):
+        recs.append(dict(time=t, cuts=c))
+    assert calm_steps(recs, 5e-4, 10) == 3   # the cut step ends the run of calm steps
+    assert calm_steps(recs, 5e-4, 2) == 2    # at most the limit
+    assert calm_steps(recs, 1e-3, 10) == 0   # another increment
+    assert calm_steps(recs[:2], 1e-3, 10) == 1  # step 0 never counts
+    with pytest.raises(ValueError, match="grow_after"):
+        StepOptions(1e-3, 1e-6, grow_after=-1)
