@@ -1,6 +1,8 @@
 """Convergence regression: the tiny FE² cases of cases/regression/, χ* = 1 and χ* = 3,
 in strict mode (tiny_chi*.toml, to 1.2 %) and through the peak with the measured-floor
-strategy (peak_chi*.toml: χ* = 1 to 2.4 %, χ* = 3 to 3.2 %, three times its peak strain).
+strategy (peak_chi*.toml: χ* = 1 to 2.4 %, χ* = 3 to 3.2 %, three times its peak strain;
+peak_chi1_low.toml: χ* = 1 at σ3 = 5 MPa, where the bonds carry the peak, to 2.6 %, three
+times its peak strain).
 
 Pinned figures (measured on the reference machine, see the tolerances next to each):
 Newton iterations of the first, pre-peak steps, step cuts, the peak reaction and how far
@@ -68,9 +70,14 @@ PINNED = {
 # of the peak against 0.83 before. Hence the pin on the mean of the steps past twice the
 # peak strain (0.817 there: 0.84, 0.834, 0.808, 0.824, 0.778), band 0.74-0.90.
 PEAK_PINNED = {
-    1: dict(case="peak_chi1", accepted=(2, 10), peak=-1.086e7, peak_rtol=0.08, target=0.024),
-    3: dict(case="peak_chi3", accepted=(1, 8), peak=-1.444e7, peak_rtol=0.03, target=0.032,
+    "chi1": dict(case="peak_chi1", accepted=(2, 10), peak=-1.086e7, peak_rtol=0.08, target=0.024),
+    "chi3": dict(case="peak_chi3", accepted=(1, 8), peak=-1.444e7, peak_rtol=0.03, target=0.032,
             peak_strain=0.0105, softened_ratio=(0.74, 0.90)),
+    # χ* = 1 at σ3 = 5 MPa (2026-12-17, AMD EPYC): 21 steps, 5 accepted (max 1.7e-2), 135
+    # iterations, 1 cut, peak −8.33e6 N/m at 0.85 %, −27 % at 1.25 %, then friction
+    # hardens it back to 0.83 of the peak at 2.6 % (mean past 1.7 %: 0.765)
+    "chi1_low": dict(case="peak_chi1_low", accepted=(2, 12), peak=-8.33e6, peak_rtol=0.08,
+                     target=0.026, peak_strain=0.0085, softened_ratio=(0.65, 0.88)),
 }
 ACCEPT_CAP = 2e-2     # the cases' (default) accept_cap
 FLOOR_BAND = (1e-5, 0.5)  # measured floors ÷ the reference norm of their step (seen: up to 0.15)
@@ -127,6 +134,7 @@ def all_runs(tmp_path_factory):
     # the MPI run stops at 1.9 %, after the two floor-accepted steps (1.65 and 1.85 %):
     # its steps up to 1.85 % are a prefix of the serial path (suite time)
     jobs = {"peak_chi1": ("peak_chi1", 1), "peak_chi3": ("peak_chi3", 1),
+            "peak_chi1_low": ("peak_chi1_low", 1),
             "peak_chi3_mpi2": ("peak_chi3", 2, MPI_TARGET)}
     return _launch(tmp_path_factory.mktemp("regression"), jobs)
 
@@ -138,7 +146,7 @@ def runs(all_runs):
 
 @pytest.fixture(scope="module")
 def peak_runs(all_runs):
-    return {chi: all_runs[pin["case"]] for chi, pin in PEAK_PINNED.items()}
+    return {key: all_runs[pin["case"]] for key, pin in PEAK_PINNED.items()}
 
 
 @pytest.mark.parametrize("chi", sorted(PINNED))
@@ -188,10 +196,10 @@ def test_the_floor_path_is_bitwise_the_same_on_two_ranks(all_runs):
     assert len(accepted) >= 1, "the shared prefix holds no floor-accepted step"
 
 
-@pytest.mark.parametrize("chi", sorted(PEAK_PINNED))
-def test_through_the_peak_with_honest_books(peak_runs, chi):
-    code, steps, log, attempts, _ = peak_runs[chi]
-    pin = PEAK_PINNED[chi]
+@pytest.mark.parametrize("key", sorted(PEAK_PINNED))
+def test_through_the_peak_with_honest_books(peak_runs, key):
+    code, steps, log, attempts, _ = peak_runs[key]
+    pin = PEAK_PINNED[key]
     assert code == 0, log
     assert -float(steps[-1]["axial_strain"]) == pytest.approx(pin["target"], rel=1e-9)
     reasons = {s["reason"] for s in steps[1:]}
