@@ -130,8 +130,7 @@ class MpiFarm:
         self.lo, self.hi = block(n_points, self.rank, self.size)
         # each packing prepared once, on one rank, and broadcast (was: by every rank
         # that needs it, so 2 ranks took as long as one to prepare)
-        pool, error = shared_pool(comm, params, sigma0,
-                                  [block(n_points, r, self.size) for r in range(self.size)])
+        pool, error = shared_pool(comm, params, sigma0, (self.lo, self.hi))
         self.cells = None
         if error is None:
             try:

@@ -61,35 +61,48 @@ def realization_of(g: int, params: RevParams) -> int:
     return int(g) % K
 
 
-def shared_pool(comm, params: RevParams, sigma0: float, blocks) -> tuple[dict, str | None]:
+def shared_pool(comm, params: RevParams, sigma0: float, block) -> tuple[dict, str | None]:
     """The packings this rank's Gauss points need, each prepared once on one rank of
     ``comm`` and broadcast (the preparation is deterministic by seed: the same bits on
-    any rank). ``blocks``: the [lo, hi) of every rank. The needed realisations, in
-    ascending order, are dealt to the ranks in turn. Returns (this rank's packings by
-    realisation, the first preparation error seen on any rank or None); every rank
-    returns, whatever failed, so nothing hangs."""
+    any rank). ``block``: this rank's [lo, hi). The realisations some rank needs, in
+    ascending order, are dealt to the ranks in turn; every rank first prepares all of its
+    share (the ranks work at once), then each packing is broadcast from its owner.
+    Returns (this rank's packings by realisation, the first preparation error of any rank,
+    or one of this rank's own, or None). Every rank takes part in every broadcast until an
+    error that all of them have received, so none waits forever."""
+    import pickle
+
     rank, size = comm.Get_rank(), comm.Get_size()
+    local = sorted({realization_of(g, params) for g in range(*block)})
     users = {}
-    for r, (lo, hi) in enumerate(blocks):
-        for g in range(lo, hi):
-            users.setdefault(realization_of(g, params), set()).add(r)
-    mine, error = {}, None
+    for r, ks in enumerate(comm.allgather(local)):
+        for k in ks:
+            users.setdefault(k, set()).add(r)
     needed = sorted(users)
-    for i, k in enumerate(needed):
-        owner = i % size
-        if owner == rank:
-            try:
-                got = ("ok", prepare_realization(params, k, sigma0))
-            except Exception as exc:  # travels to every rank below
-                got = ("error", f"rank {rank}: preparing packing {k}: {exc}")
-        else:
-            got = None
-        got = comm.bcast(got, root=owner)
+    owner = {k: i % size for i, k in enumerate(needed)}
+    made = {}
+    for k in needed:  # phase 1: my share, all ranks at once
+        if owner[k] != rank:
+            continue
+        try:
+            made[k] = ("ok", pickle.dumps(prepare_realization(params, k, sigma0),
+                                          protocol=pickle.HIGHEST_PROTOCOL))
+        except Exception as exc:  # travels to every rank below
+            made[k] = ("error", f"rank {rank}: preparing packing {k}: {exc}")
+            break  # the rest of my share is not needed: the run stops
+    mine, error, own_error = {}, None, None
+    for k in needed:  # phase 2: one broadcast per packing, in the same order everywhere
+        got = made.get(k, ("skipped", None)) if owner[k] == rank else None
+        got = comm.bcast(got, root=owner[k])
         if got[0] == "error":
-            error = error or got[1]
-        elif rank in users[k]:
-            mine[k] = got[1]
-    return mine, error
+            error = got[1]
+            break  # every rank received this one: all stop here
+        if got[0] == "ok" and rank in users[k]:
+            try:
+                mine[k] = pickle.loads(got[1])
+            except Exception as exc:  # mine alone: keep taking part in the broadcasts
+                own_error = own_error or f"rank {rank}: receiving packing {k}: {exc}"
+    return mine, error or own_error
 
 
 class RevError(RuntimeError):
@@ -117,6 +130,7 @@ class RevCells:
             if k not in pool:
                 pool[k] = prepare_realization(params, k, sigma0)
             self.committed.append(pool[k].copy())
+        self.pool = pool  # the prepared packings (never modified): initial_tangent's
         self.trial = [None] * len(self.committed)
         # the response at the committed strain, returned as is when Newton evaluates the
         # committed state again (its predictor): relaxing an REV a second time from its
@@ -142,16 +156,15 @@ class RevCells:
     def initial_tangent(self) -> np.ndarray:
         """(n_local, 3, 3) plane-strain tangent of every Gauss point's *prepared* REV — the
         initial stiffness K0 of the viscous strategy of :mod:`fem.stepping`. Always the
-        condensed operator (whatever ``params.tangent``), from the prepared packings
-        (cached on disk), so a resumed run gets the same bits."""
+        condensed operator (whatever ``params.tangent``), from the prepared packings kept
+        since set-up, so a resumed run gets the same bits."""
         from rev.tangent import condensed_tangent
         by_realization = {}
         out = np.zeros((len(self.gauss_ids), 3, 3))
         for i, g in enumerate(self.gauss_ids):
             k = realization_of(g, self.params)
             if k not in by_realization:
-                prepared = prepare_realization(self.params, k, self.sigma0)
-                by_realization[k] = tangent6_to_plane(condensed_tangent(prepared))
+                by_realization[k] = tangent6_to_plane(condensed_tangent(self.pool[k]))
             out[i] = by_realization[k]
         return out
 

@@ -14,7 +14,11 @@ K consecutive steps committed without a cut at the same increment, however many 
 they took and whatever their reason (a run past its peak, whose steps are never "easy",
 otherwise keeps the smallest increment a cut ever gave it); the K steps are read from the
 records (each step's time increment and cuts), so a resumed run decides as the
-uninterrupted one.
+uninterrupted one. A step clipped at a target, or redone smaller at the material's
+request, ends such a run of steps. Steps accepted at a floor count: a run past its peak
+may then grow into increments that stall above the cap again and be cut (one failed
+attempt every K + 1 steps at worst), which on the default specimen at χ* = 2 still cost
+16 % fewer REV evaluations than staying small (cases/README.md).
 
 Restart: after every committed step, observers with ``on_commit(controller)`` get the
 controller state (:func:`controller_state`: ``step``, ``time``, ``increment``, ``reason``,
@@ -133,7 +137,6 @@ class StepOptions:
     cut_factor: float = 0.5  # increment multiplier after a failure, in (0, 1)
     grow_factor: float = 1.5  # increment multiplier after an easy step, >= 1
     easy_iterations: int = 4  # a step with at most this many iterations is easy
-    grow_after: int = 0  # K > 0: also grow after K uncut steps at one increment; 0 off
     max_steps: int = 100_000  # committed steps before giving up
     strategy: str = "strict"  # "strict" | "floor" | "carry" | "viscous" (module docstring)
     accept_cap: float = 2e-2  # floor, carry, viscous: largest relative residual accepted [-]
@@ -141,6 +144,7 @@ class StepOptions:
     floor_probes: int = 6  # floor: m, residual evaluations along the probe line
     viscosity: float = 0.0  # viscous: η of η·K0·(u − u_n) [-]
     accept_max_increment: float = np.inf  # floor, carry: accept only at increments ≤ this
+    grow_after: int = 0  # K > 0: also grow after K uncut steps at one increment; 0 off
 
     def __post_init__(self):
         for name in ("initial_increment", "min_increment", "max_increment"):
@@ -309,8 +313,8 @@ def calm_steps(records, increment: float, limit: int) -> int:
     for i in range(len(records) - 1, 0, -1):
         rec, prev = records[i], records[i - 1]
         dt = float(rec["time"]) - float(prev["time"])
-        if int(rec["cuts"]) != 0 or abs(dt - increment) > 1e-9 * increment:
-            break
+        if int(rec["cuts"]) != 0 or not abs(dt - increment) <= 1e-9 * increment:
+            break  # (a NaN time ends the run of calm steps too)
         n += 1
         if n >= limit:
             break

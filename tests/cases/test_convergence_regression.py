@@ -224,7 +224,9 @@ def test_through_the_peak_with_honest_books(peak_runs, key):
     if "peak_strain" in pin:  # reached three times the peak strain, on the softened branch
         at = next(-float(s["axial_strain"]) for s in steps if float(s["top_reaction"]) == peak)
         assert at == pytest.approx(pin["peak_strain"], abs=2.5e-3)
-        assert -float(steps[-1]["axial_strain"]) >= 3 * at - 1e-12
+        # the case's target is three times the pinned peak strain; a peak one step later
+        # (another CPU's avalanche sequence) is within the tolerance above, not a failure
+        assert -float(steps[-1]["axial_strain"]) >= 3 * pin["peak_strain"] - 1e-12
         # the softened branch: its mean past twice the peak strain, not its last step —
         # the reaction of these 40-sphere REVs scatters by ±4 % from step to step there,
         # and that scatter differs between CPUs (round-off of the compiled kernels)

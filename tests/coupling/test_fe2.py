@@ -160,17 +160,22 @@ def test_an_analytic_case_under_mpiexec_is_refused(tmp_path):
 
 
 POOL_SCRIPT = """
-import hashlib, json, sys
+import hashlib, json, sys, time
 import numpy as np
 from coupling import farm, rev_points
 from coupling.rev_points import RevParams
 made = []
 real = rev_points.prepare_realization
+spans = []
 def counting(params, k, sigma0):
     made.append(k)
+    t0 = time.time()
+    time.sleep(1.0)  # a preparation that takes a while: the ranks must work at once
     if k == int(sys.argv[2]):
         raise RuntimeError("injected preparation failure")
-    return real(params, k, sigma0)
+    out = real(params, k, sigma0)
+    spans.append((t0, time.time()))
+    return out
 rev_points.prepare_realization = counting
 params = RevParams(particles=int(sys.argv[1]), realizations=3, seed=5, chi_star=2.0)
 comm = farm.world()
@@ -179,7 +184,7 @@ try:
     state = f.cells.state_dict()
     digest = {k: hashlib.sha256(np.ascontiguousarray(v).tobytes()).hexdigest()
               for k, v in state.items()}
-    row = {"rank": comm.Get_rank(), "made": made, "digest": digest}
+    row = {"rank": comm.Get_rank(), "made": made, "digest": digest, "spans": spans}
 except RuntimeError as exc:
     row = {"rank": comm.Get_rank(), "made": made, "error": str(exc)}
 with open(f"{sys.argv[3]}/rank{comm.Get_rank()}.json", "w") as fh:  # one file per rank
@@ -203,6 +208,10 @@ def test_each_packing_is_prepared_once_across_ranks_and_arrives_bitwise(tmp_path
     assert proc.returncode == 0, proc.stderr
     ranks = {r: json.loads((tmp_path / f"rank{r}.json").read_text()) for r in (0, 1)}
     assert sorted(ranks[0]["made"]) == [0, 2] and ranks[1]["made"] == [1]
+    # rank 1 prepared its packing while rank 0 prepared its first one (not one after the
+    # other, as when each preparation was broadcast as soon as it was made)
+    (a0, a1), (b0, b1) = ranks[0]["spans"][0], ranks[1]["spans"][0]
+    assert b0 < a1 and a0 < b1, (ranks[0]["spans"], ranks[1]["spans"])
     serial = rev_points.RevCells(rev_points.RevParams(particles=40, realizations=3, seed=5,
                                                       chi_star=2.0), np.arange(8), 20e6)
     want = {k: hashlib.sha256(np.ascontiguousarray(v).tobytes()).hexdigest()
@@ -217,7 +226,7 @@ def test_a_packing_that_fails_on_one_rank_fails_on_every_rank_without_hanging(tm
     script = tmp_path / "pool.py"
     script.write_text(POOL_SCRIPT)
     proc = subprocess.run([mpiexec(), "-n", "2", sys.executable, str(script), "40", "1", str(tmp_path)],
-                          capture_output=True, text=True, timeout=120,
+                          capture_output=True, text=True, timeout=300,
                           env=dict(os.environ))  # the suite's packing cache
     assert proc.returncode == 0, proc.stderr
     import json
