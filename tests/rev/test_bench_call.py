@@ -40,3 +40,18 @@ def test_bad_arguments_are_refused_by_name(argv, words, capsys):
     with pytest.raises(SystemExit):
         bench_call.main(argv)
     assert words in capsys.readouterr().err
+
+
+def test_bench_memory_counts_every_state_array(capsys):
+    from rev import bench_memory
+    m = bench_memory.measure(40, 2, 5)  # packing 5 of 40 spheres: the tiny cases' (cached)
+    params_state = bench_memory.prepare_realization(bench_memory.RevParams(particles=40,
+                                                                           chi_star=3.0),
+                                                    5, bench_memory.SIGMA3)
+    # an independent count: the checkpoint's state_dict holds every array once
+    want = sum(v.nbytes for k, v in params_state.state_dict().items() if k != "meta_json")
+    assert bench_memory.state_bytes(params_state) == want
+    assert m["committed"] > 0 and m["trial"] > 0 and m["pairs"] > 0
+    assert bench_memory.main(["--n", "40", "--calls", "1", "--seed", "5"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 40 |")]
+    assert len(rows) == 1
