@@ -254,3 +254,16 @@ def test_bond_strengths_share_one_prepared_packing(tmp_path, monkeypatch):
     # a bond stiffness changes the time step, hence the packing: its own entry
     prepare(pp, bonds=BondParams(kn=2e7, chi_star=2.0), sigma0=20e6, seed=4)
     assert len(list(tmp_path.glob("rev-*.npz"))) == 2
+
+
+def test_an_rev_that_loses_its_pressure_reports_a_finite_inertial_number(frictional_rev):
+    """Expanded by 5 % the frictionless-of-bonds packing has no contact left: its mean
+    pressure is 0 and the inertial number, a field of every FE² output, is the one at the
+    1 Pa floor the loading rate uses (it was inf, which the extremes study caught)."""
+    from rev.diagnostics import inertial_number
+    a = frictional_rev.copy()
+    out = deform(a, 0.05 * np.eye(3), 100)
+    assert out["mean_pressure"] <= 1.0
+    assert np.isfinite(out["inertial_number"]) and out["inertial_number"] > 0
+    rate = np.sqrt(3) * 0.05 / (100 * a.time_step)
+    assert out["inertial_number"] == pytest.approx(inertial_number(a, rate, 1.0), rel=1e-9)
