@@ -135,7 +135,7 @@ class MpiFarm:
         if error is None:
             try:
                 self.cells = cells_class()(params, np.arange(self.lo, self.hi), sigma0, pool)
-            except Exception as exc:  # e.g. a preparation that failed on this rank
+            except Exception as exc:  # anything else that fails building this block
                 error = f"rank {self.rank}: preparing Gauss points {self.lo}..{self.hi - 1}: {exc}"
         errors = list(dict.fromkeys(e for e in comm.allgather(error) if e))  # once each
         if errors:

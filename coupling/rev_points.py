@@ -73,12 +73,8 @@ def shared_pool(comm, params: RevParams, sigma0: float, block) -> tuple[dict, st
     import pickle
 
     rank, size = comm.Get_rank(), comm.Get_size()
-    local = sorted({realization_of(g, params) for g in range(*block)})
-    users = {}
-    for r, ks in enumerate(comm.allgather(local)):
-        for k in ks:
-            users.setdefault(k, set()).add(r)
-    needed = sorted(users)
+    local = {realization_of(g, params) for g in range(*block)}
+    needed = sorted(set().union(*comm.allgather(local)))
     owner = {k: i % size for i, k in enumerate(needed)}
     made = {}
     for k in needed:  # phase 1: my share, all ranks at once
@@ -97,7 +93,7 @@ def shared_pool(comm, params: RevParams, sigma0: float, block) -> tuple[dict, st
         if got[0] == "error":
             error = got[1]
             break  # every rank received this one: all stop here
-        if got[0] == "ok" and rank in users[k]:
+        if got[0] == "ok" and k in local:
             try:
                 mine[k] = pickle.loads(got[1])
             except Exception as exc:  # mine alone: keep taking part in the broadcasts

@@ -464,10 +464,9 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
         _notify(observers, "on_step", rec, state)
         increment = try_inc  # the nominal increment, not one clipped at a target
         stalled = reason in (Reason.ACCEPTED_AT_FLOOR, Reason.ACCEPTED_CARRIED)
-        if result.iterations <= steps.easy_iterations and cuts == 0 and not stalled:
-            increment = min(increment * steps.grow_factor, steps.max_increment)
-        elif steps.grow_after and increment < steps.max_increment and \
-                calm_steps(records, increment, steps.grow_after) >= steps.grow_after:
+        easy = result.iterations <= steps.easy_iterations and cuts == 0 and not stalled
+        if easy or (steps.grow_after and increment < steps.max_increment and
+                    calm_steps(records, increment, steps.grow_after) >= steps.grow_after):
             increment = min(increment * steps.grow_factor, steps.max_increment)
         stop = None
         if any(getattr(obs, "on_commit", None) is not None for obs in observers):

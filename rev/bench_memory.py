@@ -36,10 +36,10 @@ def measure(n: int, calls: int, seed: int) -> dict:
     params = RevParams(particles=n, chi_star=3.0)
     committed = prepare_realization(params, seed, SIGMA3)
     pressure = pressure_from_stress(stress(committed))
-    for strain in strain_path(1e-3, calls * 1e-3, 0.3):
+    *walk, nxt = strain_path(1e-3, (calls + 1) * 1e-3, 0.3)
+    for strain in walk:
         r = respond(committed, strain, params, pressure=pressure, columns=())
         committed, pressure = r.trial, r.pressure
-    nxt = strain_path(1e-3, (calls + 1) * 1e-3, 0.3)[-1]
     respond(committed, nxt, params, pressure=pressure)  # warm: kernels loaded, not counted
     tracemalloc.start()
     r = respond(committed, nxt, params, pressure=pressure)

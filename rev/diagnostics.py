@@ -107,6 +107,11 @@ def _contacts_per_particle(a: Assembly) -> np.ndarray:
     return counts
 
 
+#: the least mean pressure a loading rate is set with [Pa] (rev.point.load_steps): an REV
+#: that lost its pressure is loaded, and its inertial number reported, as if at this one
+PRESSURE_FLOOR = 1.0
+
+
 def inertial_number(a: Assembly, strain_rate: float, pressure: float) -> float:
     """I = ε̇·d_mean·sqrt(ρ/p) [-]; quasi-static when I ≲ 1e-3."""
     if pressure <= 0:

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from .diagnostics import inertial_number, measure
+from .diagnostics import PRESSURE_FLOOR, inertial_number, measure
 from .engine import CellControl, run
 from .state import Assembly
 from .status import RevStatus
@@ -80,10 +80,11 @@ def deform(assembly: Assembly, strain, n_steps: int, *, relax_tol: float = 1e-3,
     out = measure(assembly)
     rate_norm = float(np.sqrt(np.sum(rate ** 2)))
     out.update(status=RevStatus(status), load_steps=loading.steps, relax_steps=relax_steps,
-               # at the pressure the loading rate was set with (at least 1 Pa,
-               # rev.point.load_steps): finite for an REV that lost its pressure (seen: a
-               # frictionless debonded packing at 2 % axial strain, whose field was inf)
-               inertial_number=inertial_number(assembly, rate_norm, max(out["mean_pressure"], 1.0)),
+               # at least at the floor the loading rate uses: finite for an REV that lost
+               # its pressure (seen: a frictionless debonded packing at 2 % axial strain,
+               # whose field was inf)
+               inertial_number=inertial_number(assembly, rate_norm,
+                                               max(out["mean_pressure"], PRESSURE_FLOOR)),
                broken_opening_call=broken_opening, broken_shear_call=broken_shear)
     if not np.all(np.isfinite(out["stress"])) or not assembly.is_finite():
         out["status"] = RevStatus.NON_FINITE

@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-from .diagnostics import stress as _stress_of_state
+from .diagnostics import PRESSURE_FLOOR, stress as _stress_of_state
 from .loading import deform, not_run, precheck
 from .status import RevStatus
 
@@ -171,7 +171,7 @@ def prepare_realization(params: RevParams, k: int, sigma0: float):
 
 def pressure_from_stress(sigma) -> float:
     """Mean pressure −tr σ/3 of a stress (3,3) [Pa], at least 1 Pa (it sets a loading rate)."""
-    return max(-float(np.trace(sigma)) / 3.0, 1.0)
+    return max(-float(np.trace(sigma)) / 3.0, PRESSURE_FLOOR)
 
 
 def pressure_of(assembly) -> float:
@@ -183,7 +183,7 @@ def load_steps(assembly, params: RevParams, increment: np.ndarray, pressure: flo
     """DEM steps for a strain increment (3,3): the rate that gives ``inertial_number`` at
     the current mean pressure, at least ``min_load_steps``."""
     magnitude = float(np.sqrt(np.sum(increment ** 2)))
-    rate = assembly.inertial_rate(params.inertial_number, max(pressure, 1.0))
+    rate = assembly.inertial_rate(params.inertial_number, max(pressure, PRESSURE_FLOOR))
     n = int(math.ceil(magnitude / (rate * assembly.time_step)))
     return max(params.min_load_steps, n)
 
@@ -343,4 +343,4 @@ def respond(committed, strain, params: RevParams, *, pressure: float | None = No
         "tangent_seconds": t_tangent,                   # of which the tangent operator
         "n_sliding": float(out["n_sliding"]),
     }
-    return Response(trial, sigma, tangent, status, max(out["mean_pressure"], 1.0), diag)
+    return Response(trial, sigma, tangent, status, max(out["mean_pressure"], PRESSURE_FLOOR), diag)

@@ -192,21 +192,26 @@ with open(f"{sys.argv[3]}/rank{comm.Get_rank()}.json", "w") as fh:  # one file p
 """
 
 
+def run_pool_script(tmp_path, fail: int) -> dict:
+    """POOL_SCRIPT on 2 ranks (40 spheres; ``fail``: the packing whose preparation raises,
+    −1 none), with the suite's packing cache: each rank's JSON row by rank."""
+    import json
+    script = tmp_path / "pool.py"
+    script.write_text(POOL_SCRIPT)
+    proc = subprocess.run([mpiexec(), "-n", "2", sys.executable, str(script), "40", str(fail),
+                           str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    return {r: json.loads((tmp_path / f"rank{r}.json").read_text()) for r in (0, 1)}
+
+
 @pytest.mark.mpi
 def test_each_packing_is_prepared_once_across_ranks_and_arrives_bitwise(tmp_path):
     """The MPI farm deals the pool's packings to the ranks (3 packings, 2 ranks: 0 and 2
     on rank 0, 1 on rank 1), prepares each once and broadcasts it: every rank's REVs are
     bit for bit those of a serial block, and nothing is prepared twice."""
     import hashlib
-    import json
 
-    script = tmp_path / "pool.py"
-    script.write_text(POOL_SCRIPT)
-    proc = subprocess.run([mpiexec(), "-n", "2", sys.executable, str(script), "40", "-1", str(tmp_path)],
-                          capture_output=True, text=True, timeout=300,
-                          env=dict(os.environ))  # the suite's packing cache
-    assert proc.returncode == 0, proc.stderr
-    ranks = {r: json.loads((tmp_path / f"rank{r}.json").read_text()) for r in (0, 1)}
+    ranks = run_pool_script(tmp_path, -1)
     assert sorted(ranks[0]["made"]) == [0, 2] and ranks[1]["made"] == [1]
     # rank 1 prepared its packing while rank 0 prepared its first one (not one after the
     # other, as when each preparation was broadcast as soon as it was made)
@@ -223,13 +228,6 @@ def test_each_packing_is_prepared_once_across_ranks_and_arrives_bitwise(tmp_path
 
 @pytest.mark.mpi
 def test_a_packing_that_fails_on_one_rank_fails_on_every_rank_without_hanging(tmp_path):
-    script = tmp_path / "pool.py"
-    script.write_text(POOL_SCRIPT)
-    proc = subprocess.run([mpiexec(), "-n", "2", sys.executable, str(script), "40", "1", str(tmp_path)],
-                          capture_output=True, text=True, timeout=300,
-                          env=dict(os.environ))  # the suite's packing cache
-    assert proc.returncode == 0, proc.stderr
-    import json
-    rows = [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in (0, 1)]
-    for r in rows:  # rank 1's error reached both ranks, and rank 0 did not wait for it
+    for r in run_pool_script(tmp_path, 1).values():
+        # rank 1's error reached both ranks, and rank 0 did not wait for it
         assert "rank 1: preparing packing 1: injected preparation failure" in r["error"], r

@@ -233,7 +233,6 @@ def test_calm_steps_reads_the_records():
 def test_a_run_resumed_between_calm_steps_grows_where_the_uninterrupted_one_does():
     """grow_after reads its count from the records: stopped one calm step after the cuts
     (the count at 1 of 2) and resumed, the run takes the same increments bit for bit."""
-    from fem.stepping import controller_state
     program = LoadProgram([-0.012])
     opts = StepOptions(0.006, 1e-7, easy_iterations=1, grow_after=2)
     newton = NewtonOptions(rtol=1e-12, max_iterations=4)
@@ -254,10 +253,7 @@ def test_a_run_resumed_between_calm_steps_grows_where_the_uninterrupted_one_does
     assert part.interrupted == "test stop"
     problem, material = softening_specimen()
     material.load_state_dict(stop.state)
-    c = stop.ctrl
-    rest = run_steps(problem, material, program, opts, newton,
-                     start=controller_state(c["step"], c["time"], c["increment"],
-                                            Reason[c["reason"]], c["u"], c["records"]))
+    rest = run_steps(problem, material, program, opts, newton, start=stop.ctrl)
     assert rest.completed
     assert [r["time"] for r in rest.steps] == [r["time"] for r in full.steps]
     assert rest.u.tobytes() == full.u.tobytes()
