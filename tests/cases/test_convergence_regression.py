@@ -1,19 +1,23 @@
-"""Convergence regression: the tiny FE² cases of cases/regression/, χ* = 1 and χ* = 3,
-in strict mode (tiny_chi*.toml, to 1.2 %) and through the peak with the measured-floor
-strategy (peak_chi*.toml: χ* = 1 to 2.4 %, χ* = 3 to 3.2 %, three times its peak strain;
-peak_chi1_low.toml: χ* = 1 at σ3 = 5 MPa, where the bonds carry the peak, to 2.6 %, three
-times its peak strain).
+"""Convergence regression: the tiny FE² cases of cases/regression/ through the peak with
+the measured-floor strategy: χ* = 3 at σ3 = 20 MPa (peak_chi3.toml, to 3.2 %, three times
+its peak strain; also under mpiexec -n 2, bitwise the serial run), and the pair that the
+ordering test compares at one confinement, σ3 = 5 MPa, where the bonds carry the peak:
+χ* = 1 (peak_chi1_low.toml, to 2.6 %) and χ* = 3 (peak_chi3_low.toml, to 3.2 %), each
+to three times its peak strain.
 
 Pinned figures (measured on the reference machine, see the tolerances next to each):
-Newton iterations of the first, pre-peak steps, step cuts, the peak reaction and how far
-each run gets; for the floor runs also the reasons, the number of accepted steps, the
-largest accepted residual and the band of the measured floors. They fail when a change
-alters the convergence behaviour — which is the point: update them deliberately, with the
-reason, in the same commit.
-The ordering asserted at the end is what the tiny case reliably shows (and what the
-full study in cases/fe2_study.py measures at scale): the brittle bond (χ* = 1) needs more
-steps and Newton iterations for the same strain than the progressive one (χ* = 3), and
-peaks lower.
+Newton iterations of the first, pre-peak steps, step cuts, the peak reaction and its
+strain, how far each run gets, the reasons, the number of accepted steps, the largest
+accepted residual, the band of the measured floors, and the softened branch. They fail
+when a change alters the convergence behaviour — which is the point: update them
+deliberately, with the reason, in the same commit.
+The ordering asserted at the end is the paper's claim on the tiny pair (and what the
+full study in cases/fe2_study.py and the χ* series measure at scale): to the same strain
+through the peak, the brittle bond (χ* = 1) needs more steps and more Newton iterations
+than the progressive one (χ* = 3), and peaks lower.
+The χ* = 1 case at 20 MPa (peak_chi1.toml) is kept as a case but no longer run here: its
+40-sphere REVs lose their bonds early and harden by friction to their largest reaction
+near 2 %, so it does not go through a bonded peak (cases/README.md).
 """
 import csv
 import os
@@ -38,10 +42,9 @@ CASES = Path(__file__).resolve().parents[2] / "cases" / "regression"
 # With the refined sliding tangent (RevParams.sliding_band = 0.1, coulomb_coupling =
 # true; bench/tangent_fd.md) the first steps take 2 iterations instead of 3, 3, 4.
 PINNED = {
-    1: dict(case="peak_chi1", first_iterations=[2, 2, 2], cuts=(0, 6), reached=(0.024, 0.024),
-            completed=True),
-    3: dict(case="peak_chi3", first_iterations=[2, 2, 2], cuts=(0, 6), reached=(0.032, 0.032),
-            completed=True),
+    "peak_chi3": dict(first_iterations=[2, 2, 2], cuts=(0, 6)),
+    "peak_chi1_low": dict(first_iterations=[3, 2, 2], cuts=(0, 6)),
+    "peak_chi3_low": dict(first_iterations=[3, 2, 2], cuts=(0, 6)),
 }
 # through the peak (floor strategy, stagnation after 3 iterations without progress),
 # measured: χ* = 1: 13 steps, 6 ACCEPTED_AT_FLOOR (relative residuals 5.4e-4 … 4.8e-3),
@@ -70,15 +73,26 @@ PINNED = {
 # of the peak against 0.83 before. Hence the pin on the mean of the steps past twice the
 # peak strain (0.817 there: 0.84, 0.834, 0.808, 0.824, 0.778), band 0.74-0.90.
 PEAK_PINNED = {
-    "chi1": dict(case="peak_chi1", accepted=(2, 10), peak=-1.086e7, peak_rtol=0.08, target=0.024),
-    "chi3": dict(case="peak_chi3", accepted=(1, 8), peak=-1.444e7, peak_rtol=0.03, target=0.032,
-            peak_strain=0.0105, softened_ratio=(0.74, 0.90)),
+    "peak_chi3": dict(accepted=(1, 8), peak=-1.444e7, peak_rtol=0.03, target=0.032,
+                      peak_strain=0.0105, softened_ratio=(0.74, 0.90)),
     # χ* = 1 at σ3 = 5 MPa (2026-12-17, AMD EPYC): 21 steps, 5 accepted (max 1.7e-2), 135
     # iterations, 1 cut, peak −8.33e6 N/m at 0.85 %, −27 % at 1.25 %, then friction
     # hardens it back to 0.83 of the peak at 2.6 % (mean past 1.7 %: 0.765)
-    "chi1_low": dict(case="peak_chi1_low", accepted=(2, 12), peak=-8.33e6, peak_rtol=0.08,
-                     target=0.026, peak_strain=0.0085, softened_ratio=(0.65, 0.88)),
+    "peak_chi1_low": dict(accepted=(2, 12), peak=-8.33e6, peak_rtol=0.08, target=0.026,
+                          peak_strain=0.0085, softened_ratio=(0.65, 0.88)),
+    # χ* = 3 at σ3 = 5 MPa (2026-12-17, AMD EPYC): 17 steps, 2 accepted (6.9e-3, 1.5e-2),
+    # 102 iterations, no cut, peak −1.134e7 N/m at 1.05 %, −35 % at 1.85 %, then friction
+    # hardens it back to 0.83 of the peak at 3.2 % (mean past 2.1 %: 0.745)
+    "peak_chi3_low": dict(accepted=(1, 8), peak=-1.134e7, peak_rtol=0.08, target=0.032,
+                          peak_strain=0.0105, softened_ratio=(0.65, 0.84)),
 }
+# the ordering at σ3 = 5 MPa, each run to its first step at or past the brittle case's
+# target 2.6 % (measured 2026-12-17): χ* = 1 21 steps, 135 iterations, 5 accepted, 1 cut;
+# χ* = 3 (to 2.65 %) 14 steps, 86 iterations, 2 accepted, no cut; peaks −8.33e6 and
+# −1.134e7 N/m (ratio 1.36)
+ORDER_STRAIN = 0.026
+ORDER_ITERATIONS = 1.25   # χ* = 1 needs at least this many times χ* = 3's (measured 1.57)
+ORDER_PEAK = 1.2          # χ* = 3 peaks at least this much higher (measured 1.36)
 ACCEPT_CAP = 2e-2     # the cases' (default) accept_cap
 FLOOR_BAND = (1e-5, 0.5)  # measured floors ÷ the reference norm of their step (seen: up to 0.15)
 ITERATION_SLACK = 1   # each pre-peak step within ±1 iteration
@@ -88,11 +102,6 @@ MPI_TARGET = 0.019    # the mpiexec -n 2 run of peak_chi3 (a prefix of the seria
 def read_steps(out, name="steps.csv"):
     with open(out / name) as fh:
         return list(csv.DictReader(fh))
-
-
-def failed_attempts(chi, runs):
-    """Attempts that were cut (attempts.csv: committed = False), the last step included."""
-    return sum(a["committed"] == "False" for a in runs[chi][3])
 
 
 def _mpiexec():
@@ -133,44 +142,55 @@ def _launch(root, jobs):
 def all_runs(tmp_path_factory):
     # the MPI run stops at 1.9 %, after the two floor-accepted steps (1.65 and 1.85 %):
     # its steps up to 1.85 % are a prefix of the serial path (suite time)
-    jobs = {"peak_chi1": ("peak_chi1", 1), "peak_chi3": ("peak_chi3", 1),
-            "peak_chi1_low": ("peak_chi1_low", 1),
+    jobs = {"peak_chi3": ("peak_chi3", 1), "peak_chi1_low": ("peak_chi1_low", 1),
+            "peak_chi3_low": ("peak_chi3_low", 1),
             "peak_chi3_mpi2": ("peak_chi3", 2, MPI_TARGET)}
     return _launch(tmp_path_factory.mktemp("regression"), jobs)
 
 
-@pytest.fixture(scope="module")
-def runs(all_runs):
-    return {chi: all_runs[pin["case"]] for chi, pin in PINNED.items()}
+def failed_attempts(attempts):
+    """Attempts that were cut (attempts.csv: committed = False), the last step included."""
+    return sum(a["committed"] == "False" for a in attempts)
 
 
-@pytest.fixture(scope="module")
-def peak_runs(all_runs):
-    return {key: all_runs[pin["case"]] for key, pin in PEAK_PINNED.items()}
+def until(steps, strain):
+    """The steps after step 0 up to the first that reaches an axial strain (inclusive)."""
+    out = []
+    for s in steps[1:]:
+        out.append(s)
+        if -float(s["axial_strain"]) >= strain - 1e-12:
+            return out
+    raise AssertionError(f"the run ends at {-float(steps[-1]['axial_strain'])}, before {strain}")
 
 
-@pytest.mark.parametrize("chi", sorted(PINNED))
-def test_pinned_convergence_figures(runs, chi):
-    code, steps, log, _, _ = runs[chi]
-    pin = PINNED[chi]
-    assert code == (0 if pin["completed"] else 1), log
+@pytest.mark.parametrize("case", sorted(PINNED))
+def test_pinned_convergence_figures(all_runs, case):
+    code, steps, log, attempts, _ = all_runs[case]
+    pin = PINNED[case]
+    assert code == 0, log
     iterations = [int(s["iterations"]) for s in steps[1:]]
     for got, want in zip(iterations[:3], pin["first_iterations"]):
         assert abs(got - want) <= ITERATION_SLACK, (iterations, log)
-    cuts = failed_attempts(chi, runs)
+    cuts = failed_attempts(attempts)
     assert pin["cuts"][0] <= cuts <= pin["cuts"][1], (cuts, log)
-    reached = -float(steps[-1]["axial_strain"])
-    lo, hi = pin["reached"]
-    assert lo - 1e-12 <= reached <= hi + 1e-12, (reached, log)
 
 
-def test_the_progressive_bond_peaks_higher_and_then_softens(runs):
-    brittle, ductile = runs[1][1], runs[3][1]
-    assert runs[3][0] == 0 and runs[1][0] == 0  # both pass the peak (floor strategy)
-    r_brittle = [-float(s["top_reaction"]) for s in brittle]
-    r_ductile = [-float(s["top_reaction"]) for s in ductile]
-    assert max(r_ductile) > 1.1 * max(r_brittle)  # measured: 1.444e7 against 1.063e7 N/m
-    assert r_ductile[-1] < 0.95 * max(r_ductile)  # softened after its peak (measured −17 %)
+def test_the_progressive_bond_converges_better_through_the_peak(all_runs):
+    """The paper's claim on the tiny pair at σ3 = 5 MPa: to the same strain, past the peak,
+    χ* = 1 needs more steps and more Newton iterations than χ* = 3 and peaks lower; both
+    soften after their peak."""
+    brittle, ductile = all_runs["peak_chi1_low"], all_runs["peak_chi3_low"]
+    assert brittle[0] == 0 and ductile[0] == 0, (brittle[2], ductile[2])
+    b, d = until(brittle[1], ORDER_STRAIN), until(ductile[1], ORDER_STRAIN)
+    assert len(b) > len(d), (len(b), len(d))
+    it_b = sum(int(s["iterations"]) for s in b)
+    it_d = sum(int(s["iterations"]) for s in d)
+    assert it_b >= ORDER_ITERATIONS * it_d, (it_b, it_d)
+    peak_b = max(-float(s["top_reaction"]) for s in b)
+    peak_d = max(-float(s["top_reaction"]) for s in d)
+    assert peak_d >= ORDER_PEAK * peak_b, (peak_b, peak_d)
+    for run, peak in ((b, peak_b), (d, peak_d)):  # softened after the peak (measured −27 %, −35 %)
+        assert min(-float(s["top_reaction"]) for s in run) < 0.85 * peak
 
 
 def test_the_floor_path_is_bitwise_the_same_on_two_ranks(all_runs):
@@ -196,10 +216,10 @@ def test_the_floor_path_is_bitwise_the_same_on_two_ranks(all_runs):
     assert len(accepted) >= 1, "the shared prefix holds no floor-accepted step"
 
 
-@pytest.mark.parametrize("key", sorted(PEAK_PINNED))
-def test_through_the_peak_with_honest_books(peak_runs, key):
-    code, steps, log, attempts, _ = peak_runs[key]
-    pin = PEAK_PINNED[key]
+@pytest.mark.parametrize("case", sorted(PEAK_PINNED))
+def test_through_the_peak_with_honest_books(all_runs, case):
+    code, steps, log, attempts, _ = all_runs[case]
+    pin = PEAK_PINNED[case]
     assert code == 0, log
     assert -float(steps[-1]["axial_strain"]) == pytest.approx(pin["target"], rel=1e-9)
     reasons = {s["reason"] for s in steps[1:]}
@@ -221,20 +241,20 @@ def test_through_the_peak_with_honest_books(peak_runs, key):
             assert float(s["relative_residual"]) <= 5e-4 or float(s["residual_norm"]) <= 100.0
     peak = min(float(s["top_reaction"]) for s in steps)
     assert peak == pytest.approx(pin["peak"], rel=pin["peak_rtol"])
-    if "peak_strain" in pin:  # reached three times the peak strain, on the softened branch
-        at = next(-float(s["axial_strain"]) for s in steps if float(s["top_reaction"]) == peak)
-        assert at == pytest.approx(pin["peak_strain"], abs=2.5e-3)
-        # the case's target is three times the pinned peak strain; a peak one step later
-        # (another CPU's avalanche sequence) is within the tolerance above, not a failure
-        assert -float(steps[-1]["axial_strain"]) >= 3 * pin["peak_strain"] - 1e-12
-        # the softened branch: its mean past twice the peak strain, not its last step —
-        # the reaction of these 40-sphere REVs scatters by ±4 % from step to step there,
-        # and that scatter differs between CPUs (round-off of the compiled kernels)
-        tail = [float(s["top_reaction"]) / peak for s in steps
-                if -float(s["axial_strain"]) >= 2 * at - 1e-12]
-        lo, hi = pin["softened_ratio"]
-        assert len(tail) >= 3 and lo <= sum(tail) / len(tail) <= hi, tail
-        assert max(tail) < 0.95  # every step there is below the peak
+    # reached three times the peak strain, on the softened branch
+    at = next(-float(s["axial_strain"]) for s in steps if float(s["top_reaction"]) == peak)
+    assert at == pytest.approx(pin["peak_strain"], abs=2.5e-3)
+    # the case's target is three times the pinned peak strain; a peak one step later
+    # (another CPU's avalanche sequence) is within the tolerance above, not a failure
+    assert -float(steps[-1]["axial_strain"]) >= 3 * pin["peak_strain"] - 1e-12
+    # the softened branch: its mean past twice the peak strain, not its last step —
+    # the reaction of these 40-sphere REVs scatters by ±4 % from step to step there,
+    # and that scatter differs between CPUs (round-off of the compiled kernels)
+    tail = [float(s["top_reaction"]) / peak for s in steps
+            if -float(s["axial_strain"]) >= 2 * at - 1e-12]
+    lo, hi = pin["softened_ratio"]
+    assert len(tail) >= 3 and lo <= sum(tail) / len(tail) <= hi, tail
+    assert max(tail) < 0.95  # every step there is below the peak
     # the run reports what it accepted
     assert f"{len(accepted)} of {len(steps) - 1} steps accepted" in log
 
