@@ -1,0 +1,441 @@
+"""The REV-size axis, REV by REV (issue 15 §2): how rough the REV response is near its
+peak, for N spheres × χ* × packings, and the Newton residual floor that roughness implies.
+
+What an FE² Gauss point sees is not the DEM biaxial curve of ``cases/rev_study.py`` (one
+continuous loading) but a sequence of REV calls: from the committed state to a trial
+strain, loaded at the production rate and relaxed (``rev.point.respond``). This study walks
+exactly that: a biaxial Gauss-point path in plane strain, εxx decreased by ``--increment``
+per committed call to ``--end``, εyy solved at every increment so that σyy = −σ3 (to
+``LATERAL_TOL`` · σ3, secant iterations on the lateral stiffness), γxy = 0, εzz = 0 — the
+path of ``cases/roughness.py``'s ``loaded`` state, finer and past the peak, and without the
+tangent (columns = (): the stress is the same bits, the call is the DEM part only).
+
+REVs: the default bonded scene (``coupling.rev_points.RevParams``) with ``--particles`` N
+spheres, ``--chi`` χ* at δn0 = δt0 = 2.5 µm, and the equal-strength series ``--equal``
+(χ* with δ0 scaled by 4(χ* − 1)/χ*², which keeps the peak bond force of the damage law
+equal to χ* = 2's at 2.5 µm: the scale is 1 there), each on the packings ``--seeds``
+(realisation 0 of ``RevParams(seed=s)``, the FE² pool's first packing of that seed).
+
+Measures per path (:func:`analyse`; q = σyy − σxx, the deviator, > 0 in compression;
+ε1 = −εxx):
+
+- ``peak_Pa``, ``peak_strain``: the largest q and its ε1;
+- ``linear_strain``: the ε1 at which the secant q/ε1 first falls below ``LINEAR_FRACTION``
+  (90 %) of the first increment's secant (the linear range);
+- the increments Δq_k of q between committed calls, their trend (a running median over
+  ``TREND_WINDOW`` increments) and the residual r_k = Δq_k − trend_k, over the near-peak
+  window ε1 ∈ [``WINDOW[0]``, ``WINDOW[1]``] × peak_strain;
+- ``plateau``: median |r_k| / peak (the noise plateau between events);
+- jumps: the drops r_k < −max(``JUMP_FACTOR`` × median |r_k|, ``JUMP_MIN`` × peak) (bond
+  avalanches release stress; a smooth path has median |r_k| = 0, and a drop below 2e-4
+  of the peak is within the REV's noise, bench/roughness.md); ``jump_rate`` = how many per 0.1 % of ε1, ``jump_median`` and ``max_drop`` =
+  their median and largest size / peak;
+- ``roughness`` = RMS(r_k) / peak: the non-smooth content of one increment, size and
+  frequency together;
+- ``implied_floor`` = ``FE_GAIN`` · √m · roughness, m = ``FE_INCREMENT`` / increment the
+  path increments in one FE load step. A model, stated as such: a Newton iterate of a load
+  step evaluates every REV from its committed state through m increments' worth of
+  events, whose non-smooth part (independent from increment to increment: √m) no
+  iteration can resolve; ``FE_GAIN`` maps an iid relative stress noise at every Gauss
+  point to the relative residual of the default 2×4 mesh (0.84: 1 % noise gives 8.4e-3,
+  measured in tests/fem/test_strategies.py). cases/README.md compares it with the
+  floors the FE² χ* series measured.
+
+Usage::
+
+    OPENBLAS_NUM_THREADS=1 python -m cases.rev_size --out DIR [--particles 100 300 1000]
+        [--chi 1 2 3 5 10] [--equal 3 5 10] [--seeds 0 1 2] [--increment 1e-4]
+        [--end 0.02] [--sigma3 20e6] [--jobs 1] [--analyze-only] [--tiny]
+
+Outputs in DIR: ``paths/<name>.csv`` (one row per committed call) with ``<name>.json``
+(its configuration and wall time) — a finished path is never recomputed, so a killed
+study continues where it stopped (a path whose configuration differs is refused);
+``summary.csv`` (one row per path), ``rev_size.md`` (the tables: medians over the
+packings), ``rev_size.png``.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+SIGMA3 = 20e6
+DELTA0 = 2.5e-6
+LATERAL_TOL = 2.5e-4      # |σyy + σ3| ≤ this × σ3 at every committed call
+LATERAL_ITERATIONS = 24
+LINEAR_FRACTION = 0.9
+TREND_WINDOW = 9
+WINDOW = (0.5, 2.0)       # × peak strain: "near the peak"
+JUMP_FACTOR = 5.0
+JUMP_MIN = 2e-4           # × peak: a smaller drop is not an avalanche (noise ≈ 3e-5, bench/roughness.md)
+FE_GAIN = 0.84
+FE_INCREMENT = 1e-3       # the FE load step of the χ* series (initial_increment)
+
+PATH_COLUMNS = ("exx", "eyy", "sxx", "syy", "szz", "q", "lateral_error", "calls",
+                "dem_steps", "seconds", "mean_damage", "broken_fraction")
+MEASURES = ("peak_Pa", "peak_strain", "linear_strain", "plateau", "jump_rate",
+            "jump_median", "max_drop", "roughness", "implied_floor", "reached",
+            "calls", "seconds_per_call", "lateral_misses")
+SUMMARY_COLUMNS = ("name", "particles", "series", "chi_star", "delta0", "seed") + MEASURES
+
+
+def equal_strength_delta0(chi: float) -> float:
+    """δ0 of the equal-strength series: 2.5 µm × 4(χ* − 1)/χ*² (1 at χ* = 2)."""
+    return DELTA0 * 4.0 * (chi - 1.0) / chi ** 2
+
+
+def path_name(particles: int, series: str, chi: float, seed: int) -> str:
+    return f"n{particles}_{series}_chi{chi:g}_s{seed}"
+
+
+def plan(particles, chis, equal, seeds):
+    """Every path of the study: dicts of particles, series, chi_star, delta0, seed, name."""
+    specs = []
+    for n in particles:
+        for series, values in (("chi", chis), ("equal", equal)):
+            for chi in values:
+                d0 = DELTA0 if series == "chi" else equal_strength_delta0(chi)
+                for s in seeds:
+                    specs.append(dict(particles=n, series=series, chi_star=float(chi),
+                                      delta0=d0, seed=s,
+                                      name=path_name(n, series, chi, s)))
+    return specs
+
+
+def walk(spec: dict, sigma3: float, increment: float, end: float) -> list[dict]:
+    """The committed biaxial Gauss-point path of one REV (see the module doc)."""
+    from coupling.rev_points import RevParams
+    from coupling.voigt import strain_to_tensor
+    from rev.point import prepare_realization, respond
+    from rev.status import RevStatus
+
+    params = RevParams(particles=spec["particles"], chi_star=spec["chi_star"],
+                       delta_n0=spec["delta0"], delta_t0=spec["delta0"], seed=spec["seed"])
+    committed = prepare_realization(params, 0, sigma3)
+    first = respond(committed, strain_to_tensor(np.zeros(3)), params, columns=(0, 1, 5))
+    if first.status != RevStatus.OK:
+        raise RuntimeError(f"{spec['name']}: the prepared REV fails ({first.status.name})")
+    slope0 = float(first.tangent[1, 1])
+    if not slope0 > 0.0:
+        raise RuntimeError(f"{spec['name']}: lateral stiffness {slope0} ≤ 0 at ε = 0")
+    s = first.stress
+    rows = [dict(exx=0.0, eyy=0.0, sxx=s[0, 0], syy=s[1, 1], szz=s[2, 2],
+                 q=s[1, 1] - s[0, 0], lateral_error=s[1, 1] + sigma3, calls=1,
+                 dem_steps=first.diagnostics["dem_steps"],
+                 seconds=first.diagnostics["rev_seconds"],
+                 mean_damage=first.diagnostics["mean_damage"],
+                 broken_fraction=first.diagnostics["broken_fraction"])]
+    committed, pressure = first.trial, first.pressure
+    eyy, ratio = 0.0, 0.3
+    n = int(round(end / increment))
+    for k in range(1, n + 1):
+        exx = -increment * k
+        e_try = eyy + ratio * increment
+
+        def call(e):
+            return respond(committed, strain_to_tensor(np.array([exx, e, 0.0])), params,
+                           pressure=pressure, columns=())
+        found = _lateral(call, e_try, slope0, sigma3)
+        if found is None:
+            return rows  # the path ends where the REV fails (its reach says so)
+        e_try, r, err, calls, steps, seconds = found
+        s = r.stress
+        rows.append(dict(exx=exx, eyy=e_try, sxx=s[0, 0], syy=s[1, 1], szz=s[2, 2],
+                         q=s[1, 1] - s[0, 0], lateral_error=err, calls=calls,
+                         dem_steps=steps, seconds=seconds,
+                         mean_damage=r.diagnostics["mean_damage"],
+                         broken_fraction=r.diagnostics["broken_fraction"]))
+        ratio = (e_try - eyy) / increment
+        eyy = e_try
+        committed, pressure = r.trial, r.pressure
+    return rows
+
+
+def _lateral(call, e, slope0, sigma3):
+    """εyy with σyy(εyy) = −σ3 at fixed εxx: secant steps on the lateral stiffness until
+    the root is bracketed, then regula falsi alternating with bisection. At most
+    ``LATERAL_ITERATIONS`` calls; where the REV response jumps across the root (an
+    avalanche between two neighbouring εyy) the tolerance cannot be met, and the call of
+    smallest |σyy + σ3| is kept (its lateral_error says by how much; summary.csv counts
+    them). (εyy, response, error, calls, DEM steps, seconds), or None if the REV fails."""
+    from rev.status import RevStatus
+    slope, prev, lo, hi, best = slope0, None, None, None, None
+    calls, steps, seconds = 0, 0.0, 0.0
+    for it in range(LATERAL_ITERATIONS):
+        r = call(e)
+        calls += 1
+        steps += r.diagnostics["dem_steps"]
+        seconds += r.diagnostics["rev_seconds"]
+        if r.status != RevStatus.OK:
+            return None
+        err = float(r.stress[1, 1]) + sigma3   # grows with εyy (extension relieves σyy)
+        if best is None or abs(err) < abs(best[2]):
+            best = (e, r, err)
+        if abs(err) <= LATERAL_TOL * sigma3:
+            break
+        if err < 0.0:
+            lo = (e, err)
+        else:
+            hi = (e, err)
+        if lo is not None and hi is not None:
+            if it % 2 and hi[1] != lo[1]:
+                e = lo[0] - lo[1] * (hi[0] - lo[0]) / (hi[1] - lo[1])
+            else:
+                e = 0.5 * (lo[0] + hi[0])
+            continue
+        if prev is not None and e != prev[0]:
+            secant = (err - prev[1]) / (e - prev[0])
+            if 0.05 * slope0 <= secant <= 2.0 * slope0:
+                slope = secant
+        prev = (e, err)
+        e = e - err / slope
+    e, r, err = best
+    return e, r, err, calls, steps, seconds
+
+
+def _running_median(x, window):
+    h = window // 2
+    return np.array([np.median(x[max(0, i - h):i + h + 1]) for i in range(x.size)])
+
+
+def analyse(strain, q, increment: float) -> dict:
+    """The measures of one path (module doc) from ε1 (≥ 0, increasing) and q [Pa]."""
+    strain, q = np.asarray(strain, float), np.asarray(q, float)
+    out = dict.fromkeys(MEASURES, float("nan"))
+    out["reached"] = float(strain[-1])
+    if strain.size < TREND_WINDOW + 2:
+        return out
+    i_peak = int(np.argmax(q))
+    peak, eps_p = float(q[i_peak]), float(strain[i_peak])
+    out.update(peak_Pa=peak, peak_strain=eps_p)
+    secant = (q[1:] - q[0]) / strain[1:]
+    below = np.flatnonzero(secant < LINEAR_FRACTION * secant[0])
+    out["linear_strain"] = float(strain[1 + below[0]]) if below.size else float(strain[-1])
+    dq = np.diff(q)
+    r = dq - _running_median(dq, TREND_WINDOW)
+    at = strain[1:]
+    sel = (at >= WINDOW[0] * eps_p - 1e-15) & (at <= WINDOW[1] * eps_p + 1e-15)
+    if sel.sum() < 3 or peak <= 0.0:
+        return out
+    rw = r[sel]
+    med = float(np.median(np.abs(rw)))
+    drops = -rw[rw < -max(JUMP_FACTOR * med, JUMP_MIN * peak)]
+    span = float(at[sel][-1] - at[sel][0]) + increment
+    out.update(plateau=med / peak,
+               jump_rate=drops.size / (span / 1e-3),
+               jump_median=float(np.median(drops)) / peak if drops.size else 0.0,
+               max_drop=float(max(0.0, -rw.min())) / peak,
+               roughness=float(np.sqrt(np.mean(rw ** 2))) / peak)
+    out["implied_floor"] = FE_GAIN * math.sqrt(FE_INCREMENT / increment) * out["roughness"]
+    return out
+
+
+def _read_path(path):
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return {k: np.array([float(r[k]) for r in rows]) for k in PATH_COLUMNS}
+
+
+def _atomic_write(path, write):
+    tmp = f"{path}.tmp"
+    with open(tmp, "w", newline="") as fh:
+        write(fh)
+    os.replace(tmp, path)
+
+
+def run_path(spec, cfg, out) -> str:
+    """Walk one path unless its CSV is there (with the same configuration); its name."""
+    base = os.path.join(out, "paths", spec["name"])
+    conf = dict(spec, **{k: cfg[k] for k in ("sigma3", "increment", "end")})
+    if os.path.exists(base + ".csv"):
+        with open(base + ".json") as fh:
+            done = json.load(fh)
+        if done["config"] != conf:
+            raise SystemExit(f"{base}.csv was made with another configuration "
+                             f"({done['config']}); use another --out")
+        return spec["name"]
+    t0 = time.perf_counter()
+    rows = walk(spec, cfg["sigma3"], cfg["increment"], cfg["end"])
+
+    def write(fh):
+        w = csv.DictWriter(fh, fieldnames=PATH_COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: repr(float(r[k])) for k in PATH_COLUMNS})
+    _atomic_write(base + ".csv.part", write)
+    _atomic_write(base + ".json", lambda fh: json.dump(
+        dict(config=conf, wall_seconds=time.perf_counter() - t0), fh, indent=1))
+    os.replace(base + ".csv.part", base + ".csv")
+    return spec["name"]
+
+
+def summary_rows(specs, cfg, out) -> list[dict]:
+    rows = []
+    for spec in specs:
+        path = os.path.join(out, "paths", spec["name"] + ".csv")
+        if not os.path.exists(path):
+            continue
+        p = _read_path(path)
+        m = analyse(-p["exx"], p["q"], cfg["increment"])
+        m["calls"] = float(p["calls"][1:].mean()) if p["calls"].size > 1 else float("nan")
+        m["seconds_per_call"] = float(p["seconds"].sum() / p["calls"].sum())
+        m["lateral_misses"] = float(np.sum(np.abs(p["lateral_error"][1:])
+                                           > LATERAL_TOL * cfg["sigma3"]))
+        rows.append({**{k: spec[k] for k in SUMMARY_COLUMNS[:6]}, **m})
+    return rows
+
+
+def _fmt(x, digits=2):
+    if x is None or not math.isfinite(x):
+        return "—"
+    return f"{x:.{digits}e}" if (abs(x) < 1e-2 or abs(x) >= 1e4) and x != 0 else f"{x:.{digits + 1}g}"
+
+
+def report(rows) -> str:
+    """Markdown: per N × series × χ*, the median over packings of every measure."""
+    groups = {}
+    for r in rows:
+        groups.setdefault((r["particles"], r["series"], r["chi_star"]), []).append(r)
+    head = ("| N | series | χ* | δ0 [µm] | packings | peak q [MPa] | ε1 at peak | linear to | "
+            "plateau / peak | jumps per 0.1 % | median jump / peak | largest drop / peak | "
+            "roughness | implied floor | reached | calls per increment | ms per call |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for (n, series, chi), g in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] != "chi", kv[0][2])):
+        med = {k: float(np.nanmedian([x[k] for x in g])) if any(
+            math.isfinite(x[k]) for x in g) else float("nan") for k in MEASURES}
+        lines.append(
+            f"| {n} | {series} | {chi:g} | {g[0]['delta0'] * 1e6:.3g} | {len(g)} | "
+            f"{med['peak_Pa'] / 1e6:.1f} | {100 * med['peak_strain']:.2f} % | "
+            f"{100 * med['linear_strain']:.2f} % | {_fmt(med['plateau'])} | "
+            f"{med['jump_rate']:.2f} | {_fmt(med['jump_median'])} | {_fmt(med['max_drop'])} | "
+            f"{_fmt(med['roughness'])} | {_fmt(med['implied_floor'])} | "
+            f"{100 * med['reached']:.2f} % | {med['calls']:.2f} | "
+            f"{1e3 * med['seconds_per_call']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(rows, path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    for series, marker in (("chi", "o-"), ("equal", "s--")):
+        chis = sorted({r["chi_star"] for r in rows if r["series"] == series})
+        for chi in chis:
+            g = [r for r in rows if r["series"] == series and r["chi_star"] == chi]
+            ns = sorted({r["particles"] for r in g})
+            med = lambda k, n: np.nanmedian([r[k] for r in g if r["particles"] == n])  # noqa: E731
+            label = f"χ* = {chi:g}" + (" (equal strength)" if series == "equal" else "")
+            a1.plot(ns, [med("implied_floor", n) for n in ns], marker, label=label)
+            a2.plot(ns, [med("jump_rate", n) for n in ns], marker, label=label)
+    for a, title in ((a1, "implied residual floor (model)"), (a2, "jumps per 0.1 % strain")):
+        a.set_xscale("log")
+        a.set_xlabel("spheres per REV")
+        a.set_title(title)
+        a.grid(True, which="both", alpha=0.3)
+    a1.set_yscale("log")
+    a1.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="python -m cases.rev_size", description=__doc__.split("\n")[0])
+    p.add_argument("--out", required=True)
+    p.add_argument("--particles", type=int, nargs="+", default=[100, 300, 1000])
+    p.add_argument("--chi", type=float, nargs="+", default=[1, 2, 3, 5, 10])
+    p.add_argument("--equal", type=float, nargs="*", default=[3, 5, 10])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--increment", type=float, default=1e-4)
+    p.add_argument("--end", type=float, default=0.02)
+    p.add_argument("--sigma3", type=float, default=SIGMA3)
+    p.add_argument("--jobs", type=int, default=1)
+    p.add_argument("--analyze-only", action="store_true")
+    p.add_argument("--tiny", action="store_true",
+                   help="40-sphere REVs (seed 5, the packing of the other tests), χ* 1 and 3, to 0.8 %% in 2e-4")
+    return p
+
+
+def resolve(args) -> dict:
+    if args.tiny:
+        args.particles, args.chi, args.equal, args.seeds = [40], [1.0, 3.0], [], [5]
+        args.increment, args.end = 2e-4, 0.008
+    bad = []
+    if any(n < 8 for n in args.particles):
+        bad.append("--particles must be ≥ 8")
+    if any(c < 1 for c in args.chi + args.equal):
+        bad.append("--chi and --equal: χ* must be ≥ 1")
+    if any(c <= 1 for c in args.equal):
+        bad.append("--equal: χ* must be > 1 (δ0 = 0 at χ* = 1)")
+    if not 0 < args.increment <= 1e-2:
+        bad.append("--increment must be in (0, 0.01]")
+    if not args.increment < args.end <= 0.2:
+        bad.append("--end must be in (increment, 0.2]")
+    if not args.sigma3 > 0:
+        bad.append("--sigma3 must be > 0 Pa")
+    if args.jobs < 1:
+        bad.append("--jobs must be ≥ 1")
+    if bad:
+        raise SystemExit("rev_size: " + "; ".join(bad))
+    return dict(sigma3=args.sigma3, increment=args.increment, end=args.end)
+
+
+def _job(job):
+    spec, cfg, out = job
+    t0 = time.perf_counter()
+    try:
+        return run_path(spec, cfg, out), None, time.perf_counter() - t0
+    except SystemExit:
+        raise
+    except Exception as exc:  # one failed REV does not end the study
+        return spec["name"], f"{type(exc).__name__}: {exc}", time.perf_counter() - t0
+
+
+def study(argv=None, log=print) -> dict:
+    args = build_parser().parse_args(argv)
+    cfg = resolve(args)
+    specs = plan(args.particles, args.chi, args.equal, args.seeds)
+    os.makedirs(os.path.join(args.out, "paths"), exist_ok=True)
+    failed = {}
+    if not args.analyze_only:
+        jobs = [(s, cfg, args.out) for s in specs]
+        if args.jobs > 1:
+            from multiprocessing import get_context
+            with get_context("spawn").Pool(args.jobs) as pool:
+                results = pool.imap(_job, jobs)
+                for name, err, sec in results:
+                    log(f"{name}: {'failed: ' + err if err else 'done'} ({sec:.0f} s)")
+                    if err:
+                        failed[name] = err
+        else:
+            for job in jobs:
+                name, err, sec = _job(job)
+                log(f"{name}: {'failed: ' + err if err else 'done'} ({sec:.0f} s)")
+                if err:
+                    failed[name] = err
+    rows = summary_rows(specs, cfg, args.out)
+    _atomic_write(os.path.join(args.out, "summary.csv"), lambda fh: (
+        (w := csv.DictWriter(fh, fieldnames=SUMMARY_COLUMNS)).writeheader(),
+        [w.writerow(r) for r in rows]))
+    text = report(rows)
+    _atomic_write(os.path.join(args.out, "rev_size.md"), lambda fh: fh.write(text))
+    if rows:
+        plot(rows, os.path.join(args.out, "rev_size.png"))
+    log(text)
+    return dict(rows=rows, failed=failed)
+
+
+def main(argv=None) -> int:
+    result = study(argv)
+    return 1 if result["failed"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
