@@ -6,7 +6,17 @@ spheres, inertial number 1e-3, relax_tol 1e-2, condensed tangent, rtol 5e-4) and
 change at a time, against a reference with the slowest settings affordable here (200
 spheres, inertial number 3e-4, relax_tol 1e-3, rtol 1e-4):
 
-    python cases/tradeoff.py --out DIR [--jobs 2] [--force]
+    python cases/tradeoff.py --out DIR [--jobs 2] [--force] [--axial-strain 0.012]
+
+Past the peak (issue 15 §4): ``--axial-strain 0.03`` carries every run through its peak
+(the floor strategy of ``biaxial_rev.toml``), and three more measures of the post-peak
+response are computed against the reference (:func:`post_peak`): the softening slope
+(least squares over ``SOFT_SPAN`` after the peak), the residual stress (mean over the
+last ``RESIDUAL_SPAN`` of the common reach) and the post-peak curve error (RMS of
+σ − σ_ref from the reference's peak strain to the common reach); plus the variants of the
+through-the-peak strategy (``strict``: refuse every unconverged step; ``grow_after_2``;
+``cap_1e-2``: a tighter acceptance cap). The band angle and width cannot be measured on
+this 1×2 specimen (they need the 8×16 band case, hours per run).
 
 Per run (``DIR/tradeoff.csv``): wall time, Newton iterations, DEM steps (from the fields),
 the axial strain reached, the peak of the mean axial stress and its error vs the reference,
@@ -31,7 +41,7 @@ from cases import fe2_study  # its runner and readers serve here too
 HERE = Path(__file__).resolve().parent
 
 BASELINE = dict(particles=100, inertial_number=1e-3, relax_tol=1e-2, tangent="condensed",
-                nx=1, ny=2, rtol=5e-4)
+                nx=1, ny=2, rtol=5e-4, strategy="floor", grow_after=0, accept_cap=2e-2)
 REFERENCE = dict(BASELINE, particles=200, inertial_number=3e-4, relax_tol=1e-3, rtol=1e-4)
 VARIANTS = {
     "baseline": {},
@@ -43,7 +53,12 @@ VARIANTS = {
     "tangent_perturbation": dict(tangent="perturbation"),
     "mesh_2x4": dict(nx=2, ny=4),
     "rtol_1e-4": dict(rtol=1e-4),
+    "strict": dict(strategy="strict"),
+    "grow_after_2": dict(grow_after=2),
+    "cap_1e-2": dict(accept_cap=1e-2),
 }
+SOFT_SPAN = 0.005       # the softening slope: least squares over ε ∈ [peak, peak + this]
+RESIDUAL_SPAN = 0.005   # the residual stress: mean over the last this of the common reach
 
 
 def make_case(name: str, settings: dict, axial_strain: float) -> dict:
@@ -58,7 +73,8 @@ def make_case(name: str, settings: dict, axial_strain: float) -> dict:
                            relax_tol=settings["relax_tol"], tangent=settings["tangent"])
     raw["loading"]["axial_strain"] = [-axial_strain]
     raw["newton"].update(rtol=settings["rtol"])
-    raw["steps"].update(min_increment=1e-4)
+    raw["steps"].update(min_increment=1e-4, strategy=settings["strategy"],
+                        grow_after=settings["grow_after"], accept_cap=settings["accept_cap"])
     return resolve_case(raw)
 
 
@@ -67,6 +83,44 @@ def curve(out: Path, width: float):
     e = np.array([-float(s["axial_strain"]) for s in steps])
     q = np.array([-float(s["top_reaction"]) / width for s in steps])
     return e, q
+
+
+def post_peak(e, q, e_ref, q_ref) -> dict:
+    """Measures of the response after the peak, against the reference curve (e_ref, q_ref);
+    NaN where a curve does not pass its peak (its largest q is its last, or it has not
+    fallen 5 % below it).
+
+    - ``softening_slope``: dq/dε by least squares over ε ∈ [ε_peak, ε_peak + SOFT_SPAN]
+      (at least two points), in units of the reference's pre-peak secant q_ref,peak/ε_ref,peak;
+    - ``residual``: mean q over the last RESIDUAL_SPAN of the common reach (min of the two
+      reaches, by interpolation on 20 points), / q_ref,peak;
+    - ``post_curve_error``: RMS(q − q_ref) over [ε_ref,peak, common reach] / q_ref,peak.
+    """
+    nan = dict(softening_slope=math.nan, residual=math.nan, post_curve_error=math.nan)
+    e, q, e_ref, q_ref = (np.asarray(x, float) for x in (e, q, e_ref, q_ref))
+
+    def peak_of(e_, q_):
+        i = int(np.argmax(q_))
+        passed = i < q_.size - 1 and q_[i + 1:].min() < 0.95 * q_[i]
+        return i, passed
+    i, passed = peak_of(e, q)
+    j, passed_ref = peak_of(e_ref, q_ref)
+    if not (passed and passed_ref):
+        return nan
+    qp, ep = q_ref[j], e_ref[j]
+    sel = (e >= e[i] - 1e-15) & (e <= e[i] + SOFT_SPAN + 1e-15)
+    if sel.sum() < 2:
+        return nan
+    slope = float(np.polyfit(e[sel], q[sel], 1)[0]) / (qp / ep)
+    top = min(e.max(), e_ref.max())
+    if top - RESIDUAL_SPAN <= ep:
+        return dict(nan, softening_slope=slope)
+    tail = np.linspace(top - RESIDUAL_SPAN, top, 20)
+    grid = np.linspace(ep, top, 50)
+    return dict(softening_slope=slope,
+                residual=float(np.interp(tail, e, q).mean() / qp),
+                post_curve_error=float(np.sqrt(np.mean(
+                    (np.interp(grid, e, q) - np.interp(grid, e_ref, q_ref)) ** 2)) / qp))
 
 
 def main(argv=None) -> int:
@@ -129,12 +183,20 @@ def main(argv=None) -> int:
         top = min(e.max(), e_ref.max())
         grid = np.linspace(0.0, top, 50)
         diff = np.interp(grid, e, q) - np.interp(grid, e_ref, q_ref)
-        iters = sum(int(s["iterations"]) for s in fe2_study.read_csv(out / "steps.csv")[1:])
+        steps = fe2_study.read_csv(out / "steps.csv")[1:]
+        iters = sum(int(s["iterations"]) for s in steps)
+        post = post_peak(e, q, e_ref, q_ref)
+        post_ref = post_peak(e_ref, q_ref, e_ref, q_ref)
         rows.append(dict(
             run=name, **{k: settings[name][k] for k in BASELINE},
             completed=summary["completed"], reached=float(e.max()),
             peak_Pa=float(q.max()), peak_error=float(q.max() / q_ref.max() - 1.0),
             curve_error=float(np.sqrt(np.mean(diff ** 2)) / q_ref.max()),
+            softening_slope=post["softening_slope"],
+            slope_error=post["softening_slope"] / post_ref["softening_slope"] - 1.0,
+            residual=post["residual"], residual_error=post["residual"] - post_ref["residual"],
+            post_curve_error=post["post_curve_error"],
+            accepted=sum(s["reason"] == "ACCEPTED_AT_FLOOR" for s in steps),
             newton_iterations=iters, dem_steps=fe2_study.dem_steps_of(out),
             wall_time=float(summary["wall_time"])))
     columns = list(rows[0])
@@ -165,12 +227,22 @@ def main(argv=None) -> int:
     lines = ["# Speed–accuracy trade", "",
              f"Specimen Q1 1×2 (8 REVs, 2 realisations), χ* = 3, to {args.axial_strain * 100:g} % "
              "axial strain. Reference: " + ", ".join(f"{k} = {v}" for k, v in ref.items()) + ".", "",
-             "| run | spheres | I | relax_tol | tangent | mesh | rtol | reached [%] | peak [MPa] | peak error | curve error | Newton it. | DEM steps | wall [s] |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| run | spheres | I | relax_tol | tangent | mesh | rtol | strategy | reached [%] | peak [MPa] | "
+             "peak error | curve error | softening slope | its error | residual / ref. peak | its error | "
+             "post-peak curve error | accepted | Newton it. | DEM steps | wall [s] |",
+             "|" + "---|" * 21]
+
+    def pct(x, sign=""):
+        return "—" if not math.isfinite(x) else f"{x * 100:{sign}.1f} %"
     for r in rows:
+        strategy = r["strategy"] + (f", grow {r['grow_after']}" if r["grow_after"] else "") + \
+            (f", cap {r['accept_cap']:g}" if r["accept_cap"] != BASELINE["accept_cap"] else "")
+        slope = "—" if not math.isfinite(r["softening_slope"]) else f"{r['softening_slope']:.3f}"
         lines.append(f"| {r['run']} | {r['particles']} | {r['inertial_number']:g} | {r['relax_tol']:g} | "
-                     f"{r['tangent']} | {r['nx']}×{r['ny']} | {r['rtol']:g} | {r['reached'] * 100:.3f} | "
+                     f"{r['tangent']} | {r['nx']}×{r['ny']} | {r['rtol']:g} | {strategy} | {r['reached'] * 100:.3f} | "
                      f"{r['peak_Pa'] / 1e6:.1f} | {r['peak_error'] * 100:+.1f} % | {r['curve_error'] * 100:.2f} % | "
+                     f"{slope} | {pct(r['slope_error'], '+')} | {pct(r['residual'])} | "
+                     f"{pct(r['residual_error'], '+')} | {pct(r['post_curve_error'])} | {r['accepted']} | "
                      f"{r['newton_iterations']} | {r['dem_steps']:.3g} | {r['wall_time']:.0f} |")
     lines += ["", "![pareto](pareto.png)"]
     (root / "tradeoff.md").write_text("\n".join(lines) + "\n")
