@@ -15,8 +15,9 @@ response are computed against the reference (:func:`post_peak`): the softening s
 last ``RESIDUAL_SPAN`` of the common reach) and the post-peak curve error (RMS of
 σ − σ_ref from the reference's peak strain to the common reach); plus the variants of the
 through-the-peak strategy (``strict``: refuse every unconverged step; ``grow_after_2``;
-``cap_1e-2``: a tighter acceptance cap). The band angle and width cannot be measured on
-this 1×2 specimen (they need the 8×16 band case, hours per run).
+``cap_1e-2``: a tighter acceptance cap) and modified Newton (``modified_newton``:
+``tangent_every = 0``, the tangent formed once per step). The band angle and width
+cannot be measured on this 1×2 specimen (they need the 8×16 band case, hours per run).
 
 Per run (``DIR/tradeoff.csv``): wall time, Newton iterations, DEM steps (from the fields),
 the axial strain reached, the peak of the mean axial stress and its error vs the reference,
@@ -41,7 +42,8 @@ from cases import fe2_study  # its runner and readers serve here too
 HERE = Path(__file__).resolve().parent
 
 BASELINE = dict(particles=100, inertial_number=1e-3, relax_tol=1e-2, tangent="condensed",
-                nx=1, ny=2, rtol=5e-4, strategy="floor", grow_after=0, accept_cap=2e-2)
+                nx=1, ny=2, rtol=5e-4, strategy="floor", grow_after=0, accept_cap=2e-2,
+                tangent_every=1)
 REFERENCE = dict(BASELINE, particles=200, inertial_number=3e-4, relax_tol=1e-3, rtol=1e-4)
 VARIANTS = {
     "baseline": {},
@@ -56,6 +58,7 @@ VARIANTS = {
     "strict": dict(strategy="strict"),
     "grow_after_2": dict(grow_after=2),
     "cap_1e-2": dict(accept_cap=1e-2),
+    "modified_newton": dict(tangent_every=0),
 }
 SOFT_SPAN = 0.005       # the softening slope: least squares over ε ∈ [peak, peak + this]
 RESIDUAL_SPAN = 0.005   # the residual stress: mean over the last this of the common reach
@@ -72,7 +75,7 @@ def make_case(name: str, settings: dict, axial_strain: float) -> dict:
                            inertial_number=settings["inertial_number"],
                            relax_tol=settings["relax_tol"], tangent=settings["tangent"])
     raw["loading"]["axial_strain"] = [-axial_strain]
-    raw["newton"].update(rtol=settings["rtol"])
+    raw["newton"].update(rtol=settings["rtol"], tangent_every=settings["tangent_every"])
     raw["steps"].update(min_increment=1e-4, strategy=settings["strategy"],
                         grow_after=settings["grow_after"], accept_cap=settings["accept_cap"])
     return resolve_case(raw)
@@ -238,8 +241,10 @@ def main(argv=None) -> int:
         strategy = r["strategy"] + (f", grow {r['grow_after']}" if r["grow_after"] else "") + \
             (f", cap {r['accept_cap']:g}" if r["accept_cap"] != BASELINE["accept_cap"] else "")
         slope = "—" if not math.isfinite(r["softening_slope"]) else f"{r['softening_slope']:.3f}"
+        tangent = r["tangent"] + {1: "", 0: ", once per step"}.get(
+            r["tangent_every"], f", every {r['tangent_every']} iterations")
         lines.append(f"| {r['run']} | {r['particles']} | {r['inertial_number']:g} | {r['relax_tol']:g} | "
-                     f"{r['tangent']} | {r['nx']}×{r['ny']} | {r['rtol']:g} | {strategy} | {r['reached'] * 100:.3f} | "
+                     f"{tangent} | {r['nx']}×{r['ny']} | {r['rtol']:g} | {strategy} | {r['reached'] * 100:.3f} | "
                      f"{r['peak_Pa'] / 1e6:.1f} | {r['peak_error'] * 100:+.1f} % | {r['curve_error'] * 100:.2f} % | "
                      f"{slope} | {pct(r['slope_error'], '+')} | {pct(r['residual'])} | "
                      f"{pct(r['residual_error'], '+')} | {pct(r['post_curve_error'])} | {r['accepted']} | "
