@@ -722,6 +722,75 @@ def run_tiny(run_dir) -> Path:
 
 # --------------------------------------------------------------------------- CLI
 
+def compare(run_dirs, at_pct, threshold_std: float = THRESHOLD_STD) -> list[dict]:
+    """Mesh dependence at common strains: per run folder and per axial strain in ``at_pct``
+    [%], the first step at or past it (None beyond the run's reach): its strain, reaction /
+    the run's peak, and the band of the increment since the peak (:func:`measure_band`:
+    verdict, angle, width in mm and in elements); plus the run's peak, the softening slope
+    (least squares over the 0.5 % after the peak, in units of the peak's secant σ/ε) and the
+    element size. One dict per run."""
+    from cases.tradeoff import post_peak
+    rows = []
+    for d in run_dirs:
+        fields = RunFields(d)
+        try:
+            reaction = {s: fields.reaction(s) for s in fields.steps}
+            peak = max(fields.steps, key=lambda s: reaction[s])
+            eps = np.array([fields.strain_pct(s) / 100.0 for s in fields.steps])
+            q = np.array([reaction[s] for s in fields.steps])
+            slope = post_peak(eps, q, eps, q)["softening_slope"]
+            ref = fields.strain(peak)
+            mesh = fields.case.get("mesh", {}) if isinstance(fields.case, dict) else {}
+            row = {"run": str(fields.folder), "name": fields.run.name,
+                   "mesh": f"{mesh.get('nx', '?')}×{mesh.get('ny', '?')}",
+                   "element_size_m": math.sqrt(fields.areas.sum() / fields.areas.size),
+                   "peak_N_per_m": -reaction[peak], "peak_strain_pct": fields.strain_pct(peak),
+                   "reached_pct": fields.strain_pct(fields.steps[-1]),
+                   "softening_slope": slope, "at": []}
+            for a in at_pct:
+                step = next((s for s in fields.steps if fields.strain_pct(s) >= a - 1e-9), None)
+                if step is None or step <= peak:
+                    row["at"].append({"target_pct": a, "step": step, "reached": False})
+                    continue
+                inc = fields.strain(step) - ref
+                m = measure_band(fields.centres, fields.areas, deviatoric_invariant(inc),
+                                 volumetric(inc), threshold_std)
+                row["at"].append({"target_pct": a, "step": step, "reached": True,
+                                  "strain_pct": fields.strain_pct(step),
+                                  "reaction_over_peak": reaction[step] / reaction[peak],
+                                  **{k: v for k, v in _public(m).items() if k in (
+                                      "band", "verdict", "angle_deg", "width_m",
+                                      "width_elements", "localisation_index",
+                                      "volumetric_inside", "volumetric_outside")}})
+            rows.append(row)
+        finally:
+            fields.close()
+    return rows
+
+
+def compare_report(rows) -> str:
+    """Markdown of :func:`compare`: one line per run and common strain."""
+    lines = ["| run | mesh | element [mm] | peak [MN/m] at | softening slope | strain | "
+             "reaction / peak | band | θ [°] | width [mm] | width [elements] | L |",
+             "|" + "---|" * 12]
+    for r in rows:
+        for a in r["at"]:
+            head = (f"| {r['name']} | {r['mesh']} | {1e3 * r['element_size_m']:.3g} | "
+                    f"{r['peak_N_per_m'] / 1e6:.2f} at {r['peak_strain_pct']:.2f} % | "
+                    f"{_f(r['softening_slope'])} | ")
+            if not a["reached"]:
+                lines.append(head + f"{a['target_pct']:g} %: not reached (the run ends at "
+                             f"{r['reached_pct']:.2f} %) | — | — | — | — | — | — |")
+                continue
+            band = "yes" if a.get("band") else a.get("verdict", "no")
+            lines.append(head + f"{a['strain_pct']:.3g} % | {a['reaction_over_peak']:.3f} | {band} | "
+                         f"{_f(a.get('angle_deg'), '.1f')} | "
+                         f"{_f(1e3 * a['width_m'] if a.get('width_m') is not None else None)} | "
+                         f"{_f(a.get('width_elements'), '.2f')} | "
+                         f"{_f(a.get('localisation_index'), '.2f')} |")
+    return "\n".join(lines) + "\n"
+
+
 def parse(argv=None):
     p = argparse.ArgumentParser(prog="python -m cases.band_study", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -739,8 +808,18 @@ def parse(argv=None):
                    help="displacement magnification of the maps (default 1)")
     p.add_argument("--tiny", action="store_true",
                    help="make a tiny analytic run (softening, weak zone) in OUT/run and analyse it")
+    p.add_argument("--compare", nargs="+", default=None, metavar="RUN_DIR",
+                   help="mesh dependence: compare these run folders at the strains of --at "
+                        "(OUT/compare.md, OUT/compare.json)")
+    p.add_argument("--at", type=float, nargs="+", default=[1.5, 2.5], metavar="PCT",
+                   help="common axial strains [%%] of --compare (default 1.5 2.5)")
     args = p.parse_args(argv)
-    if args.tiny == (args.run_dir is not None):
+    if args.compare is not None:
+        if args.tiny or args.run_dir is not None:
+            p.error("--compare takes its run folders itself: no RUN_DIR, no --tiny")
+        if not all(math.isfinite(a) and a > 0 for a in args.at):
+            p.error(f"--at = {args.at} is out of range: valid is > 0 (%)")
+    elif args.tiny == (args.run_dir is not None):
         p.error("give RUN_DIR or --tiny (one of them)")
     for name in ("threshold_std", "psi_window", "deform_scale"):
         v = getattr(args, name)
@@ -755,6 +834,18 @@ def parse(argv=None):
 def main(argv=None) -> int:
     args = parse(argv)
     out = Path(args.out)
+    if args.compare is not None:
+        try:
+            rows = compare(args.compare, args.at, args.threshold_std)
+        except (BandError, ValueError, OSError) as exc:
+            print(f"band_study: error: {exc}", file=sys.stderr)
+            return 2
+        out.mkdir(parents=True, exist_ok=True)
+        text = compare_report(rows)
+        _write(out / "compare.md", text)
+        _write(out / "compare.json", json.dumps(rows, indent=2, default=_json_default) + "\n")
+        print(text, end="")
+        return 0
     try:
         run_dir = run_tiny(out / "run") if args.tiny else Path(args.run_dir)
         r = analyse(run_dir, out, sigma3=args.sigma3, rev_curve=args.rev_curve,

@@ -173,6 +173,43 @@ def test_analyse_a_synthetic_run_folder(tmp_path):
     assert "| θ from σ3 (x) [°] |" in (out / "band.md").read_text()
 
 
+def test_compare_two_meshes_at_common_strains(tmp_path):
+    """--compare: the same band on a mesh twice as fine is measured at each common strain
+    with its width in mm and in elements; a strain past a run's reach is said to be."""
+    runs = []
+    for nx, ny, name in ((8, 16, "coarse"), (16, 32, "fine")):
+        pts, cells = grid(nx, ny)
+        band = band_displacement(pts, 58.0, 0.0125)   # 2 coarse = 4 fine elements
+        peak = uniform(pts, 0.002, -0.01)
+        us = [0 * peak, peak, peak + 0.5 * band, peak + band]
+        axial = [0, -0.01, -0.015, -0.02] if name == "fine" else [0, -0.01, -0.015]
+        runs.append(fake_run(tmp_path / name, pts, cells, us[:len(axial)],
+                             [-1e6, -3e6, -2.4e6, -2.1e6][:len(axial)], axial))
+    out = tmp_path / "cmp"
+    assert bs.main(["--compare", str(runs[0]), str(runs[1]), "--at", "1.5", "2",
+                    "--out", str(out)]) == 0
+    rows = json.loads((out / "compare.json").read_text())
+    coarse, fine = rows
+    assert coarse["element_size_m"] == pytest.approx(WIDTH / 8)
+    assert fine["element_size_m"] == pytest.approx(WIDTH / 16)
+    for r in rows:
+        at = r["at"][0]
+        assert at["reached"] and at["strain_pct"] == pytest.approx(1.5)
+        assert at["reaction_over_peak"] == pytest.approx(0.8)
+        assert at["band"] and abs(at["angle_deg"] - 58) < 4
+        assert abs(at["width_m"] / 0.0125 - 1) < 0.35  # the same band in metres
+    assert fine["at"][0]["width_elements"] == pytest.approx(
+        2 * coarse["at"][0]["width_elements"], rel=0.35)
+    assert not coarse["at"][1]["reached"] and fine["at"][1]["reached"]
+    # softening over the 0.5 % after the peak: 3e6 → 2.4e6, in units of the peak secant
+    assert coarse["softening_slope"] == pytest.approx((-0.6e6 / 0.005) / (3e6 / 0.01))
+    assert "not reached (the run ends at 1.50 %)" in (out / "compare.md").read_text()
+    with pytest.raises(SystemExit):  # --compare takes no RUN_DIR and no --tiny
+        bs.main(["--compare", str(runs[0]), "--tiny", "--out", str(out)])
+    with pytest.raises(SystemExit):
+        bs.main(["--compare", str(runs[0]), "--at", "-1", "--out", str(out)])
+
+
 def test_errors_are_one_line(tmp_path, capsys):
     assert bs.main([str(tmp_path / "nowhere"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
