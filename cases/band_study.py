@@ -750,7 +750,8 @@ def compare(run_dirs, at_pct, threshold_std: float = THRESHOLD_STD) -> list[dict
             for a in at_pct:
                 step = next((s for s in fields.steps if fields.strain_pct(s) >= a - 1e-9), None)
                 if step is None or step <= peak:
-                    row["at"].append({"target_pct": a, "step": step, "reached": False})
+                    row["at"].append({"target_pct": a, "step": step, "reached": False,
+                                      "before_peak": step is not None})
                     continue
                 inc = fields.strain(step) - ref
                 m = measure_band(fields.centres, fields.areas, deviatoric_invariant(inc),
@@ -779,8 +780,9 @@ def compare_report(rows) -> str:
                     f"{r['peak_N_per_m'] / 1e6:.2f} at {r['peak_strain_pct']:.2f} % | "
                     f"{_f(r['softening_slope'])} | ")
             if not a["reached"]:
-                lines.append(head + f"{a['target_pct']:g} %: not reached (the run ends at "
-                             f"{r['reached_pct']:.2f} %) | — | — | — | — | — | — |")
+                why = ("at or before the peak: no increment since it" if a.get("before_peak")
+                       else f"not reached (the run ends at {r['reached_pct']:.2f} %)")
+                lines.append(head + f"{a['target_pct']:g} %: {why} | — | — | — | — | — | — |")
                 continue
             band = "yes" if a.get("band") else a.get("verdict", "no")
             lines.append(head + f"{a['strain_pct']:.3g} % | {a['reaction_over_peak']:.3f} | {band} | "

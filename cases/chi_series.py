@@ -19,8 +19,8 @@ Measures (:func:`measures`): the peak is the largest top reaction; "post-peak" s
 those after it; ``median_accepted`` is the median relative residual of the post-peak steps
 accepted at the floor (ACCEPTED_AT_FLOOR; ``accepted`` and ``max_accepted`` count every
 step); ``converged_post`` the post-peak steps converged at
-rtol/atol; ``evaluations_per_0.1%`` the REV evaluations (Newton, floor probes, the refused
-attempts after the peak per 0.1 % of axial strain, from attempts.csv.
+rtol/atol; ``evaluations_per_0.1%`` the REV evaluations after the peak (Newton, floor probes
+and the refused attempts) per 0.1 % of axial strain, from attempts.csv.
 """
 from __future__ import annotations
 

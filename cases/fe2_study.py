@@ -70,8 +70,9 @@ def plan(args) -> list[dict]:
         for tangent in args.tangents:
             for chi in args.chi_stars:
                 if chi > 2:
+                    from cases.rev_size import equal_strength_delta0
                     runs.append(dict(series="equalstrength", chi_star=chi,
-                                     delta0=2.5e-6 * 4.0 * (chi - 1.0) / chi ** 2,
+                                     delta0=equal_strength_delta0(chi),
                                      tangent=tangent))
     out = []
     for r in runs:

@@ -19,7 +19,10 @@ equal to χ* = 2's at 2.5 µm: the scale is 1 there), each on the packings ``--s
 Measures per path (:func:`analyse`; q = σyy − σxx, the deviator, > 0 in compression;
 ε1 = −εxx):
 
-- ``peak_Pa``, ``peak_strain``: the largest q and its ε1;
+- ``peak_Pa``, ``peak_strain``: the peak q and its ε1 — the largest q before q first falls
+  5 % below its running maximum (a REV that hardens again by friction later keeps its
+  bonded peak); ``softened`` = 1 if it did fall, 0 if the path ends before its peak (its
+  "peak" is then its last point and the near-peak measures are pre-peak ones);
 - ``linear_strain``: the ε1 at which the secant q/ε1 first falls below ``LINEAR_FRACTION``
   (90 %) of the first increment's secant (the linear range);
 - the increments Δq_k of q between committed calls, their trend (a running median over
@@ -28,18 +31,21 @@ Measures per path (:func:`analyse`; q = σyy − σxx, the deviator, > 0 in comp
 - ``plateau``: median |r_k| / peak (the noise plateau between events);
 - jumps: the drops r_k < −max(``JUMP_FACTOR`` × median |r_k|, ``JUMP_MIN`` × peak) (bond
   avalanches release stress; a smooth path has median |r_k| = 0, and a drop below 2e-4
-  of the peak is within the REV's noise, bench/roughness.md); ``jump_rate`` = how many per 0.1 % of ε1, ``jump_median`` and ``max_drop`` =
-  their median and largest size / peak;
+  of the peak is within the REV's noise, bench/roughness.md); ``jump_rate`` = how many
+  per 0.1 % of ε1, ``jump_median`` and ``max_drop`` = their median and largest size /
+  peak (0 without a jump);
 - ``roughness`` = RMS(r_k) / peak: the non-smooth content of one increment, size and
   frequency together;
-- ``implied_floor`` = ``FE_GAIN`` · √m · roughness, m = ``FE_INCREMENT`` / increment the
-  path increments in one FE load step. A model, stated as such: a Newton iterate of a load
-  step evaluates every REV from its committed state through m increments' worth of
-  events, whose non-smooth part (independent from increment to increment: √m) no
-  iteration can resolve; ``FE_GAIN`` maps an iid relative stress noise at every Gauss
-  point to the relative residual of the default 2×4 mesh (0.84: 1 % noise gives 8.4e-3,
-  measured in tests/fem/test_strategies.py). cases/README.md compares it with the
-  floors the FE² χ* series measured.
+- ``implied_floor`` = ``FLOOR_PER_JUMP`` × jump_median: the FE² residual floor these jumps
+  imply, calibrated, not derived. :func:`calibrate` matches each REV series (N, χ*,
+  δ0) with the FE² run of the same REVs in ``cases/chi_series_results`` (the default
+  2×4 specimen, 32 REVs; :mod:`cases.chi_series`) and takes the median over the matched
+  runs of (median accepted relative residual past the peak) / jump_median. The report
+  prints every ratio, so the spread of the calibration is on the page; the rows without
+  an FE² run of their own (1000 spheres, χ* = 10) are modelled and say so. (A first-
+  principles map — the iid-noise gain of the mesh times √(increments per load step) times
+  the roughness — overestimated the measured floors 10–30×: a Newton iterate does not
+  see a step's whole jump content, only the jumps its changes of strain switch.)
 
 Usage::
 
@@ -63,6 +69,8 @@ import os
 import sys
 import time
 
+from pathlib import Path
+
 import numpy as np
 
 SIGMA3 = 20e6
@@ -74,20 +82,24 @@ TREND_WINDOW = 9
 WINDOW = (0.5, 2.0)       # × peak strain: "near the peak"
 JUMP_FACTOR = 5.0
 JUMP_MIN = 2e-4           # × peak: a smaller drop is not an avalanche (noise ≈ 3e-5, bench/roughness.md)
-FE_GAIN = 0.84
-FE_INCREMENT = 1e-3       # the FE load step of the χ* series (initial_increment)
+SOFTENED = 0.95           # the peak: the largest q before q first falls below this × its running max
 
 PATH_COLUMNS = ("exx", "eyy", "sxx", "syy", "szz", "q", "lateral_error", "calls",
                 "dem_steps", "seconds", "mean_damage", "broken_fraction")
 MEASURES = ("peak_Pa", "peak_strain", "linear_strain", "plateau", "jump_rate",
             "jump_median", "max_drop", "roughness", "implied_floor", "reached",
-            "calls", "seconds_per_call", "lateral_misses")
+            "calls", "seconds_per_call", "lateral_misses", "softened")
 SUMMARY_COLUMNS = ("name", "particles", "series", "chi_star", "delta0", "seed") + MEASURES
 
 
-def equal_strength_delta0(chi: float) -> float:
-    """δ0 of the equal-strength series: 2.5 µm × 4(χ* − 1)/χ*² (1 at χ* = 2)."""
-    return DELTA0 * 4.0 * (chi - 1.0) / chi ** 2
+def equal_strength_delta0(chi: float, delta0: float = DELTA0) -> float:
+    """δ0 of the equal-strength series: δ0 × 4(χ* − 1)/χ*² for χ* ≥ 2 (1 at χ* = 2). The peak
+    bond force on a proportional path is k δ0 χ*²/(4(χ* − 1)) for χ* ≥ 2 and k δ0 below,
+    so the scaling holds the strength of χ* ≤ 2 only from χ* = 2 on."""
+    if not chi >= 2.0:
+        raise ValueError(f"equal strength: chi_star = {chi} is out of range: valid is >= 2 "
+                         f"(below 2 the peak bond force does not depend on χ*)")
+    return delta0 * 4.0 * (chi - 1.0) / chi ** 2
 
 
 def path_name(particles: int, series: str, chi: float, seed: int) -> str:
@@ -211,9 +223,11 @@ def analyse(strain, q, increment: float) -> dict:
     out["reached"] = float(strain[-1])
     if strain.size < TREND_WINDOW + 2:
         return out
-    i_peak = int(np.argmax(q))
+    running = np.maximum.accumulate(q)
+    fell = np.flatnonzero((running > 0.0) & (q < SOFTENED * running))
+    i_peak = int(np.argmax(q[:fell[0]])) if fell.size else int(np.argmax(q))
     peak, eps_p = float(q[i_peak]), float(strain[i_peak])
-    out.update(peak_Pa=peak, peak_strain=eps_p)
+    out.update(peak_Pa=peak, peak_strain=eps_p, softened=float(fell.size > 0))
     secant = (q[1:] - q[0]) / strain[1:]
     below = np.flatnonzero(secant < LINEAR_FRACTION * secant[0])
     out["linear_strain"] = float(strain[1 + below[0]]) if below.size else float(strain[-1])
@@ -230,9 +244,8 @@ def analyse(strain, q, increment: float) -> dict:
     out.update(plateau=med / peak,
                jump_rate=drops.size / (span / 1e-3),
                jump_median=float(np.median(drops)) / peak if drops.size else 0.0,
-               max_drop=float(max(0.0, -rw.min())) / peak,
+               max_drop=float(drops.max()) / peak if drops.size else 0.0,
                roughness=float(np.sqrt(np.mean(rw ** 2))) / peak)
-    out["implied_floor"] = FE_GAIN * math.sqrt(FE_INCREMENT / increment) * out["roughness"]
     return out
 
 
@@ -249,16 +262,38 @@ def _atomic_write(path, write):
     os.replace(tmp, path)
 
 
+class ConfigMismatch(ValueError):
+    """A path of the output folder was walked with another configuration."""
+
+
+def path_config(spec, cfg) -> dict:
+    return dict(spec, **{k: cfg[k] for k in ("sigma3", "increment", "end")})
+
+
+def done_config(out, name):
+    """The configuration a finished path was walked with, or None if it is not there."""
+    base = os.path.join(out, "paths", name)
+    if not os.path.exists(base + ".csv"):
+        return None
+    with open(base + ".json") as fh:
+        return json.load(fh)["config"]
+
+
+def check_done(specs, cfg, out) -> None:
+    """Refuse (ConfigMismatch) a folder whose finished paths disagree with this study."""
+    for spec in specs:
+        done = done_config(out, spec["name"])
+        if done is not None and done != path_config(spec, cfg):
+            raise ConfigMismatch(f"{os.path.join(out, 'paths', spec['name'])}.csv was made "
+                                 f"with another configuration ({done}); use another --out")
+
+
 def run_path(spec, cfg, out) -> str:
     """Walk one path unless its CSV is there (with the same configuration); its name."""
     base = os.path.join(out, "paths", spec["name"])
-    conf = dict(spec, **{k: cfg[k] for k in ("sigma3", "increment", "end")})
-    if os.path.exists(base + ".csv"):
-        with open(base + ".json") as fh:
-            done = json.load(fh)
-        if done["config"] != conf:
-            raise SystemExit(f"{base}.csv was made with another configuration "
-                             f"({done['config']}); use another --out")
+    conf = path_config(spec, cfg)
+    check_done([spec], cfg, out)
+    if done_config(out, spec["name"]) is not None:
         return spec["name"]
     t0 = time.perf_counter()
     rows = walk(spec, cfg["sigma3"], cfg["increment"], cfg["end"])
@@ -275,18 +310,19 @@ def run_path(spec, cfg, out) -> str:
     return spec["name"]
 
 
-def summary_rows(specs, cfg, out) -> list[dict]:
+def summary_rows(specs, out) -> list[dict]:
+    """One row per finished path, each analysed with the configuration it was walked with."""
     rows = []
     for spec in specs:
-        path = os.path.join(out, "paths", spec["name"] + ".csv")
-        if not os.path.exists(path):
+        conf = done_config(out, spec["name"])
+        if conf is None:
             continue
-        p = _read_path(path)
-        m = analyse(-p["exx"], p["q"], cfg["increment"])
+        p = _read_path(os.path.join(out, "paths", spec["name"] + ".csv"))
+        m = analyse(-p["exx"], p["q"], conf["increment"])
         m["calls"] = float(p["calls"][1:].mean()) if p["calls"].size > 1 else float("nan")
         m["seconds_per_call"] = float(p["seconds"].sum() / p["calls"].sum())
         m["lateral_misses"] = float(np.sum(np.abs(p["lateral_error"][1:])
-                                           > LATERAL_TOL * cfg["sigma3"]))
+                                           > LATERAL_TOL * conf["sigma3"]))
         rows.append({**{k: spec[k] for k in SUMMARY_COLUMNS[:6]}, **m})
     return rows
 
@@ -297,50 +333,106 @@ def _fmt(x, digits=2):
     return f"{x:.{digits}e}" if (abs(x) < 1e-2 or abs(x) >= 1e4) and x != 0 else f"{x:.{digits + 1}g}"
 
 
-def report(rows) -> str:
-    """Markdown: per N × series × χ*, the median over packings of every measure."""
+def _groups(rows):
+    """{(N, series, χ*): the rows of its packings}, in report order."""
     groups = {}
     for r in rows:
         groups.setdefault((r["particles"], r["series"], r["chi_star"]), []).append(r)
+    return dict(sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] != "chi", kv[0][2])))
+
+
+def _medians(g):
+    return {k: float(np.nanmedian([x[k] for x in g])) if any(
+        math.isfinite(x[k]) for x in g) else float("nan") for k in MEASURES}
+
+
+def calibrate(rows, results) -> dict:
+    """FLOOR_PER_JUMP from the FE² χ* series (module doc): {"ratio": the median, "points":
+    [(N, series, χ*, REV median jump, FE² median accepted residual, their ratio)]}; sets
+    every row's ``implied_floor``. Without matched runs the ratio is NaN."""
+    from cases import chi_series
+    fe2 = {}
+    try:
+        for r in chi_series.rows_of(Path(results)):
+            fe2[(r["particles"], r["series"], r["chi_star"])] = r["median_accepted"]
+    except SystemExit:  # no committed χ* series there: nothing to calibrate against
+        pass
+    points = []
+    for key, g in _groups(rows).items():
+        jump = _medians(g)["jump_median"]
+        if key in fe2 and math.isfinite(jump) and jump > 0:
+            points.append((*key, jump, fe2[key], fe2[key] / jump))
+    ratio = float(np.median([p[-1] for p in points])) if points else float("nan")
+    for r in rows:
+        r["implied_floor"] = ratio * r["jump_median"]
+    return {"ratio": ratio, "points": points}
+
+
+def report(rows, calibration=None) -> str:
+    """Markdown: per N × series × χ*, the median over packings of every measure; then the
+    calibration of the implied floor."""
     head = ("| N | series | χ* | δ0 [µm] | packings | peak q [MPa] | ε1 at peak | linear to | "
-            "plateau / peak | jumps per 0.1 % | median jump / peak | largest drop / peak | "
+            "plateau / peak | jumps per 0.1 % | median jump / peak | largest jump / peak | "
             "roughness | implied floor | reached | calls per increment | ms per call |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
-    for (n, series, chi), g in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] != "chi", kv[0][2])):
-        med = {k: float(np.nanmedian([x[k] for x in g])) if any(
-            math.isfinite(x[k]) for x in g) else float("nan") for k in MEASURES}
+    matched = {p[:3] for p in (calibration or {}).get("points", [])}
+    for (n, series, chi), g in _groups(rows).items():
+        med = _medians(g)
+        soft = sum(x["softened"] for x in g)
+        at = f"{100 * med['peak_strain']:.2f} %" + (
+            "" if soft == len(g) else f" ({len(g) - int(soft)} not past it)")
+        floor = _fmt(med["implied_floor"]) + ("" if (n, series, chi) in matched else
+                                               " (modelled)")
         lines.append(
             f"| {n} | {series} | {chi:g} | {g[0]['delta0'] * 1e6:.3g} | {len(g)} | "
-            f"{med['peak_Pa'] / 1e6:.1f} | {100 * med['peak_strain']:.2f} % | "
+            f"{med['peak_Pa'] / 1e6:.1f} | {at} | "
             f"{100 * med['linear_strain']:.2f} % | {_fmt(med['plateau'])} | "
             f"{med['jump_rate']:.2f} | {_fmt(med['jump_median'])} | {_fmt(med['max_drop'])} | "
-            f"{_fmt(med['roughness'])} | {_fmt(med['implied_floor'])} | "
+            f"{_fmt(med['roughness'])} | {floor} | "
             f"{100 * med['reached']:.2f} % | {med['calls']:.2f} | "
             f"{1e3 * med['seconds_per_call']:.0f} |")
+    if calibration and calibration["points"]:
+        lines += ["", f"Implied floor = {calibration['ratio']:.3f} × median jump / peak: the "
+                  "median over the FE² runs of the same REVs (cases/chi_series_results) of",
+                  "", "| N | series | χ* | REV median jump / peak | FE² median accepted "
+                  "residual past the peak | ratio |", "|---|---|---|---|---|---|"]
+        for n, series, chi, jump, res, ratio in calibration["points"]:
+            lines.append(f"| {n} | {series} | {chi:g} | {_fmt(jump)} | {_fmt(res)} | "
+                         f"{ratio:.3f} |")
     return "\n".join(lines) + "\n"
 
 
-def plot(rows, path) -> None:
+def plot(rows, path, ratio=float("nan")) -> None:
+    """Against N: the median jump (and the implied floor, its multiple), the jump rate and
+    the roughness, one line per χ* (equal strength dashed), medians over the packings."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    keys = ("jump_median", "jump_rate", "roughness")
     for series, marker in (("chi", "o-"), ("equal", "s--")):
-        chis = sorted({r["chi_star"] for r in rows if r["series"] == series})
-        for chi in chis:
-            g = [r for r in rows if r["series"] == series and r["chi_star"] == chi]
+        for chi in sorted({r["chi_star"] for r in rows if r["series"] == series}):
+            g = [r for r in rows if r["series"] == series and r["chi_star"] == chi
+                 and r["softened"]]  # paths that passed their peak
             ns = sorted({r["particles"] for r in g})
-            med = lambda k, n: np.nanmedian([r[k] for r in g if r["particles"] == n])  # noqa: E731
-            label = f"χ* = {chi:g}" + (" (equal strength)" if series == "equal" else "")
-            a1.plot(ns, [med("implied_floor", n) for n in ns], marker, label=label)
-            a2.plot(ns, [med("jump_rate", n) for n in ns], marker, label=label)
-    for a, title in ((a1, "implied residual floor (model)"), (a2, "jumps per 0.1 % strain")):
-        a.set_xscale("log")
-        a.set_xlabel("spheres per REV")
-        a.set_title(title)
-        a.grid(True, which="both", alpha=0.3)
-    a1.set_yscale("log")
-    a1.legend(fontsize=7)
+            if not ns:
+                continue
+            label = f"χ* = {chi:g}" + (", equal strength" if series == "equal" else "")
+            for ax, k in zip(axes, keys):
+                y = [float(np.nanmedian([r[k] for r in g if r["particles"] == n])) for n in ns]
+                ax.plot(ns, y, marker, label=label)
+    titles = ("median jump / peak" + (f"  (× {ratio:.3f} = implied floor)"
+                                      if math.isfinite(ratio) else ""),
+              "jumps per 0.1 % of axial strain", "roughness RMS(r) / peak")
+    for ax, title in zip(axes, titles):
+        ax.set_xscale("log")
+        ax.set_xlabel("spheres per REV")
+        ax.set_title(title, fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+    for ax in (axes[0], axes[2]):
+        if any(line.get_ydata().size and np.nanmin(line.get_ydata()) > 0 for line in ax.lines):
+            ax.set_yscale("log")
+    axes[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -358,6 +450,9 @@ def build_parser():
     p.add_argument("--sigma3", type=float, default=SIGMA3)
     p.add_argument("--jobs", type=int, default=1)
     p.add_argument("--analyze-only", action="store_true")
+    p.add_argument("--results", default=os.path.dirname(os.path.abspath(__file__)),
+                   help="the cases/ folder whose chi_series_results calibrate the implied "
+                        "floor (default: this one)")
     p.add_argument("--tiny", action="store_true",
                    help="40-sphere REVs (seed 5, the packing of the other tests), χ* 1 and 3, to 0.8 %% in 2e-4")
     return p
@@ -372,8 +467,9 @@ def resolve(args) -> dict:
         bad.append("--particles must be ≥ 8")
     if any(c < 1 for c in args.chi + args.equal):
         bad.append("--chi and --equal: χ* must be ≥ 1")
-    if any(c <= 1 for c in args.equal):
-        bad.append("--equal: χ* must be > 1 (δ0 = 0 at χ* = 1)")
+    if any(c < 2 for c in args.equal):
+        bad.append("--equal: χ* must be ≥ 2 (below 2 the peak bond force does not depend "
+                   "on χ*, so there is no δ0 to scale)")
     if not 0 < args.increment <= 1e-2:
         bad.append("--increment must be in (0, 0.01]")
     if not args.increment < args.end <= 0.2:
@@ -392,8 +488,6 @@ def _job(job):
     t0 = time.perf_counter()
     try:
         return run_path(spec, cfg, out), None, time.perf_counter() - t0
-    except SystemExit:
-        raise
     except Exception as exc:  # one failed REV does not end the study
         return spec["name"], f"{type(exc).__name__}: {exc}", time.perf_counter() - t0
 
@@ -405,6 +499,10 @@ def study(argv=None, log=print) -> dict:
     os.makedirs(os.path.join(args.out, "paths"), exist_ok=True)
     failed = {}
     if not args.analyze_only:
+        try:
+            check_done(specs, cfg, args.out)  # before any work, in this process
+        except ConfigMismatch as exc:
+            raise SystemExit(f"rev_size: {exc}") from None
         jobs = [(s, cfg, args.out) for s in specs]
         if args.jobs > 1:
             from multiprocessing import get_context
@@ -420,14 +518,15 @@ def study(argv=None, log=print) -> dict:
                 log(f"{name}: {'failed: ' + err if err else 'done'} ({sec:.0f} s)")
                 if err:
                     failed[name] = err
-    rows = summary_rows(specs, cfg, args.out)
+    rows = summary_rows(specs, args.out)
+    calibration = calibrate(rows, args.results)
     _atomic_write(os.path.join(args.out, "summary.csv"), lambda fh: (
         (w := csv.DictWriter(fh, fieldnames=SUMMARY_COLUMNS)).writeheader(),
         [w.writerow(r) for r in rows]))
-    text = report(rows)
+    text = report(rows, calibration)
     _atomic_write(os.path.join(args.out, "rev_size.md"), lambda fh: fh.write(text))
     if rows:
-        plot(rows, os.path.join(args.out, "rev_size.png"))
+        plot(rows, os.path.join(args.out, "rev_size.png"), calibration["ratio"])
     log(text)
     return dict(rows=rows, failed=failed)
 

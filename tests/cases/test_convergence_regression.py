@@ -32,7 +32,7 @@ import pytest
 CASES = Path(__file__).resolve().parents[2] / "cases" / "regression"
 
 # pinned: pre-peak iterations of steps 1-3 (as in strict mode: nothing is accepted before
-#         the peak), failed (cut) attempts, reached strain, completed — of the floor runs
+#         the peak) and failed (cut) attempts of the floor runs (their reach: PEAK_PINNED)
 # History: until 2026-12-16 these were strict-mode runs to 1.2 % (tiny_chi*.toml, kept as
 # cases); after the REV fix of the last loading step's affine increment (rev.deform kept
 # 1 − 1/n of every tangential increment before) both complete there in strict mode too:
@@ -190,7 +190,9 @@ def test_the_progressive_bond_converges_better_through_the_peak(all_runs):
     peak_d = max(-float(s["top_reaction"]) for s in d)
     assert peak_d >= ORDER_PEAK * peak_b, (peak_b, peak_d)
     for run, peak in ((b, peak_b), (d, peak_d)):  # softened after the peak (measured −27 %, −35 %)
-        assert min(-float(s["top_reaction"]) for s in run) < 0.85 * peak
+        reactions = [-float(s["top_reaction"]) for s in run]
+        after = reactions[reactions.index(peak) + 1:]
+        assert after and min(after) < 0.85 * peak, reactions
 
 
 def test_the_floor_path_is_bitwise_the_same_on_two_ranks(all_runs):

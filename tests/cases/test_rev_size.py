@@ -33,7 +33,39 @@ def test_a_smooth_curve_has_no_jumps_and_its_linear_range():
     # the secant stays at 2e10 to 0.5 %, then falls below 90 % of it before the peak
     assert 0.005 < m["linear_strain"] < 0.008
     assert m["jump_rate"] == 0 and m["max_drop"] < 1e-3
-    assert m["roughness"] < 1e-3 and m["implied_floor"] < 1e-2
+    assert m["roughness"] < 1e-3 and m["softened"] == 1.0
+
+
+def test_the_peak_is_the_bonded_one_when_friction_hardens_later():
+    e, q = synthetic()
+    q2 = np.where(e > 0.016, q + 5e10 * (e - 0.016), q)   # re-hardens past 1.6 % ...
+    assert q2[-1] > q2.max() * 0.999                      # ... to its largest q at the end
+    m = rz.analyse(e, q2, INC)
+    assert m["peak_strain"] == pytest.approx(0.008) and m["softened"] == 1.0
+    rising = rz.analyse(e[:60], q[:60], INC)              # ends before its peak
+    assert rising["softened"] == 0.0 and rising["peak_strain"] == pytest.approx(e[59])
+
+
+def test_the_implied_floor_is_calibrated_on_the_committed_fe2_runs():
+    """calibrate(): the median over the matched FE² runs (cases/chi_series_results) of the
+    median accepted residual past the peak ÷ the REV median jump; unmatched rows get the
+    same ratio and the report marks them modelled."""
+    from pathlib import Path
+    from cases import chi_series
+    cases = Path(rz.__file__).resolve().parent
+    fe2 = {(r["particles"], r["series"], r["chi_star"]): r["median_accepted"]
+           for r in chi_series.rows_of(cases)}
+    base = dict.fromkeys(rz.MEASURES, 0.01)
+    rows = [dict(base, name=f"r{i}", particles=n, series="chi", chi_star=c, delta0=2.5e-6,
+                 seed=0, jump_median=j, softened=1.0)
+            for i, (n, c, j) in enumerate([(100, 1.0, 0.04), (100, 3.0, 0.03), (1000, 1.0, 0.02)])]
+    cal = rz.calibrate(rows, cases)
+    want = [fe2[(100, "chi", 1.0)] / 0.04, fe2[(100, "chi", 3.0)] / 0.03]
+    assert [p[-1] for p in cal["points"]] == pytest.approx(want)
+    assert cal["ratio"] == pytest.approx(float(np.median(want)))
+    assert rows[2]["implied_floor"] == pytest.approx(cal["ratio"] * 0.02)
+    text = rz.report(rows, cal)
+    assert text.count("(modelled)") == 1 and "| 1000 | chi | 1 |" in text
 
 
 def test_injected_drops_are_counted_and_sized():
@@ -41,7 +73,7 @@ def test_injected_drops_are_counted_and_sized():
     e, q = synthetic(drops, noise=1e-5)
     m = rz.analyse(e, q, INC)
     # window 0.4 % … 1.6 % (0.5 and 2 × the peak strain 0.8 %): all three, 1.2 % of strain
-    assert m["jump_rate"] == pytest.approx(3 / 12.01, rel=0.02)
+    assert m["jump_rate"] == pytest.approx(3 / 12.1, rel=1e-9)  # 0.4 … 1.6 % + one increment
     assert m["jump_median"] == pytest.approx(0.02, rel=0.1)
     assert m["max_drop"] == pytest.approx(0.03, rel=0.1)
     # a drop outside the window is not counted; noise alone makes no jump
@@ -52,10 +84,20 @@ def test_injected_drops_are_counted_and_sized():
     assert rough > 10 * smooth
 
 
-def test_equal_strength_delta0_is_one_at_chi2_and_falls_with_chi():
-    assert rz.equal_strength_delta0(2.0) == pytest.approx(rz.DELTA0)
-    assert rz.equal_strength_delta0(3.0) == pytest.approx(rz.DELTA0 * 8 / 9)
-    assert rz.equal_strength_delta0(10.0) < rz.equal_strength_delta0(5.0) < rz.DELTA0
+@pytest.mark.parametrize("chi", [2.0, 3.0, 5.0, 10.0])
+def test_equal_strength_keeps_the_peak_bond_force_of_chi2(chi):
+    """The largest force of the damage law on a proportional opening path, sampled densely
+    (rev.damage), is the same at the scaled δ0 as at χ* = 2 with 2.5 µm."""
+    from rev.damage import damage_from_chi
+
+    def peak_force(chi_star, delta0):
+        x = np.linspace(1.0, chi_star, 20001)          # χ = δ/δ0 from the onset to rupture
+        damage = np.array([damage_from_chi(c, chi_star) for c in x])
+        return max(delta0, np.max((1.0 - damage) * x * delta0))  # F/k; kδ0 at the onset
+    assert peak_force(chi, rz.equal_strength_delta0(chi)) == pytest.approx(
+        peak_force(2.0, rz.DELTA0), rel=1e-6)
+    with pytest.raises(ValueError, match="valid is >= 2"):
+        rz.equal_strength_delta0(1.5)
 
 
 @pytest.fixture(scope="module")
@@ -131,7 +173,7 @@ def test_a_rerun_keeps_the_paths_and_another_configuration_is_refused(tiny):
 
 @pytest.mark.parametrize("argv, message", [
     (["--chi", "0.5"], "χ\\* must be ≥ 1"),
-    (["--equal", "1"], "must be > 1"),
+    (["--equal", "1.5"], "must be ≥ 2"),
     (["--increment", "0"], "--increment"),
     (["--end", "1e-5"], "--end"),
     (["--particles", "4"], "--particles"),
