@@ -346,10 +346,11 @@ def _medians(g):
         math.isfinite(x[k]) for x in g) else float("nan") for k in MEASURES}
 
 
-def calibrate(rows, results) -> dict:
+def calibrate(rows, results, ratio: float | None = None) -> dict:
     """FLOOR_PER_JUMP from the FE² χ* series (module doc): {"ratio": the median, "points":
     [(N, series, χ*, REV median jump, FE² median accepted residual, their ratio)]}; sets
-    every row's ``implied_floor``. Without matched runs the ratio is NaN."""
+    every row's ``implied_floor``. Without matched runs the ratio is NaN; ``ratio`` given
+    (another study's calibration) is used instead of the median, the points still listed."""
     from cases import chi_series
     fe2 = {}
     try:
@@ -362,7 +363,8 @@ def calibrate(rows, results) -> dict:
         jump = _medians(g)["jump_median"]
         if key in fe2 and math.isfinite(jump) and jump > 0:
             points.append((*key, jump, fe2[key], fe2[key] / jump))
-    ratio = float(np.median([p[-1] for p in points])) if points else float("nan")
+    if ratio is None:
+        ratio = float(np.median([p[-1] for p in points])) if points else float("nan")
     for r in rows:
         r["implied_floor"] = ratio * r["jump_median"]
     return {"ratio": ratio, "points": points}
@@ -391,6 +393,9 @@ def report(rows, calibration=None) -> str:
             f"{_fmt(med['roughness'])} | {floor} | "
             f"{100 * med['reached']:.2f} % | {med['calls']:.2f} | "
             f"{1e3 * med['seconds_per_call']:.0f} |")
+    if calibration and math.isfinite(calibration["ratio"]) and not calibration["points"]:
+        lines += ["", f"Implied floor = {calibration['ratio']:.3f} × median jump / peak "
+                  "(--floor-ratio: no FE² run of these REVs to calibrate on here)."]
     if calibration and calibration["points"]:
         lines += ["", f"Implied floor = {calibration['ratio']:.3f} × median jump / peak: the "
                   "median over the FE² runs of the same REVs (cases/chi_series_results) of",
@@ -450,6 +455,9 @@ def build_parser():
     p.add_argument("--sigma3", type=float, default=SIGMA3)
     p.add_argument("--jobs", type=int, default=1)
     p.add_argument("--analyze-only", action="store_true")
+    p.add_argument("--floor-ratio", type=float, default=None,
+                   help="implied floor = this × median jump, instead of the calibration on "
+                        "the FE² runs matched here (e.g. the ratio another --out printed)")
     p.add_argument("--results", default=os.path.dirname(os.path.abspath(__file__)),
                    help="the cases/ folder whose chi_series_results calibrate the implied "
                         "floor (default: this one)")
@@ -519,7 +527,7 @@ def study(argv=None, log=print) -> dict:
                 if err:
                     failed[name] = err
     rows = summary_rows(specs, args.out)
-    calibration = calibrate(rows, args.results)
+    calibration = calibrate(rows, args.results, args.floor_ratio)
     _atomic_write(os.path.join(args.out, "summary.csv"), lambda fh: (
         (w := csv.DictWriter(fh, fieldnames=SUMMARY_COLUMNS)).writeheader(),
         [w.writerow(r) for r in rows]))
