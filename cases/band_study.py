@@ -150,6 +150,43 @@ def _chord(centre, direction, lo, hi) -> float:
     return float(max(s_max - s_min, 0.0))
 
 
+def _crossed(pts, weight, c, h_elem):
+    """Two conjugate branches crossing at ``c`` (an X): the band elements split by the
+    diagonal quadrants about c — NE + SW (a branch rising to the right) and NW + SE
+    (falling) — and each fitted by its own principal axis. Both must hold MIN_ELEMENTS
+    elements, be elongated (≥ MIN_ELONGATION) and rise in opposite senses; then a list of
+    the two, each with angle_signed_deg, angle_deg, elongation, its share of the band's
+    Σ A·w and the moment width √12·std of its elements' distance to its line (m and
+    elements; the elements where the branches cross count in both); else None."""
+    d = pts - c
+    rising = d[:, 0] * d[:, 1] >= 0.0
+    branches = []
+    for sel in (rising, ~rising):
+        if sel.sum() < MIN_ELEMENTS:
+            return None
+        wts, p = weight[sel], pts[sel]
+        cc = np.sum(wts[:, None] * p, axis=0) / wts.sum()
+        dd = p - cc
+        cov = (wts[:, None, None] * np.einsum("ni,nj->nij", dd, dd)).sum(axis=0) / wts.sum()
+        lam, vec = np.linalg.eigh(cov)
+        if not (lam[0] > 0 and math.sqrt(lam[1] / lam[0]) >= MIN_ELONGATION):
+            return None
+        t = vec[:, 1]
+        angle = math.degrees(math.atan2(t[1], t[0]))
+        if angle > 90.0:
+            angle -= 180.0
+        elif angle <= -90.0:
+            angle += 180.0
+        width = math.sqrt(12.0 * lam[0])
+        branches.append(dict(angle_signed_deg=angle, angle_deg=abs(angle),
+                             elongation=math.sqrt(lam[1] / lam[0]),
+                             share=float(wts.sum() / weight.sum()),
+                             width_moment_m=width, width_moment_elements=width / h_elem))
+    if not branches[0]["angle_signed_deg"] > 0 > branches[1]["angle_signed_deg"]:
+        return None
+    return branches
+
+
 def measure_band(centres: np.ndarray, areas: np.ndarray, w: np.ndarray,
                  dvol: np.ndarray | None = None, threshold_std: float = THRESHOLD_STD) -> dict:
     """The band of the increment field ``w`` (nel,) ≥ 0 on elements at ``centres`` with
@@ -210,6 +247,13 @@ def measure_band(centres: np.ndarray, areas: np.ndarray, w: np.ndarray,
                                               else "") + "): " + ", ".join(why)
         for k in ("angle_signed_deg", "angle_deg", "centre_m"):
             out.pop(k)  # not fitted
+        if C >= MIN_CONCENTRATION:
+            crossed = _crossed(pts, weight, c, h_elem)
+            if crossed is not None:
+                out.update(crossed=crossed, verdict="crossed bands (an X of two conjugate "
+                           f"branches at {crossed[0]['angle_deg']:.1f}° and "
+                           f"{crossed[1]['angle_deg']:.1f}°; not one straight band: "
+                           + ", ".join(why) + ")")
         return out
     n = np.array([-t[1], t[0]])
     dist = (centres - c) @ n
@@ -761,7 +805,7 @@ def compare(run_dirs, at_pct, threshold_std: float = THRESHOLD_STD) -> list[dict
                                   "reaction_over_peak": reaction[step] / reaction[peak],
                                   **{k: v for k, v in _public(m).items() if k in (
                                       "band", "verdict", "angle_deg", "width_m",
-                                      "width_elements", "localisation_index",
+                                      "width_elements", "localisation_index", "crossed",
                                       "volumetric_inside", "volumetric_outside")}})
             rows.append(row)
         finally:
@@ -785,6 +829,16 @@ def compare_report(rows) -> str:
                 lines.append(head + f"{a['target_pct']:g} %: {why} | — | — | — | — | — | — |")
                 continue
             band = "yes" if a.get("band") else a.get("verdict", "no")
+            if a.get("crossed"):
+                b1, b2 = a["crossed"]
+                lines.append(head + f"{a['strain_pct']:.3g} % | {a['reaction_over_peak']:.3f} | "
+                             f"X (two conjugate branches) | {b1['angle_deg']:.1f} / "
+                             f"{b2['angle_deg']:.1f} | {1e3 * b1['width_moment_m']:.3g} / "
+                             f"{1e3 * b2['width_moment_m']:.3g} (moment) | "
+                             f"{b1['width_moment_elements']:.2f} / "
+                             f"{b2['width_moment_elements']:.2f} | "
+                             f"{_f(a.get('localisation_index'), '.2f')} |")
+                continue
             lines.append(head + f"{a['strain_pct']:.3g} % | {a['reaction_over_peak']:.3f} | {band} | "
                          f"{_f(a.get('angle_deg'), '.1f')} | "
                          f"{_f(1e3 * a['width_m'] if a.get('width_m') is not None else None)} | "

@@ -121,6 +121,7 @@ def test_a_uniform_field_and_a_spot_are_no_band():
     spot = np.exp(-np.sum((centres - [0.025, 0.05]) ** 2, axis=1) / (2 * 0.008 ** 2))
     m = bs.measure_band(centres, areas, spot)
     assert not m["band"] and "elongation" in m["verdict"], m["verdict"]
+    assert "crossed" not in m  # a round spot is no X either
     m = bs.measure_band(centres, areas, np.zeros(len(cells)))
     assert not m["band"] and "no deformation" in m["verdict"]
 
@@ -171,6 +172,23 @@ def test_analyse_a_synthetic_run_folder(tmp_path):
     # the run's own curve: σ1 = 3e6/0.05 = 60 MPa at the peak, σ3 = 20 MPa: φ = 30°
     assert r["angles"]["run"]["phi_deg"] == pytest.approx(30.0, abs=1e-6)
     assert "| θ from σ3 (x) [°] |" in (out / "band.md").read_text()
+
+
+def test_an_x_of_two_conjugate_bands_is_measured_branch_by_branch():
+    """Two bands through the centre at ±55° (an X, as the 8×16 run forms): not one straight
+    band, but each branch's angle within 4°."""
+    pts, cells = grid(16, 32)
+    u = band_displacement(pts, 55.0, 0.006) + band_displacement(pts, -55.0, 0.006)
+    centres, areas = bs.element_geometry(pts, cells)
+    eps = bs.element_strains(pts, cells, u)
+    m = bs.measure_band(centres, areas, bs.deviatoric_invariant(eps), bs.volumetric(eps))
+    assert not m["band"] and m["verdict"].startswith("crossed bands")
+    rising, falling = m["crossed"]
+    assert abs(rising["angle_signed_deg"] - 55.0) < 4 and abs(falling["angle_signed_deg"] + 55.0) < 4
+    assert 0.3 < rising["share"] < 0.7
+    # one straight band is not split (the spot: test_a_uniform_field_and_a_spot_are_no_band)
+    one = measured(16, 32, 55.0, 2)[0]
+    assert one["band"] and "crossed" not in one
 
 
 def test_compare_two_meshes_at_common_strains(tmp_path):
