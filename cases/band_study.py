@@ -250,6 +250,12 @@ def measure_band(centres: np.ndarray, areas: np.ndarray, w: np.ndarray,
         if C >= MIN_CONCENTRATION:
             crossed = _crossed(pts, weight, c, h_elem)
             if crossed is not None:
+                if dvol is not None:  # inside = the elements of both branches
+                    rest = ~mask
+                    out["volumetric_inside"] = float(np.sum((areas * dvol)[mask]) /
+                                                     areas[mask].sum())
+                    out["volumetric_outside"] = float(np.sum((areas * dvol)[rest]) /
+                                                      areas[rest].sum()) if rest.any() else math.nan
                 out.update(crossed=crossed, verdict="crossed bands (an X of two conjugate "
                            f"branches at {crossed[0]['angle_deg']:.1f}° and "
                            f"{crossed[1]['angle_deg']:.1f}°; not one straight band: "

@@ -186,6 +186,7 @@ def test_an_x_of_two_conjugate_bands_is_measured_branch_by_branch():
     rising, falling = m["crossed"]
     assert abs(rising["angle_signed_deg"] - 55.0) < 4 and abs(falling["angle_signed_deg"] + 55.0) < 4
     assert 0.3 < rising["share"] < 0.7
+    assert m["volumetric_inside"] > 3 * max(m["volumetric_outside"], 1e-12)  # the X dilates
     # one straight band is not split (the spot: test_a_uniform_field_and_a_spot_are_no_band)
     one = measured(16, 32, 55.0, 2)[0]
     assert one["band"] and "crossed" not in one
