@@ -81,6 +81,13 @@ class RevParams:
     inertial_number: float = 1e-3    # sets the DEM steps of a strain increment
     min_load_steps: int = 20         # DEM steps of the loading phase, at least
     max_load_steps: int = 200000     # more (a Gauss point losing its confinement) = refused
+    # the loading rate is that of inertial_number at the committed pressure, but at least
+    # at this pressure [Pa]. The default (diagnostics.PRESSURE_FLOOR, 1 Pa) only keeps the
+    # rate finite: an REV that loses its confinement (inside a band, μ = 0) is then loaded
+    # ~4500× slower than at 20 MPa and its call is refused (LOAD_STEP_CAP). A floor of
+    # about 1 % of σ3 (2e5 Pa at 20 MPa) keeps such an REV ≤ 10× slower; it changes
+    # results only where the committed pressure is below it. Not measured on a run yet.
+    rate_pressure_floor: float = PRESSURE_FLOOR
     relax_tol: float = 1e-2          # unbalanced-force ratio ending the relaxation
     relax_max_steps: int = 20000     # relaxation cap (deterministic)
     check_every: int = 20            # relaxation check interval [steps]
@@ -107,6 +114,9 @@ class RevParams:
             v = getattr(self, name)
             _check(name, v, isinstance(v, (int, float)) and math.isfinite(v) and v > 0, "> 0")
         _check("inertial_number", self.inertial_number, self.inertial_number <= 0.1, "<= 0.1")
+        v = self.rate_pressure_floor
+        _check("rate_pressure_floor", v, isinstance(v, (int, float)) and not isinstance(v, bool)
+               and math.isfinite(v) and v >= PRESSURE_FLOOR, f">= {PRESSURE_FLOOR:g} Pa")
         if isinstance(self.max_load_steps, int) and isinstance(self.min_load_steps, int):
             _check("max_load_steps", self.max_load_steps,
                    self.max_load_steps >= self.min_load_steps,
@@ -181,9 +191,11 @@ def pressure_of(assembly) -> float:
 
 def load_steps(assembly, params: RevParams, increment: np.ndarray, pressure: float) -> int:
     """DEM steps for a strain increment (3,3): the rate that gives ``inertial_number`` at
-    the current mean pressure, at least ``min_load_steps``."""
+    the current mean pressure (at least ``rate_pressure_floor``), at least
+    ``min_load_steps``."""
     magnitude = float(np.sqrt(np.sum(increment ** 2)))
-    rate = assembly.inertial_rate(params.inertial_number, max(pressure, PRESSURE_FLOOR))
+    rate = assembly.inertial_rate(params.inertial_number,
+                                  max(pressure, PRESSURE_FLOOR, params.rate_pressure_floor))
     n = int(math.ceil(magnitude / (rate * assembly.time_step)))
     return max(params.min_load_steps, n)
 

@@ -250,6 +250,26 @@ def test_a_failed_perturbation_probe_fails_the_gauss_point(monkeypatch):
     assert status[0] == RevStatus.NOT_BALANCED  # the probe's own reason
 
 
+def test_the_rate_pressure_floor_bounds_the_dem_steps_of_an_unconfined_rev():
+    """load_steps at a lost confinement (the committed pressure at the 1 Pa floor): by
+    default ~√(σ3 / 1 Pa) times the steps at σ3 — the LOAD_STEP_CAP of a band REV —, with
+    rate_pressure_floor = 1 % of σ3 only √100 = 10 times (the inertial rate ∝ √p); at σ3
+    itself and by default nothing changes."""
+    base = RevParams(particles=40, seed=5)
+    floored = RevParams(particles=40, seed=5, rate_pressure_floor=0.01 * SIGMA0)
+    a = point.prepare_realization(base, 0, SIGMA0)
+    inc = np.diag([-1e-3, 3e-4, 0.0])
+    at_sigma = load_steps(a, base, inc, SIGMA0)
+    assert load_steps(a, floored, inc, SIGMA0) == at_sigma  # confined: the same steps
+    lost = load_steps(a, base, inc, 1.0)
+    assert lost / at_sigma == pytest.approx(np.sqrt(SIGMA0), rel=0.01)
+    assert lost > base.max_load_steps  # refused as it stands
+    assert load_steps(a, floored, inc, 1.0) == pytest.approx(10 * at_sigma, rel=0.01)
+    assert load_steps(a, floored, inc, 1.0) < base.max_load_steps
+    with pytest.raises(ValueError, match="rate_pressure_floor"):
+        RevParams(rate_pressure_floor=0.0)
+
+
 def test_an_increment_needing_too_many_dem_steps_is_refused_not_run():
     params = RevParams(particles=40, realizations=1, seed=5, tangent="perturbation",
                        min_load_steps=5, max_load_steps=50)
