@@ -150,6 +150,30 @@ def _chord(centre, direction, lo, hi) -> float:
     return float(max(s_max - s_min, 0.0))
 
 
+def _principal_axis(pts, weight):
+    """The weighted centre c, the ascending eigenvalues lam of the weighted covariance,
+    the unit major axis t and its angle from x in (−90°, 90°] of points ``pts``."""
+    c = np.sum(weight[:, None] * pts, axis=0) / weight.sum()
+    d = pts - c
+    cov = (weight[:, None, None] * np.einsum("ni,nj->nij", d, d)).sum(axis=0) / weight.sum()
+    lam, vec = np.linalg.eigh(cov)  # ascending
+    t = vec[:, 1]
+    angle = math.degrees(math.atan2(t[1], t[0]))
+    if angle > 90.0:
+        angle -= 180.0
+    elif angle <= -90.0:
+        angle += 180.0
+    return c, lam, t, angle
+
+
+def _inside_outside(areas, dvol, mask) -> dict:
+    """Area-weighted mean εv increment over the masked elements and over the others."""
+    rest = ~mask
+    return {"volumetric_inside": float(np.sum((areas * dvol)[mask]) / areas[mask].sum()),
+            "volumetric_outside": float(np.sum((areas * dvol)[rest]) / areas[rest].sum())
+            if rest.any() else math.nan}
+
+
 def _crossed(pts, weight, c, h_elem):
     """Two conjugate branches crossing at ``c`` (an X): the band elements split by the
     diagonal quadrants about c — NE + SW (a branch rising to the right) and NW + SE
@@ -164,19 +188,10 @@ def _crossed(pts, weight, c, h_elem):
     for sel in (rising, ~rising):
         if sel.sum() < MIN_ELEMENTS:
             return None
-        wts, p = weight[sel], pts[sel]
-        cc = np.sum(wts[:, None] * p, axis=0) / wts.sum()
-        dd = p - cc
-        cov = (wts[:, None, None] * np.einsum("ni,nj->nij", dd, dd)).sum(axis=0) / wts.sum()
-        lam, vec = np.linalg.eigh(cov)
+        wts = weight[sel]
+        _, lam, _, angle = _principal_axis(pts[sel], wts)
         if not (lam[0] > 0 and math.sqrt(lam[1] / lam[0]) >= MIN_ELONGATION):
             return None
-        t = vec[:, 1]
-        angle = math.degrees(math.atan2(t[1], t[0]))
-        if angle > 90.0:
-            angle -= 180.0
-        elif angle <= -90.0:
-            angle += 180.0
         width = math.sqrt(12.0 * lam[0])
         branches.append(dict(angle_signed_deg=angle, angle_deg=abs(angle),
                              elongation=math.sqrt(lam[1] / lam[0]),
@@ -224,17 +239,8 @@ def measure_band(centres: np.ndarray, areas: np.ndarray, w: np.ndarray,
         return out
     weight = (areas * w)[mask]
     pts = centres[mask]
-    c = np.sum(weight[:, None] * pts, axis=0) / weight.sum()
-    d = pts - c
-    cov = (weight[:, None, None] * np.einsum("ni,nj->nij", d, d)).sum(axis=0) / weight.sum()
-    lam, vec = np.linalg.eigh(cov)  # ascending
-    t = vec[:, 1]
+    c, lam, t, angle = _principal_axis(pts, weight)
     elongation = math.sqrt(lam[1] / lam[0]) if lam[0] > 0 else math.inf
-    angle = math.degrees(math.atan2(t[1], t[0]))
-    if angle > 90.0:
-        angle -= 180.0
-    elif angle <= -90.0:
-        angle += 180.0
     out.update(elongation=elongation, centre_m=[float(c[0]), float(c[1])],
                angle_signed_deg=angle, angle_deg=abs(angle))
     if C < MIN_CONCENTRATION or elongation < MIN_ELONGATION:
@@ -251,11 +257,7 @@ def measure_band(centres: np.ndarray, areas: np.ndarray, w: np.ndarray,
             crossed = _crossed(pts, weight, c, h_elem)
             if crossed is not None:
                 if dvol is not None:  # inside = the elements of both branches
-                    rest = ~mask
-                    out["volumetric_inside"] = float(np.sum((areas * dvol)[mask]) /
-                                                     areas[mask].sum())
-                    out["volumetric_outside"] = float(np.sum((areas * dvol)[rest]) /
-                                                      areas[rest].sum()) if rest.any() else math.nan
+                    out.update(_inside_outside(areas, dvol, mask))
                 out.update(crossed=crossed, verdict="crossed bands (an X of two conjugate "
                            f"branches at {crossed[0]['angle_deg']:.1f}° and "
                            f"{crossed[1]['angle_deg']:.1f}°; not one straight band: "
@@ -277,10 +279,7 @@ def measure_band(centres: np.ndarray, areas: np.ndarray, w: np.ndarray,
                profile_distance_m=dist, profile_along_m=along, half_mask=half,
                normal=[float(n[0]), float(n[1])], direction=[float(t[0]), float(t[1])])
     if dvol is not None:
-        out["volumetric_inside"] = float(np.sum((areas * dvol)[mask]) / areas[mask].sum())
-        rest = ~mask
-        out["volumetric_outside"] = float(np.sum((areas * dvol)[rest]) / areas[rest].sum()) \
-            if rest.any() else math.nan
+        out.update(_inside_outside(areas, dvol, mask))
     return out
 
 
