@@ -46,6 +46,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cases.rev_size import equal_strength_delta0
+
 HERE = Path(__file__).resolve().parent
 BASE_CASE = HERE / "biaxial_rev.toml"
 AROUND_PEAK = 2  # steps on each side of the peak step that count as "around the peak"
@@ -70,7 +72,6 @@ def plan(args) -> list[dict]:
         for tangent in args.tangents:
             for chi in args.chi_stars:
                 if chi > 2:
-                    from cases.rev_size import equal_strength_delta0
                     runs.append(dict(series="equalstrength", chi_star=chi,
                                      delta0=equal_strength_delta0(chi),
                                      tangent=tangent))

@@ -136,13 +136,8 @@ def walk(spec: dict, sigma3: float, increment: float, end: float) -> list[dict]:
     slope0 = float(first.tangent[1, 1])
     if not slope0 > 0.0:
         raise RuntimeError(f"{spec['name']}: lateral stiffness {slope0} ≤ 0 at ε = 0")
-    s = first.stress
-    rows = [dict(exx=0.0, eyy=0.0, sxx=s[0, 0], syy=s[1, 1], szz=s[2, 2],
-                 q=s[1, 1] - s[0, 0], lateral_error=s[1, 1] + sigma3, calls=1,
-                 dem_steps=first.diagnostics["dem_steps"],
-                 seconds=first.diagnostics["rev_seconds"],
-                 mean_damage=first.diagnostics["mean_damage"],
-                 broken_fraction=first.diagnostics["broken_fraction"])]
+    rows = [_row(0.0, 0.0, first, first.stress[1, 1] + sigma3, 1,
+                 first.diagnostics["dem_steps"], first.diagnostics["rev_seconds"])]
     committed, pressure = first.trial, first.pressure
     eyy, ratio = 0.0, 0.3
     n = int(round(end / increment))
@@ -157,16 +152,20 @@ def walk(spec: dict, sigma3: float, increment: float, end: float) -> list[dict]:
         if found is None:
             return rows  # the path ends where the REV fails (its reach says so)
         e_try, r, err, calls, steps, seconds = found
-        s = r.stress
-        rows.append(dict(exx=exx, eyy=e_try, sxx=s[0, 0], syy=s[1, 1], szz=s[2, 2],
-                         q=s[1, 1] - s[0, 0], lateral_error=err, calls=calls,
-                         dem_steps=steps, seconds=seconds,
-                         mean_damage=r.diagnostics["mean_damage"],
-                         broken_fraction=r.diagnostics["broken_fraction"]))
+        rows.append(_row(exx, e_try, r, err, calls, steps, seconds))
         ratio = (e_try - eyy) / increment
         eyy = e_try
         committed, pressure = r.trial, r.pressure
     return rows
+
+
+def _row(exx, eyy, response, lateral_error, calls, dem_steps, seconds) -> dict:
+    """One committed call of a path (PATH_COLUMNS)."""
+    s = response.stress
+    return dict(exx=exx, eyy=eyy, sxx=s[0, 0], syy=s[1, 1], szz=s[2, 2], q=s[1, 1] - s[0, 0],
+                lateral_error=lateral_error, calls=calls, dem_steps=dem_steps, seconds=seconds,
+                mean_damage=response.diagnostics["mean_damage"],
+                broken_fraction=response.diagnostics["broken_fraction"])
 
 
 def _lateral(call, e, slope0, sigma3):
@@ -291,9 +290,8 @@ def check_done(specs, cfg, out) -> None:
 def run_path(spec, cfg, out) -> str:
     """Walk one path unless its CSV is there (with the same configuration); its name."""
     base = os.path.join(out, "paths", spec["name"])
-    conf = path_config(spec, cfg)
     check_done([spec], cfg, out)
-    if done_config(out, spec["name"]) is not None:
+    if os.path.exists(base + ".csv"):
         return spec["name"]
     t0 = time.perf_counter()
     rows = walk(spec, cfg["sigma3"], cfg["increment"], cfg["end"])
@@ -303,10 +301,11 @@ def run_path(spec, cfg, out) -> str:
         w.writeheader()
         for r in rows:
             w.writerow({k: repr(float(r[k])) for k in PATH_COLUMNS})
-    _atomic_write(base + ".csv.part", write)
+    # the configuration first: a path counts as done once its CSV exists (done_config)
     _atomic_write(base + ".json", lambda fh: json.dump(
-        dict(config=conf, wall_seconds=time.perf_counter() - t0), fh, indent=1))
-    os.replace(base + ".csv.part", base + ".csv")
+        dict(config=path_config(spec, cfg), wall_seconds=time.perf_counter() - t0), fh,
+        indent=1))
+    _atomic_write(base + ".csv", write)
     return spec["name"]
 
 

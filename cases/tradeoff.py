@@ -176,6 +176,7 @@ def main(argv=None) -> int:
         print("the reference run did not finish: no errors to compute", file=sys.stderr)
         return 1
     e_ref, q_ref = curve(ref_out, width)
+    post_ref = post_peak(e_ref, q_ref, e_ref, q_ref)
     rows = []
     for name in settings:
         out = root / "runs" / name
@@ -189,7 +190,6 @@ def main(argv=None) -> int:
         steps = fe2_study.read_csv(out / "steps.csv")[1:]
         iters = sum(int(s["iterations"]) for s in steps)
         post = post_peak(e, q, e_ref, q_ref)
-        post_ref = post_peak(e_ref, q_ref, e_ref, q_ref)
         rows.append(dict(
             run=name, **{k: settings[name][k] for k in BASELINE},
             completed=summary["completed"], reached=float(e.max()),

@@ -195,7 +195,7 @@ def load_steps(assembly, params: RevParams, increment: np.ndarray, pressure: flo
     ``min_load_steps``."""
     magnitude = float(np.sqrt(np.sum(increment ** 2)))
     rate = assembly.inertial_rate(params.inertial_number,
-                                  max(pressure, PRESSURE_FLOOR, params.rate_pressure_floor))
+                                  max(pressure, params.rate_pressure_floor))  # ≥ PRESSURE_FLOOR
     n = int(math.ceil(magnitude / (rate * assembly.time_step)))
     return max(params.min_load_steps, n)
 
