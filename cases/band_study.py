@@ -18,6 +18,7 @@ Usage::
     python -m cases.band_study RUN_DIR --out FIG_DIR [--rev-curve DIR/curve.csv]
         [--sigma3 PA] [--threshold-std K] [--psi-window STRAIN] [--deform-scale S]
     python -m cases.band_study --tiny --out FIG_DIR   # makes its own tiny analytic run
+    python -m cases.band_study --tiny-rev --out FIG_DIR   # cases/biaxial_band.toml, shrunk
 
 Definitions (all small strain, tension positive, plane strain εzz = 0):
 
@@ -769,6 +770,36 @@ def run_tiny(run_dir) -> Path:
     return Path(run_dir)
 
 
+BAND_CASE = Path(__file__).with_name("biaxial_band.toml")
+
+
+def tiny_rev_case(nx: int = 2, ny: int = 4, particles: int = 40,
+                  axial_strain: float = -0.016) -> dict:
+    """The ``--tiny-rev`` case: ``cases/biaxial_band.toml`` itself — its REV material
+    (χ* = 3, the packing pool drawn at random per Gauss point, ``rate_pressure_floor``),
+    rough platens, σ3, the floor strategy with its cap, ``grow_after`` and modified Newton
+    (``tangent_every``) — read from the file and shrunk to the size of a test: an
+    ``nx``×``ny`` mesh, REVs of ``particles`` spheres from 2 packings (seed 5, the
+    packings of the regression cases), loaded to ``axial_strain``: past the peak of
+    40-sphere REVs at 20 MPa (about −1 %), no figures of the run itself."""
+    import tomllib
+    from coupling.case import resolve_case
+    raw = tomllib.loads(BAND_CASE.read_text(encoding="utf-8"))
+    raw["name"] = "biaxial_band_tiny"
+    raw["mesh"].update(nx=nx, ny=ny)
+    raw["material"].update(particles=particles, realizations=2, seed=5)
+    raw["loading"]["axial_strain"] = [axial_strain]
+    raw.setdefault("output", {}).update(xdmf=True, figures=False)
+    return resolve_case(raw)
+
+
+def run_tiny_rev(run_dir) -> Path:
+    """Run the ``--tiny-rev`` case into ``run_dir`` (about a minute on one core)."""
+    from coupling.driver import run_case
+    run_case(tiny_rev_case(), run_dir, force=True)
+    return Path(run_dir)
+
+
 # --------------------------------------------------------------------------- CLI
 
 def compare(run_dirs, at_pct, threshold_std: float = THRESHOLD_STD) -> list[dict]:
@@ -869,6 +900,9 @@ def parse(argv=None):
                    help="displacement magnification of the maps (default 1)")
     p.add_argument("--tiny", action="store_true",
                    help="make a tiny analytic run (softening, weak zone) in OUT/run and analyse it")
+    p.add_argument("--tiny-rev", action="store_true",
+                   help="run cases/biaxial_band.toml shrunk (2x4 mesh, 40-sphere REVs, to 1.6 %%) "
+                        "in OUT/run and analyse it")
     p.add_argument("--compare", nargs="+", default=None, metavar="RUN_DIR",
                    help="mesh dependence: compare these run folders at the strains of --at "
                         "(OUT/compare.md, OUT/compare.json)")
@@ -876,12 +910,18 @@ def parse(argv=None):
                    help="common axial strains [%%] of --compare (default 1.5 2.5)")
     args = p.parse_args(argv)
     if args.compare is not None:
-        if args.tiny or args.run_dir is not None:
-            p.error("--compare takes its run folders itself: no RUN_DIR, no --tiny")
+        if args.tiny or args.tiny_rev or args.run_dir is not None:
+            p.error("--compare takes its run folders itself: no RUN_DIR, no --tiny, no --tiny-rev")
+        ignored = [flag for flag, value, default in (
+            ("--rev-curve", args.rev_curve, None), ("--sigma3", args.sigma3, None),
+            ("--psi-window", args.psi_window, PSI_WINDOW),
+            ("--deform-scale", args.deform_scale, 1.0)) if value != default]
+        if ignored:
+            p.error(f"--compare measures bands only and does not use {', '.join(ignored)}")
         if not all(math.isfinite(a) and a > 0 for a in args.at):
             p.error(f"--at = {args.at} is out of range: valid is > 0 (%)")
-    elif args.tiny == (args.run_dir is not None):
-        p.error("give RUN_DIR or --tiny (one of them)")
+    elif int(args.tiny) + int(args.tiny_rev) + int(args.run_dir is not None) != 1:
+        p.error("give RUN_DIR, --tiny or --tiny-rev (one of them)")
     for name in ("threshold_std", "psi_window", "deform_scale"):
         v = getattr(args, name)
         if not (math.isfinite(v) and v >= 0 and (v > 0 or name != "psi_window")):
@@ -908,7 +948,8 @@ def main(argv=None) -> int:
         print(text, end="")
         return 0
     try:
-        run_dir = run_tiny(out / "run") if args.tiny else Path(args.run_dir)
+        run_dir = (run_tiny(out / "run") if args.tiny else
+                   run_tiny_rev(out / "run") if args.tiny_rev else Path(args.run_dir))
         r = analyse(run_dir, out, sigma3=args.sigma3, rev_curve=args.rev_curve,
                     threshold_std=args.threshold_std, psi_window=args.psi_window,
                     deform_scale=args.deform_scale)

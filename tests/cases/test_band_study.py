@@ -10,6 +10,7 @@ noise) and a round spot must be reported as "no band". φ and ψ from a made-up 
 with known peak ratio and dilatancy rate. Then the --tiny path end to end: a 6×12
 softening run with a weak zone, through its peak, analysed.
 """
+import csv
 import json
 import math
 
@@ -227,6 +228,10 @@ def test_compare_two_meshes_at_common_strains(tmp_path):
         bs.main(["--compare", str(runs[0]), "--tiny", "--out", str(out)])
     with pytest.raises(SystemExit):
         bs.main(["--compare", str(runs[0]), "--at", "-1", "--out", str(out)])
+    for flag in (["--sigma3", "1e6"], ["--rev-curve", "c.csv"], ["--psi-window", "0.01"],
+                 ["--deform-scale", "5"]):  # flags --compare would not use: an error
+        with pytest.raises(SystemExit):
+            bs.main(["--compare", str(runs[0]), *flag, "--out", str(out)])
 
 
 def test_errors_are_one_line(tmp_path, capsys):
@@ -248,3 +253,44 @@ def test_tiny_run_end_to_end(tmp_path):
     assert r["diagnostics"]["missing"] == ["mean_damage", "broken_fraction"]
     assert "damage" in r["diagnostics"]["drawn"]
     assert math.isfinite(r["angles"]["run"]["phi_deg"])
+
+
+def test_the_band_case_itself_shrunk_runs_through_its_peak(tmp_path):
+    """``--tiny-rev``: cases/biaxial_band.toml read from the file and shrunk (2×4 mesh,
+    32 REVs of 40 spheres, to 1.6 %), run and analysed. Its options are in effect (the
+    random pool, modified Newton, rate_pressure_floor), it passes its peak with honest
+    books, and band_study reads the REV diagnostics of a real FE² run."""
+    import tomllib
+    out = tmp_path / "tiny_rev"
+    assert bs.main(["--tiny-rev", "--out", str(out)]) == 0
+    run = out / "run"
+    case = tomllib.loads((run / "case.toml").read_text())
+    band = tomllib.loads(bs.BAND_CASE.read_text())
+    for table in ("loading", "steps", "newton"):   # the band case's, but for the strain
+        for key, value in band[table].items():
+            if key != "axial_strain":
+                assert case[table][key] == value, (table, key)
+    assert case["material"]["assignment"] == "random"
+    assert case["material"]["rate_pressure_floor"] == band["material"]["rate_pressure_floor"]
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["completed"] and summary["final_axial_strain"] == pytest.approx(-0.016)
+    # modified Newton: tangents only at the first iterates, far fewer than evaluations
+    assert summary["tangent_formations"] < 0.4 * summary["material_evaluations"]
+    rows = list(csv.DictReader(open(run / "steps.csv")))[1:]
+    reaction = np.array([-float(r["top_reaction"]) for r in rows])
+    k = int(np.argmax(reaction))
+    assert 0 < k < len(rows) - 3 and reaction[-1] < 0.9 * reaction[k]  # softened after it
+    cap, rtol = band["steps"]["accept_cap"], band["newton"]["rtol"]
+    for r in rows:                                  # honest books
+        rel = float(r["relative_residual"])
+        if r["reason"].startswith("ACCEPTED"):
+            assert rtol < rel <= cap, r
+        else:
+            assert r["reason"].startswith("CONVERGED"), r
+    r = json.loads((out / "band.json").read_text())
+    steps = r["steps"]
+    assert steps["peak"]["step"] == k + 1 and steps["peak"]["step"] < steps["end"]["step"]
+    assert steps["end"]["axial_strain_pct"] == pytest.approx(1.6)
+    assert r["diagnostics"]["missing"] == [] and "mean_damage" in r["diagnostics"]["drawn"]
+    assert r["band"]["end"]["verdict"]              # band or not, it says which and why
+    assert 45 < r["angles"]["run"]["mohr_coulomb_deg"] < 90
