@@ -24,7 +24,8 @@ the axial strain reached, the peak of the mean axial stress and its error vs the
 and the curve error = RMS of (σ − σ_ref) on a common strain grid from 0 to the smaller
 reach, divided by the reference peak. ``DIR/pareto.png`` plots error vs wall time;
 ``DIR/tradeoff.md`` holds the table. Every run is an ``fe2dem run`` in its own process;
-finished runs are kept (``--force`` resumes a study).
+finished runs are kept (``--force`` resumes a study; a finished run made with other
+settings — another ``--axial-strain``, a changed ``BASELINE`` — stops it with an error).
 """
 from __future__ import annotations
 
@@ -126,6 +127,16 @@ def post_peak(e, q, e_ref, q_ref) -> dict:
                     (np.interp(grid, e, q) - np.interp(grid, e_ref, q_ref)) ** 2)) / qp))
 
 
+def _differs(out: Path, case: dict) -> list[str]:
+    """The tables (``material``, ``loading``, ...) in which the finished run in ``out``
+    was made with another case than ``case``; [] if it is not finished or the same."""
+    from coupling.case import load_case
+    if not fe2_study.finished(out):
+        return []
+    done = load_case(out / "case.toml")
+    return sorted(k for k in set(done) | set(case) if done.get(k) != case.get(k)) or []
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True)
@@ -155,6 +166,13 @@ def main(argv=None) -> int:
     if args.tiny and "rev_200" in settings:
         settings["rev_200"]["particles"] = 60
     cases = {name: make_case(name, s, args.axial_strain) for name, s in settings.items()}
+    stale = [f"{name} ({', '.join(diff)})" for name, diff in
+             ((name, _differs(root / "runs" / name, case)) for name, case in cases.items())
+             if diff]
+    if stale:
+        print(f"--out {root} holds finished runs made with other settings: "
+              f"{'; '.join(stale)}. Use another --out (nothing is overwritten)", file=sys.stderr)
+        return 2
     (root / "runs").mkdir(parents=True, exist_ok=True)
     jobs = []
     for name, case in cases.items():

@@ -25,6 +25,13 @@ def test_tiny_tradeoff_measures_error_and_cost_against_the_reference(tmp_path):
         assert float(r["wall_time"]) > 0 and float(r["dem_steps"]) > 0
     assert (out / "pareto.png").stat().st_size > 1000
     assert "| reference |" in (out / "tradeoff.md").read_text()
+    # --force resumes with the same settings, and refuses runs made with others
+    table = (out / "tradeoff.csv").read_bytes()
+    args = ["--out", str(out), "--tiny", "--variants", "baseline", "tangent_affine", "--force"]
+    assert tradeoff.main(args + ["--axial-strain", "0.002"]) == 2
+    assert (out / "tradeoff.csv").read_bytes() == table   # nothing overwritten
+    assert tradeoff.main(args) == 0                        # all finished: no run, same table
+    assert [r["run"] for r in csv.DictReader(open(out / "tradeoff.csv"))] == list(rows)
 
 
 def _curve(peak=100.0, at=0.01, soft=-4000.0, residual=60.0, top=0.03, n=61):
