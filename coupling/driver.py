@@ -319,6 +319,7 @@ def build(case: dict, extra_materials=None):
 def run_case(case: dict, out, force: bool = False, progress=None, *,
              checkpoint_every: int = 0, checkpoint_seconds: float = 0.0,
              resume: bool = False, signals: bool = False, extra_materials=None,
+             resumed_with: list[str] | None = None,
              memory_share: float = 1.0):
     """Run a resolved case into directory ``out``; returns the :class:`fem.RunResult`.
 
@@ -401,6 +402,11 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
                                  f"case {problem.assembler.n_dofs}")
             ckpt.load_material(material, ckpt.checkpoint_dir(out), manifest["material"])
             ckpt.truncate_outputs(out, manifest)  # only now is anything changed
+            if resumed_with:  # --with: the case the steps after the checkpoint run under
+                previous = out / f"case.to-step-{manifest['step']}.toml"
+                if not previous.exists():
+                    os.replace(out / "case.toml", previous)
+                _atomic_write(out / "case.toml", dump_toml(case))
         else:
             if force:
                 aside = _move_aside(out)
@@ -462,6 +468,9 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
                "final_top_reaction": result.steps[-1]["top_reaction"],
                "interrupted": result.interrupted,
                "resumed_from_step": manifest["step"] if manifest else None,
+               **({"resumed_with": {"step": manifest["step"], "changed": resumed_with,
+                                    "previous_case": f"case.to-step-{manifest['step']}.toml"}}
+                  if resumed_with and manifest else {}),
                "last_checkpoint_step": checkpointer.last_step if checkpointer else None,
                "wall_time": time.perf_counter() - t0,
                "strategy": case["steps"]["strategy"],
@@ -472,6 +481,45 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
 
 
 # --- command line ---------------------------------------------------------------------
+
+#: what ``--resume DIR --with CASE`` may change: how the run is solved and how far it
+#: goes, not the specimen or its material. Whole tables, and these keys of [material] (the
+#: REV's loading rate, relaxation and tangent: numerical settings of the REV call)
+RESUME_TABLES = ("steps", "newton", "output")
+RESUME_MATERIAL_KEYS = ("rate_pressure_floor", "inertial_number", "min_load_steps",
+                        "max_load_steps", "relax_tol", "relax_max_steps", "check_every",
+                        "tangent", "sliding_band", "coulomb_coupling", "perturbation")
+
+
+def resume_changes(old: dict, new: dict, where: str) -> list[str]:
+    """The keys (``table.key``) in which ``new`` differs from the run's case ``old``;
+    raises ValueError naming the first change ``--resume --with`` does not allow: the
+    specimen, the material (but :data:`RESUME_MATERIAL_KEYS`), the loading but its
+    target ``axial_strain``, the name."""
+    changed = []
+    for table in sorted(set(old) | set(new)):
+        a, b = old.get(table), new.get(table)
+        if a == b:
+            continue
+        if not (isinstance(a, dict) and isinstance(b, dict)):
+            raise ValueError(f"{where} '{table}' differs from the run's; --with may change "
+                             f"only [{'], ['.join(RESUME_TABLES)}], loading.axial_strain and "
+                             f"material.{{{', '.join(RESUME_MATERIAL_KEYS)}}}")
+        for key in sorted(set(a) | set(b)):
+            if a.get(key) == b.get(key):
+                continue
+            allowed = (table in RESUME_TABLES
+                       or (table == "loading" and key == "axial_strain")
+                       or (table == "material" and key in RESUME_MATERIAL_KEYS))
+            if not allowed:
+                raise ValueError(f"{where} '{table}.{key}' = {b.get(key)!r} differs from the "
+                                 f"run's {a.get(key)!r}: a resumed run keeps its specimen, "
+                                 f"material and loading; --with may change only "
+                                 f"[{'], ['.join(RESUME_TABLES)}], loading.axial_strain and "
+                                 f"material.{{{', '.join(RESUME_MATERIAL_KEYS)}}}")
+            changed.append(f"{table}.{key}")
+    return changed
+
 
 def finished_run(out: Path) -> dict | None:
     """The summary of a run in ``out`` that ended by itself (completed, or stopped by its
@@ -577,8 +625,16 @@ def run_command(args) -> int:
         if not (out / "case.toml").is_file():
             raise ValueError(f"--resume {out}: {out / 'case.toml'} does not exist")
         case = load_case(out / "case.toml")
+        changed = None
+        if args.with_case is not None:
+            new_case = load_case(args.with_case)
+            changed = resume_changes(case, new_case, f"--resume {out} --with {args.with_case}:")
+            if not changed:
+                raise ValueError(f"--resume {out} --with {args.with_case}: the case is the "
+                                 f"run's own; resume without --with")
+            case = new_case
         done = finished_run(out)
-        if done is not None:
+        if done is not None and changed is None:
             print(f"--resume {out}: the run has finished ({done.get('message', '')}); "
                   f"nothing to do, nothing changed")
             return 0 if done.get("completed") else 1
@@ -588,13 +644,21 @@ def run_command(args) -> int:
         # files set aside as --force does. Every rank decides alike (rank 0 changes
         # nothing before the workers have built their REVs).
         restart = not (ckpt.checkpoint_dir(out) / ckpt.MANIFEST).is_file()
+        if restart and changed is not None:
+            raise ValueError(f"--resume {out} --with {args.with_case}: the run has no "
+                             f"checkpoint to continue from; start CASE as a new run")
         if not restart:
             ckpt.load_manifest(out, RUN_CSV_FILES)  # every rank checks it before any REV is built
+    elif args.with_case is not None:
+        raise ValueError(f"--with {args.with_case} changes the case of a resumed run: give "
+                         f"--resume DIR too")
     elif args.case is None:
+        changed = None
         restart = False
         case = default_case()
         out = Path(args.out) if args.out else Path("runs") / case["name"]
     else:
+        changed = None
         restart = False
         case = load_case(args.case)
         out = Path(args.out) if args.out else Path("runs") / case["name"]
@@ -624,6 +688,7 @@ def run_command(args) -> int:
                           checkpoint_every=args.checkpoint_every,
                           checkpoint_seconds=args.checkpoint_seconds,
                           resume=args.resume is not None and not restart, signals=True,
+                          resumed_with=changed,
                           memory_share=share)
     except BaseException as exc:
         if comm is None:
@@ -703,6 +768,13 @@ def add_parser(sub) -> None:
                    "checkpoint (serially or on any number of MPI ranks); a finished run is "
                    "reported and left unchanged; a run stopped before its first checkpoint "
                    "starts again from DIR/case.toml")
+    p.add_argument("--with", dest="with_case", metavar="CASE", help="with --resume: continue "
+                   "under CASE, which may differ from DIR/case.toml only in [steps], "
+                   "[newton], [output], loading.axial_strain (e.g. further) and the REV call's "
+                   "numerical settings in [material] (rate_pressure_floor, inertial_number, "
+                   "relax_tol, max_load_steps, tangent, ...); also continues a run that "
+                   "stopped by itself. DIR/case.toml becomes CASE, the old one is kept as "
+                   "DIR/case.to-step-K.toml, and summary.json says what changed at step K")
     p.set_defaults(func=run_command)
 
 

@@ -407,3 +407,56 @@ def test_sigkill_on_the_floor_path_then_resume_is_bitwise(tmp_path):
     run(["--resume", str(out)])
     assert_same_run(tmp_path / "ref", out)
     assert [s["reason"] for s in read_csv(out / "steps.csv")].count("ACCEPTED_AT_FLOOR") == len(accepted)
+
+
+def test_resume_with_a_changed_case_continues_a_finished_run_further(tmp_path, capsys):
+    """``--resume DIR --with CASE``: a run that completed to −0.4 % is continued from its
+    last checkpoint to −0.8 % with another rtol. The steps up to the checkpoint are kept
+    bit for bit, those after it are recomputed under the new case, the old case
+    is kept beside the new one and summary.json says what changed where; a change of the
+    specimen or the material is refused with the directory untouched."""
+    from coupling.case import dump_toml
+    raw = tomllib.loads((CASES / "biaxial_softening.toml").read_text())
+    raw["output"] = {"xdmf": True, "figures": False}
+    raw["loading"]["axial_strain"] = [-0.004]
+    first, further = tmp_path / "first.toml", tmp_path / "further.toml"
+    first.write_text(dump_toml(resolve_case(raw)))
+    out = tmp_path / "run"
+    assert driver.main(["run", str(first), "--out", str(out), "--quiet",
+                        "--checkpoint-every", "3"]) == 0
+    before = read_csv(out / "steps.csv")
+    k = ckpt.load_manifest(out)["step"]
+    assert 0 < k < len(before) - 1                  # steps after it are recomputed
+    assert driver.main(["run", "--resume", str(out), "--quiet"]) == 0  # finished: nothing
+    assert read_csv(out / "steps.csv") == before
+    assert "nothing to do" in capsys.readouterr().out
+
+    bad = dict(raw, mesh=dict(raw["mesh"], nx=2))
+    further.write_text(dump_toml(resolve_case(bad)))
+    files = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    assert driver.main(["run", "--resume", str(out), "--with", str(further)]) == 2
+    assert "mesh.nx" in capsys.readouterr().err
+    bad = dict(raw, material=dict(raw["material"], young_modulus=2.0e9))
+    further.write_text(dump_toml(resolve_case(bad)))
+    assert driver.main(["run", "--resume", str(out), "--with", str(further)]) == 2
+    assert "material.young_modulus" in capsys.readouterr().err
+    assert driver.main(["run", str(first), "--with", str(further)]) == 2  # no --resume
+    assert "--resume" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == files
+
+    raw["loading"]["axial_strain"] = [-0.008]
+    raw["newton"]["rtol"] = 1.0e-10
+    further.write_text(dump_toml(resolve_case(raw)))
+    assert driver.main(["run", "--resume", str(out), "--with", str(further), "--quiet"]) == 0
+    after = read_csv(out / "steps.csv")
+    assert after[:k + 1] == before[:k + 1]           # up to the checkpoint, bit for bit
+    assert len(after) > len(before) and float(after[-1]["axial_strain"]) == pytest.approx(-0.008)
+    assert all(float(r["relative_residual"]) <= 1e-10 or float(r["residual_norm"]) <=
+               float(raw["newton"].get("atol", 0.0)) or r["reason"] != "CONVERGED_RTOL"
+               for r in after[k + 1:])
+    assert (out / f"case.to-step-{k}.toml").read_bytes() == files["case.toml"]
+    assert driver.load_case(out / "case.toml") == resolve_case(raw)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] and summary["resumed_from_step"] == k
+    assert summary["resumed_with"] == {"step": k, "previous_case": f"case.to-step-{k}.toml",
+                                       "changed": ["loading.axial_strain", "newton.rtol"]}
