@@ -93,6 +93,28 @@ def fit_rev_costs(path=os.path.join(HERE, "fe2_scaling.csv")):
     return a, float(math.exp(logb)), float(p)
 
 
+def fit_call_costs(path):
+    """The same fits from a per-call table of ``python -m rev.bench_call --csv`` (columns n,
+    load_steps, relax_steps, dem_ms, tangent_ms; one row per N, seed and inertial number):
+    t_dem = a·N·steps through 0 over every row, t_tan = b·N^p over the per-N medians.
+    Also returns the median DEM steps per call (the model's pre-peak steps)."""
+    rows = list(csv.DictReader(open(path)))
+    if not rows:
+        raise ValueError(f"--calls {path}: no rows")
+    n = np.array([float(r["n"]) for r in rows])
+    steps = np.array([float(r["load_steps"]) + float(r["relax_steps"]) for r in rows])
+    dem = np.array([float(r["dem_ms"]) for r in rows]) * 1e-3
+    tan = np.array([float(r["tangent_ms"]) for r in rows]) * 1e-3
+    ns = np.unique(n)
+    if ns.size < 2:
+        raise ValueError(f"--calls {path}: the tangent fit needs at least two sphere counts")
+    x = n * steps
+    a = float(np.sum(x * dem) / np.sum(x * x))
+    med = np.array([np.median(tan[n == v]) for v in ns])
+    p, logb = np.polyfit(np.log(ns), np.log(med), 1)
+    return (a, float(math.exp(logb)), float(p)), float(np.median(steps))
+
+
 def fe_time(ngp):
     """Rank 0 FE assembly + solve [s]: log-log interpolation of fem.bench (mid of range),
     power-law extrapolation with the last segment's exponent beyond 32768 GPs."""
@@ -194,11 +216,11 @@ def rebalanced_max(c_est, c_now, P):
     return _max_over(cs, static)
 
 
-def simulate(nx, ny, N, phase, variant, ranks, samples, seed, fits):
+def simulate(nx, ny, N, phase, variant, ranks, samples, seed, fits, steps_pre=STEPS_PRE):
     a, b, p = fits
     k, width_el, cv, lin = VARIANTS[variant]
     t_tan = b * N ** p
-    steps = STEPS_PRE if phase == "pre" else STEPS_POST
+    steps = steps_pre if phase == "pre" else STEPS_POST
     t_dem = a * N * steps
     xy, h = gauss_points(nx, ny)
     ngp = xy.shape[0]
@@ -263,10 +285,29 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=48)
     ap.add_argument("--seed", type=int, default=20240)
     ap.add_argument("--no-plot", action="store_true")
-    ap.add_argument("--out", default=HERE)
+    ap.add_argument("--out", default=None,
+                    help="folder of cost_model.csv/png (default bench/, or with --calls "
+                         "bench/cost_model_<its name>/)")
+    ap.add_argument("--calls", default=None, metavar="CSV",
+                    help="re-feed the REV costs from a table of python -m rev.bench_call "
+                         "--csv (DEM and tangent per call, DEM steps per call as the pre-peak "
+                         "steps) instead of fe2_scaling.csv; adds the 8x16 band specimen at "
+                         "N = 100 and 300")
     args = ap.parse_args(argv)
 
-    fits = fit_rev_costs()
+    scenarios = dict(SCENARIOS)
+    steps_pre = STEPS_PRE
+    if args.calls:
+        fits, steps_pre = fit_call_costs(args.calls)
+        stem = os.path.splitext(os.path.basename(args.calls))[0]
+        out = args.out or os.path.join(HERE, f"cost_model_{stem}")
+        scenarios.update({"d: 8x16, N=300": (8, 16, 300), "e: 8x16, N=100": (8, 16, 100)})
+        print(f"REV costs from {args.calls}; {steps_pre:.0f} DEM steps per call pre-peak, "
+              f"{STEPS_POST} post-peak (unchanged)")
+    else:
+        fits = fit_rev_costs()
+        out = args.out or HERE
+    args.out = out
     a, b, p = fits
     e_all, e_last = fe_exponent()
     print(f"fits: DEM {a * 1e6:.3f} us/sphere/step; tangent {b * 1e3:.4f} ms·N^{p:.2f} "
@@ -274,7 +315,7 @@ def main(argv=None):
           f"FE exponent {e_all:.2f} (all), {e_last:.2f} (32x64->64x128)")
 
     rows = []
-    for si, (name, (nx, ny, N)) in enumerate(SCENARIOS.items()):
+    for si, (name, (nx, ny, N)) in enumerate(scenarios.items()):
         ngp = 4 * nx * ny
         ranks = [P for P in sorted(set(RANKS + [2 ** i for i in range(int(math.log2(ngp)) + 1)]))
                  if P <= ngp]
@@ -283,7 +324,8 @@ def main(argv=None):
                 if variant != "base" and phase == "pre" and variant == "strong_loc":
                     continue
                 seed = args.seed + 1000 * si + 100 * vi + (phase == "post")
-                for r in simulate(nx, ny, N, phase, variant, ranks, args.samples, seed, fits):
+                for r in simulate(nx, ny, N, phase, variant, ranks, args.samples, seed, fits,
+                                  steps_pre):
                     r["scenario"] = name
                     rows.append(r)
 
@@ -331,6 +373,19 @@ def main(argv=None):
                 fmt = lambda c: f"{c:.0f}" if c else f">{st[0]['ngp']}"  # noqa: E731
                 print(f"| {s} | {v} | {ph} | {r1024['t_call']:.3f} | {r1024['efficiency']:.3f} | "
                       f"{e2:.3f} | {fmt(c1)} | {fmt(c2)} | {r1024['limiting']} |")
+
+    extra = [name for name in scenarios if name not in SCENARIOS]
+    if extra:
+        print("\nthe band specimen (8x16 Q1, 512 GPs), base variant, static blocks: time per "
+              "Newton iteration")
+        print("| scenario | phase | P | T_call [s] | T_P [s] | E static |")
+        print("|---|---|---|---|---|---|")
+        for s_ in extra:
+            for ph in ("pre", "post"):
+                for r in sel(s_, "base", ph, "static"):
+                    if r["ranks"] in (1, 2, 4, 16, 64):
+                        print(f"| {s_} | {ph} | {r['ranks']} | {r['t_call']:.4f} | "
+                              f"{r['T_s']:.2f} | {r['efficiency']:.3f} |")
 
     if not args.no_plot:
         import matplotlib
