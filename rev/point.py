@@ -86,7 +86,8 @@ class RevParams:
     # rate finite: an REV that loses its confinement (inside a band, μ = 0) is then loaded
     # ~4500× slower than at 20 MPa and its call is refused (LOAD_STEP_CAP). A floor of
     # about 1 % of σ3 (2e5 Pa at 20 MPa) keeps such an REV ≤ 10× slower; it changes
-    # results only where the committed pressure is below it. Not measured on a run yet.
+    # results only where the committed pressure is below it. Measured on the band case
+    # (cases/band_results/8x16_to4pc): at 2e5 Pa it carried the run from 2.91 % to 4 %.
     rate_pressure_floor: float = PRESSURE_FLOOR
     relax_tol: float = 1e-2          # unbalanced-force ratio ending the relaxation
     relax_max_steps: int = 20000     # relaxation cap (deterministic)
