@@ -85,6 +85,12 @@ def fit_rev_costs(path=os.path.join(HERE, "fe2_scaling.csv")):
     steps = np.array([float(r["dem_steps"]) for r in rows])
     dem = np.array([float(r["dem_seconds"]) for r in rows])
     tan = np.array([float(r["tangent_seconds"]) for r in rows])
+    return _fit_costs(n, steps, dem, tan)
+
+
+def _fit_costs(n, steps, dem, tan):
+    """(a, b, p) of t_dem = a·N·steps (least squares through 0 over every row) and
+    t_tan = b·N^p (log-log fit of the per-N medians); times in s."""
     x = n * steps
     a = float(np.sum(x * dem) / np.sum(x * x))          # least squares through 0
     ns = np.unique(n)
@@ -105,14 +111,9 @@ def fit_call_costs(path):
     steps = np.array([float(r["load_steps"]) + float(r["relax_steps"]) for r in rows])
     dem = np.array([float(r["dem_ms"]) for r in rows]) * 1e-3
     tan = np.array([float(r["tangent_ms"]) for r in rows]) * 1e-3
-    ns = np.unique(n)
-    if ns.size < 2:
+    if np.unique(n).size < 2:
         raise ValueError(f"--calls {path}: the tangent fit needs at least two sphere counts")
-    x = n * steps
-    a = float(np.sum(x * dem) / np.sum(x * x))
-    med = np.array([np.median(tan[n == v]) for v in ns])
-    p, logb = np.polyfit(np.log(ns), np.log(med), 1)
-    return (a, float(math.exp(logb)), float(p)), float(np.median(steps))
+    return _fit_costs(n, steps, dem, tan), float(np.median(steps))
 
 
 def fe_time(ngp):

@@ -778,9 +778,10 @@ def tiny_rev_case(nx: int = 2, ny: int = 4, particles: int = 40,
     """The ``--tiny-rev`` case: ``cases/biaxial_band.toml`` itself — its REV material
     (χ* = 3, the packing pool drawn at random per Gauss point, ``rate_pressure_floor``),
     rough platens, σ3, the floor strategy with its cap and ``grow_after`` — read from the
-    file and shrunk to the size of a test: an ``nx``×``ny`` mesh, REVs of ``particles`` spheres from 2 packings (seed 5, the
-    packings of the regression cases), loaded to ``axial_strain``: past the peak of
-    40-sphere REVs at 20 MPa (about −1 %), no figures of the run itself."""
+    file and shrunk to the size of a test: an ``nx``×``ny`` mesh, REVs of ``particles``
+    spheres from 2 packings (seed 5, the packings of the regression cases), loaded to
+    ``axial_strain``: past the peak of 40-sphere REVs at 20 MPa (about −1 %), no figures
+    of the run itself."""
     import tomllib
     from coupling.case import resolve_case
     raw = tomllib.loads(BAND_CASE.read_text(encoding="utf-8"))

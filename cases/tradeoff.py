@@ -134,7 +134,7 @@ def _differs(out: Path, case: dict) -> list[str]:
     if not fe2_study.finished(out):
         return []
     done = load_case(out / "case.toml")
-    return sorted(k for k in set(done) | set(case) if done.get(k) != case.get(k)) or []
+    return sorted(k for k in set(done) | set(case) if done.get(k) != case.get(k))
 
 
 def main(argv=None) -> int:

@@ -403,7 +403,7 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
             ckpt.load_material(material, ckpt.checkpoint_dir(out), manifest["material"])
             ckpt.truncate_outputs(out, manifest)  # only now is anything changed
             if resumed_with:  # --with: the case the steps after the checkpoint run under
-                previous = out / f"case.to-step-{manifest['step']}.toml"
+                previous = out / previous_case_name(manifest["step"])
                 if not previous.exists():
                     os.replace(out / "case.toml", previous)
                 _atomic_write(out / "case.toml", dump_toml(case))
@@ -469,7 +469,7 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
                "interrupted": result.interrupted,
                "resumed_from_step": manifest["step"] if manifest else None,
                **({"resumed_with": {"step": manifest["step"], "changed": resumed_with,
-                                    "previous_case": f"case.to-step-{manifest['step']}.toml"}}
+                                    "previous_case": previous_case_name(manifest["step"])}}
                   if resumed_with and manifest else {}),
                "last_checkpoint_step": checkpointer.last_step if checkpointer else None,
                "wall_time": time.perf_counter() - t0,
@@ -489,6 +489,13 @@ RESUME_TABLES = ("steps", "newton", "output")
 RESUME_MATERIAL_KEYS = ("rate_pressure_floor", "inertial_number", "min_load_steps",
                         "max_load_steps", "relax_tol", "relax_max_steps", "check_every",
                         "tangent", "sliding_band", "coulomb_coupling", "perturbation")
+_RESUME_ALLOWED = (f"--with may change only [{'], ['.join(RESUME_TABLES)}], "
+                   f"loading.axial_strain and material.{{{', '.join(RESUME_MATERIAL_KEYS)}}}")
+
+
+def previous_case_name(step: int) -> str:
+    """The file, in a run folder, of the case a ``--resume --with`` replaced at ``step``."""
+    return f"case.to-step-{step}.toml"
 
 
 def resume_changes(old: dict, new: dict, where: str) -> list[str]:
@@ -502,9 +509,7 @@ def resume_changes(old: dict, new: dict, where: str) -> list[str]:
         if a == b:
             continue
         if not (isinstance(a, dict) and isinstance(b, dict)):
-            raise ValueError(f"{where} '{table}' differs from the run's; --with may change "
-                             f"only [{'], ['.join(RESUME_TABLES)}], loading.axial_strain and "
-                             f"material.{{{', '.join(RESUME_MATERIAL_KEYS)}}}")
+            raise ValueError(f"{where} '{table}' differs from the run's; {_RESUME_ALLOWED}")
         for key in sorted(set(a) | set(b)):
             if a.get(key) == b.get(key):
                 continue
@@ -514,9 +519,7 @@ def resume_changes(old: dict, new: dict, where: str) -> list[str]:
             if not allowed:
                 raise ValueError(f"{where} '{table}.{key}' = {b.get(key)!r} differs from the "
                                  f"run's {a.get(key)!r}: a resumed run keeps its specimen, "
-                                 f"material and loading; --with may change only "
-                                 f"[{'], ['.join(RESUME_TABLES)}], loading.axial_strain and "
-                                 f"material.{{{', '.join(RESUME_MATERIAL_KEYS)}}}")
+                                 f"material and loading; {_RESUME_ALLOWED}")
             changed.append(f"{table}.{key}")
     return changed
 
@@ -610,6 +613,7 @@ def run_command(args) -> int:
     for flag, value in (("--out", args.out), ("--resume", args.resume)):
         if value is not None and (not value.strip() or "\0" in value):
             raise ValueError(f"{flag} {value!r} is not a folder name")
+    changed = None  # the keys --with changes, on a resume
     if args.resume is not None:
         out = Path(args.resume)
         if args.case is not None:
@@ -625,7 +629,6 @@ def run_command(args) -> int:
         if not (out / "case.toml").is_file():
             raise ValueError(f"--resume {out}: {out / 'case.toml'} does not exist")
         case = load_case(out / "case.toml")
-        changed = None
         if args.with_case is not None:
             new_case = load_case(args.with_case)
             changed = resume_changes(case, new_case, f"--resume {out} --with {args.with_case}:")
@@ -653,12 +656,10 @@ def run_command(args) -> int:
         raise ValueError(f"--with {args.with_case} changes the case of a resumed run: give "
                          f"--resume DIR too")
     elif args.case is None:
-        changed = None
         restart = False
         case = default_case()
         out = Path(args.out) if args.out else Path("runs") / case["name"]
     else:
-        changed = None
         restart = False
         case = load_case(args.case)
         out = Path(args.out) if args.out else Path("runs") / case["name"]
