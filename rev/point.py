@@ -279,7 +279,7 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
             # against FD: bench/tangent_fd.md). A condensed stiffness relaxes the particles,
             # so it is not stiffer than the affine one; where it is, the standard branch
             if refined and not (np.all(np.isfinite(c6)) and np.linalg.norm(c6)
-                                <= np.linalg.norm(tangents.affine_tangent(trial))):
+                                <= tangents.affine_norm(trial)):
                 c6 = tangents.condensed_tangent(trial, damaging=damaging, sliding=sliding)
     except (tangents.NoContactNetwork, np.linalg.LinAlgError):
         return np.zeros((6, 6)), 0, RevStatus.TANGENT_FAILED

@@ -68,8 +68,8 @@ from numba.typed import List
 
 from .neighbors import cell_list_pairs, transfer_history
 
-__all__ = ["NoContactNetwork", "affine_tangent", "condensed_tangent", "voigt6_to_tensor",
-           "bond_stiffness", "VOIGT_PAIRS"]
+__all__ = ["NoContactNetwork", "affine_tangent", "affine_norm", "condensed_tangent",
+           "voigt6_to_tensor", "bond_stiffness", "VOIGT_PAIRS"]
 
 #: (i, j) tensor indices of the six 3D Voigt components (xx, yy, zz, yz, xz, xy)
 VOIGT_PAIRS = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
@@ -285,11 +285,27 @@ def affine_tangent(assembly) -> np.ndarray:
     (1 − D); no particle relaxation: an upper bound of the condensed operator for a
     sticking network. Raises :class:`NoContactNetwork` without contacts and bonds.
     """
-    a = assembly
+    B, k = _affine_terms(assembly)
+    return np.einsum("mka,mkl,mlb->ab", B, k, B) / assembly.volume
+
+
+def _affine_terms(a):
+    """B_E (M,3,6) and k (M,3,3) of every interaction as the affine tangent counts it."""
     _, _, d, _, _, _, k = _interactions(a, affine=True, include_sliding=False,
                                         include_damage=False)
-    B = _strain_operator(d)
-    return np.einsum("mka,mkl,mlb->ab", B, k, B) / a.volume
+    return _strain_operator(d), k
+
+
+def affine_norm(assembly) -> float:
+    """Frobenius norm of :func:`affine_tangent`, by a faster contraction (B_E and k·B_E
+    contracted as one matrix product): the same value to round-off, not bitwise. For a
+    comparison with the norm of a condensed tangent (:func:`rev.point.form_tangent`'s
+    check of the refined sliding branch), where three-operand einsum was 5 ms of a
+    300-sphere tangent."""
+    B, k = _affine_terms(assembly)
+    kB = np.matmul(k, B)                                   # (M,3,6)
+    C = B.reshape(-1, 6).T @ kB.reshape(-1, 6)
+    return float(np.linalg.norm(C)) / assembly.volume
 
 
 # ------------------------------------------------------------- block assembly (numba)

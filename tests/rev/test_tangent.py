@@ -17,7 +17,7 @@ import rev
 from rev import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
 from rev.damage import damage_update
 
-from rev.tangent import (NoContactNetwork, affine_tangent, bond_stiffness,
+from rev.tangent import (NoContactNetwork, affine_norm, affine_tangent, bond_stiffness,
                          condensed_tangent, voigt6_to_tensor)
 
 
@@ -114,6 +114,14 @@ def test_symmetric_and_positive_definite_on_jammed_rev(which, request):
         assert np.linalg.eigvalsh(0.5 * (C + C.T)).min() > 0.0
     # the affine operator bounds the relaxed one (Voigt bound): C_aff − C_con is PSD
     assert np.linalg.eigvalsh(C_aff - 0.5 * (C_con + C_con.T)).min() > -1e-9 * np.abs(C_aff).max()
+
+
+@pytest.mark.parametrize("which", ["frictional", "bonded"])
+def test_affine_norm_is_the_norm_of_the_affine_tangent(which, request):
+    """The refined sliding branch's check compares norms with affine_norm (a faster
+    contraction): it must be the Frobenius norm of affine_tangent to round-off."""
+    a = request.getfixturevalue(which)
+    assert affine_norm(a) == pytest.approx(np.linalg.norm(affine_tangent(a)), rel=1e-13)
 
 
 def test_frictionless_rotation_dofs_do_not_break_the_factorisation(frictional):
@@ -261,7 +269,7 @@ def test_no_contact_network_is_reported():
                        DynamicsParams(), ServoParams(), np.full(8, 3e-4),
                        (np.indices((2, 2, 2)).reshape(3, -1).T + 0.5) / 2
                        + 0.01 * rng.random((8, 3)), 1e-2 * np.eye(3))
-    for f in (affine_tangent, condensed_tangent):
+    for f in (affine_tangent, affine_norm, condensed_tangent):
         with pytest.raises(NoContactNetwork, match="no contact network"):
             f(gas)
     assert issubclass(NoContactNetwork, ValueError)
