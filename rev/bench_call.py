@@ -17,12 +17,16 @@ compression with lateral expansion that a Gauss point of the biaxial specimen fo
 it carries the REV through its peak.
 
     python -m rev.bench_call [--n 100 300 1000] [--seeds 0 1 2] [--chi-star 3]
-                             [--inertial 2.5e-4 1e-3 2e-3 5e-3] [--increment 1e-3]
-                             [--strain 0.02] [--lateral 0.3] [--no-tangent] [--csv FILE]
+                             [--inertial 2.5e-4 1e-3 2e-3 5e-3] [--relax-tol 1e-2]
+                             [--increment 1e-3] [--strain 0.02] [--lateral 0.3]
+                             [--no-tangent] [--csv FILE]
 
-Prints one row per (N, inertial number), medians over the seeds for the costs and the
-largest over the seeds for the differences; ``--csv`` writes one row per (N, seed,
-inertial number). The times are wall times of this process (run it on a quiet machine).
+Every (inertial number, relaxation tolerance) pair of the two lists is a setting; the
+first pair is the reference. Prints one row per (N, setting), medians over the seeds for
+the costs and the largest over the seeds for the differences, with the relaxation steps
+split at the reference's peak (``relax pre`` / ``relax post``: the mean over the calls up
+to and after it — past the peak an REV relaxes through avalanches); ``--csv`` writes one
+row per (N, seed, setting). The times are wall times of this process (run it on a quiet machine).
 """
 from __future__ import annotations
 
@@ -87,6 +91,19 @@ def deviator(stress: np.ndarray) -> np.ndarray:
     return stress[:, 0, 0] - stress[:, 1, 1]
 
 
+def split_at_peak(run: dict, ref: dict) -> dict:
+    """Mean loading and relaxation steps per call up to and after the reference's peak
+    (its largest deviator); NaN for an empty side."""
+    n = len(run["stress"])
+    k = int(np.argmax(deviator(ref["stress"]))) + 1 if len(ref["stress"]) else n
+    out = {}
+    for side, sl in (("pre", slice(0, min(k, n))), ("post", slice(min(k, n), n))):
+        for name in ("load", "relax"):
+            v = run[f"{name}_steps"][sl]
+            out[f"{name}_{side}"] = float(np.mean(v)) if len(v) else float("nan")
+    return out
+
+
 def compare(run: dict, ref: dict, increment: float) -> dict:
     """The differences of ``run`` from ``ref`` over the calls both completed."""
     n = min(len(run["stress"]), len(ref["stress"]))
@@ -109,12 +126,18 @@ def main(argv=None) -> int:
     ap.add_argument("--chi-star", type=float, default=3.0)
     ap.add_argument("--inertial", type=float, nargs="+", default=[2.5e-4, 1e-3, 2e-3, 5e-3],
                     help="inertial numbers; the first is the reference")
+    ap.add_argument("--relax-tol", type=float, nargs="+", default=[1e-2],
+                    help="relaxation tolerances (unbalanced-force ratio); the first is the "
+                         "reference")
     ap.add_argument("--increment", type=float, default=1e-3, help="axial strain per call")
     ap.add_argument("--strain", type=float, default=0.02, help="axial strain at the end")
     ap.add_argument("--lateral", type=float, default=0.3, help="εxx / −εyy of the path")
     ap.add_argument("--no-tangent", action="store_true", help="residual-only calls")
     ap.add_argument("--csv", help="one row per (N, seed, inertial number)")
     args = ap.parse_args(argv)
+    for tol in args.relax_tol:
+        if not (np.isfinite(tol) and tol > 0):
+            ap.error(f"--relax-tol = {tol!r} is out of range: valid is > 0")
     for name in ("increment", "strain"):
         if not getattr(args, name) > 0:
             ap.error(f"--{name} = {getattr(args, name)!r} is out of range: valid is > 0")
@@ -129,36 +152,41 @@ def main(argv=None) -> int:
     # compile the kernels (numba) before anything is timed: one call of the smallest REV
     walk(RevParams(particles=min(args.n), chi_star=args.chi_star), args.seeds[0], path[:1],
          not args.no_tangent)
+    settings = [(i, t) for i in args.inertial for t in args.relax_tol]
     print(f"REV calls along a plane-strain path: {len(path)} calls of {args.increment:g} "
           f"to {args.strain:g} (lateral {args.lateral:g}), chi* = {args.chi_star:g}, "
           f"sigma3 = {SIGMA3 / 1e6:g} MPa, seeds {args.seeds}; reference I = "
-          f"{args.inertial[0]:g}")
-    print(f"{'N':>5} {'I':>8} {'load':>6} {'relax':>6} {'DEM ms':>8} {'tan ms':>7} "
-          f"{'call ms':>8} {'max dsig':>9} {'peak d':>8} {'peak shift':>10} {'calls':>6}")
+          f"{settings[0][0]:g}, relax_tol = {settings[0][1]:g}")
+    print(f"{'N':>5} {'I':>8} {'tol':>7} {'load':>6} {'relax':>6} {'rx pre':>6} "
+          f"{'rx post':>7} {'DEM ms':>8} {'tan ms':>7} {'call ms':>8} {'max dsig':>9} "
+          f"{'peak d':>8} {'peak shift':>10} {'calls':>6}")
     for n in args.n:
         base = RevParams(particles=n, chi_star=args.chi_star)
         runs = {}
-        for inertial in args.inertial:
-            params = replace(base, inertial_number=inertial)
-            runs[inertial] = [walk(params, s, path, not args.no_tangent) for s in args.seeds]
-        for inertial in args.inertial:
+        for inertial, tol in settings:
+            params = replace(base, inertial_number=inertial, relax_tol=tol)
+            runs[inertial, tol] = [walk(params, s, path, not args.no_tangent)
+                                   for s in args.seeds]
+        for setting in settings:
             per_seed = []
-            for s, run, ref in zip(args.seeds, runs[inertial], runs[args.inertial[0]]):
+            for s, run, ref in zip(args.seeds, runs[setting], runs[settings[0]]):
                 c = compare(run, ref, args.increment)
-                row = {"n": n, "seed": s, "inertial_number": inertial,
+                row = {"n": n, "seed": s, "inertial_number": setting[0],
                        "calls": len(run["stress"]), "load_steps": float(np.mean(run["load_steps"])),
                        "relax_steps": float(np.mean(run["relax_steps"])),
                        "dem_ms": float(np.mean(run["dem_ms"])),
                        "tangent_ms": float(np.mean(run["tangent_ms"])) if len(run["tangent_ms"]) else 0.0,
-                       **c}
+                       **c, "relax_tol": setting[1], **split_at_peak(run, ref)}
                 rows.append(row)
                 per_seed.append(row)
             med = {k: float(np.median([r[k] for r in per_seed]))
-                   for k in ("load_steps", "relax_steps", "dem_ms", "tangent_ms")}
+                   for k in ("load_steps", "relax_steps", "dem_ms", "tangent_ms", "relax_pre",
+                             "relax_post")}
             worst = {k: float(np.max(np.abs([r[k] for r in per_seed])))
                      for k in ("max_stress_diff", "peak_diff", "peak_shift")}
             calls = min(r["calls"] for r in per_seed)
-            print(f"{n:>5} {inertial:>8.2g} {med['load_steps']:>6.0f} {med['relax_steps']:>6.0f} "
+            print(f"{n:>5} {setting[0]:>8.2g} {setting[1]:>7.2g} {med['load_steps']:>6.0f} "
+                  f"{med['relax_steps']:>6.0f} {med['relax_pre']:>6.0f} {med['relax_post']:>7.0f} "
                   f"{med['dem_ms']:>8.1f} {med['tangent_ms']:>7.1f} "
                   f"{med['dem_ms'] + med['tangent_ms']:>8.1f} {worst['max_stress_diff']:>9.2%} "
                   f"{worst['peak_diff']:>8.2%} {worst['peak_shift']:>10.2g} {calls:>6}",

@@ -31,7 +31,26 @@ def test_loading_steps_scale_inversely_with_the_inertial_number(tmp_path, capsys
     assert "reference I = 0.0005" in capsys.readouterr().out
 
 
+def test_a_looser_relaxation_tolerance_relaxes_less_and_moves_the_answer(tmp_path):
+    out = tmp_path / "calls.csv"
+    assert bench_call.main(["--n", "40", "--seeds", "5", "--inertial", "1e-3",
+                            "--relax-tol", "1e-3", "1e-2", "--strain", "0.012",
+                            "--csv", str(out)]) == 0
+    rows = {float(r["relax_tol"]): r for r in csv.DictReader(out.open())}
+    ref, loose = rows[1e-3], rows[1e-2]
+    assert int(loose["calls"]) == int(ref["calls"]) == 12
+    # fewer relaxation steps; the answer moves (the reference against itself does not)
+    assert float(loose["relax_steps"]) < float(ref["relax_steps"])
+    assert float(ref["max_stress_diff"]) == 0.0 and float(loose["max_stress_diff"]) > 0.0
+    # the split at the reference's peak: the path's mean lies between its two sides
+    for r in (ref, loose):
+        pre, post = float(r["relax_pre"]), float(r["relax_post"])
+        assert np.isfinite(pre) and np.isfinite(post), r
+        assert min(pre, post) - 1e-9 <= float(r["relax_steps"]) <= max(pre, post) + 1e-9
+
+
 @pytest.mark.parametrize("argv, words", [
+    (["--relax-tol", "0"], "--relax-tol = 0.0 is out of range: valid is > 0"),
     (["--strain", "0"], "--strain = 0.0 is out of range: valid is > 0"),
     (["--increment", "2e-3", "--strain", "1e-3"], "valid is >= --increment"),
     (["--increment", "1e-3", "--strain", "1.5e-3"], "a whole multiple of --increment"),
