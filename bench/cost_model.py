@@ -101,12 +101,18 @@ def _fit_costs(n, steps, dem, tan):
 
 def fit_call_costs(path):
     """The same fits from a per-call table of ``python -m rev.bench_call --csv`` (columns n,
-    load_steps, relax_steps, dem_ms, tangent_ms; one row per N, seed and inertial number):
+    load_steps, relax_steps, dem_ms, tangent_ms; one row per N and seed, all of one REV
+    setting — one inertial number and one relaxation tolerance, else a ValueError):
     t_dem = a·N·steps through 0 over every row, t_tan = b·N^p over the per-N medians.
     Also returns the median DEM steps per call (the model's pre-peak steps)."""
     rows = list(csv.DictReader(open(path)))
     if not rows:
         raise ValueError(f"--calls {path}: no rows")
+    settings = sorted({(r["inertial_number"], r.get("relax_tol", "")) for r in rows})
+    if len(settings) > 1:   # the fits are of one REV setting: mixing them means nothing
+        raise ValueError(f"--calls {path}: {len(settings)} REV settings (inertial_number, "
+                         f"relax_tol) {settings}; valid is a table of one setting "
+                         "(one --inertial and one --relax-tol value of rev.bench_call)")
     n = np.array([float(r["n"]) for r in rows])
     steps = np.array([float(r["load_steps"]) + float(r["relax_steps"]) for r in rows])
     dem = np.array([float(r["dem_ms"]) for r in rows]) * 1e-3
@@ -299,7 +305,10 @@ def main(argv=None):
     scenarios = dict(SCENARIOS)
     steps_pre = STEPS_PRE
     if args.calls:
-        fits, steps_pre = fit_call_costs(args.calls)
+        try:
+            fits, steps_pre = fit_call_costs(args.calls)
+        except (OSError, KeyError, ValueError) as exc:
+            ap.error(f"{type(exc).__name__}: {exc}")
         stem = os.path.splitext(os.path.basename(args.calls))[0]
         out = args.out or os.path.join(HERE, f"cost_model_{stem}")
         scenarios.update({"d: 8x16, N=300": (8, 16, 300), "e: 8x16, N=100": (8, 16, 100)})

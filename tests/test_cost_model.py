@@ -39,6 +39,10 @@ def test_call_fits_recover_a_known_cost_law(tmp_path):
     assert fa == pytest.approx(a, rel=1e-9)
     assert fb == pytest.approx(b, rel=1e-6) and fp == pytest.approx(p, rel=1e-9)
     assert steps == 300
+    mixed = [dict(r, inertial_number=2e-3 if r["seed"] else 1e-3) for r in rows]
+    write_calls(path, mixed)                # two REV settings in one table: refused
+    with pytest.raises(ValueError, match="2 REV settings"):
+        cm.fit_call_costs(path)
     write_calls(path, rows[:2])             # one sphere count: no exponent to fit
     with pytest.raises(ValueError, match="two sphere counts"):
         cm.fit_call_costs(path)
