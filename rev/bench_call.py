@@ -133,7 +133,7 @@ def main(argv=None) -> int:
     ap.add_argument("--strain", type=float, default=0.02, help="axial strain at the end")
     ap.add_argument("--lateral", type=float, default=0.3, help="εxx / −εyy of the path")
     ap.add_argument("--no-tangent", action="store_true", help="residual-only calls")
-    ap.add_argument("--csv", help="one row per (N, seed, inertial number)")
+    ap.add_argument("--csv", help="one row per (N, seed, setting)")
     args = ap.parse_args(argv)
     for tol in args.relax_tol:
         if not (np.isfinite(tol) and tol > 0):

@@ -18,19 +18,45 @@ import numpy as np
 os.environ.setdefault("HDF5_USE_FILE_LOCKING", "FALSE")
 import h5py  # noqa: E402
 
-print("| run | peak −R [MN/m] at ε | −R at 1.5 / 2 / 3 % | steps (conv./acc.) | cuts | REV evaluations | tangents | DEM steps/GP pre / post peak (median) | wall [s] |")
-print("|---|---|---|---|---|---|---|---|---|")
-for d in sys.argv[1:]:
-    st = list(csv.DictReader(open(d + "/steps.csv")))
-    sm = json.load(open(d + "/summary.json"))
-    eps = np.array([-float(r["axial_strain"]) for r in st]); R = np.array([-float(r["top_reaction"]) for r in st])
-    k = int(np.argmax(R))
-    at = [np.interp(x, eps, R) / 1e6 if x <= eps[-1] + 1e-12 else np.nan for x in (0.015, 0.02, 0.03)]
+HEADER = ("| run | peak −R [MN/m] at ε | −R at 1.5 / 2 / 3 % | steps (conv./acc.) | cuts "
+          "| REV evaluations | tangents | DEM steps/GP pre / post peak (median) | wall [s] |")
+
+
+def dem_steps_by_phase(folder, steps, peak):
+    """Each accepted step's median DEM steps per element (fields.h5), split at ``peak``."""
     pre, post = [], []
-    f = h5py.File(d + "/fields.h5", "r") if os.path.exists(d + "/fields.h5") else {}
-    for r in st[1:]:
-        s = int(r["step"]); g = f.get(f"step{s}")
-        if g is None: continue
-        (pre if s <= k else post).append(np.median(g["dem_steps"][:]))
+    if not os.path.exists(os.path.join(folder, "fields.h5")):
+        return pre, post
+    with h5py.File(os.path.join(folder, "fields.h5"), "r") as f:
+        for r in steps[1:]:
+            s = int(r["step"])
+            if f"step{s}" in f:
+                (pre if s <= peak else post).append(np.median(f[f"step{s}/dem_steps"][:]))
+    return pre, post
+
+
+def row(folder) -> str:
+    with open(os.path.join(folder, "steps.csv")) as fh:
+        st = list(csv.DictReader(fh))
+    with open(os.path.join(folder, "summary.json")) as fh:
+        sm = json.load(fh)
+    eps = np.array([-float(r["axial_strain"]) for r in st])
+    R = np.array([-float(r["top_reaction"]) for r in st])
+    k = int(np.argmax(R))
+    at = [np.interp(x, eps, R) / 1e6 if x <= eps[-1] + 1e-12 else np.nan
+          for x in (0.015, 0.02, 0.03)]
+    pre, post = dem_steps_by_phase(folder, st, k)
+    med = [np.median(v) if v else float("nan") for v in (pre, post)]
     cuts = sum(int(r["cuts"]) for r in st)
-    print(f"| {os.path.basename(d)} | {R[k]/1e6:.3f} at {100*eps[k]:.2f} % | {at[0]:.2f} / {at[1]:.2f} / {at[2]:.2f} | {sm['steps']} ({sm['converged_steps']}/{sm['accepted_steps']}) | {cuts} | {sm['material_evaluations']} | {sm['tangent_formations']} | {np.median(pre) if pre else float('nan'):.0f} / {np.median(post) if post else float('nan'):.0f} | {sm['wall_time']:.0f} |")
+    return (f"| {os.path.basename(folder)} | {R[k] / 1e6:.3f} at {100 * eps[k]:.2f} % | "
+            f"{at[0]:.2f} / {at[1]:.2f} / {at[2]:.2f} | {sm['steps']} "
+            f"({sm['converged_steps']}/{sm['accepted_steps']}) | {cuts} | "
+            f"{sm['material_evaluations']} | {sm['tangent_formations']} | "
+            f"{med[0]:.0f} / {med[1]:.0f} | {sm['wall_time']:.0f} |")
+
+
+if __name__ == "__main__":
+    print(HEADER)
+    print("|---|---|---|---|---|---|---|---|---|")
+    for folder in sys.argv[1:]:
+        print(row(folder))
