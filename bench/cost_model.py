@@ -102,17 +102,20 @@ def _fit_costs(n, steps, dem, tan):
 def fit_call_costs(path):
     """The same fits from a per-call table of ``python -m rev.bench_call --csv`` (columns n,
     load_steps, relax_steps, dem_ms, tangent_ms; one row per N and seed, all of one REV
-    setting — one inertial number and one relaxation tolerance, else a ValueError):
+    setting — one inertial number, relaxation tolerance and tangent solver, else a
+    ValueError):
     t_dem = a·N·steps through 0 over every row, t_tan = b·N^p over the per-N medians.
     Also returns the median DEM steps per call (the model's pre-peak steps)."""
     rows = list(csv.DictReader(open(path)))
     if not rows:
         raise ValueError(f"--calls {path}: no rows")
-    settings = sorted({(r["inertial_number"], r.get("relax_tol", "")) for r in rows})
+    settings = sorted({(r["inertial_number"], r.get("relax_tol", ""),
+                        r.get("tangent_solver", ""), r.get("tangent_tol", "")) for r in rows})
     if len(settings) > 1:   # the fits are of one REV setting: mixing them means nothing
         raise ValueError(f"--calls {path}: {len(settings)} REV settings (inertial_number, "
-                         f"relax_tol) {settings}; valid is a table of one setting "
-                         "(one --inertial and one --relax-tol value of rev.bench_call)")
+                         f"relax_tol, tangent_solver, tangent_tol) {settings}; valid is a "
+                         "table of one setting (one --inertial, one --relax-tol and one "
+                         "--tangent-solver value of rev.bench_call)")
     n = np.array([float(r["n"]) for r in rows])
     steps = np.array([float(r["load_steps"]) + float(r["relax_steps"]) for r in rows])
     dem = np.array([float(r["dem_ms"]) for r in rows]) * 1e-3

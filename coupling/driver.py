@@ -488,7 +488,8 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
 RESUME_TABLES = ("steps", "newton", "output")
 RESUME_MATERIAL_KEYS = ("rate_pressure_floor", "inertial_number", "min_load_steps",
                         "max_load_steps", "relax_tol", "relax_max_steps", "check_every",
-                        "tangent", "sliding_band", "coulomb_coupling", "perturbation")
+                        "tangent", "sliding_band", "coulomb_coupling", "perturbation",
+                        "tangent_solver", "tangent_tol")
 _RESUME_ALLOWED = (f"--with may change only [{'], ['.join(RESUME_TABLES)}], "
                    f"loading.axial_strain and material.{{{', '.join(RESUME_MATERIAL_KEYS)}}}")
 

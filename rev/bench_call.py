@@ -19,10 +19,13 @@ it carries the REV through its peak.
     python -m rev.bench_call [--n 100 300 1000] [--seeds 0 1 2] [--chi-star 3]
                              [--inertial 2.5e-4 1e-3 2e-3 5e-3] [--relax-tol 1e-2]
                              [--increment 1e-3] [--strain 0.02] [--lateral 0.3]
+                             [--tangent-solver direct iterative] [--tangent-tol 1e-4]
                              [--no-tangent] [--csv FILE]
 
-Every (inertial number, relaxation tolerance) pair of the two lists is a setting; the
-first pair is the reference. Prints one row per (N, setting), medians over the seeds for
+Every (inertial number, relaxation tolerance, tangent solver) of the three lists is a
+setting; the first is the reference (the solver does not change the response, only the
+tangent's cost; an iterative one's largest relative distance from the direct plane-strain
+tangent along the path is the ``tan err`` column). Prints one row per (N, setting), medians over the seeds for
 the costs and the largest over the seeds for the differences, with the relaxation steps
 split at the reference's peak (``relax pre`` / ``relax post``: the mean over the calls up
 to and after it — past the peak an REV relaxes through avalanches); ``--csv`` writes one
@@ -39,7 +42,8 @@ from dataclasses import replace
 import numpy as np
 
 from .diagnostics import stress
-from .point import RevParams, load_steps, prepare_realization, pressure_from_stress, respond
+from .point import (TANGENT_SOLVERS, RevParams, form_tangent, load_steps,
+                    prepare_realization, pressure_from_stress, respond)
 from .status import RevStatus
 
 SIGMA3 = 20e6
@@ -64,7 +68,8 @@ def walk(params: RevParams, seed: int, path, tangent: bool = True) -> dict:
     """One REV (realisation ``seed`` of the pool) along ``path``, committing every call."""
     committed = prepare_realization(replace(params, seed=seed), 0, SIGMA3)
     pressure = None
-    sig, load, relax, dem_ms, tan_ms = [], [], [], [], []
+    sig, load, relax, dem_ms, tan_ms, tan_err = [], [], [], [], [], []
+    direct = replace(params, tangent_solver="direct")
     for strain in path:
         p = pressure if pressure is not None else pressure_from_stress(stress(committed))
         n_load = load_steps(committed, params, strain - committed.strain(), p)
@@ -80,10 +85,16 @@ def walk(params: RevParams, seed: int, path, tangent: bool = True) -> dict:
         relax.append(int(d["dem_steps"]) - n_load)
         tan_ms.append(1e3 * d["tangent_seconds"])
         dem_ms.append(1e3 * wall - tan_ms[-1])
+        if tangent and params.tangent_solver != "direct":   # its distance from the direct C
+            ref = form_tangent(committed, r.trial, strain, r.stress, direct, pressure=p,
+                               columns=PLANE_ROWS)[0]
+            plane = np.ix_(PLANE_ROWS, PLANE_ROWS)
+            tan_err.append(float(np.abs(r.tangent[plane] - ref[plane]).max()
+                                 / np.abs(ref[plane]).max()))
         committed, pressure = r.trial, r.pressure
     return {"stress": np.array(sig), "load_steps": np.array(load),
             "relax_steps": np.array(relax), "dem_ms": np.array(dem_ms),
-            "tangent_ms": np.array(tan_ms)}
+            "tangent_ms": np.array(tan_ms), "tangent_err": np.array(tan_err)}
 
 
 def deviator(stress: np.ndarray) -> np.ndarray:
@@ -129,6 +140,13 @@ def main(argv=None) -> int:
     ap.add_argument("--relax-tol", type=float, nargs="+", default=[1e-2],
                     help="relaxation tolerances (unbalanced-force ratio); the first is the "
                          "reference")
+    ap.add_argument("--tangent-solver", nargs="+", default=["direct"],
+                    choices=TANGENT_SOLVERS,
+                    help="how the condensed tangent solves K_uu X = K_uE (every one is a "
+                         "setting; an iterative one also reports its largest relative "
+                         "distance from the direct plane-strain tangent, untimed)")
+    ap.add_argument("--tangent-tol", type=float, default=RevParams.tangent_tol,
+                    help="relative residual of the iterative solver")
     ap.add_argument("--increment", type=float, default=1e-3, help="axial strain per call")
     ap.add_argument("--strain", type=float, default=0.02, help="axial strain at the end")
     ap.add_argument("--lateral", type=float, default=0.3, help="εxx / −εyy of the path")
@@ -138,6 +156,9 @@ def main(argv=None) -> int:
     for tol in args.relax_tol:
         if not (np.isfinite(tol) and tol > 0):
             ap.error(f"--relax-tol = {tol!r} is out of range: valid is > 0")
+    if not (np.isfinite(args.tangent_tol) and 1e-12 <= args.tangent_tol <= 0.1):
+        ap.error(f"--tangent-tol = {args.tangent_tol!r} is out of range: valid is "
+                 "in [1e-12, 0.1]")
     for name in ("increment", "strain"):
         if not getattr(args, name) > 0:
             ap.error(f"--{name} = {getattr(args, name)!r} is out of range: valid is > 0")
@@ -150,23 +171,27 @@ def main(argv=None) -> int:
     path = strain_path(args.increment, args.strain, args.lateral)
     rows = []
     # compile the kernels (numba) before anything is timed: one call of the smallest REV
-    walk(RevParams(particles=min(args.n), chi_star=args.chi_star), args.seeds[0], path[:1],
-         not args.no_tangent)
-    settings = [(i, t) for i in args.inertial for t in args.relax_tol]
+    for solver in args.tangent_solver:
+        walk(RevParams(particles=min(args.n), chi_star=args.chi_star, tangent_solver=solver),
+             args.seeds[0], path[:1], not args.no_tangent)
+    settings = [(i, t, ts) for i in args.inertial for t in args.relax_tol
+                for ts in args.tangent_solver]
     print(f"REV calls along a plane-strain path: {len(path)} calls of {args.increment:g} "
           f"to {args.strain:g} (lateral {args.lateral:g}), chi* = {args.chi_star:g}, "
           f"sigma3 = {SIGMA3 / 1e6:g} MPa, seeds {args.seeds}; reference I = "
-          f"{settings[0][0]:g}, relax_tol = {settings[0][1]:g}")
-    print(f"{'N':>5} {'I':>8} {'tol':>7} {'load':>6} {'relax':>6} {'rx pre':>6} "
+          f"{settings[0][0]:g}, relax_tol = {settings[0][1]:g}; tangent_tol = "
+          f"{args.tangent_tol:g} (iterative)")
+    print(f"{'N':>5} {'I':>8} {'tol':>7} {'solver':>9} {'load':>6} {'relax':>6} {'rx pre':>6} "
           f"{'rx post':>7} {'DEM ms':>8} {'tan ms':>7} {'call ms':>8} {'max dsig':>9} "
-          f"{'peak d':>8} {'peak shift':>10} {'calls':>6}")
+          f"{'peak d':>8} {'peak shift':>10} {'tan err':>8} {'calls':>6}")
     for n in args.n:
         base = RevParams(particles=n, chi_star=args.chi_star)
         runs = {}
-        for inertial, tol in settings:
-            params = replace(base, inertial_number=inertial, relax_tol=tol)
-            runs[inertial, tol] = [walk(params, s, path, not args.no_tangent)
-                                   for s in args.seeds]
+        for inertial, tol, solver in settings:
+            params = replace(base, inertial_number=inertial, relax_tol=tol,
+                             tangent_solver=solver, tangent_tol=args.tangent_tol)
+            runs[inertial, tol, solver] = [walk(params, s, path, not args.no_tangent)
+                                           for s in args.seeds]
         for setting in settings:
             per_seed = []
             for s, run, ref in zip(args.seeds, runs[setting], runs[settings[0]]):
@@ -176,7 +201,11 @@ def main(argv=None) -> int:
                        "relax_steps": float(np.mean(run["relax_steps"])),
                        "dem_ms": float(np.mean(run["dem_ms"])),
                        "tangent_ms": float(np.mean(run["tangent_ms"])) if len(run["tangent_ms"]) else 0.0,
-                       **c, "relax_tol": setting[1], **split_at_peak(run, ref)}
+                       **c, "relax_tol": setting[1], **split_at_peak(run, ref),
+                       "tangent_solver": setting[2],
+                       "tangent_tol": args.tangent_tol if setting[2] != "direct" else "",
+                       "tangent_err": float(np.max(run["tangent_err"]))
+                       if len(run["tangent_err"]) else ""}
                 rows.append(row)
                 per_seed.append(row)
             med = {k: float(np.median([r[k] for r in per_seed]))
@@ -185,11 +214,14 @@ def main(argv=None) -> int:
             worst = {k: float(np.max(np.abs([r[k] for r in per_seed])))
                      for k in ("max_stress_diff", "peak_diff", "peak_shift")}
             calls = min(r["calls"] for r in per_seed)
-            print(f"{n:>5} {setting[0]:>8.2g} {setting[1]:>7.2g} {med['load_steps']:>6.0f} "
+            errs = [r["tangent_err"] for r in per_seed if r["tangent_err"] != ""]
+            err = f"{max(errs):>8.1e}" if errs else f"{'':>8}"
+            print(f"{n:>5} {setting[0]:>8.2g} {setting[1]:>7.2g} {setting[2]:>9} "
+                  f"{med['load_steps']:>6.0f} "
                   f"{med['relax_steps']:>6.0f} {med['relax_pre']:>6.0f} {med['relax_post']:>7.0f} "
                   f"{med['dem_ms']:>8.1f} {med['tangent_ms']:>7.1f} "
                   f"{med['dem_ms'] + med['tangent_ms']:>8.1f} {worst['max_stress_diff']:>9.2%} "
-                  f"{worst['peak_diff']:>8.2%} {worst['peak_shift']:>10.2g} {calls:>6}",
+                  f"{worst['peak_diff']:>8.2%} {worst['peak_shift']:>10.2g} {err} {calls:>6}",
                   flush=True)
     if args.csv:
         with open(args.csv, "w", newline="") as fh:

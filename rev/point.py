@@ -31,6 +31,7 @@ __all__ = ["TANGENTS", "DIAGNOSTICS", "VOIGT_ALL", "RevParams", "Response", "res
            "pressure_from_stress"]
 
 TANGENTS = ("condensed", "affine", "perturbation")
+TANGENT_SOLVERS = ("direct", "iterative")
 
 DIAGNOSTICS = ("sigma_zz", "mean_damage", "broken_fraction", "coordination", "unbalanced",
                "inertial_number", "dem_steps", "rev_seconds", "tangent_seconds", "n_sliding")
@@ -78,6 +79,12 @@ class RevParams:
     # 0 and false give the standard branch (the contacts the cap held at the last step)
     sliding_band: float = 0.1
     coulomb_coupling: bool = True
+    # condensed tangent, how K_uu X = K_uE is solved: "direct" (multifrontal LU, C to
+    # round-off) or "iterative" (BILU(0)-preconditioned GMRES for the columns the caller
+    # needs, to the relative residual tangent_tol; the direct path where it does not
+    # converge): 2-3x cheaper at 300 spheres, ~10x at 1000 (bench/tangent.md)
+    tangent_solver: str = "direct"
+    tangent_tol: float = 1e-4
     inertial_number: float = 1e-3    # sets the DEM steps of a strain increment
     min_load_steps: int = 20         # DEM steps of the loading phase, at least
     max_load_steps: int = 200000     # more (a Gauss point losing its confinement) = refused
@@ -108,6 +115,11 @@ class RevParams:
         _check("bonds", self.bonds, isinstance(self.bonds, bool), "true or false")
         _check("coulomb_coupling", self.coulomb_coupling,
                isinstance(self.coulomb_coupling, bool), "true or false")
+        _check("tangent_solver", self.tangent_solver, self.tangent_solver in TANGENT_SOLVERS,
+               f"one of {TANGENT_SOLVERS}")
+        v = self.tangent_tol
+        _check("tangent_tol", v, isinstance(v, (int, float)) and not isinstance(v, bool)
+               and math.isfinite(v) and 1e-12 <= v <= 1e-1, "in [1e-12, 0.1]")
         _check("sliding_band", self.sliding_band,
                isinstance(self.sliding_band, (int, float)) and 0 <= self.sliding_band < 1,
                "in [0, 1)")
@@ -256,6 +268,16 @@ def _perturbation_tangent(committed, strain, sigma, params: RevParams, pressure:
     return c6, extra, RevStatus.OK
 
 
+def _affine_norm(trial, params: RevParams, columns):
+    """The affine tangent's norm the refined sliding branch is checked against: of all of
+    it for the direct solver (which fills all six columns), of the asked columns for the
+    iterative one."""
+    from . import tangent as tangents
+    if params.tangent_solver == "direct":
+        return tangents.affine_norm(trial)
+    return tangents.affine_norm(trial, columns=columns)
+
+
 def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float, columns):
     """(C6, extra DEM steps, status) of the chosen operator."""
     if params.tangent == "perturbation":
@@ -271,16 +293,21 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
             sliding = trial.sliding.astype(bool) \
                 if not trial.needs_list and trial.sliding.shape == trial.pair_i.shape else None
             refined = params.sliding_band > 0 or params.coulomb_coupling
+            solve = {"solver": params.tangent_solver, "tol": params.tangent_tol,
+                     "columns": columns}
             c6 = tangents.condensed_tangent(trial, damaging=damaging, sliding=sliding,
                                             cone_band=params.sliding_band,
-                                            coulomb_coupling=params.coulomb_coupling)
+                                            coulomb_coupling=params.coulomb_coupling,
+                                            **solve)
             # the refined sliding branch is non-associated: K_uu can come near a singular
             # point and the condensation returns nonsense (once in 15 states, 366 % off
             # against FD: bench/tangent_fd.md). A condensed stiffness relaxes the particles,
-            # so it is not stiffer than the affine one; where it is, the standard branch
+            # so it is not stiffer than the affine one; where it is, the standard branch.
+            # (The iterative solver fills the asked columns only: compared on those.)
             if refined and not (np.all(np.isfinite(c6)) and np.linalg.norm(c6)
-                                <= tangents.affine_norm(trial)):
-                c6 = tangents.condensed_tangent(trial, damaging=damaging, sliding=sliding)
+                                <= _affine_norm(trial, params, columns)):
+                c6 = tangents.condensed_tangent(trial, damaging=damaging, sliding=sliding,
+                                                **solve)
     except (tangents.NoContactNetwork, np.linalg.LinAlgError):
         return np.zeros((6, 6)), 0, RevStatus.TANGENT_FAILED
     return c6, 0, RevStatus.OK

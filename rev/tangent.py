@@ -85,6 +85,10 @@ SURFACE_TOL = 1e-2
 #: only touches zero-energy modes (floating clusters, free spins), whose right-hand
 #: sides vanish, so its effect on C is O(REGULARISATION).
 REGULARISATION = 1e-12
+#: the iterative solver (``condensed_tangent(solver="iterative")``): default relative
+#: residual, and the GMRES iterations after which the direct path answers instead
+ITERATIVE_TOL = 1e-4
+ITERATIVE_MAX_IT = 200
 
 
 class NoContactNetwork(ValueError):
@@ -296,15 +300,17 @@ def _affine_terms(a):
     return _strain_operator(d), k
 
 
-def affine_norm(assembly) -> float:
-    """Frobenius norm of :func:`affine_tangent`, by a faster contraction (B_E and k·B_E
-    contracted as one matrix product): the same value to round-off, not bitwise. For a
-    comparison with the norm of a condensed tangent (:func:`rev.point.form_tangent`'s
-    check of the refined sliding branch), where three-operand einsum was 5 ms of a
-    300-sphere tangent."""
+def affine_norm(assembly, columns=None) -> float:
+    """Frobenius norm of :func:`affine_tangent` (of its Voigt ``columns`` only, when
+    given), by a faster contraction (B_E and k·B_E contracted as one matrix product): the
+    same value to round-off, not bitwise. For a comparison with the norm of a condensed
+    tangent (:func:`rev.point.form_tangent`'s check of the refined sliding branch), where
+    three-operand einsum was 5 ms of a 300-sphere tangent."""
     B, k = _affine_terms(assembly)
     kB = np.matmul(k, B)                                   # (M,3,6)
     C = B.reshape(-1, 6).T @ kB.reshape(-1, 6)
+    if columns is not None:
+        C = C[:, np.asarray(columns, np.int64)]
     return float(np.linalg.norm(C)) / assembly.volume
 
 
@@ -837,7 +843,8 @@ def condensed_tangent(assembly, *, include_sliding: bool = True,
                       include_damage: bool = True,
                       damage_surface_tol: float = SURFACE_TOL,
                       damaging=None, sliding=None, cone_band: float = 0.0,
-                      coulomb_coupling: bool = False) -> np.ndarray:
+                      coulomb_coupling: bool = False, solver: str = "direct",
+                      tol: float = ITERATIVE_TOL, columns=None) -> np.ndarray:
     """Non-affine tangent by static condensation of the REV stiffness, (6,6) [Pa].
 
     Unknowns: translations u_i and small rotations θ_i of every particle and the macro
@@ -869,6 +876,13 @@ def condensed_tangent(assembly, *, include_sliding: bool = True,
     is checked (K_uu·X = K_uE from the stored multipliers); where it is not small, SuperLU
     with partial pivoting takes over, then larger regularisations, as before.
 
+    ``solver = "iterative"``: K_uu X = K_uE is solved for the Voigt ``columns`` only
+    (all six when None) by BILU(0)-preconditioned GMRES (:mod:`rev.krylov`) to the
+    relative residual ``tol``; the other columns of C are zero. Where GMRES does not
+    converge in :data:`ITERATIVE_MAX_IT` iterations, the direct path above answers
+    (all six columns). C differs from the direct one by ≈ 0.1·tol relative
+    (``bench/tangent.md``).
+
     Symmetric for a sticking network with secant bonds; non-symmetric with damaging
     bonds. Raises :class:`NoContactNetwork` without contacts and bonds, and
     ``numpy.linalg.LinAlgError`` when K_uu cannot be factorised.
@@ -886,8 +900,35 @@ def condensed_tangent(assembly, *, include_sliding: bool = True,
     if not live.any():
         return k_ee / a.volume
     _drop_dofs(live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b)
+    if solver == "iterative":
+        cols = np.arange(6) if columns is None else np.asarray(columns, np.int64)
+        schur = _iterative(live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b, cols, tol)
+        if schur is not None:
+            c6 = np.zeros((6, 6))
+            c6[:, cols] = (k_ee[:, cols] + schur) / a.volume
+            return c6
+    elif solver != "direct":
+        raise ValueError(f"solver must be 'direct' or 'iterative', got {solver!r}")
     schur = _solve(live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b)
     return (k_ee + schur) / a.volume
+
+
+def _iterative(live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b, cols, tol):
+    """−K_Eu X (6, len(cols)) with K_uu X = K_uE[:, cols] by :func:`rev.krylov.gmres`
+    (K_uu regularised as the direct path's first try), or None where it did not converge."""
+    from .krylov import gmres
+    N = live.shape[0]
+    ptr, nbr, pair, first = _particle_graph(pair_a, pair_b, N)
+    dd = np.diagonal(diag, axis1=1, axis2=2)
+    idx = np.arange(6)
+    dreg = diag.copy()
+    dreg[:, idx, idx] += np.where(live, REGULARISATION * np.abs(dd), 0.0)
+    B = np.ascontiguousarray(k_ue[:, :, cols].transpose(2, 0, 1))       # (m, N, 6)
+    X, _, ok = gmres(dreg, k_ab, k_ba, pair_a, pair_b, ptr, nbr, pair, first, B,
+                     float(tol), ITERATIVE_MAX_IT)
+    if not ok or not np.all(np.isfinite(X)):
+        return None
+    return -np.einsum("pab,cpb->ac", k_eu, X)
 
 
 def _solve(live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b):

@@ -15,9 +15,9 @@ def cost_model():
     return module
 
 
-def write_calls(path, rows):
+def write_calls(path, rows, extra=()):
     cols = ["n", "seed", "inertial_number", "calls", "load_steps", "relax_steps", "dem_ms",
-            "tangent_ms", "max_stress_diff", "peak_diff", "peak_shift"]
+            "tangent_ms", "max_stress_diff", "peak_diff", "peak_shift", *extra]
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, cols)
         w.writeheader()
@@ -41,6 +41,10 @@ def test_call_fits_recover_a_known_cost_law(tmp_path):
     assert steps == 300
     mixed = [dict(r, inertial_number=2e-3 if r["seed"] else 1e-3) for r in rows]
     write_calls(path, mixed)                # two REV settings in one table: refused
+    with pytest.raises(ValueError, match="2 REV settings"):
+        cm.fit_call_costs(path)
+    solvers = [dict(r, tangent_solver="iterative" if r["seed"] else "direct") for r in rows]
+    write_calls(path, solvers, extra=["tangent_solver"])    # two tangent solvers: refused
     with pytest.raises(ValueError, match="2 REV settings"):
         cm.fit_call_costs(path)
     write_calls(path, rows[:2])             # one sphere count: no exponent to fit

@@ -49,8 +49,24 @@ def test_a_looser_relaxation_tolerance_relaxes_less_and_moves_the_answer(tmp_pat
         assert min(pre, post) - 1e-9 <= float(r["relax_steps"]) <= max(pre, post) + 1e-9
 
 
+def test_the_iterative_tangent_solver_same_response_and_its_distance(tmp_path):
+    out = tmp_path / "calls.csv"
+    assert bench_call.main(["--n", "40", "--seeds", "5", "--inertial", "1e-3",
+                            "--tangent-solver", "direct", "iterative", "--tangent-tol", "1e-3",
+                            "--strain", "0.004", "--csv", str(out)]) == 0
+    rows = {r["tangent_solver"]: r for r in csv.DictReader(out.open())}
+    direct, it = rows["direct"], rows["iterative"]
+    # the solver touches the tangent only: the same response, the same DEM steps
+    assert float(it["max_stress_diff"]) == 0.0
+    assert it["relax_steps"] == direct["relax_steps"] and it["calls"] == direct["calls"]
+    # its distance from the direct tangent is measured, and inside the tolerance
+    assert direct["tangent_err"] == "" and it["tangent_tol"] == "0.001"
+    assert 0.0 < float(it["tangent_err"]) <= 1e-3
+
+
 @pytest.mark.parametrize("argv, words", [
     (["--relax-tol", "0"], "--relax-tol = 0.0 is out of range: valid is > 0"),
+    (["--tangent-tol", "1"], "--tangent-tol = 1.0 is out of range: valid is in [1e-12, 0.1]"),
     (["--strain", "0"], "--strain = 0.0 is out of range: valid is > 0"),
     (["--increment", "2e-3", "--strain", "1e-3"], "valid is >= --increment"),
     (["--increment", "1e-3", "--strain", "1.5e-3"], "a whole multiple of --increment"),

@@ -1,0 +1,312 @@
+"""An iterative solve for the condensed tangent: K_uu X = K_uE by preconditioned GMRES.
+
+The direct path of :func:`rev.tangent.condensed_tangent` factorises K_uu by a multifrontal
+LU. A 3D periodic packing has no small separator, so the factorisation's flops and front
+memory grow fast with N (the dense root front alone is 564 DOFs at 300 spheres, 1680 at
+1000) and the tangent is most of an REV call (``bench/tangent.md``). The FE side does not
+need C to round-off: it is a Newton Jacobian, and the condensed operator itself omits
+geometric terms of relative size ≈ 1e-3. So with ``tangent_solver = "iterative"``
+(:class:`rev.point.RevParams`) the tangent solves for the Voigt columns a caller needs
+only (3 for plane strain) by GMRES, right-preconditioned by a block incomplete LU
+without fill (BILU(0): 6×6 particle blocks on the pattern of K_uu, particles in their
+own order), the columns in lockstep, from X0 = 0, to a relative residual
+``‖K_uu x − b‖₂ ≤ tol·‖b‖₂`` per column (the true residual, recomputed at the end).
+
+Measured (``bench/tangent.md``): 20–40 iterations to 1e-4, hardly growing with N, where
+the factorisation's flops grow as N^2.3; block Jacobi alone needs about three times as
+many.
+
+What makes it safe and deterministic:
+
+- no state: X0 = 0 and the preconditioner are functions of the blocks alone, so the same
+  state gives the same bits in serial, MPI and resumed runs;
+- a run that does not reach ``tol`` in ``max_it`` iterations (a near-singular K_uu of
+  the non-associated sliding branch, a stagnating Krylov space) says so, and the caller
+  (:func:`rev.tangent.condensed_tangent`) takes the direct path instead.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["bilu0", "matvec", "gmres"]
+
+
+@njit(cache=True)
+def _inv6(A):
+    """Inverse of a 6×6 block by Gauss–Jordan with partial pivoting; a zero or
+    non-finite pivot gives a NaN block (the caller sees a failed preconditioner)."""
+    M = A.copy()
+    I = np.eye(6)
+    for c in range(6):
+        piv = c
+        big = abs(M[c, c])
+        for r in range(c + 1, 6):
+            if abs(M[r, c]) > big:
+                big = abs(M[r, c])
+                piv = r
+        if not big > 0.0 or not np.isfinite(big):
+            return np.full((6, 6), np.nan)
+        if piv != c:
+            for k in range(6):
+                M[c, k], M[piv, k] = M[piv, k], M[c, k]
+                I[c, k], I[piv, k] = I[piv, k], I[c, k]
+        f = 1.0 / M[c, c]
+        for k in range(6):
+            M[c, k] *= f
+            I[c, k] *= f
+        for r in range(6):
+            if r != c:
+                g = M[r, c]
+                if g != 0.0:
+                    for k in range(6):
+                        M[r, k] -= g * M[c, k]
+                        I[r, k] -= g * I[c, k]
+    return I
+
+
+@njit(cache=True)
+def _blk_mul(A, B, out):
+    """out = A·B for 6×6 blocks."""
+    for r in range(6):
+        for c in range(6):
+            s = 0.0
+            for k in range(6):
+                s += A[r, k] * B[k, c]
+            out[r, c] = s
+
+
+@njit(cache=True)
+def bilu0(diag, k_ab, k_ba, adj_ptr, adj_q, adj_pair, adj_first):
+    """Block ILU(0) of K_uu on the particle graph (rev.tangent._particle_graph: CSR by
+    particle, ascending neighbour), in the particles' own order. Returns (F (E,6,6),
+    Dinv (N,6,6)): F[e] for the edge e = (i, j) of row i is L_ij (j < i, unit lower
+    factor) or U_ij (j > i); Dinv[i] the inverse of U's diagonal block. Row by row
+    (the IKJ form): W_i = row i of K_uu; for each k < i in it, L_ik = W_ik·U_kk⁻¹ and
+    W_ij −= L_ik·U_kj for the j > k of row k that row i also has."""
+    N = diag.shape[0]
+    E = adj_q.shape[0]
+    F = np.empty((E, 6, 6))
+    Dinv = np.empty((N, 6, 6))
+    pos = -np.ones(N, np.int64)          # edge index of column j in the current row, −2: diag
+    W = np.empty((6, 6))
+    T = np.empty((6, 6))
+    for i in range(N):
+        for e in range(adj_ptr[i], adj_ptr[i + 1]):
+            q = adj_pair[e]
+            F[e] = k_ab[q] if adj_first[e] else k_ba[q]
+            pos[adj_q[e]] = e
+        W[:, :] = diag[i]
+        for e in range(adj_ptr[i], adj_ptr[i + 1]):
+            k = adj_q[e]
+            if k >= i:
+                break
+            _blk_mul(F[e], Dinv[k], T)           # L_ik
+            F[e] = T
+            for f in range(adj_ptr[k], adj_ptr[k + 1]):
+                j = adj_q[f]
+                if j <= k:
+                    continue
+                if j == i:
+                    tgt = W
+                elif pos[j] >= 0:
+                    tgt = F[pos[j]]
+                else:
+                    continue
+                for r in range(6):
+                    for c in range(6):
+                        s = 0.0
+                        for h in range(6):
+                            s += T[r, h] * F[f, h, c]
+                        tgt[r, c] -= s
+        Dinv[i] = _inv6(W)
+        for e in range(adj_ptr[i], adj_ptr[i + 1]):
+            pos[adj_q[e]] = -1
+    return F, Dinv
+
+
+@njit(cache=True, inline="always")
+def _mv_block(A, x0, x1, x2, y0, y1, y2, sign):
+    """y_c += sign·A·x_c for three columns c (A 6×6): the block is read once for all three."""
+    for r in range(6):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for k in range(6):
+            a = A[r, k]
+            s0 += a * x0[k]
+            s1 += a * x1[k]
+            s2 += a * x2[k]
+        y0[r] += sign * s0
+        y1[r] += sign * s1
+        y2[r] += sign * s2
+
+
+@njit(cache=True)
+def _bilu_apply(F, Dinv, adj_ptr, adj_q, V, Z):
+    """Z = (LU)⁻¹V for V, Z (m, N, 6), m a multiple of 3: forward through L (unit),
+    backward through U, three columns at a time."""
+    m = V.shape[0]
+    N = V.shape[1]
+    y0 = np.empty(6)
+    y1 = np.empty(6)
+    y2 = np.empty(6)
+    for c0 in range(0, m, 3):
+        V0, V1, V2 = V[c0], V[c0 + 1], V[c0 + 2]
+        Z0, Z1, Z2 = Z[c0], Z[c0 + 1], Z[c0 + 2]
+        for i in range(N):
+            for r in range(6):
+                y0[r] = V0[i, r]
+                y1[r] = V1[i, r]
+                y2[r] = V2[i, r]
+            for e in range(adj_ptr[i], adj_ptr[i + 1]):
+                k = adj_q[e]
+                if k >= i:
+                    break
+                _mv_block(F[e], Z0[k], Z1[k], Z2[k], y0, y1, y2, -1.0)
+            for r in range(6):
+                Z0[i, r] = y0[r]
+                Z1[i, r] = y1[r]
+                Z2[i, r] = y2[r]
+        for i in range(N - 1, -1, -1):
+            for r in range(6):
+                y0[r] = Z0[i, r]
+                y1[r] = Z1[i, r]
+                y2[r] = Z2[i, r]
+            for e in range(adj_ptr[i + 1] - 1, adj_ptr[i] - 1, -1):
+                j = adj_q[e]
+                if j <= i:
+                    break
+                _mv_block(F[e], Z0[j], Z1[j], Z2[j], y0, y1, y2, -1.0)
+            for r in range(6):
+                Z0[i, r] = 0.0
+                Z1[i, r] = 0.0
+                Z2[i, r] = 0.0
+            _mv_block(Dinv[i], y0, y1, y2, Z0[i], Z1[i], Z2[i], 1.0)
+
+
+@njit(cache=True)
+def matvec(X, diag, k_ab, k_ba, pair_a, pair_b):
+    """K_uu·X for X (m, N, 6), m a multiple of 3, K_uu in the 6×6 particle blocks of
+    rev.tangent (a diagonal block per particle, K_ab rows a cols b and K_ba rows b cols a
+    per pair)."""
+    m = X.shape[0]
+    N = X.shape[1]
+    R = np.zeros_like(X)
+    for c0 in range(0, m, 3):
+        X0, X1, X2 = X[c0], X[c0 + 1], X[c0 + 2]
+        R0, R1, R2 = R[c0], R[c0 + 1], R[c0 + 2]
+        for p in range(N):
+            _mv_block(diag[p], X0[p], X1[p], X2[p], R0[p], R1[p], R2[p], 1.0)
+        for q in range(pair_a.shape[0]):
+            a, b = pair_a[q], pair_b[q]
+            if a != b:
+                _mv_block(k_ab[q], X0[b], X1[b], X2[b], R0[a], R1[a], R2[a], 1.0)
+                _mv_block(k_ba[q], X0[a], X1[a], X2[a], R0[b], R1[b], R2[b], 1.0)
+    return R
+
+
+@njit(cache=True)
+def gmres(diag, k_ab, k_ba, pair_a, pair_b, adj_ptr, adj_q, adj_pair, adj_first, B, tol,
+          max_it):
+    """K_uu X = B (m, N, 6) by GMRES right-preconditioned by :func:`bilu0`, the m columns
+    in lockstep, from X0 = 0, no restart. Returns (X, iterations, converged): converged
+    when ‖B_c − K_uu X_c‖₂ ≤ tol·‖B_c‖₂ for every column c, the true residual computed
+    at the end (a column with B_c = 0 has X_c = 0); a preconditioner with a singular
+    pivot block returns at once, not converged."""
+    m_in = B.shape[0]
+    N = B.shape[1]
+    n = 6 * N
+    m = 3 * ((m_in + 2) // 3)          # the kernels take columns three at a time
+    if m != m_in:
+        Bp = np.zeros((m, N, 6))
+        Bp[:m_in] = B
+        B = Bp
+    X = np.zeros_like(B)
+    F, Dinv = bilu0(diag, k_ab, k_ba, adj_ptr, adj_q, adj_pair, adj_first)
+    if not np.all(np.isfinite(Dinv)) or not np.all(np.isfinite(F)):
+        return X[:m_in], 0, False
+    Bf = B.reshape(m, n)
+    V = np.empty((m, max_it + 1, n))      # rows written before they are read
+    H = np.zeros((m, max_it + 1, max_it))
+    cs = np.zeros((m, max_it))
+    sn = np.zeros((m, max_it))
+    g = np.zeros((m, max_it + 1))
+    k_c = np.zeros(m, np.int64)         # iterations taken per column
+    active = np.zeros(m, np.bool_)
+    bnorm = np.zeros(m)
+    for c in range(m):
+        beta = np.sqrt(np.dot(Bf[c], Bf[c]))
+        bnorm[c] = beta
+        if beta > 0.0:
+            V[c, 0] = Bf[c] / beta
+            g[c, 0] = beta
+            active[c] = True
+    Vk = np.zeros((m, N, 6))
+    Zk = np.zeros((m, N, 6))
+    it = 0
+    while it < max_it and active.any():
+        Vkf = Vk.reshape(m, n)
+        for c in range(m):
+            if active[c]:
+                Vkf[c] = V[c, it]
+            else:
+                Vkf[c] = 0.0
+        _bilu_apply(F, Dinv, adj_ptr, adj_q, Vk, Zk)
+        Wk = matvec(Zk, diag, k_ab, k_ba, pair_a, pair_b).reshape(m, n)
+        for c in range(m):
+            if not active[c]:
+                continue
+            w = Wk[c]
+            for j in range(it + 1):             # modified Gram–Schmidt
+                vj = V[c, j]
+                h = np.dot(w, vj)
+                H[c, j, it] = h
+                for i in range(n):
+                    w[i] -= h * vj[i]
+            hn = np.sqrt(np.dot(w, w))
+            H[c, it + 1, it] = hn
+            for j in range(it):                 # the previous Givens rotations
+                t = cs[c, j] * H[c, j, it] + sn[c, j] * H[c, j + 1, it]
+                H[c, j + 1, it] = -sn[c, j] * H[c, j, it] + cs[c, j] * H[c, j + 1, it]
+                H[c, j, it] = t
+            a_, b_ = H[c, it, it], H[c, it + 1, it]
+            r_ = np.sqrt(a_ * a_ + b_ * b_)
+            cs[c, it] = a_ / r_
+            sn[c, it] = b_ / r_
+            H[c, it, it] = r_
+            H[c, it + 1, it] = 0.0
+            g[c, it + 1] = -sn[c, it] * g[c, it]
+            g[c, it] = cs[c, it] * g[c, it]
+            k_c[c] = it + 1
+            # |g| is the 2-norm of the residual of the current iterate (right
+            # preconditioning: the true residual, in exact arithmetic); the margin of 0.5
+            # makes the true-residual check at the end pass in the rounding
+            if abs(g[c, it + 1]) <= 0.5 * tol * bnorm[c] or hn == 0.0:
+                active[c] = False
+            else:
+                V[c, it + 1] = w / hn
+        it += 1
+    Y = np.zeros((m, N, 6))                     # V·y per column, then X = M⁻¹(V·y)
+    Yf = Y.reshape(m, n)
+    for c in range(m):
+        k = k_c[c]
+        if k == 0:
+            continue
+        y = np.zeros(k)
+        for j in range(k - 1, -1, -1):          # back substitution of the triangular H
+            s_ = g[c, j]
+            for l in range(j + 1, k):
+                s_ -= H[c, j, l] * y[l]
+            y[j] = s_ / H[c, j, j]
+        for j in range(k):
+            vj = V[c, j]
+            for i in range(n):
+                Yf[c, i] += y[j] * vj[i]
+    _bilu_apply(F, Dinv, adj_ptr, adj_q, Y, X)
+    R = (B - matvec(X, diag, k_ab, k_ba, pair_a, pair_b)).reshape(m, n)
+    ok = True
+    for c in range(m):
+        if not np.sqrt(np.dot(R[c], R[c])) <= tol * bnorm[c]:
+            ok = False
+    return X[:m_in], it, ok

@@ -1,0 +1,204 @@
+"""The iterative condensed tangent (rev.krylov, ``condensed_tangent(solver="iterative")``,
+``RevParams.tangent_solver``) against the direct multifrontal one, itself held to the
+replaced SuperLU implementation in test_tangent_fast.py.
+
+The oracles: dense ``numpy.linalg.solve`` for the Krylov solver on small block systems;
+BILU(0) is the exact LU on a tree-shaped particle graph numbered leaves first (no fill
+to drop), so there it solves in one application; on REV states the direct tangent, to a distance that follows
+the tolerance; the fallback to the direct path gives its bits.
+"""
+import numpy as np
+import pytest
+
+import rev
+import rev.tangent as tangent
+from rev import krylov
+from rev.point import RevParams, form_tangent, respond
+from rev.tangent import _particle_graph, condensed_tangent
+
+PLANE = (0, 1, 5)
+
+
+def block_system(n, pairs, seed, asym=0.1):
+    """A random block system on the particle graph ``pairs`` (a < b): a diagonally
+    dominant SPD part plus a non-symmetric perturbation, in rev.tangent's blocks."""
+    rng = np.random.default_rng(seed)
+    pair_a = np.array([p[0] for p in pairs], np.int64)
+    pair_b = np.array([p[1] for p in pairs], np.int64)
+    k_ab = rng.standard_normal((len(pairs), 6, 6))
+    k_ba = k_ab.transpose(0, 2, 1) + asym * rng.standard_normal((len(pairs), 6, 6))
+    diag = np.zeros((n, 6, 6))
+    for p in range(n):
+        g = rng.standard_normal((6, 6))
+        diag[p] = g @ g.T + 6 * (1 + np.sum(pair_a == p) + np.sum(pair_b == p)) * np.eye(6)
+    return diag, k_ab, k_ba, pair_a, pair_b
+
+
+def dense(diag, k_ab, k_ba, pair_a, pair_b):
+    n = diag.shape[0]
+    K = np.zeros((6 * n, 6 * n))
+    for p in range(n):
+        K[6 * p:6 * p + 6, 6 * p:6 * p + 6] = diag[p]
+    for q, (a, b) in enumerate(zip(pair_a, pair_b)):
+        K[6 * a:6 * a + 6, 6 * b:6 * b + 6] = k_ab[q]
+        K[6 * b:6 * b + 6, 6 * a:6 * a + 6] = k_ba[q]
+    return K
+
+
+def test_matvec_and_gmres_against_dense_solve():
+    n = 12
+    rng = np.random.default_rng(3)
+    pairs = sorted({tuple(sorted(rng.choice(n, 2, replace=False))) for _ in range(30)})
+    sysm = block_system(n, pairs, seed=1)
+    K = dense(*sysm)
+    B = rng.standard_normal((3, n, 6))
+    R = krylov.matvec(B, *sysm)
+    assert np.allclose(R.reshape(3, -1), (K @ B.reshape(3, -1).T).T, rtol=1e-12, atol=1e-12)
+    graph = _particle_graph(sysm[3], sysm[4], n)
+    X, its, ok = krylov.gmres(*sysm, *graph, B, 1e-10, 200)
+    assert ok and 1 <= its < 6 * n
+    exact = np.linalg.solve(K, B.reshape(3, -1).T).T
+    assert np.abs(X.reshape(3, -1) - exact).max() <= 1e-8 * np.abs(exact).max()
+    loose, its_loose, ok = krylov.gmres(*sysm, *graph, B, 1e-2, 200)
+    assert ok and its_loose < its
+    err = np.linalg.norm((K @ loose.reshape(3, -1).T).T - B.reshape(3, -1), axis=1)
+    assert np.all(err <= 1e-2 * np.linalg.norm(B.reshape(3, -1), axis=1))
+    assert np.abs(loose.reshape(3, -1) - exact).max() > 1e-8 * np.abs(exact).max()
+
+
+def test_columns_not_a_multiple_of_three_and_a_zero_column():
+    n = 10
+    pairs = [(i, i + 1) for i in range(n - 1)] + [(0, 5), (2, 8), (3, 9)]
+    sysm = block_system(n, pairs, seed=4)
+    K = dense(*sysm)
+    graph = _particle_graph(sysm[3], sysm[4], n)
+    B = np.random.default_rng(5).standard_normal((2, n, 6))
+    B[1] = 0.0
+    X, _, ok = krylov.gmres(*sysm, *graph, B, 1e-10, 200)
+    assert ok and X.shape == (2, n, 6)
+    assert np.all(X[1] == 0.0)
+    exact = np.linalg.solve(K, B[0].ravel())
+    assert np.abs(X[0].ravel() - exact).max() <= 1e-8 * np.abs(exact).max()
+
+
+def test_bilu0_is_exact_on_a_tree():
+    """No fill on a tree whose every particle has at most one higher-numbered neighbour
+    (its parent): eliminated in the particles' order, BILU(0) is the LU and one
+    application solves."""
+    n = 9
+    pairs = [(0, 4), (1, 4), (2, 5), (3, 5), (4, 6), (5, 6), (6, 8), (7, 8)]
+    sysm = block_system(n, pairs, seed=7, asym=0.3)
+    K = dense(*sysm)
+    graph = _particle_graph(sysm[3], sysm[4], n)
+    F, Dinv = krylov.bilu0(sysm[0], sysm[1], sysm[2], *graph)
+    V = np.random.default_rng(8).standard_normal((3, n, 6))
+    Z = np.zeros_like(V)
+    krylov._bilu_apply(F, Dinv, graph[0], graph[1], V, Z)
+    exact = np.linalg.solve(K, V.reshape(3, -1).T).T
+    assert np.abs(Z.reshape(3, -1) - exact).max() <= 1e-10 * np.abs(exact).max()
+    # a cycle makes it inexact: the same test could fail
+    cyc = pairs + [(3, 5), (5, 8)]
+    sysc = block_system(n, cyc, seed=7, asym=0.3)
+    gc = _particle_graph(sysc[3], sysc[4], n)
+    Fc, Dc = krylov.bilu0(sysc[0], sysc[1], sysc[2], *gc)
+    Zc = np.zeros_like(V)
+    krylov._bilu_apply(Fc, Dc, gc[0], gc[1], V, Zc)
+    exact_c = np.linalg.solve(dense(*sysc), V.reshape(3, -1).T).T
+    assert np.abs(Zc.reshape(3, -1) - exact_c).max() > 1e-6 * np.abs(exact_c).max()
+
+
+def test_singular_preconditioner_is_reported():
+    n = 4
+    pairs = [(0, 1), (1, 2), (2, 3)]
+    sysm = list(block_system(n, pairs, seed=2))
+    sysm[0][0] = 0.0        # the first diagonal block zero: BILU(0) has no pivot there
+    graph = _particle_graph(sysm[3], sysm[4], n)
+    X, its, ok = krylov.gmres(*sysm, *graph, np.ones((3, n, 6)), 1e-6, 50)
+    assert not ok and its == 0
+
+
+def distance(C, ref, cols=PLANE):
+    blk = np.ix_(cols, cols)
+    return np.abs(C[blk] - ref[blk]).max() / np.abs(ref[blk]).max()
+
+
+def shear(gamma):
+    E = np.zeros((3, 3))
+    E[0, 1] = E[1, 0] = 0.5 * gamma
+    return E
+
+
+@pytest.fixture(scope="module")
+def damaging_state(bonded_rev):
+    """(committed, response) of a γ = 1 % shear that damages bonds and slides contacts."""
+    r = respond(bonded_rev, shear(1e-2), RevParams(particles=150, chi_star=2.0))
+    assert r.status == rev.RevStatus.OK
+    assert (r.trial.bond_chi > bonded_rev.bond_chi).sum() >= 5
+    return bonded_rev, r
+
+
+@pytest.mark.parametrize("kw", [dict(include_sliding=False, include_damage=False), dict()],
+                         ids=["secant", "consistent"])
+def test_iterative_tangent_follows_the_tolerance(bonded_rev, frictional_rev, kw):
+    for a in (bonded_rev, frictional_rev):
+        ref = condensed_tangent(a, **kw)
+        errs = []
+        for tol in (1e-2, 1e-4, 1e-8):
+            C = condensed_tangent(a, solver="iterative", tol=tol, columns=PLANE, **kw)
+            others = [c for c in range(6) if c not in PLANE]
+            assert np.all(C[:, others] == 0.0)
+            err = np.abs(C[:, PLANE] - ref[:, PLANE]).max() / np.abs(ref[:, PLANE]).max()
+            errs.append(err)
+            assert err <= max(tol, 1e-10), (tol, err)
+        assert errs[2] < errs[0]
+
+
+def test_iterative_tangent_on_a_damaging_state(damaging_state):
+    committed, r = damaging_state
+    damaging = r.trial.bond_chi > committed.bond_chi
+    kw = dict(damaging=damaging, cone_band=0.1, coulomb_coupling=True)
+    ref = condensed_tangent(r.trial, **kw)
+    C = condensed_tangent(r.trial, solver="iterative", tol=1e-4, columns=None, **kw)
+    assert np.abs(C - ref).max() <= 1e-4 * np.abs(ref).max()      # all six columns
+    assert np.abs(ref - ref.T).max() > 1e-6 * np.abs(ref).max()   # non-symmetric K
+
+
+def test_no_convergence_falls_back_to_the_direct_bits(damaging_state, monkeypatch):
+    committed, r = damaging_state
+    ref = condensed_tangent(r.trial)
+    monkeypatch.setattr(tangent, "ITERATIVE_MAX_IT", 1)
+    C = condensed_tangent(r.trial, solver="iterative", tol=1e-8, columns=PLANE)
+    assert np.array_equal(C, ref)
+
+
+def test_unknown_solver_is_refused(bonded_rev):
+    with pytest.raises(ValueError, match="solver"):
+        condensed_tangent(bonded_rev, solver="cholesky")
+
+
+def test_rev_call_with_the_iterative_solver(damaging_state):
+    """Same response (the solver touches only the tangent), the plane tangent within the
+    tolerance, the same bits on a repeat."""
+    committed, r = damaging_state
+    p = RevParams(particles=150, chi_star=2.0, tangent_solver="iterative")
+    r2 = respond(committed, shear(1e-2), p, columns=PLANE)
+    assert r2.status == rev.RevStatus.OK
+    assert np.array_equal(r2.stress, r.stress)
+    assert np.array_equal(r2.trial.pos, r.trial.pos)
+    assert distance(r2.tangent, r.tangent) <= 1e-4
+    again = form_tangent(committed, r2.trial, shear(1e-2), r2.stress, p,
+                         pressure=pressure_of_committed(committed), columns=PLANE)[0]
+    assert np.array_equal(again, r2.tangent)
+
+
+def pressure_of_committed(a):
+    from rev.point import pressure_of
+    return pressure_of(a)
+
+
+@pytest.mark.parametrize("key, value, valid", [
+    ("tangent_solver", "cholesky", "one of"), ("tangent_tol", 0.0, r"\[1e-12, 0.1\]"),
+    ("tangent_tol", 0.5, r"\[1e-12, 0.1\]"), ("tangent_tol", float("nan"), "1e-12")])
+def test_bad_solver_settings_are_refused_by_name(key, value, valid):
+    with pytest.raises(ValueError, match=f"{key}.*{valid}"):
+        RevParams(**{key: value})
