@@ -31,6 +31,12 @@ from numba import njit
 
 __all__ = ["bilu0", "matvec", "gmres"]
 
+#: GMRES iterations per cycle. Restarting bounds the orthogonalisation (most of an
+#: iteration's cost at 1000 spheres and 50+ iterations) but stagnates here: at 1000
+#: spheres past the peak, GMRES(30) took 120–200 iterations (not converging in 200 on
+#: one state) where full GMRES took 47–76 (bench/tangent.md). So no restart by default.
+RESTART = 200
+
 
 @njit(cache=True)
 def _inv6(A):
@@ -207,55 +213,43 @@ def matvec(X, diag, k_ab, k_ba, pair_a, pair_b):
 
 
 @njit(cache=True)
-def gmres(diag, k_ab, k_ba, pair_a, pair_b, adj_ptr, adj_q, adj_pair, adj_first, B, tol,
-          max_it):
-    """K_uu X = B (m, N, 6) by GMRES right-preconditioned by :func:`bilu0`, the m columns
-    in lockstep, from X0 = 0, no restart. Returns (X, iterations, converged): converged
-    when ‖B_c − K_uu X_c‖₂ ≤ tol·‖B_c‖₂ for every column c, the true residual computed
-    at the end (a column with B_c = 0 has X_c = 0); a preconditioner with a singular
-    pivot block returns at once, not converged."""
-    m_in = B.shape[0]
-    N = B.shape[1]
-    n = 6 * N
-    m = 3 * ((m_in + 2) // 3)          # the kernels take columns three at a time
-    if m != m_in:
-        Bp = np.zeros((m, N, 6))
-        Bp[:m_in] = B
-        B = Bp
-    X = np.zeros_like(B)
-    F, Dinv = bilu0(diag, k_ab, k_ba, adj_ptr, adj_q, adj_pair, adj_first)
-    if not np.all(np.isfinite(Dinv)) or not np.all(np.isfinite(F)):
-        return X[:m_in], 0, False
-    Bf = B.reshape(m, n)
-    V = np.empty((m, max_it + 1, n))      # rows written before they are read
-    H = np.zeros((m, max_it + 1, max_it))
-    cs = np.zeros((m, max_it))
-    sn = np.zeros((m, max_it))
-    g = np.zeros((m, max_it + 1))
-    k_c = np.zeros(m, np.int64)         # iterations taken per column
-    active = np.zeros(m, np.bool_)
-    bnorm = np.zeros(m)
+def _cycle(F, Dinv, adj_ptr, adj_q, diag, k_ab, k_ba, pair_a, pair_b, R, target, active,
+           X, restart):
+    """One GMRES cycle of at most ``restart`` iterations from the residuals R (m, n) of
+    the active columns: X += M⁻¹V·y. A column leaves when its residual estimate is
+    below target[c]. Returns the iterations of the cycle."""
+    m = R.shape[0]
+    n = R.shape[1]
+    N = n // 6
+    V = np.empty((m, restart + 1, n))     # rows written before they are read
+    H = np.zeros((m, restart + 1, restart))
+    cs = np.zeros((m, restart))
+    sn = np.zeros((m, restart))
+    g = np.zeros((m, restart + 1))
+    k_c = np.zeros(m, np.int64)           # iterations taken per column
+    run = active.copy()
     for c in range(m):
-        beta = np.sqrt(np.dot(Bf[c], Bf[c]))
-        bnorm[c] = beta
-        if beta > 0.0:
-            V[c, 0] = Bf[c] / beta
-            g[c, 0] = beta
-            active[c] = True
+        if run[c]:
+            beta = np.sqrt(np.dot(R[c], R[c]))
+            if beta > 0.0:
+                V[c, 0] = R[c] / beta
+                g[c, 0] = beta
+            else:
+                run[c] = False
     Vk = np.zeros((m, N, 6))
     Zk = np.zeros((m, N, 6))
     it = 0
-    while it < max_it and active.any():
+    while it < restart and run.any():
         Vkf = Vk.reshape(m, n)
         for c in range(m):
-            if active[c]:
+            if run[c]:
                 Vkf[c] = V[c, it]
             else:
                 Vkf[c] = 0.0
         _bilu_apply(F, Dinv, adj_ptr, adj_q, Vk, Zk)
         Wk = matvec(Zk, diag, k_ab, k_ba, pair_a, pair_b).reshape(m, n)
         for c in range(m):
-            if not active[c]:
+            if not run[c]:
                 continue
             w = Wk[c]
             for j in range(it + 1):             # modified Gram–Schmidt
@@ -280,14 +274,13 @@ def gmres(diag, k_ab, k_ba, pair_a, pair_b, adj_ptr, adj_q, adj_pair, adj_first,
             g[c, it] = cs[c, it] * g[c, it]
             k_c[c] = it + 1
             # |g| is the 2-norm of the residual of the current iterate (right
-            # preconditioning: the true residual, in exact arithmetic); the margin of 0.5
-            # makes the true-residual check at the end pass in the rounding
-            if abs(g[c, it + 1]) <= 0.5 * tol * bnorm[c] or hn == 0.0:
-                active[c] = False
+            # preconditioning: the true residual, in exact arithmetic)
+            if abs(g[c, it + 1]) <= target[c] or hn == 0.0:
+                run[c] = False
             else:
                 V[c, it + 1] = w / hn
         it += 1
-    Y = np.zeros((m, N, 6))                     # V·y per column, then X = M⁻¹(V·y)
+    Y = np.zeros((m, N, 6))                     # V·y per column, then X += M⁻¹(V·y)
     Yf = Y.reshape(m, n)
     for c in range(m):
         k = k_c[c]
@@ -303,10 +296,57 @@ def gmres(diag, k_ab, k_ba, pair_a, pair_b, adj_ptr, adj_q, adj_pair, adj_first,
             vj = V[c, j]
             for i in range(n):
                 Yf[c, i] += y[j] * vj[i]
-    _bilu_apply(F, Dinv, adj_ptr, adj_q, Y, X)
-    R = (B - matvec(X, diag, k_ab, k_ba, pair_a, pair_b)).reshape(m, n)
-    ok = True
+    Z = np.zeros((m, N, 6))
+    _bilu_apply(F, Dinv, adj_ptr, adj_q, Y, Z)
+    X += Z
+    return it
+
+
+@njit(cache=True)
+def gmres(diag, k_ab, k_ba, pair_a, pair_b, adj_ptr, adj_q, adj_pair, adj_first, B, tol,
+          max_it, restart=RESTART):
+    """K_uu X = B (m, N, 6) by GMRES(``restart``) right-preconditioned by :func:`bilu0`,
+    the m columns in lockstep, from X0 = 0, at most ``max_it`` iterations in all.
+    Returns (X, iterations, converged): converged when ‖B_c − K_uu X_c‖₂ ≤ tol·‖B_c‖₂
+    for every column c, the true residual (recomputed after every cycle; a column with
+    B_c = 0 has X_c = 0); a preconditioner with a singular pivot block returns at once,
+    not converged."""
+    m_in = B.shape[0]
+    N = B.shape[1]
+    n = 6 * N
+    m = 3 * ((m_in + 2) // 3)          # the kernels take columns three at a time
+    if m != m_in:
+        Bp = np.zeros((m, N, 6))
+        Bp[:m_in] = B
+        B = Bp
+    X = np.zeros_like(B)
+    F, Dinv = bilu0(diag, k_ab, k_ba, adj_ptr, adj_q, adj_pair, adj_first)
+    if not np.all(np.isfinite(Dinv)) or not np.all(np.isfinite(F)):
+        return X[:m_in], 0, False
+    Bf = B.reshape(m, n)
+    bnorm = np.zeros(m)
     for c in range(m):
-        if not np.sqrt(np.dot(R[c], R[c])) <= tol * bnorm[c]:
-            ok = False
-    return X[:m_in], it, ok
+        bnorm[c] = np.sqrt(np.dot(Bf[c], Bf[c]))
+    # the estimate's target: a margin of 0.5 makes the true-residual check pass in the
+    # rounding
+    target = 0.5 * tol * bnorm
+    R = Bf.copy()
+    total = 0
+    ok = False
+    while True:
+        active = np.zeros(m, np.bool_)
+        for c in range(m):
+            rn = np.sqrt(np.dot(R[c], R[c]))
+            active[c] = not rn <= tol * bnorm[c]
+        if not active.any():
+            ok = True
+            break
+        if total >= max_it:
+            break
+        total += _cycle(F, Dinv, adj_ptr, adj_q, diag, k_ab, k_ba, pair_a, pair_b, R,
+                        target, active, X, min(restart, max_it - total))
+        R = (B - matvec(X, diag, k_ab, k_ba, pair_a, pair_b)).reshape(m, n)
+        for c in range(m):
+            if not np.all(np.isfinite(R[c])):
+                return X[:m_in], total, False
+    return X[:m_in], total, ok

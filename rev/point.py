@@ -268,10 +268,20 @@ def _perturbation_tangent(committed, strain, sigma, params: RevParams, pressure:
     return c6, extra, RevStatus.OK
 
 
+def _norm(c6, params: RevParams, columns):
+    """The norm of a condensed tangent that the refined sliding branch's check compares:
+    of all of it for the direct solver (which fills all six columns: the check as it
+    always was), of the block of the asked rows and columns for the iterative one (the
+    block a plane-strain caller uses; a principal block, so the bound of a relaxed
+    stiffness by the affine one holds for it too)."""
+    if params.tangent_solver == "direct":
+        return np.linalg.norm(c6)
+    cols = np.asarray(columns, np.int64)
+    return np.linalg.norm(c6[np.ix_(cols, cols)])
+
+
 def _affine_norm(trial, params: RevParams, columns):
-    """The affine tangent's norm the refined sliding branch is checked against: of all of
-    it for the direct solver (which fills all six columns), of the asked columns for the
-    iterative one."""
+    """The affine tangent's norm, of the same part as :func:`_norm`."""
     from . import tangent as tangents
     if params.tangent_solver == "direct":
         return tangents.affine_norm(trial)
@@ -303,8 +313,11 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
             # point and the condensation returns nonsense (once in 15 states, 366 % off
             # against FD: bench/tangent_fd.md). A condensed stiffness relaxes the particles,
             # so it is not stiffer than the affine one; where it is, the standard branch.
-            # (The iterative solver fills the asked columns only: compared on those.)
-            if refined and not (np.all(np.isfinite(c6)) and np.linalg.norm(c6)
+            # (The iterative solver fills the asked columns only: compared on their
+            # principal block. At 1000 spheres it rejected a refined tangent whose C_xx
+            # was 11 % above the affine one, which the full-norm check let through.)
+            if refined and not (np.all(np.isfinite(c6))
+                                and _norm(c6, params, columns)
                                 <= _affine_norm(trial, params, columns)):
                 c6 = tangents.condensed_tangent(trial, damaging=damaging, sliding=sliding,
                                                 **solve)

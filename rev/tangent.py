@@ -301,8 +301,8 @@ def _affine_terms(a):
 
 
 def affine_norm(assembly, columns=None) -> float:
-    """Frobenius norm of :func:`affine_tangent` (of its Voigt ``columns`` only, when
-    given), by a faster contraction (B_E and k·B_E contracted as one matrix product): the
+    """Frobenius norm of :func:`affine_tangent` (of its principal block of the Voigt
+    ``columns`` — those rows and columns — when given), by a faster contraction (B_E and k·B_E contracted as one matrix product): the
     same value to round-off, not bitwise. For a comparison with the norm of a condensed
     tangent (:func:`rev.point.form_tangent`'s check of the refined sliding branch), where
     three-operand einsum was 5 ms of a 300-sphere tangent."""
@@ -310,7 +310,8 @@ def affine_norm(assembly, columns=None) -> float:
     kB = np.matmul(k, B)                                   # (M,3,6)
     C = B.reshape(-1, 6).T @ kB.reshape(-1, 6)
     if columns is not None:
-        C = C[:, np.asarray(columns, np.int64)]
+        cols = np.asarray(columns, np.int64)
+        C = C[np.ix_(cols, cols)]
     return float(np.linalg.norm(C)) / assembly.volume
 
 

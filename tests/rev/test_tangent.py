@@ -122,6 +122,9 @@ def test_affine_norm_is_the_norm_of_the_affine_tangent(which, request):
     contraction): it must be the Frobenius norm of affine_tangent to round-off."""
     a = request.getfixturevalue(which)
     assert affine_norm(a) == pytest.approx(np.linalg.norm(affine_tangent(a)), rel=1e-13)
+    plane = np.ix_((0, 1, 5), (0, 1, 5))       # the principal block, for the iterative solver
+    assert affine_norm(a, columns=(0, 1, 5)) == pytest.approx(
+        np.linalg.norm(affine_tangent(a)[plane]), rel=1e-13)
 
 
 def test_frictionless_rotation_dofs_do_not_break_the_factorisation(frictional):
