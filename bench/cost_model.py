@@ -99,16 +99,20 @@ def _fit_costs(n, steps, dem, tan):
     return a, float(math.exp(logb)), float(p)
 
 
-def fit_call_costs(path):
+def fit_call_costs(path, tangent_solver=None):
     """The same fits from a per-call table of ``python -m rev.bench_call --csv`` (columns n,
     load_steps, relax_steps, dem_ms, tangent_ms; one row per N and seed, all of one REV
     setting — one inertial number, relaxation tolerance and tangent solver, else a
-    ValueError):
+    ValueError; ``tangent_solver`` keeps the rows of that solver only):
     t_dem = a·N·steps through 0 over every row, t_tan = b·N^p over the per-N medians.
     Also returns the median DEM steps per call (the model's pre-peak steps)."""
-    rows = list(csv.DictReader(open(path)))
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))
+    if tangent_solver is not None:   # the rows of one solver (a table without it: direct)
+        rows = [r for r in rows if (r.get("tangent_solver") or "direct") == tangent_solver]
     if not rows:
-        raise ValueError(f"--calls {path}: no rows")
+        raise ValueError(f"--calls {path}: no rows" + (
+            f" of tangent_solver {tangent_solver!r}" if tangent_solver else ""))
     settings = sorted({(r["inertial_number"], r.get("relax_tol", ""),
                         r.get("tangent_solver", ""), r.get("tangent_tol", "")) for r in rows})
     if len(settings) > 1:   # the fits are of one REV setting: mixing them means nothing
@@ -303,16 +307,22 @@ def main(argv=None):
                          "--csv (DEM and tangent per call, DEM steps per call as the pre-peak "
                          "steps) instead of fe2_scaling.csv; adds the 8x16 band specimen at "
                          "N = 100 and 300")
+    ap.add_argument("--tangent-solver", default=None, choices=("direct", "iterative"),
+                    help="with --calls: fit the rows of this tangent solver only (a table of "
+                         "rev.bench_call --tangent-solver direct iterative holds both)")
     args = ap.parse_args(argv)
+    if args.tangent_solver and not args.calls:
+        ap.error("--tangent-solver needs --calls")
 
     scenarios = dict(SCENARIOS)
     steps_pre = STEPS_PRE
     if args.calls:
         try:
-            fits, steps_pre = fit_call_costs(args.calls)
+            fits, steps_pre = fit_call_costs(args.calls, args.tangent_solver)
         except (OSError, KeyError, ValueError) as exc:
             ap.error(f"{type(exc).__name__}: {exc}")
-        stem = os.path.splitext(os.path.basename(args.calls))[0]
+        stem = os.path.splitext(os.path.basename(args.calls))[0] + (
+            f"_{args.tangent_solver}" if args.tangent_solver else "")
         out = args.out or os.path.join(HERE, f"cost_model_{stem}")
         scenarios.update({"d: 8x16, N=300": (8, 16, 300), "e: 8x16, N=100": (8, 16, 100)})
         print(f"REV costs from {args.calls}; {steps_pre:.0f} DEM steps per call pre-peak, "

@@ -47,6 +47,17 @@ def test_call_fits_recover_a_known_cost_law(tmp_path):
     write_calls(path, solvers, extra=["tangent_solver"])    # two tangent solvers: refused
     with pytest.raises(ValueError, match="2 REV settings"):
         cm.fit_call_costs(path)
+    # ... but one solver's rows of it can be fitted (seed 0: direct, the known law)
+    both = [dict(r, tangent_solver="direct") for r in rows] + [
+        dict(r, tangent_solver="iterative", tangent_ms=0.5 * r["tangent_ms"]) for r in rows]
+    write_calls(path, both, extra=["tangent_solver"])
+    (fa, fb, fp), _ = cm.fit_call_costs(path, "direct")
+    assert fb == pytest.approx(b, rel=1e-6) and fp == pytest.approx(p, rel=1e-9)
+    (fa, fb, fp), _ = cm.fit_call_costs(path, "iterative")
+    assert fb == pytest.approx(0.5 * b, rel=1e-6) and fp == pytest.approx(p, rel=1e-9)
+    with pytest.raises(ValueError, match="no rows of tangent_solver"):
+        write_calls(path, rows)
+        cm.fit_call_costs(path, "iterative")
     write_calls(path, rows[:2])             # one sphere count: no exponent to fit
     with pytest.raises(ValueError, match="two sphere counts"):
         cm.fit_call_costs(path)

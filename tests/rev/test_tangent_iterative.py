@@ -202,3 +202,19 @@ def pressure_of_committed(a):
 def test_bad_solver_settings_are_refused_by_name(key, value, valid):
     with pytest.raises(ValueError, match=f"{key}.*{valid}"):
         RevParams(**{key: value})
+
+
+def test_the_refined_branch_check_compares_the_block_each_solver_fills(bonded_rev):
+    """Direct: the whole 6×6 (the check as it always was); iterative: the principal block
+    of the asked columns, the only part it fills — compared with the same part of the
+    affine tangent."""
+    from rev.point import _affine_norm, _norm
+    from rev.tangent import affine_norm
+    c6 = np.arange(36.0).reshape(6, 6)
+    direct, it = RevParams(), RevParams(tangent_solver="iterative")
+    assert _norm(c6, direct, PLANE) == np.linalg.norm(c6)
+    assert _norm(c6, it, PLANE) == np.linalg.norm(c6[np.ix_(PLANE, PLANE)])
+    assert _norm(c6, it, PLANE) < _norm(c6, direct, PLANE)
+    assert _affine_norm(bonded_rev, direct, PLANE) == affine_norm(bonded_rev)
+    assert _affine_norm(bonded_rev, it, PLANE) == affine_norm(bonded_rev, columns=PLANE)
+    assert _affine_norm(bonded_rev, it, PLANE) < affine_norm(bonded_rev)
