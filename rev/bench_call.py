@@ -25,9 +25,9 @@ it carries the REV through its peak.
 Every (inertial number, relaxation tolerance, tangent solver) of the three lists is a
 setting; the first is the reference (the solver does not change the response, only the
 tangent's cost; an iterative one's largest relative distance from the direct plane-strain
-tangent along the path is the ``tan err`` column). Prints one row per (N, setting), medians over the seeds for
-the costs and the largest over the seeds for the differences, with the relaxation steps
-split at the reference's peak (``relax pre`` / ``relax post``: the mean over the calls up
+tangent along the path is the ``tan err`` column). Prints one row per (N, setting),
+medians over the seeds for the costs and the largest over the seeds for the differences,
+with the relaxation steps split at the reference's peak (``relax pre`` / ``relax post``: the mean over the calls up
 to and after it — past the peak an REV relaxes through avalanches); ``--csv`` writes one
 row per (N, seed, setting). The times are wall times of this process (run it on a quiet machine).
 """

@@ -66,6 +66,7 @@ import scipy.sparse.linalg as spla
 from numba import njit
 from numba.typed import List
 
+from .krylov import gmres
 from .neighbors import cell_list_pairs, transfer_history
 
 __all__ = ["NoContactNetwork", "affine_tangent", "affine_norm", "condensed_tangent",
@@ -302,8 +303,8 @@ def _affine_terms(a):
 
 def affine_norm(assembly, columns=None) -> float:
     """Frobenius norm of :func:`affine_tangent` (of its principal block of the Voigt
-    ``columns`` — those rows and columns — when given), by a faster contraction (B_E and k·B_E contracted as one matrix product): the
-    same value to round-off, not bitwise. For a comparison with the norm of a condensed
+    ``columns`` — those rows and columns — when given), by a faster contraction (B_E
+    and k·B_E contracted as one matrix product): the same value to round-off, not bitwise. For a comparison with the norm of a condensed
     tangent (:func:`rev.point.form_tangent`'s check of the refined sliding branch), where
     three-operand einsum was 5 ms of a 300-sphere tangent."""
     B, k = _affine_terms(assembly)
@@ -914,16 +915,22 @@ def condensed_tangent(assembly, *, include_sliding: bool = True,
     return (k_ee + schur) / a.volume
 
 
+def _regularised(live, diag, factor):
+    """The diagonal blocks with ``factor`` × REGULARISATION × its own diagonal added to
+    each live DOF (see :func:`condensed_tangent`); ``diag`` is not written."""
+    reg = np.where(live, REGULARISATION * np.abs(np.diagonal(diag, axis1=1, axis2=2)), 0.0)
+    idx = np.arange(6)
+    dreg = diag.copy()
+    dreg[:, idx, idx] += factor * reg
+    return dreg
+
+
 def _iterative(live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b, cols, tol):
     """−K_Eu X (6, len(cols)) with K_uu X = K_uE[:, cols] by :func:`rev.krylov.gmres`
     (K_uu regularised as the direct path's first try), or None where it did not converge."""
-    from .krylov import gmres
     N = live.shape[0]
     ptr, nbr, pair, first = _particle_graph(pair_a, pair_b, N)
-    dd = np.diagonal(diag, axis1=1, axis2=2)
-    idx = np.arange(6)
-    dreg = diag.copy()
-    dreg[:, idx, idx] += np.where(live, REGULARISATION * np.abs(dd), 0.0)
+    dreg = _regularised(live, diag, 1.0)
     B = np.ascontiguousarray(k_ue[:, :, cols].transpose(2, 0, 1))       # (m, N, 6)
     X, _, ok = gmres(dreg, k_ab, k_ba, pair_a, pair_b, ptr, nbr, pair, first, B,
                      float(tol), ITERATIVE_MAX_IT)
@@ -946,13 +953,9 @@ def _solve(live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b):
     order, struct_ptr, struct_idx = _minimum_degree(ptr, nbr, N)
     tree = _supernodes(order, struct_ptr, struct_idx)
     m_ptr, m_idx, s_ptr, s_idx, _, c_ptr, c_idx = tree
-    dd = np.diagonal(diag, axis1=1, axis2=2)
-    reg = np.where(live, REGULARISATION * np.abs(dd), 0.0)
     scale = np.abs(k_ue).max()
-    idx = np.arange(6)
     for factor in (1.0, 1e4, 1e8):
-        dreg = diag.copy()
-        dreg[:, idx, idx] += factor * reg
+        dreg = _regularised(live, diag, factor)
         try:
             schur, Y, y_off = _multifrontal(m_ptr, m_idx, s_ptr, s_idx, c_ptr, c_idx, dreg,
                                             k_ab, k_ba, k_ue, k_eu, ptr, nbr, pair, first)
