@@ -7,14 +7,21 @@ memory grow fast with N (the dense root front alone is 564 DOFs at 300 spheres, 
 need C to round-off: it is a Newton Jacobian, and the condensed operator itself omits
 geometric terms of relative size ≈ 1e-3. So with ``tangent_solver = "iterative"``
 (:class:`rev.point.RevParams`) the tangent solves for the Voigt columns a caller needs
-only (3 for plane strain) by GMRES, right-preconditioned by a block incomplete LU
-without fill (BILU(0): 6×6 particle blocks on the pattern of K_uu, particles in their
-own order), the columns in lockstep, from X0 = 0, to a relative residual
-``‖K_uu x − b‖₂ ≤ tol·‖b‖₂`` per column (the true residual, recomputed at the end).
+only (3 for plane strain) by GMRES, the columns in lockstep, from X0 = 0, to a relative
+residual ``‖K_uu x − b‖₂ ≤ tol·‖b‖₂`` per column (the true residual, recomputed at the
+end). The preconditioner is a block D-ILU (:func:`dilu`: 6×6 particle blocks, fill on
+the diagonal blocks only, particles in their own order), applied in Eisenstat's split
+form (:func:`_eisenstat`): because the preconditioner's off-diagonal blocks are K_uu's
+own, an iteration costs one sweep each way and no product by K_uu.
 
-Measured (``bench/tangent.md``): 20–40 iterations to 1e-4, hardly growing with N, where
-the factorisation's flops grow as N^2.3; block Jacobi alone needs about three times as
-many.
+Measured (``bench/tangent.md``), against the block ILU(0) with right preconditioning
+that it replaced (fill kept on the off-diagonal pattern too): about 10 % more
+iterations (34 against 31 at 300 spheres, 50 against 46 at 1000) at a third less per
+iteration, 15 % less time on the same captured states; 25–85 iterations to 1e-4,
+growing slowly with N, where the factorisation's flops grow as N^2.3. Block Jacobi
+needs about three times as many. A two-level variant (rigid-body modes of 2-hop
+aggregates as a coarse space) cut the iterations by 40 % at 1000 spheres but its coarse
+LU (700+ DOFs) and extra products cost more than they saved.
 
 What makes it safe and deterministic:
 
@@ -29,13 +36,19 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["bilu0", "matvec", "gmres"]
+__all__ = ["dilu", "matvec", "gmres"]
 
 #: GMRES iterations per cycle. Restarting bounds the orthogonalisation (most of an
 #: iteration's cost at 1000 spheres and 50+ iterations) but stagnates here: at 1000
 #: spheres past the peak, GMRES(30) took 120–200 iterations (not converging in 200 on
 #: one state) where full GMRES took 47–76 (bench/tangent.md). So no restart by default.
 RESTART = 200
+#: a cycle stops when the split system's residual estimate has fallen by SPLIT_MARGIN ×
+#: the reduction the true residual needs (the two norms' ratio moves during the
+#: iteration); the true residual is then checked and a short cycle follows where it is
+#: not yet below tol. On 40 captured 300- and 1000-sphere states, at 1.0 none needed the
+#: second cycle (true residual 0.5–0.9 tol); 0.7 cost 7 % more iterations
+SPLIT_MARGIN = 1.0
 
 
 @njit(cache=True)
@@ -83,52 +96,54 @@ def _blk_mul(A, B, out):
 
 
 @njit(cache=True)
-def bilu0(diag, k_ab, k_ba, adj_ptr, adj_q, adj_pair, adj_first):
-    """Block ILU(0) of K_uu on the particle graph (rev.tangent._particle_graph: CSR by
-    particle, ascending neighbour), in the particles' own order. Returns (F (E,6,6),
-    Dinv (N,6,6)): F[e] for the edge e = (i, j) of row i is L_ij (j < i, unit lower
-    factor) or U_ij (j > i); Dinv[i] the inverse of U's diagonal block. Row by row
-    (the IKJ form): W_i = row i of K_uu; for each k < i in it, L_ik = W_ik·U_kk⁻¹ and
-    W_ij −= L_ik·U_kj for the j > k of row k that row i also has."""
+def dilu(diag, k_ab, k_ba, adj_ptr, adj_q, adj_pair, adj_first):
+    """Block D-ILU of K_uu on the particle graph (rev.tangent._particle_graph: CSR by
+    particle, ascending neighbour), in the particles' own order: the preconditioner
+
+        M = (I + L̂)(D̃ + U),   L̂ = L D̃⁻¹,
+
+    L and U the strict block triangles of K_uu, D̃ the diagonal blocks of an incomplete
+    factorisation with fill on the diagonal only,
+
+        D̃_i = K_ii − Σ_{k < i, k ~ i} K_ik D̃_k⁻¹ K_ki.
+
+    It is the exact LU wherever eliminating a particle creates no off-diagonal fill (a
+    tree numbered leaves first). Returns (F (E,6,6), Dt (N,6,6), Dinv (N,6,6), Er (N,6,6)),
+    F[e] for the edge e = (i, j) of row i in edge order (the sweeps read it contiguously):
+    L̂_ij = K_ij D̃_j⁻¹ for j < i, K_ij for j > i; Dt = D̃, Dinv = D̃⁻¹, Er = D − 2D̃
+    (Eisenstat's term, see :func:`_eisenstat`)."""
     N = diag.shape[0]
     E = adj_q.shape[0]
     F = np.empty((E, 6, 6))
+    Dt = np.empty((N, 6, 6))
     Dinv = np.empty((N, 6, 6))
-    pos = -np.ones(N, np.int64)          # edge index of column j in the current row, −2: diag
-    W = np.empty((6, 6))
-    T = np.empty((6, 6))
+    Er = np.empty((N, 6, 6))
+    T1 = np.empty((6, 6))
+    T2 = np.empty((6, 6))
     for i in range(N):
         for e in range(adj_ptr[i], adj_ptr[i + 1]):
             q = adj_pair[e]
             F[e] = k_ab[q] if adj_first[e] else k_ba[q]
-            pos[adj_q[e]] = e
-        W[:, :] = diag[i]
+    for i in range(N):
+        W = diag[i].copy()
         for e in range(adj_ptr[i], adj_ptr[i + 1]):
             k = adj_q[e]
             if k >= i:
                 break
-            _blk_mul(F[e], Dinv[k], T)           # L_ik
-            F[e] = T
-            for f in range(adj_ptr[k], adj_ptr[k + 1]):
-                j = adj_q[f]
-                if j <= k:
-                    continue
-                if j == i:
-                    tgt = W
-                elif pos[j] >= 0:
-                    tgt = F[pos[j]]
-                else:
-                    continue
-                for r in range(6):
-                    for c in range(6):
-                        s = 0.0
-                        for h in range(6):
-                            s += T[r, h] * F[f, h, c]
-                        tgt[r, c] -= s
+            q = adj_pair[e]
+            # K_ik D̃_k⁻¹ K_ki: K_ki is the block of pair q seen from k
+            _blk_mul(F[e], Dinv[k], T1)
+            _blk_mul(T1, k_ba[q] if adj_first[e] else k_ab[q], T2)
+            F[e] = T1                           # L̂_ik
+            for r in range(6):
+                for c in range(6):
+                    W[r, c] -= T2[r, c]
+        Dt[i] = W
         Dinv[i] = _inv6(W)
-        for e in range(adj_ptr[i], adj_ptr[i + 1]):
-            pos[adj_q[e]] = -1
-    return F, Dinv
+        for r in range(6):
+            for c in range(6):
+                Er[i, r, c] = diag[i, r, c] - 2.0 * W[r, c]
+    return F, Dt, Dinv, Er
 
 
 @njit(cache=True, inline="always")
@@ -149,9 +164,8 @@ def _mv_block(A, x0, x1, x2, y0, y1, y2, sign):
 
 
 @njit(cache=True)
-def _bilu_apply(F, Dinv, adj_ptr, adj_q, V, Z):
-    """Z = (LU)⁻¹V for V, Z (m, N, 6), m a multiple of 3: forward through L (unit),
-    backward through U, three columns at a time."""
+def _forward(F, adj_ptr, adj_q, V, Z):
+    """Z = (I + L̂)⁻¹V for V, Z (m, N, 6), m a multiple of 3, three columns at a time."""
     m = V.shape[0]
     N = V.shape[1]
     y0 = np.empty(6)
@@ -174,11 +188,24 @@ def _bilu_apply(F, Dinv, adj_ptr, adj_q, V, Z):
                 Z0[i, r] = y0[r]
                 Z1[i, r] = y1[r]
                 Z2[i, r] = y2[r]
+
+
+@njit(cache=True)
+def _backward(F, Dinv, adj_ptr, adj_q, V, Z):
+    """Z = (D̃ + U)⁻¹V for V, Z (m, N, 6), m a multiple of 3, three columns at a time."""
+    m = V.shape[0]
+    N = V.shape[1]
+    y0 = np.empty(6)
+    y1 = np.empty(6)
+    y2 = np.empty(6)
+    for c0 in range(0, m, 3):
+        V0, V1, V2 = V[c0], V[c0 + 1], V[c0 + 2]
+        Z0, Z1, Z2 = Z[c0], Z[c0 + 1], Z[c0 + 2]
         for i in range(N - 1, -1, -1):
             for r in range(6):
-                y0[r] = Z0[i, r]
-                y1[r] = Z1[i, r]
-                y2[r] = Z2[i, r]
+                y0[r] = V0[i, r]
+                y1[r] = V1[i, r]
+                y2[r] = V2[i, r]
             for e in range(adj_ptr[i + 1] - 1, adj_ptr[i] - 1, -1):
                 j = adj_q[e]
                 if j <= i:
@@ -189,6 +216,34 @@ def _bilu_apply(F, Dinv, adj_ptr, adj_q, V, Z):
                 Z1[i, r] = 0.0
                 Z2[i, r] = 0.0
             _mv_block(Dinv[i], y0, y1, y2, Z0[i], Z1[i], Z2[i], 1.0)
+
+
+@njit(cache=True)
+def _blockdiag(D, X, Y):
+    """Y += D·X per particle for X, Y (m, N, 6), D (N, 6, 6)."""
+    m = X.shape[0]
+    N = X.shape[1]
+    for c0 in range(0, m, 3):
+        for p in range(N):
+            _mv_block(D[p], X[c0, p], X[c0 + 1, p], X[c0 + 2, p], Y[c0, p], Y[c0 + 1, p],
+                      Y[c0 + 2, p], 1.0)
+
+
+@njit(cache=True)
+def _eisenstat(F, Dt, Dinv, Er, adj_ptr, adj_q, V, T, W, out):
+    """out = Â·V for the split-preconditioned operator Â = (I + L̂)⁻¹ K_uu (D̃ + U)⁻¹
+    (:func:`dilu`) without a product by K_uu (Eisenstat's trick): K_uu = (I + L̂)D̃ +
+    (D − 2D̃) + (D̃ + U), so
+
+        Â v = D̃ t + (I + L̂)⁻¹ (v + (D − 2D̃) t),   t = (D̃ + U)⁻¹ v:
+
+    one sweep each way and two block-diagonal products, where the right-preconditioned
+    form takes both sweeps and a product by K_uu. T, W: work arrays of V's shape."""
+    _backward(F, Dinv, adj_ptr, adj_q, V, T)
+    W[:] = V
+    _blockdiag(Er, T, W)
+    _forward(F, adj_ptr, adj_q, W, out)
+    _blockdiag(Dt, T, out)
 
 
 @njit(cache=True)
@@ -213,11 +268,11 @@ def matvec(X, diag, k_ab, k_ba, pair_a, pair_b):
 
 
 @njit(cache=True)
-def _cycle(F, Dinv, adj_ptr, adj_q, diag, k_ab, k_ba, pair_a, pair_b, R, target, active,
-           X, restart):
-    """One GMRES cycle of at most ``restart`` iterations from the residuals R (m, n) of
-    the active columns: X += M⁻¹V·y. A column leaves when its residual estimate is
-    below target[c]. Returns the iterations of the cycle."""
+def _cycle(F, Dt, Dinv, Er, adj_ptr, adj_q, R, target, active, X, restart):
+    """One GMRES cycle of at most ``restart`` iterations on the split-preconditioned
+    system (:func:`_eisenstat`) from its residuals R (m, n) ((I + L̂)⁻¹ times the true ones) of
+    the active columns: X += (D̃ + U)⁻¹V·y. A column leaves when its residual estimate is below
+    target[c]. Returns the iterations of the cycle."""
     m = R.shape[0]
     n = R.shape[1]
     N = n // 6
@@ -237,7 +292,9 @@ def _cycle(F, Dinv, adj_ptr, adj_q, diag, k_ab, k_ba, pair_a, pair_b, R, target,
             else:
                 run[c] = False
     Vk = np.zeros((m, N, 6))
-    Zk = np.zeros((m, N, 6))
+    Wk3 = np.empty((m, N, 6))
+    T = np.empty((m, N, 6))
+    Wt = np.empty((m, N, 6))
     it = 0
     while it < restart and run.any():
         Vkf = Vk.reshape(m, n)
@@ -246,8 +303,8 @@ def _cycle(F, Dinv, adj_ptr, adj_q, diag, k_ab, k_ba, pair_a, pair_b, R, target,
                 Vkf[c] = V[c, it]
             else:
                 Vkf[c] = 0.0
-        _bilu_apply(F, Dinv, adj_ptr, adj_q, Vk, Zk)
-        Wk = matvec(Zk, diag, k_ab, k_ba, pair_a, pair_b).reshape(m, n)
+        _eisenstat(F, Dt, Dinv, Er, adj_ptr, adj_q, Vk, T, Wt, Wk3)
+        Wk = Wk3.reshape(m, n)
         for c in range(m):
             if not run[c]:
                 continue
@@ -273,14 +330,13 @@ def _cycle(F, Dinv, adj_ptr, adj_q, diag, k_ab, k_ba, pair_a, pair_b, R, target,
             g[c, it + 1] = -sn[c, it] * g[c, it]
             g[c, it] = cs[c, it] * g[c, it]
             k_c[c] = it + 1
-            # |g| is the 2-norm of the residual of the current iterate (right
-            # preconditioning: the true residual, in exact arithmetic)
+            # |g| is the 2-norm of the split system's residual at the current iterate
             if abs(g[c, it + 1]) <= target[c] or hn == 0.0:
                 run[c] = False
             else:
                 V[c, it + 1] = w / hn
         it += 1
-    Y = np.zeros((m, N, 6))                     # V·y per column, then X += M⁻¹(V·y)
+    Y = np.zeros((m, N, 6))                     # V·y per column, then X += (D̃ + U)⁻¹(V·y)
     Yf = Y.reshape(m, n)
     for c in range(m):
         k = k_c[c]
@@ -297,7 +353,7 @@ def _cycle(F, Dinv, adj_ptr, adj_q, diag, k_ab, k_ba, pair_a, pair_b, R, target,
             for i in range(n):
                 Yf[c, i] += y[j] * vj[i]
     Z = np.zeros((m, N, 6))
-    _bilu_apply(F, Dinv, adj_ptr, adj_q, Y, Z)
+    _backward(F, Dinv, adj_ptr, adj_q, Y, Z)
     X += Z
     return it
 
@@ -305,12 +361,13 @@ def _cycle(F, Dinv, adj_ptr, adj_q, diag, k_ab, k_ba, pair_a, pair_b, R, target,
 @njit(cache=True)
 def gmres(diag, k_ab, k_ba, pair_a, pair_b, adj_ptr, adj_q, adj_pair, adj_first, B, tol,
           max_it, restart=RESTART):
-    """K_uu X = B (m, N, 6) by GMRES(``restart``) right-preconditioned by :func:`bilu0`,
-    the m columns in lockstep, from X0 = 0, at most ``max_it`` iterations in all.
-    Returns (X, iterations, converged): converged when ‖B_c − K_uu X_c‖₂ ≤ tol·‖B_c‖₂
-    for every column c, the true residual (recomputed after every cycle; a column with
-    B_c = 0 has X_c = 0); a preconditioner with a singular pivot block returns at once,
-    not converged."""
+    """K_uu X = B (m, N, 6) by GMRES(``restart``) split-preconditioned by :func:`dilu`
+    (Eisenstat's form, :func:`_eisenstat`), the m columns in lockstep, from X0 = 0, at
+    most ``max_it`` iterations in all. Returns (X, iterations, converged): converged when
+    ‖B_c − K_uu X_c‖₂ ≤ tol·‖B_c‖₂ for every column c, the true residual (recomputed
+    after every cycle; a cycle whose estimate met its target but whose true residual did
+    not is followed by another from that residual; a column with B_c = 0 has X_c = 0); a
+    preconditioner with a singular pivot block returns at once, not converged."""
     m_in = B.shape[0]
     N = B.shape[1]
     n = 6 * N
@@ -320,31 +377,38 @@ def gmres(diag, k_ab, k_ba, pair_a, pair_b, adj_ptr, adj_q, adj_pair, adj_first,
         Bp[:m_in] = B
         B = Bp
     X = np.zeros_like(B)
-    F, Dinv = bilu0(diag, k_ab, k_ba, adj_ptr, adj_q, adj_pair, adj_first)
-    if not np.all(np.isfinite(Dinv)) or not np.all(np.isfinite(F)):
+    F, Dt, Dinv, Er = dilu(diag, k_ab, k_ba, adj_ptr, adj_q, adj_pair, adj_first)
+    if not np.all(np.isfinite(Dinv)) or not np.all(np.isfinite(Dt)):
         return X[:m_in], 0, False
     Bf = B.reshape(m, n)
     bnorm = np.zeros(m)
     for c in range(m):
         bnorm[c] = np.sqrt(np.dot(Bf[c], Bf[c]))
-    # the estimate's target: a margin of 0.5 makes the true-residual check pass in the
-    # rounding
-    target = 0.5 * tol * bnorm
     R = Bf.copy()
+    Rh3 = np.empty((m, N, 6))
+    target = np.zeros(m)
     total = 0
     ok = False
     while True:
         active = np.zeros(m, np.bool_)
+        rn = np.zeros(m)
         for c in range(m):
-            rn = np.sqrt(np.dot(R[c], R[c]))
-            active[c] = not rn <= tol * bnorm[c]
+            rn[c] = np.sqrt(np.dot(R[c], R[c]))
+            active[c] = not rn[c] <= tol * bnorm[c]
         if not active.any():
             ok = True
             break
         if total >= max_it:
             break
-        total += _cycle(F, Dinv, adj_ptr, adj_q, diag, k_ab, k_ba, pair_a, pair_b, R,
-                        target, active, X, min(restart, max_it - total))
+        # the split residual (I + L̂)⁻¹R, and its target: the reduction the true residual
+        # needs, with a margin (SPLIT_MARGIN) for the two norms' ratio moving
+        _forward(F, adj_ptr, adj_q, R.reshape(m, N, 6), Rh3)
+        Rh = Rh3.reshape(m, n)
+        for c in range(m):
+            if active[c]:
+                target[c] = SPLIT_MARGIN * tol * bnorm[c] * np.sqrt(np.dot(Rh[c], Rh[c])) / rn[c]
+        total += _cycle(F, Dt, Dinv, Er, adj_ptr, adj_q, Rh, target, active, X,
+                        min(restart, max_it - total))
         R = (B - matvec(X, diag, k_ab, k_ba, pair_a, pair_b)).reshape(m, n)
         for c in range(m):
             if not np.all(np.isfinite(R[c])):

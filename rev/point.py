@@ -80,7 +80,7 @@ class RevParams:
     sliding_band: float = 0.1
     coulomb_coupling: bool = True
     # condensed tangent, how K_uu X = K_uE is solved: "direct" (multifrontal LU, C to
-    # round-off) or "iterative" (BILU(0)-preconditioned GMRES for the columns the caller
+    # round-off) or "iterative" (D-ILU-preconditioned GMRES for the columns the caller
     # needs, to the relative residual tangent_tol; the direct path where it does not
     # converge): 2-3x cheaper at 300 spheres, ~10x at 1000 (bench/tangent.md)
     tangent_solver: str = "direct"

@@ -879,7 +879,7 @@ def condensed_tangent(assembly, *, include_sliding: bool = True,
     with partial pivoting takes over, then larger regularisations, as before.
 
     ``solver = "iterative"``: K_uu X = K_uE is solved for the Voigt ``columns`` only
-    (all six when None) by BILU(0)-preconditioned GMRES (:mod:`rev.krylov`) to the
+    (all six when None) by D-ILU-preconditioned GMRES (:mod:`rev.krylov`) to the
     relative residual ``tol``; the other columns of C are zero. Where GMRES does not
     converge in :data:`ITERATIVE_MAX_IT` iterations, the direct path above answers
     (all six columns). C differs from the direct one by ≈ 0.1·tol relative

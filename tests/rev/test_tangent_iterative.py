@@ -3,8 +3,9 @@
 replaced SuperLU implementation in test_tangent_fast.py.
 
 The oracles: dense ``numpy.linalg.solve`` for the Krylov solver on small block systems;
-BILU(0) is the exact LU on a tree-shaped particle graph numbered leaves first (no fill
-to drop), so there it solves in one application; on REV states the direct tangent, to a distance that follows
+the block D-ILU is the exact LU on a tree-shaped particle graph numbered leaves first (no
+fill to drop), so there it solves in one application; Eisenstat's form of the
+preconditioned operator against the product it replaces; on REV states the direct tangent, to a distance that follows
 the tolerance; the fallback to the direct path gives its bits.
 """
 import numpy as np
@@ -81,37 +82,72 @@ def test_columns_not_a_multiple_of_three_and_a_zero_column():
     assert np.abs(X[0].ravel() - exact).max() <= 1e-8 * np.abs(exact).max()
 
 
-def test_bilu0_is_exact_on_a_tree():
+def _precondition(F, Dinv, graph, V):
+    """M⁻¹V = (D̃ + U)⁻¹(I + L̂)⁻¹V."""
+    Y = np.zeros_like(V)
+    Z = np.zeros_like(V)
+    krylov._forward(F, graph[0], graph[1], V, Y)
+    krylov._backward(F, Dinv, graph[0], graph[1], Y, Z)
+    return Z
+
+
+def test_dilu_is_exact_on_a_tree():
     """No fill on a tree whose every particle has at most one higher-numbered neighbour
-    (its parent): eliminated in the particles' order, BILU(0) is the LU and one
+    (its parent): eliminated in the particles' order, the D-ILU is the LU and one
     application solves."""
     n = 9
     pairs = [(0, 4), (1, 4), (2, 5), (3, 5), (4, 6), (5, 6), (6, 8), (7, 8)]
     sysm = block_system(n, pairs, seed=7, asym=0.3)
     K = dense(*sysm)
     graph = _particle_graph(sysm[3], sysm[4], n)
-    F, Dinv = krylov.bilu0(sysm[0], sysm[1], sysm[2], *graph)
+    F, _, Dinv, _ = krylov.dilu(sysm[0], sysm[1], sysm[2], *graph)
     V = np.random.default_rng(8).standard_normal((3, n, 6))
-    Z = np.zeros_like(V)
-    krylov._bilu_apply(F, Dinv, graph[0], graph[1], V, Z)
+    Z = _precondition(F, Dinv, graph, V)
     exact = np.linalg.solve(K, V.reshape(3, -1).T).T
     assert np.abs(Z.reshape(3, -1) - exact).max() <= 1e-10 * np.abs(exact).max()
     # a cycle makes it inexact: the same test could fail
-    cyc = pairs + [(3, 5), (5, 8)]
+    cyc = pairs + [(4, 5), (5, 8)]
     sysc = block_system(n, cyc, seed=7, asym=0.3)
     gc = _particle_graph(sysc[3], sysc[4], n)
-    Fc, Dc = krylov.bilu0(sysc[0], sysc[1], sysc[2], *gc)
-    Zc = np.zeros_like(V)
-    krylov._bilu_apply(Fc, Dc, gc[0], gc[1], V, Zc)
+    Fc, _, Dc, _ = krylov.dilu(sysc[0], sysc[1], sysc[2], *gc)
+    Zc = _precondition(Fc, Dc, gc, V)
     exact_c = np.linalg.solve(dense(*sysc), V.reshape(3, -1).T).T
     assert np.abs(Zc.reshape(3, -1) - exact_c).max() > 1e-6 * np.abs(exact_c).max()
+
+
+def test_eisenstat_form_is_the_split_preconditioned_product():
+    """Â·V without a product by K_uu equals (I + L̂)⁻¹ K_uu (D̃ + U)⁻¹ V formed the long
+    way, on a non-symmetric system with cycles (where D-ILU is inexact)."""
+    n = 12
+    rng = np.random.default_rng(3)
+    pairs = sorted({(int(min(a, b)), int(max(a, b)))
+                    for a, b in rng.integers(0, n, (30, 2)) if a != b})
+    sysm = block_system(n, pairs, seed=4, asym=0.3)
+    graph = _particle_graph(sysm[3], sysm[4], n)
+    F, Dt, Dinv, Er = krylov.dilu(sysm[0], sysm[1], sysm[2], *graph)
+    V = rng.standard_normal((3, n, 6))
+    T = np.zeros_like(V)
+    krylov._backward(F, Dinv, graph[0], graph[1], V, T)
+    KT = krylov.matvec(T, *sysm)
+    long_way = np.zeros_like(V)
+    krylov._forward(F, graph[0], graph[1], KT, long_way)
+    out = np.zeros_like(V)
+    krylov._eisenstat(F, Dt, Dinv, Er, graph[0], graph[1], V, np.zeros_like(V),
+                      np.zeros_like(V), out)
+    assert np.abs(out - long_way).max() <= 1e-11 * np.abs(long_way).max()
+    # and the factors are D-ILU's: K = (I + L̂)D̃ + (D − 2D̃) + (D̃ + U) holds by
+    # construction only if D̃ is what dilu says; a wrong Dt breaks the identity
+    out_bad = np.zeros_like(V)
+    krylov._eisenstat(F, 1.01 * Dt, Dinv, Er, graph[0], graph[1], V, np.zeros_like(V),
+                      np.zeros_like(V), out_bad)
+    assert np.abs(out_bad - long_way).max() > 1e-4 * np.abs(long_way).max()
 
 
 def test_singular_preconditioner_is_reported():
     n = 4
     pairs = [(0, 1), (1, 2), (2, 3)]
     sysm = list(block_system(n, pairs, seed=2))
-    sysm[0][0] = 0.0        # the first diagonal block zero: BILU(0) has no pivot there
+    sysm[0][0] = 0.0        # the first diagonal block zero: D-ILU has no pivot there
     graph = _particle_graph(sysm[3], sysm[4], n)
     X, its, ok = krylov.gmres(*sysm, *graph, np.ones((3, n, 6)), 1e-6, 50)
     assert not ok and its == 0
