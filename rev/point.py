@@ -280,14 +280,6 @@ def _norm(c6, params: RevParams, columns):
     return np.linalg.norm(c6[np.ix_(cols, cols)])
 
 
-def _affine_norm(trial, params: RevParams, columns):
-    """The affine tangent's norm, of the same part as :func:`_norm`."""
-    from . import tangent as tangents
-    if params.tangent_solver == "direct":
-        return tangents.affine_norm(trial)
-    return tangents.affine_norm(trial, columns=columns)
-
-
 def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float, columns):
     """(C6, extra DEM steps, status) of the chosen operator."""
     if params.tangent == "perturbation":
@@ -305,22 +297,30 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
             refined = params.sliding_band > 0 or params.coulomb_coupling
             solve = {"solver": params.tangent_solver, "tol": params.tangent_tol,
                      "columns": columns}
-            c6 = tangents.condensed_tangent(trial, damaging=damaging, sliding=sliding,
-                                            cone_band=params.sliding_band,
-                                            coulomb_coupling=params.coulomb_coupling,
-                                            **solve)
-            # the refined sliding branch is non-associated: K_uu can come near a singular
-            # point and the condensation returns nonsense (once in 15 states, 366 % off
-            # against FD: bench/tangent_fd.md). A condensed stiffness relaxes the particles,
-            # so it is not stiffer than the affine one; where it is, the standard branch.
-            # (The iterative solver fills the asked columns only: compared on their
-            # principal block. At 1000 spheres it rejected a refined tangent whose C_xx
-            # was 11 % above the affine one, which the full-norm check let through.)
-            if refined and not (np.all(np.isfinite(c6))
-                                and _norm(c6, params, columns)
-                                <= _affine_norm(trial, params, columns)):
-                c6 = tangents.condensed_tangent(trial, damaging=damaging, sliding=sliding,
-                                                **solve)
+            branch = {"damaging": damaging, "sliding": sliding,
+                      "cone_band": params.sliding_band,
+                      "coulomb_coupling": params.coulomb_coupling}
+            if not refined:
+                c6 = tangents.condensed_tangent(trial, **branch, **solve)
+            else:
+                # the refined sliding branch is non-associated: K_uu can come near a
+                # singular point and the condensation returns nonsense (once in 15 states,
+                # 366 % off against FD: bench/tangent_fd.md). A condensed stiffness relaxes
+                # the particles, so it is not stiffer than the affine one; where it is, the
+                # standard branch. (The iterative solver fills the asked columns only:
+                # compared on their principal block, :func:`_norm`. At 1000 spheres it
+                # rejected a refined tangent whose C_xx was 11 % above the affine one,
+                # which the full-norm check let through.) The affine norm comes from the
+                # same geometry pass as the tangent.
+                part = None if params.tangent_solver == "direct" else columns
+                c6, affine = tangents.condensed_tangent_and_affine_norm(
+                    trial, norm_columns=part, **branch, **solve)
+                finite = np.all(np.isfinite(c6))
+                if finite and affine is None:
+                    raise tangents.NoContactNetwork("no affine network to check against")
+                if not (finite and _norm(c6, params, columns) <= affine):
+                    c6 = tangents.condensed_tangent(trial, damaging=damaging,
+                                                    sliding=sliding, **solve)
     except (tangents.NoContactNetwork, np.linalg.LinAlgError):
         return np.zeros((6, 6)), 0, RevStatus.TANGENT_FAILED
     return c6, 0, RevStatus.OK

@@ -70,6 +70,7 @@ from .krylov import gmres
 from .neighbors import cell_list_pairs, transfer_history
 
 __all__ = ["NoContactNetwork", "affine_tangent", "affine_norm", "condensed_tangent",
+           "condensed_tangent_and_affine_norm",
            "voigt6_to_tensor", "bond_stiffness", "VOIGT_PAIRS"]
 
 #: (i, j) tensor indices of the six 3D Voigt components (xx, yy, zz, yz, xz, xy)
@@ -122,12 +123,16 @@ def _projector(n):
 
 
 def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SURFACE_TOL,
-                  damaging=None, sliding=None, cone_band=0.0, coulomb_coupling=False):
+                  damaging=None, sliding=None, cone_band=0.0, coulomb_coupling=False,
+                  with_affine=False):
     """All interactions with their stiffness: i, j (M,), d, n (M,3), lever arms ri, rj (M,),
     k (M,3,3) (dF_i = k·Δ). Contacts first, then intact bonds. ``sliding``: bool per
-    Verlet pair of ``a`` (the contacts the Coulomb cap hit), replacing the |t| ≥ μFn test."""
+    Verlet pair of ``a`` (the contacts the Coulomb cap hit), replacing the |t| ≥ μFn test.
+    ``with_affine``: two more, d and k of the interactions as ``affine=True`` lists them
+    (the same bits), from the same geometry pass."""
     c = a.contact
     out = []
+    aff = []
     pi, pj, tang = _pairs(a)
     if sliding is not None:
         sliding = np.asarray(sliding, bool).reshape(-1)
@@ -145,6 +150,8 @@ def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SUR
             nn = n[:, :, None] * n[:, None, :]
             P = _projector(n)
             k = c.kn * nn + c.kt * P
+            if with_affine:
+                aff.append((d, k.copy()))
             if not affine and include_sliding:
                 fmax = c.friction * c.kn * (rsum[touch] - dist)
                 t2 = np.einsum("mk,mk->m", t, t)
@@ -182,11 +189,23 @@ def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SUR
             rj = 0.5 * (dist - a.radius[i] + a.radius[j])
             keep = np.any(k != 0.0, axis=(1, 2))
             out.append((i[keep], j[keep], d[keep], n[keep], ri[keep], rj[keep], k[keep]))
+            if with_affine:
+                ks = bond_stiffness(n, opening, a.bond_disp[alive], a.bond_chi[alive],
+                                    a.bond_damage[alive], b, consistent=False)
+                keep = np.any(ks != 0.0, axis=(1, 2))
+                aff.append((d[keep], ks[keep]))
     if not out or sum(x[0].size for x in out) == 0:
-        raise NoContactNetwork(
-            "REV tangent: the assembly has no contact and no intact bond (a dilute gas or "
-            "every bond broken) — there is no contact network to give a tangent")
-    return tuple(np.concatenate([x[m] for x in out]) for m in range(7))
+        raise NoContactNetwork(_NO_NETWORK)
+    lists = tuple(np.concatenate([x[m] for x in out]) for m in range(7))
+    if not with_affine:
+        return lists
+    if not aff or sum(x[0].shape[0] for x in aff) == 0:
+        return lists + (None, None)   # affine=True would raise NoContactNetwork
+    return lists + tuple(np.concatenate([x[m] for x in aff]) for m in range(2))
+
+
+_NO_NETWORK = ("REV tangent: the assembly has no contact and no intact bond (a dilute gas or "
+               "every bond broken) — there is no contact network to give a tangent")
 
 
 def bond_stiffness(n, opening, disp, chi, damage, bonds, *, consistent=True,
@@ -308,12 +327,17 @@ def affine_norm(assembly, columns=None) -> float:
     tangent (:func:`rev.point.form_tangent`'s check of the refined sliding branch), where
     three-operand einsum was 5 ms of a 300-sphere tangent."""
     B, k = _affine_terms(assembly)
+    return _affine_norm_of(B, k, assembly.volume, columns)
+
+
+def _affine_norm_of(B, k, volume, columns):
+    """:func:`affine_norm` from B_E (M,3,6) and k (M,3,3)."""
     kB = np.matmul(k, B)                                   # (M,3,6)
     C = B.reshape(-1, 6).T @ kB.reshape(-1, 6)
     if columns is not None:
         cols = np.asarray(columns, np.int64)
         C = C[np.ix_(cols, cols)]
-    return float(np.linalg.norm(C)) / assembly.volume
+    return float(np.linalg.norm(C)) / volume
 
 
 # ------------------------------------------------------------- block assembly (numba)
@@ -807,14 +831,22 @@ def _residual(X, diag, k_ab, k_ba, k_ue, pair_a, pair_b):
 
 # ------------------------------------------------------------------- the operator
 def _blocks(a, include_sliding, include_damage, surface_tol=SURFACE_TOL, damaging=None,
-            sliding=None, cone_band=0.0, coulomb_coupling=False):
+            sliding=None, cone_band=0.0, coulomb_coupling=False, affine_columns=False):
     """The REV stiffness in 6×6 blocks (see :func:`_assemble_blocks`) with its pairs:
-    (diag, k_ab, k_ba, k_ue, k_eu, k_ee, pair_a, pair_b)."""
-    i, j, d, n, ri, rj, k = _interactions(a, affine=False, include_sliding=include_sliding,
-                                          include_damage=include_damage,
-                                          surface_tol=surface_tol, damaging=damaging,
-                                          sliding=sliding, cone_band=cone_band,
-                                          coulomb_coupling=coulomb_coupling)
+    (diag, k_ab, k_ba, k_ue, k_eu, k_ee, pair_a, pair_b); and, unless ``affine_columns``
+    is False, :func:`affine_norm` (``columns=affine_columns``) from the same geometry
+    pass as a ninth."""
+    lists = _interactions(a, affine=False, include_sliding=include_sliding,
+                          include_damage=include_damage, surface_tol=surface_tol,
+                          damaging=damaging, sliding=sliding, cone_band=cone_band,
+                          coulomb_coupling=coulomb_coupling,
+                          with_affine=affine_columns is not False)
+    i, j, d, n, ri, rj, k = lists[:7]
+    extra = ()
+    if affine_columns is not False:
+        extra = (None if lists[7] is None else
+                 _affine_norm_of(_strain_operator(lists[7]), lists[8], a.volume,
+                                 affine_columns),)
     N = a.n_particles
     i = i.astype(np.int64)
     j = j.astype(np.int64)
@@ -823,7 +855,7 @@ def _blocks(a, include_sliding, include_damage, surface_tol=SURFACE_TOL, damagin
     blocks = _assemble_blocks(i, j, np.ascontiguousarray(d), np.ascontiguousarray(n), ri,
                               rj, np.ascontiguousarray(k), pair_of.reshape(-1).astype(np.int64),
                               N, pairs.size)
-    return blocks + (pairs // N, pairs % N)
+    return blocks + (pairs // N, pairs % N) + extra
 
 
 def _particle_graph(pair_a, pair_b, n_particles):
@@ -889,10 +921,35 @@ def condensed_tangent(assembly, *, include_sliding: bool = True,
     bonds. Raises :class:`NoContactNetwork` without contacts and bonds, and
     ``numpy.linalg.LinAlgError`` when K_uu cannot be factorised.
     """
-    a = assembly
-    diag, k_ab, k_ba, k_ue, k_eu, k_ee, pair_a, pair_b = _blocks(
-        a, include_sliding, include_damage, damage_surface_tol, damaging, sliding, cone_band,
-        coulomb_coupling)
+    return _condensed(assembly, include_sliding, include_damage, damage_surface_tol,
+                      damaging, sliding, cone_band, coulomb_coupling, solver, tol, columns,
+                      False)[0]
+
+
+def condensed_tangent_and_affine_norm(assembly, *, norm_columns=None, **kwargs):
+    """(:func:`condensed_tangent` (``kwargs``), :func:`affine_norm` (``columns =
+    norm_columns``)): the same bits as the two calls, the interactions' geometry formed
+    once (the refined sliding branch's check, :func:`rev.point.form_tangent`, needs
+    both on every call). The norm is None where :func:`affine_norm` would raise
+    :class:`NoContactNetwork` (no contact and no bond with a secant stiffness)."""
+    kw = {"include_sliding": True, "include_damage": True,
+          "damage_surface_tol": SURFACE_TOL, "damaging": None, "sliding": None,
+          "cone_band": 0.0, "coulomb_coupling": False, "solver": "direct",
+          "tol": ITERATIVE_TOL, "columns": None}
+    unknown = set(kwargs) - set(kw)
+    if unknown:
+        raise TypeError(f"unknown keyword(s) {sorted(unknown)}")
+    kw.update(kwargs)
+    return _condensed(assembly, affine_columns=norm_columns, **kw)
+
+
+def _condensed(a, include_sliding, include_damage, damage_surface_tol, damaging, sliding,
+               cone_band, coulomb_coupling, solver, tol, columns, affine_columns):
+    """(C6, the affine norm of :func:`_blocks`'s ``affine_columns`` or None)."""
+    blocks = _blocks(a, include_sliding, include_damage, damage_surface_tol, damaging,
+                     sliding, cone_band, coulomb_coupling, affine_columns)
+    diag, k_ab, k_ba, k_ue, k_eu, k_ee, pair_a, pair_b = blocks[:8]
+    anorm = blocks[8] if len(blocks) > 8 else None
     N = a.n_particles
     d = np.diagonal(diag, axis1=1, axis2=2)                     # (N,6)
     scale = np.max(np.abs(d), axis=0)                           # per DOF kind
@@ -900,7 +957,7 @@ def condensed_tangent(assembly, *, include_sliding: bool = True,
     pin = int(np.argmax(d[:, :3].sum(axis=1)))
     live[pin, :3] = False
     if not live.any():
-        return k_ee / a.volume
+        return k_ee / a.volume, anorm
     _drop_dofs(live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b)
     if solver == "iterative":
         cols = np.arange(6) if columns is None else np.asarray(columns, np.int64)
@@ -908,11 +965,11 @@ def condensed_tangent(assembly, *, include_sliding: bool = True,
         if schur is not None:
             c6 = np.zeros((6, 6))
             c6[:, cols] = (k_ee[:, cols] + schur) / a.volume
-            return c6
+            return c6, anorm
     elif solver != "direct":
         raise ValueError(f"solver must be 'direct' or 'iterative', got {solver!r}")
     schur = _solve(live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b)
-    return (k_ee + schur) / a.volume
+    return (k_ee + schur) / a.volume, anorm
 
 
 def _regularised(live, diag, factor):

@@ -244,13 +244,29 @@ def test_the_refined_branch_check_compares_the_block_each_solver_fills(bonded_re
     """Direct: the whole 6×6 (the check as it always was); iterative: the principal block
     of the asked columns, the only part it fills — compared with the same part of the
     affine tangent."""
-    from rev.point import _affine_norm, _norm
-    from rev.tangent import affine_norm
+    from rev.point import _norm
     c6 = np.arange(36.0).reshape(6, 6)
     direct, it = RevParams(), RevParams(tangent_solver="iterative")
     assert _norm(c6, direct, PLANE) == np.linalg.norm(c6)
     assert _norm(c6, it, PLANE) == np.linalg.norm(c6[np.ix_(PLANE, PLANE)])
     assert _norm(c6, it, PLANE) < _norm(c6, direct, PLANE)
-    assert _affine_norm(bonded_rev, direct, PLANE) == affine_norm(bonded_rev)
-    assert _affine_norm(bonded_rev, it, PLANE) == affine_norm(bonded_rev, columns=PLANE)
-    assert _affine_norm(bonded_rev, it, PLANE) < affine_norm(bonded_rev)
+
+
+@pytest.mark.parametrize("solver", ["direct", "iterative"])
+@pytest.mark.parametrize("norm_columns", [None, PLANE])
+def test_tangent_and_affine_norm_from_one_pass_are_the_two_calls(damaging_state, solver,
+                                                                 norm_columns):
+    """The refined branch's check takes C and the affine norm from one geometry pass: the
+    same bits as condensed_tangent and affine_norm called apart, on a damaging, sliding
+    state with the refined branch's settings."""
+    from rev.tangent import affine_norm, condensed_tangent_and_affine_norm
+    committed, r = damaging_state
+    a = r.trial
+    damaging = a.bond_chi > committed.bond_chi
+    kw = dict(damaging=damaging, sliding=a.sliding.astype(bool), cone_band=0.1,
+              coulomb_coupling=True, solver=solver, columns=PLANE)
+    c6, anorm = condensed_tangent_and_affine_norm(a, norm_columns=norm_columns, **kw)
+    assert np.array_equal(c6, condensed_tangent(a, **kw))
+    assert anorm == affine_norm(a, columns=norm_columns)
+    with pytest.raises(TypeError, match="unknown keyword"):
+        condensed_tangent_and_affine_norm(a, colums=PLANE)
