@@ -82,7 +82,7 @@ class RevParams:
     # condensed tangent, how K_uu X = K_uE is solved: "direct" (multifrontal LU, C to
     # round-off) or "iterative" (D-ILU-preconditioned GMRES for the columns the caller
     # needs, to the relative residual tangent_tol; the direct path where it does not
-    # converge): 2-3x cheaper at 300 spheres, ~10x at 1000 (bench/tangent.md)
+    # converge): 3x cheaper at 300 spheres, 6x at 1000 (bench/tangent.md)
     tangent_solver: str = "direct"
     tangent_tol: float = 1e-4
     inertial_number: float = 1e-3    # sets the DEM steps of a strain increment
