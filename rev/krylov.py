@@ -14,10 +14,11 @@ the diagonal blocks only, particles in their own order), applied in Eisenstat's 
 form (:func:`_eisenstat`): because the preconditioner's off-diagonal blocks are K_uu's
 own, an iteration costs one sweep each way and no product by K_uu.
 
-Measured (``bench/tangent.md``), against the block ILU(0) with right preconditioning
-that it replaced (fill kept on the off-diagonal pattern too): about 10 % more
-iterations (34 against 31 at 300 spheres, 50 against 46 at 1000) at a third less per
-iteration, 15 % less time on the same captured states; 25–85 iterations to 1e-4,
+Measured (``bench/tangent.md``, ``bench/krylov_pair.py``), against the block ILU(0) with
+right preconditioning that it replaced (fill kept on the off-diagonal pattern too), on
+the 20 systems of a 300- and a 1000-sphere REV's path: 33.5 against 30.6 iterations (300
+spheres), 46.2 against 45.5 (1000), at a third less per iteration: 0.83× and 0.79× the
+time; 25–85 iterations to 1e-4,
 growing slowly with N, where the factorisation's flops grow as N^2.3. Block Jacobi
 needs about three times as many. A two-level variant (rigid-body modes of 2-hop
 aggregates as a coarse space) cut the iterations by 40 % at 1000 spheres but its coarse
@@ -45,9 +46,11 @@ __all__ = ["dilu", "matvec", "gmres"]
 RESTART = 200
 #: a cycle stops when the split system's residual estimate has fallen by SPLIT_MARGIN ×
 #: the reduction the true residual needs (the two norms' ratio moves during the
-#: iteration); the true residual is then checked and a short cycle follows where it is
-#: not yet below tol. On 40 captured 300- and 1000-sphere states, at 1.0 none needed the
-#: second cycle (true residual 0.5–0.9 tol); 0.7 cost 7 % more iterations
+#: iteration); the true residual is then checked and another cycle follows where it is
+#: not yet below tol. On the 40 systems of a 300- and a 1000-sphere path, at 1.0 the
+#: first cycle left the true residual at 0.45–0.9 tol on 38 and above tol on 2 (one of
+#: them 92 tol: a preconditioner that amplifies the right-hand side 140-fold); 0.7 cost
+#: 7 % more iterations in all. (A compile-time constant of the jitted gmres.)
 SPLIT_MARGIN = 1.0
 
 
@@ -192,7 +195,9 @@ def _forward(F, adj_ptr, adj_q, V, Z):
 
 @njit(cache=True)
 def _backward(F, Dinv, adj_ptr, adj_q, V, Z):
-    """Z = (D̃ + U)⁻¹V for V, Z (m, N, 6), m a multiple of 3, three columns at a time."""
+    """Z = (D̃ + U)⁻¹V for V, Z (m, N, 6), m a multiple of 3, three columns at a time.
+    (:func:`_forward`'s mirror, kept apart: one kernel with a direction flag ran both
+    sweeps 30 % slower.)"""
     m = V.shape[0]
     N = V.shape[1]
     y0 = np.empty(6)
@@ -367,7 +372,8 @@ def gmres(diag, k_ab, k_ba, pair_a, pair_b, adj_ptr, adj_q, adj_pair, adj_first,
     ‖B_c − K_uu X_c‖₂ ≤ tol·‖B_c‖₂ for every column c, the true residual (recomputed
     after every cycle; a cycle whose estimate met its target but whose true residual did
     not is followed by another from that residual; a column with B_c = 0 has X_c = 0); a
-    preconditioner with a singular pivot block returns at once, not converged."""
+    preconditioner with a singular pivot block returns at once, not converged, and so
+    does a split residual that is not finite or a cycle that cannot take a step."""
     m_in = B.shape[0]
     N = B.shape[1]
     n = 6 * N
@@ -401,14 +407,19 @@ def gmres(diag, k_ab, k_ba, pair_a, pair_b, adj_ptr, adj_q, adj_pair, adj_first,
         if total >= max_it:
             break
         # the split residual (I + L̂)⁻¹R, and its target: the reduction the true residual
-        # needs, with a margin (SPLIT_MARGIN) for the two norms' ratio moving
+        # needs, times SPLIT_MARGIN
         _forward(F, adj_ptr, adj_q, R.reshape(m, N, 6), Rh3)
         Rh = Rh3.reshape(m, n)
+        if not np.all(np.isfinite(Rh)):           # the sweep overflowed: no Krylov space
+            return X[:m_in], total, False
         for c in range(m):
             if active[c]:
                 target[c] = SPLIT_MARGIN * tol * bnorm[c] * np.sqrt(np.dot(Rh[c], Rh[c])) / rn[c]
-        total += _cycle(F, Dt, Dinv, Er, adj_ptr, adj_q, Rh, target, active, X,
-                        min(restart, max_it - total))
+        its = _cycle(F, Dt, Dinv, Er, adj_ptr, adj_q, Rh, target, active, X,
+                     min(restart, max_it - total))
+        if its == 0:                              # nothing to iterate on (β = 0): stuck
+            return X[:m_in], total, False
+        total += its
         R = (B - matvec(X, diag, k_ab, k_ba, pair_a, pair_b)).reshape(m, n)
         for c in range(m):
             if not np.all(np.isfinite(R[c])):

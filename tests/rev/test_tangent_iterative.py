@@ -4,9 +4,10 @@ replaced SuperLU implementation in test_tangent_fast.py.
 
 The oracles: dense ``numpy.linalg.solve`` for the Krylov solver on small block systems;
 the block D-ILU is the exact LU on a tree-shaped particle graph numbered leaves first (no
-fill to drop), so there it solves in one application; Eisenstat's form of the
-preconditioned operator against the product it replaces; on REV states the direct tangent, to a distance that follows
-the tolerance; the fallback to the direct path gives its bits.
+fill to drop), so there it solves in one application; its diagonal blocks against the
+incomplete elimination formed densely; Eisenstat's form of the preconditioned operator
+against the product it replaces; on REV states the direct tangent, to a distance that
+follows the tolerance; the fallback to the direct path gives its bits.
 """
 import numpy as np
 import pytest
@@ -113,6 +114,88 @@ def test_dilu_is_exact_on_a_tree():
     Zc = _precondition(Fc, Dc, gc, V)
     exact_c = np.linalg.solve(dense(*sysc), V.reshape(3, -1).T).T
     assert np.abs(Zc.reshape(3, -1) - exact_c).max() > 1e-6 * np.abs(exact_c).max()
+
+
+def test_dilu_diagonal_blocks_are_the_incomplete_elimination():
+    """D̃_i = K_ii − Σ_{k<i, k~i} K_ik D̃_k⁻¹ K_ki, formed densely on a graph with cycles,
+    and the lower factor's blocks L̂_ik = K_ik D̃_k⁻¹."""
+    n = 12
+    rng = np.random.default_rng(5)
+    pairs = sorted({(int(min(a, b)), int(max(a, b)))
+                    for a, b in rng.integers(0, n, (30, 2)) if a != b})
+    sysm = block_system(n, pairs, seed=6, asym=0.3)
+    K = dense(*sysm)
+    blk = lambda i, j: K[6 * i:6 * i + 6, 6 * j:6 * j + 6]
+    graph = _particle_graph(sysm[3], sysm[4], n)
+    F, Dt, Dinv, Er = krylov.dilu(sysm[0], sysm[1], sysm[2], *graph)
+    ref = []
+    for i in range(n):
+        W = blk(i, i).copy()
+        for k in range(i):
+            if np.any(blk(i, k)):
+                W -= blk(i, k) @ np.linalg.inv(ref[k]) @ blk(k, i)
+        ref.append(W)
+    ref = np.array(ref)
+    assert np.abs(Dt - ref).max() <= 1e-12 * np.abs(ref).max()
+    assert np.abs(Er - (sysm[0] - 2 * ref)).max() <= 1e-12 * np.abs(ref).max()
+    ptr, nbr = graph[0], graph[1]
+    for i in range(n):
+        for e in range(ptr[i], ptr[i + 1]):
+            j = nbr[e]
+            want = blk(i, j) @ np.linalg.inv(ref[j]) if j < i else blk(i, j)
+            assert np.abs(F[e] - want).max() <= 1e-10 * np.abs(want).max()
+
+
+def _lattice(n, lower, seed):
+    """Blocks on a chain with second neighbours (cycles), lower blocks of size ``lower``."""
+    rng = np.random.default_rng(seed)
+    pa = np.concatenate([np.arange(n - 1), np.arange(n - 2)])
+    pb = np.concatenate([np.arange(1, n), np.arange(2, n)])
+    o = np.lexsort((pb, pa))
+    pa, pb = pa[o].astype(np.int64), pb[o].astype(np.int64)
+    diag = np.array([np.eye(6) + 0.1 * rng.standard_normal((6, 6)) for _ in range(n)])
+    return (diag, 0.2 * rng.standard_normal((pa.size, 6, 6)),
+            lower * rng.standard_normal((pa.size, 6, 6)), pa, pb)
+
+
+def test_a_cycle_short_of_the_true_tolerance_is_followed_by_another():
+    """Where the preconditioner amplifies the right-hand side (here ~5×), the split
+    residual's target can be met while the true residual is not: the first cycle alone
+    leaves it above tol, gmres goes on and meets it."""
+    n, tol = 40, 1e-4
+    sysm = _lattice(n, 0.2, seed=2)
+    graph = _particle_graph(sysm[3], sysm[4], n)
+    B = np.random.default_rng(12).standard_normal((3, n, 6))
+    F, Dt, Dinv, Er = krylov.dilu(sysm[0], sysm[1], sysm[2], *graph)
+    Rh = np.zeros_like(B)
+    krylov._forward(F, graph[0], graph[1], B, Rh)
+    bn = np.linalg.norm(B.reshape(3, -1), axis=1)
+    target = krylov.SPLIT_MARGIN * tol * np.linalg.norm(Rh.reshape(3, -1), axis=1)
+    X1 = np.zeros_like(B)
+    krylov._cycle(F, Dt, Dinv, Er, graph[0], graph[1], Rh.reshape(3, -1).copy(), target,
+                  np.ones(3, bool), X1, 200)
+    first = np.linalg.norm((B - krylov.matvec(X1, *sysm)).reshape(3, -1), axis=1) / bn
+    assert first.max() > tol                  # the case this test is about
+    X, its, ok = krylov.gmres(*sysm, *graph, B, tol, 200)
+    true = np.linalg.norm((B - krylov.matvec(X, *sysm)).reshape(3, -1), axis=1) / bn
+    assert ok and true.max() <= tol
+
+
+def test_an_overflowing_preconditioner_is_reported_not_looped_on():
+    """Tiny diagonal blocks and large lower ones: (I + L̂)⁻¹ overflows the right-hand
+    side; gmres says 'not converged' (the caller takes the direct path) instead of
+    starting cycles with no Krylov space."""
+    n = 200
+    rng = np.random.default_rng(0)
+    pa = np.arange(n - 1, dtype=np.int64)
+    pb = pa + 1
+    diag = np.array([1e-3 * np.eye(6) for _ in range(n)])
+    k_ab = np.zeros((n - 1, 6, 6))
+    k_ba = rng.standard_normal((n - 1, 6, 6))
+    graph = _particle_graph(pa, pb, n)
+    X, its, ok = krylov.gmres(diag, k_ab, k_ba, pa, pb, *graph,
+                              rng.standard_normal((3, n, 6)), 1e-4, 200)
+    assert not ok and its < 200
 
 
 def test_eisenstat_form_is_the_split_preconditioned_product():
@@ -268,5 +351,28 @@ def test_tangent_and_affine_norm_from_one_pass_are_the_two_calls(damaging_state,
     c6, anorm = condensed_tangent_and_affine_norm(a, norm_columns=norm_columns, **kw)
     assert np.array_equal(c6, condensed_tangent(a, **kw))
     assert anorm == affine_norm(a, columns=norm_columns)
+
+
+def test_tangent_and_affine_norm_refuses_unknown_keywords(bonded_rev):
+    from rev.tangent import condensed_tangent_and_affine_norm
     with pytest.raises(TypeError, match="unknown keyword"):
-        condensed_tangent_and_affine_norm(a, colums=PLANE)
+        condensed_tangent_and_affine_norm(bonded_rev, colums=PLANE)
+
+
+def test_no_affine_network_to_check_against_fails_the_tangent(damaging_state, monkeypatch):
+    """A finite refined C with nothing to bound it (no contact, no bond with a secant
+    stiffness: affine_norm would raise) fails the tangent, as the separate calls did;
+    a non-finite one still falls back to the standard branch without the check."""
+    import rev.point as point
+    committed, r = damaging_state
+    params = RevParams(particles=150, chi_star=2.0)
+    assert params.sliding_band > 0                       # the refined branch is on
+    out = {}
+    monkeypatch.setattr(tangent, "condensed_tangent_and_affine_norm",
+                        lambda *a, **k: (out["c6"], None))
+    out["c6"] = np.eye(6)
+    _, _, status = point._tangent(committed, r.trial, None, r.stress, params, 1e6, PLANE)
+    assert status == rev.RevStatus.TANGENT_FAILED
+    out["c6"] = np.full((6, 6), np.nan)
+    c6, _, status = point._tangent(committed, r.trial, None, r.stress, params, 1e6, PLANE)
+    assert status == rev.RevStatus.OK and np.all(np.isfinite(c6))
