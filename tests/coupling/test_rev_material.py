@@ -228,7 +228,8 @@ def test_a_tangent_that_cannot_be_formed_is_a_failed_gauss_point(monkeypatch):
     def singular(*_, **__):
         raise tangent.NoContactNetwork("no contact network (test)")
 
-    monkeypatch.setattr(tangent, "condensed_tangent", singular)
+    # both entries of the condensed tangent (the refined branch's checked one included)
+    monkeypatch.setattr(tangent, "_condensed", singular)
     _, _, status, _ = cells.evaluate(np.array([[-1e-4, 0.0, 0.0]] * 2))
     np.testing.assert_array_equal(status, [RevStatus.TANGENT_FAILED] * 2)
 
@@ -342,7 +343,7 @@ def test_respond_without_columns_does_no_tangent_work(monkeypatch):
     from rev import tangent
     params = RevParams(particles=40, realizations=1, seed=5, tangent="condensed")
     prepared = point.prepare_realization(params, 0, SIGMA0)
-    monkeypatch.setattr(tangent, "condensed_tangent", lambda *_, **__: 1 / 0)
+    monkeypatch.setattr(tangent, "_condensed", lambda *_, **__: 1 / 0)  # any condensation
     r = rev.respond(prepared, strain_to_tensor(np.array([-1e-4, 0.0, 0.0])), params,
                     columns=())
     assert r.status == RevStatus.OK and np.all(np.isnan(r.tangent))
