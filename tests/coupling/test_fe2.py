@@ -140,6 +140,42 @@ def test_modified_newton_serial_and_mpi_runs_are_bitwise_identical(tmp_path):
 
 
 @pytest.mark.mpi
+def test_iterative_tangent_serial_and_mpi_runs_are_bitwise_identical(tmp_path):
+    """tangent_solver = "iterative" keeps no state between calls: a 2-rank run gives the
+    serial run's bits (and the tangents it forms differ from the direct solver's, so the
+    setting is live)."""
+    text = tiny_case(tangent="condensed", strain=-0.003)
+    assert 'tangent = "condensed"' in text
+    cases = {"iterative": text.replace('tangent = "condensed"', 'tangent = "condensed"\n'
+                                       'tangent_solver = "iterative"'),
+             "direct": text}
+    outs = {}
+    for key, n in (("iterative", 1), ("iterative", 2), ("direct", 1)):
+        case = tmp_path / f"{key}.toml"
+        case.write_text(cases[key])
+        out = tmp_path / f"{key}{n}"
+        args = ["run", str(case), "--out", str(out), "--quiet"]
+        proc = subprocess.run([sys.executable, "-m", "coupling.cli"] + args,
+                              capture_output=True, text=True, timeout=300) if n == 1 \
+            else mpirun(n, args)
+        assert proc.returncode == 0, proc.stderr
+        outs[key, n] = out
+    assert load_case(outs["iterative", 1] / "case.toml")["material"]["tangent_solver"] \
+        == "iterative"
+    timing = {"wall_time", "t_material", "t_assembly_solve"}
+    for name in ("steps.csv", "newton.csv", "attempts.csv"):
+        assert read_csv(outs["iterative", 2] / name, timing) == \
+            read_csv(outs["iterative", 1] / name, timing), name
+    ref = fields(outs["iterative", 1] / "fields.h5")
+    other = fields(outs["iterative", 2] / "fields.h5")
+    for key, value in ref.items():
+        if not key.endswith("_seconds"):
+            np.testing.assert_array_equal(other[key], value, err_msg=key)
+    direct = read_csv(outs["direct", 1] / "newton.csv", timing)
+    assert direct != read_csv(outs["iterative", 1] / "newton.csv", timing)
+
+
+@pytest.mark.mpi
 def test_an_error_on_a_worker_rank_ends_the_run_with_its_gauss_point(tmp_path):
     case = tmp_path / "case.toml"
     case.write_text(tiny_case())
