@@ -67,14 +67,15 @@ def capture(n: int, seed: int):
     return systems
 
 
-def solve_with(mod, system):
+def gmres_args(system):
+    """The arguments of ``gmres`` for a captured system (both modules take the same), and
+    K_Eu to form the relaxation term S = −K_Eu X."""
     live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b, cols, tol = system
     dreg = tangent._regularised(live, diag, 1.0)
     rhs = np.ascontiguousarray(k_ue[:, :, cols].transpose(2, 0, 1))
     graph = tangent._particle_graph(pair_a, pair_b, diag.shape[0])
-    args = (dreg, k_ab, k_ba, pair_a, pair_b, *graph, rhs, float(tol),
-            tangent.ITERATIVE_MAX_IT)
-    return args, -np.einsum("pab,cpb->ac", k_eu, mod.gmres(*args)[0])
+    return (dreg, k_ab, k_ba, pair_a, pair_b, *graph, rhs, float(tol),
+            tangent.ITERATIVE_MAX_IT), k_eu
 
 
 def main(argv=None) -> int:
@@ -97,10 +98,11 @@ def main(argv=None) -> int:
             systems = capture(n, a.seed)
             print(f"\n  N  call  ref its  ref ms  this its  this ms  |dS|/|S|")
             for c, system in enumerate(systems):
+                args, k_eu = gmres_args(system)
                 best, out = {}, {}
-                for name, mod in mods:
-                    args, schur = solve_with(mod, system)
-                    out[name] = (mod.gmres(*args)[1], schur)
+                for name, mod in mods:                  # the answer, and a warm-up
+                    X, iterations, _ = mod.gmres(*args)
+                    out[name] = (iterations, -np.einsum("pab,cpb->ac", k_eu, X))
                     best[name] = np.inf
                 for r in range(a.reps):
                     for name, mod in (mods if r % 2 == 0 else mods[::-1]):

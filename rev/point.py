@@ -268,15 +268,21 @@ def _perturbation_tangent(committed, strain, sigma, params: RevParams, pressure:
     return c6, extra, RevStatus.OK
 
 
+def _checked_block(params: RevParams, columns):
+    """The part of a condensed tangent that the refined sliding branch's check compares
+    with the same part of the affine one: all of it (None) for the direct solver, which
+    fills all six columns (the check as it always was); the asked rows and columns for
+    the iterative one (the block a plane-strain caller uses; a principal block, so the
+    bound of a relaxed stiffness by the affine one holds for it too)."""
+    return None if params.tangent_solver == "direct" else columns
+
+
 def _norm(c6, params: RevParams, columns):
-    """The norm of a condensed tangent that the refined sliding branch's check compares:
-    of all of it for the direct solver (which fills all six columns: the check as it
-    always was), of the block of the asked rows and columns for the iterative one (the
-    block a plane-strain caller uses; a principal block, so the bound of a relaxed
-    stiffness by the affine one holds for it too)."""
-    if params.tangent_solver == "direct":
+    """The norm of :func:`_checked_block` of a condensed tangent."""
+    part = _checked_block(params, columns)
+    if part is None:
         return np.linalg.norm(c6)
-    cols = np.asarray(columns, np.int64)
+    cols = np.asarray(part, np.int64)
     return np.linalg.norm(c6[np.ix_(cols, cols)])
 
 
@@ -312,9 +318,8 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
                 # rejected a refined tangent whose C_xx was 11 % above the affine one,
                 # which the full-norm check let through.) The affine norm comes from the
                 # same geometry pass as the tangent.
-                part = None if params.tangent_solver == "direct" else columns
                 c6, affine = tangents.condensed_tangent_and_affine_norm(
-                    trial, norm_columns=part, **branch, **solve)
+                    trial, norm_columns=_checked_block(params, columns), **branch, **solve)
                 finite = np.all(np.isfinite(c6))
                 if finite and affine is None:
                     raise tangents.NoContactNetwork("no affine network to check against")

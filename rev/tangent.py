@@ -60,6 +60,8 @@ particles at N = 300, 280 at N = 1000) dominates.
 """
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -914,8 +916,8 @@ def condensed_tangent(assembly, *, include_sliding: bool = True,
     (all six when None) by D-ILU-preconditioned GMRES (:mod:`rev.krylov`) to the
     relative residual ``tol``; the other columns of C are zero. Where GMRES does not
     converge in :data:`ITERATIVE_MAX_IT` iterations, the direct path above answers
-    (all six columns). C differs from the direct one by ≈ 0.1·tol relative
-    (``bench/tangent.md``).
+    (all six columns). C differs from the direct one by ≈ 0.1·tol relative on most
+    states, up to ≈ 2·tol where K_uu is ill-conditioned (``bench/tangent.md``).
 
     Symmetric for a sticking network with secant bonds; non-symmetric with damaging
     bonds. Raises :class:`NoContactNetwork` without contacts and bonds, and
@@ -932,16 +934,18 @@ def condensed_tangent_and_affine_norm(assembly, *, norm_columns=None, **kwargs):
     once (the refined sliding branch's check, :func:`rev.point.form_tangent`, needs
     both on every call). The norm is None where :func:`affine_norm` would raise
     :class:`NoContactNetwork` (no contact and no bond with a secant stiffness)."""
-    kw = {"include_sliding": True, "include_damage": True,
-          "damage_surface_tol": SURFACE_TOL, "damaging": None, "sliding": None,
-          "cone_band": 0.0, "coulomb_coupling": False, "solver": "direct",
-          "tol": ITERATIVE_TOL, "columns": None}
-    unknown = set(kwargs) - set(kw)
+    unknown = set(kwargs) - set(_CONDENSED_DEFAULTS)
     if unknown:
         raise TypeError(f"unknown keyword(s) {sorted(unknown)}")
-    kw.update(kwargs)
-    return _condensed(assembly, affine_columns=norm_columns, **kw)
+    return _condensed(assembly, affine_columns=norm_columns,
+                      **{**_CONDENSED_DEFAULTS, **kwargs})
 
+
+
+#: condensed_tangent's keywords with their defaults (the one place they are written)
+_CONDENSED_DEFAULTS = {name: p.default for name, p in
+                       inspect.signature(condensed_tangent).parameters.items()
+                       if p.kind is inspect.Parameter.KEYWORD_ONLY}
 
 def _condensed(a, include_sliding, include_damage, damage_surface_tol, damaging, sliding,
                cone_band, coulomb_coupling, solver, tol, columns, affine_columns):

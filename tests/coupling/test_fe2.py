@@ -85,33 +85,37 @@ def mpirun(n, args, env=None, timeout=300):
                           env={**os.environ, **(env or {})})
 
 
+#: the columns of the records that hold wall times (the only non-deterministic ones)
+TIMING = {"wall_time", "t_material", "t_assembly_solve"}
+
+
+def run_on(n, case, out):
+    """``fe2dem run CASE --out OUT --quiet``: a plain process for n = 1, else n ranks."""
+    args = ["run", str(case), "--out", str(out), "--quiet"]
+    proc = subprocess.run([sys.executable, "-m", "coupling.cli"] + args, capture_output=True,
+                          text=True, timeout=300) if n == 1 else mpirun(n, args)
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def assert_same_records(out, ref, what):
+    """The records of run ``out`` are those of ``ref`` bit for bit, timing aside."""
+    for name in ("steps.csv", "newton.csv", "attempts.csv"):
+        assert read_csv(out / name, TIMING) == read_csv(ref / name, TIMING), (name, what)
+    theirs, ours = fields(ref / "fields.h5"), fields(out / "fields.h5")
+    assert set(ours) == set(theirs)
+    for key, value in theirs.items():
+        if not key.endswith("_seconds"):  # wall times, the only non-deterministic fields
+            np.testing.assert_array_equal(ours[key], value, err_msg=f"{key} ({what})")
+
+
 @pytest.mark.mpi
 def test_serial_and_mpi_runs_are_bitwise_identical(tmp_path):
     case = tmp_path / "case.toml"
     case.write_text(tiny_case(strain=-0.003))
-    outs = {}
-    for n in (1, 2, 3):
-        out = tmp_path / f"n{n}"
-        if n == 1:
-            proc = subprocess.run([sys.executable, "-m", "coupling.cli", "run", str(case),
-                                   "--out", str(out), "--quiet"], capture_output=True, text=True,
-                                  timeout=300)
-        else:
-            proc = mpirun(n, ["run", str(case), "--out", str(out), "--quiet"])
-        assert proc.returncode == 0, proc.stderr
-        outs[n] = out
-    timing = {"wall_time", "t_material", "t_assembly_solve"}
-    for name in ("steps.csv", "newton.csv", "attempts.csv"):
-        ref = read_csv(outs[1] / name, timing)
-        for n in (2, 3):
-            assert read_csv(outs[n] / name, timing) == ref, (name, n)
-    ref = fields(outs[1] / "fields.h5")
+    outs = {n: run_on(n, case, tmp_path / f"n{n}") for n in (1, 2, 3)}
     for n in (2, 3):
-        other = fields(outs[n] / "fields.h5")
-        assert set(other) == set(ref)
-        for key, value in ref.items():
-            if not key.endswith("_seconds"):  # wall times, the only non-deterministic fields
-                np.testing.assert_array_equal(other[key], value, err_msg=f"{key} at -n {n}")
+        assert_same_records(outs[n], outs[1], f"-n {n}")
 
 
 @pytest.mark.mpi
@@ -120,18 +124,8 @@ def test_modified_newton_serial_and_mpi_runs_are_bitwise_identical(tmp_path):
     travel through the MPI farm as they run serially."""
     case = tmp_path / "case.toml"
     case.write_text(tiny_case(tangent="condensed", strain=-0.003) + "tangent_every = 0\n")
-    outs = {}
-    for n in (1, 2):
-        out = tmp_path / f"n{n}"
-        args = ["run", str(case), "--out", str(out), "--quiet"]
-        proc = subprocess.run([sys.executable, "-m", "coupling.cli"] + args,
-                              capture_output=True, text=True, timeout=300) if n == 1 \
-            else mpirun(n, args)
-        assert proc.returncode == 0, proc.stderr
-        outs[n] = out
-    timing = {"wall_time", "t_material", "t_assembly_solve"}
-    for name in ("steps.csv", "newton.csv", "attempts.csv"):
-        assert read_csv(outs[2] / name, timing) == read_csv(outs[1] / name, timing), name
+    outs = {n: run_on(n, case, tmp_path / f"n{n}") for n in (1, 2)}
+    assert_same_records(outs[2], outs[1], "-n 2")
     newton = read_csv(outs[1] / "newton.csv")
     assert {r["tangent_formed"] for r in newton} == {"True", "False"}
     assert all(r["tangent_formed"] == ("True" if r["iteration"] == "0" else "False")
@@ -153,26 +147,12 @@ def test_iterative_tangent_serial_and_mpi_runs_are_bitwise_identical(tmp_path):
     for key, n in (("iterative", 1), ("iterative", 2), ("direct", 1)):
         case = tmp_path / f"{key}.toml"
         case.write_text(cases[key])
-        out = tmp_path / f"{key}{n}"
-        args = ["run", str(case), "--out", str(out), "--quiet"]
-        proc = subprocess.run([sys.executable, "-m", "coupling.cli"] + args,
-                              capture_output=True, text=True, timeout=300) if n == 1 \
-            else mpirun(n, args)
-        assert proc.returncode == 0, proc.stderr
-        outs[key, n] = out
+        outs[key, n] = run_on(n, case, tmp_path / f"{key}{n}")
     assert load_case(outs["iterative", 1] / "case.toml")["material"]["tangent_solver"] \
         == "iterative"
-    timing = {"wall_time", "t_material", "t_assembly_solve"}
-    for name in ("steps.csv", "newton.csv", "attempts.csv"):
-        assert read_csv(outs["iterative", 2] / name, timing) == \
-            read_csv(outs["iterative", 1] / name, timing), name
-    ref = fields(outs["iterative", 1] / "fields.h5")
-    other = fields(outs["iterative", 2] / "fields.h5")
-    for key, value in ref.items():
-        if not key.endswith("_seconds"):
-            np.testing.assert_array_equal(other[key], value, err_msg=key)
-    direct = read_csv(outs["direct", 1] / "newton.csv", timing)
-    assert direct != read_csv(outs["iterative", 1] / "newton.csv", timing)
+    assert_same_records(outs["iterative", 2], outs["iterative", 1], "iterative, -n 2")
+    direct = read_csv(outs["direct", 1] / "newton.csv", TIMING)
+    assert direct != read_csv(outs["iterative", 1] / "newton.csv", TIMING)
 
 
 @pytest.mark.mpi
