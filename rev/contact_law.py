@@ -6,8 +6,8 @@ n = d/|d|; ``overlap`` = r_i + r_j − |d| > 0 in compression for contacts; ``op
 
 Granular part: Fn = Kn·overlap (:func:`normal_force`, repulsive); incremental
 tangential spring Ft += Kt·v_t·dt, its history first carried into the current tangent
-plane (:func:`carry`: projection, the rigid twist of the pair about n, rescaling to the
-former magnitude), then the Coulomb cap |Ft| ≤ μ·Fn (:func:`tangential_update`).
+plane (:func:`carried`: projection, the rigid twist of the pair about n, rescaling to the
+former magnitude), then the Coulomb cap |Ft| ≤ μ·Fn (:func:`tangential_force`).
 
 Cohesive part: the tangential displacement δt accumulated objectively by the same
 carrying rule (:func:`bond_shear_update`), damage by :func:`rev.damage.damage_update`
@@ -60,20 +60,18 @@ def law_params(assembly) -> LawParams:
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def carry(hist, c, n0, n1, n2, twist):
-    """Row ``c`` of a tangential history (hist (M,3): a force or a displacement) carried
-    into the current tangent plane (objective).
+def carried(t0, t1, t2, n0, n1, n2, twist):
+    """A tangential history t (a force or a displacement) carried into the current
+    tangent plane (objective).
 
     Projection removes the component along the new normal, ``twist`` (= dt·ω̄·n, the
     pair's mean spin about n) rotates it about n, and the result is rescaled to the
-    former magnitude so that rigid rotations neither create nor destroy force.
+    former magnitude so that rigid rotations neither create nor destroy force. Zero where
+    t is zero or its rotated projection vanishes. Written with selects, not branches, so
+    that a loop over contacts vectorises (:func:`rev.forces.step_forces`); the bits are
+    those of the branching form.
     """
-    t0 = hist[c, 0]
-    t1 = hist[c, 1]
-    t2 = hist[c, 2]
     mag2 = t0 * t0 + t1 * t1 + t2 * t2
-    if mag2 == 0.0:
-        return 0.0, 0.0, 0.0
     dot = t0 * n0 + t1 * n1 + t2 * n2
     t0 -= dot * n0
     t1 -= dot * n1
@@ -83,10 +81,17 @@ def carry(hist, c, n0, n1, n2, twist):
     r1 = t1 + twist * (n2 * t0 - n0 * t2)
     r2 = t2 + twist * (n0 * t1 - n1 * t0)
     new2 = r0 * r0 + r1 * r1 + r2 * r2
-    if new2 == 0.0:
-        return 0.0, 0.0, 0.0
     scale = np.sqrt(mag2 / new2)
-    return r0 * scale, r1 * scale, r2 * scale
+    zero = (mag2 == 0.0) | (new2 == 0.0)
+    return (0.0 if zero else r0 * scale, 0.0 if zero else r1 * scale,
+            0.0 if zero else r2 * scale)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def carry(hist, c, n0, n1, n2, twist):
+    """Row ``c`` of a tangential history (hist (M,3): a force or a displacement) carried
+    into the current tangent plane (:func:`carried`)."""
+    return carried(hist[c, 0], hist[c, 1], hist[c, 2], n0, n1, n2, twist)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -96,15 +101,15 @@ def normal_force(law, overlap):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def tangential_update(law, tang, c, n0, n1, n2, twist, v0, v1, v2, vn, fn):
-    """One step of the tangential spring of contact ``c``: (Ft0, Ft1, Ft2, capped).
+def tangential_force(law, h0, h1, h2, n0, n1, n2, twist, v0, v1, v2, vn, fn):
+    """One step of the tangential spring of a contact whose stored force is h [N]:
+    (Ft0, Ft1, Ft2, capped), the new force to store.
 
-    The history tang[c] (M,3) [N] is carried (:func:`carry`), incremented by
-    Kt·dt·(v − vn·n) (v the relative velocity of j w.r.t. i at the contact [m/s], vn its
-    normal part) and capped to μ·fn (Coulomb); the result is stored back into tang[c].
-    ``capped`` is True where the cap was applied (the contact slides).
+    h is carried (:func:`carried`), incremented by Kt·dt·(v − vn·n) (v the relative
+    velocity of j w.r.t. i at the contact [m/s], vn its normal part) and capped to μ·fn
+    (Coulomb). ``capped`` is True where the cap was applied (the contact slides).
     """
-    t0, t1, t2 = carry(tang, c, n0, n1, n2, twist)
+    t0, t1, t2 = carried(h0, h1, h2, n0, n1, n2, twist)
     t0 += law.kt * law.dt * (v0 - vn * n0)
     t1 += law.kt * law.dt * (v1 - vn * n1)
     t2 += law.kt * law.dt * (v2 - vn * n2)
@@ -115,13 +120,7 @@ def tangential_update(law, tang, c, n0, n1, n2, twist, v0, v1, v2, vn, fn):
     capped = ft2 > fmax * fmax
     ratio = fmax / np.sqrt(ft2)
     scale = ratio if capped else 1.0
-    t0 *= scale
-    t1 *= scale
-    t2 *= scale
-    tang[c, 0] = t0
-    tang[c, 1] = t1
-    tang[c, 2] = t2
-    return t0, t1, t2, capped
+    return t0 * scale, t1 * scale, t2 * scale, capped
 
 
 @njit(cache=True, inline="always", error_model="numpy")

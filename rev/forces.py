@@ -24,7 +24,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from .contact_law import (law_params, normal_force, tangential_update, at_coulomb_limit,
+from .contact_law import (law_params, normal_force, tangential_force, at_coulomb_limit,
                           bond_shear_update, bond_damage, bond_force)
 
 # indices of the per-call counters (``counts`` array)
@@ -59,11 +59,26 @@ stress_sum (3,3) = Σ F_i ⊗ d [N·m]; stiff_diag (3,) = Σ k (n_a d_a)² [N·m
 stiffness of each normal component times V (used by the servo); counts (N_COUNTS,) int64
 and sums (N_SUMS,) (see the module constants)."""
 
-Scratch = namedtuple("Scratch", ("touch", "geom", "was"))
+# touching contacts evaluated together by the contact law of :func:`step_forces` (its
+# pass 2): the block's inputs and outputs are rows of BLOCK values at fixed offsets
+# (``row * BLOCK + lane``), so that LLVM can prove the rows apart and vectorise the law
+# across the block; 64 measured fastest (32: −5 %, 128: same)
+BLOCK = 64
+# rows of a block's inputs (Scratch.gin): branch d (3), |d|², r_i, r_j, v_j − v_i (3),
+# ω_i (3), ω_j (3), the stored tangential force (3)
+_G_D, _G_DIST2, _G_RI, _G_RJ, _G_DV, _G_WI, _G_WJ, _G_TANG = 0, 3, 4, 5, 6, 9, 12, 15
+_N_GIN = 18
+# rows of a block's outputs (Scratch.gout): force on i (3), tangential force (3), torque on
+# i (3), on j (3), normal n (3), Fn, capped (1.0 where the Coulomb cap held)
+_O_F, _O_T, _O_TI, _O_TJ, _O_N, _O_FN, _O_CAPPED = 0, 3, 6, 9, 12, 15, 16
+_N_GOUT = 17
+
+Scratch = namedtuple("Scratch", ("touch", "geom", "was", "gin", "gout"))
 Scratch.__doc__ = """Work arrays of :func:`step_forces` for a list of M pairs (each ≥ M
 long): touch int64 and geom (·,4) the compacted touching pairs, was int8 the pairs that
 touched at the previous call (1 for every pair when the list or its histories come from
-elsewhere)."""
+elsewhere); gin, gout one block's inputs and outputs of the contact law (BLOCK values per
+row, the rows of ``_G_*`` and ``_O_*``)."""
 
 
 def output_buffers(n: int) -> Outputs:
@@ -75,7 +90,9 @@ def output_buffers(n: int) -> Outputs:
 @njit(cache=True, error_model="numpy")
 def scratch_of(m):
     """:class:`Scratch` for a list of m pairs, every pair flagged as possibly touching."""
-    return Scratch(np.empty(m, np.int64), np.empty((m, 4)), np.ones(m, np.int8))
+    # the lanes of a block past the last contact are computed too, on finite inputs
+    return Scratch(np.empty(m, np.int64), np.empty((m, 4)), np.ones(m, np.int8),
+                   np.ones(_N_GIN * BLOCK), np.zeros(_N_GOUT * BLOCK))
 
 
 def kernel_packs(a):
@@ -119,47 +136,115 @@ def _flat(m):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _relative_motion(vel, spin, i, j, d0, d1, d2, n0, n1, n2, ri, rj, lc, dt):
-    """Relative velocity v of j w.r.t. i at the contact point [m/s] (fluctuating
-    velocities, the affine field L·d with L as a 9-tuple ``lc``, the spins with levers
-    ri, rj), its normal part vn, and the twist dt·ω̄·n of the pair about n [rad]:
-    (v0, v1, v2, vn, twist)."""
-    wi0 = spin[i, 0]
-    wi1 = spin[i, 1]
-    wi2 = spin[i, 2]
-    wj0 = spin[j, 0]
-    wj1 = spin[j, 1]
-    wj2 = spin[j, 2]
+def _relative_velocity(dv0, dv1, dv2, wi0, wi1, wi2, wj0, wj1, wj2, d0, d1, d2, n0, n1, n2,
+                       ri, rj, lc, dt):
+    """Relative velocity v of j w.r.t. i at the contact point [m/s] from the difference
+    dv = v_j − v_i of the fluctuating velocities, the affine field L·d (L as a 9-tuple
+    ``lc``) and the spins ω_i, ω_j with levers ri, rj; its normal part vn, and the twist
+    dt·ω̄·n of the pair about n [rad]: (v0, v1, v2, vn, twist)."""
     w0 = ri * wi0 + rj * wj0
     w1 = ri * wi1 + rj * wj1
     w2 = ri * wi2 + rj * wj2
-    v0 = vel[j, 0] - vel[i, 0] + lc[0] * d0 + lc[1] * d1 + lc[2] * d2 - (w1 * n2 - w2 * n1)
-    v1 = vel[j, 1] - vel[i, 1] + lc[3] * d0 + lc[4] * d1 + lc[5] * d2 - (w2 * n0 - w0 * n2)
-    v2 = vel[j, 2] - vel[i, 2] + lc[6] * d0 + lc[7] * d1 + lc[8] * d2 - (w0 * n1 - w1 * n0)
+    v0 = dv0 + lc[0] * d0 + lc[1] * d1 + lc[2] * d2 - (w1 * n2 - w2 * n1)
+    v1 = dv1 + lc[3] * d0 + lc[4] * d1 + lc[5] * d2 - (w2 * n0 - w0 * n2)
+    v2 = dv2 + lc[6] * d0 + lc[7] * d1 + lc[8] * d2 - (w0 * n1 - w1 * n0)
     vn = v0 * n0 + v1 * n1 + v2 * n2
     twist = 0.5 * dt * ((wi0 + wj0) * n0 + (wi1 + wj1) * n1 + (wi2 + wj2) * n2)
     return v0, v1, v2, vn, twist
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _add_forces(force, torque, i, j, f0, f1, f2, t0, t1, t2, n0, n1, n2, ri, rj):
-    """Add an interaction's force F (on i; −F on j) and the torques of its tangential
-    part t with levers ri, rj."""
+def _relative_motion(vel, spin, i, j, d0, d1, d2, n0, n1, n2, ri, rj, lc, dt):
+    """:func:`_relative_velocity` of the pair (i, j), read from the particle arrays."""
+    return _relative_velocity(vel[j, 0] - vel[i, 0], vel[j, 1] - vel[i, 1],
+                              vel[j, 2] - vel[i, 2], spin[i, 0], spin[i, 1], spin[i, 2],
+                              spin[j, 0], spin[j, 1], spin[j, 2], d0, d1, d2, n0, n1, n2,
+                              ri, rj, lc, dt)
+
+
+@njit(cache=True, error_model="numpy")
+def _contact_block(law, lc, gin, gout):
+    """The contact law on one block of touching contacts: BLOCK lanes of ``gin`` (rows
+    ``_G_*``) into ``gout`` (rows ``_O_*``). No branch and no indirect access, so that
+    the loop vectorises (4 lanes with AVX2); each lane's arithmetic is that of the scalar
+    law, operation for operation, so the bits are too."""
+    for k in range(BLOCK):
+        d0 = gin[(_G_D + 0) * BLOCK + k]
+        d1 = gin[(_G_D + 1) * BLOCK + k]
+        d2 = gin[(_G_D + 2) * BLOCK + k]
+        dist = np.sqrt(gin[_G_DIST2 * BLOCK + k])
+        inv = 1.0 / dist
+        n0 = d0 * inv
+        n1 = d1 * inv
+        n2 = d2 * inv
+        rad_i = gin[_G_RI * BLOCK + k]
+        rad_j = gin[_G_RJ * BLOCK + k]
+        overlap = (rad_i + rad_j) - dist
+        fn = normal_force(law, overlap)
+        ri = rad_i - 0.5 * overlap
+        rj = rad_j - 0.5 * overlap
+        v0, v1, v2, vn, twist = _relative_velocity(
+            gin[(_G_DV + 0) * BLOCK + k], gin[(_G_DV + 1) * BLOCK + k],
+            gin[(_G_DV + 2) * BLOCK + k], gin[(_G_WI + 0) * BLOCK + k],
+            gin[(_G_WI + 1) * BLOCK + k], gin[(_G_WI + 2) * BLOCK + k],
+            gin[(_G_WJ + 0) * BLOCK + k], gin[(_G_WJ + 1) * BLOCK + k],
+            gin[(_G_WJ + 2) * BLOCK + k], d0, d1, d2, n0, n1, n2, ri, rj, lc, law.dt)
+        t0, t1, t2, capped = tangential_force(
+            law, gin[(_G_TANG + 0) * BLOCK + k], gin[(_G_TANG + 1) * BLOCK + k],
+            gin[(_G_TANG + 2) * BLOCK + k], n0, n1, n2, twist, v0, v1, v2, vn, fn)
+        gout[(_O_F + 0) * BLOCK + k] = -fn * n0 + t0
+        gout[(_O_F + 1) * BLOCK + k] = -fn * n1 + t1
+        gout[(_O_F + 2) * BLOCK + k] = -fn * n2 + t2
+        gout[(_O_T + 0) * BLOCK + k] = t0
+        gout[(_O_T + 1) * BLOCK + k] = t1
+        gout[(_O_T + 2) * BLOCK + k] = t2
+        ti0, ti1, ti2, tj0, tj1, tj2 = _torques(t0, t1, t2, n0, n1, n2, ri, rj)
+        gout[(_O_TI + 0) * BLOCK + k] = ti0
+        gout[(_O_TI + 1) * BLOCK + k] = ti1
+        gout[(_O_TI + 2) * BLOCK + k] = ti2
+        gout[(_O_TJ + 0) * BLOCK + k] = tj0
+        gout[(_O_TJ + 1) * BLOCK + k] = tj1
+        gout[(_O_TJ + 2) * BLOCK + k] = tj2
+        gout[(_O_N + 0) * BLOCK + k] = n0
+        gout[(_O_N + 1) * BLOCK + k] = n1
+        gout[(_O_N + 2) * BLOCK + k] = n2
+        gout[_O_FN * BLOCK + k] = fn
+        gout[_O_CAPPED * BLOCK + k] = 1.0 if capped else 0.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _torques(t0, t1, t2, n0, n1, n2, ri, rj):
+    """The torques on i and on j of an interaction's tangential force t (on i) with
+    levers ri, rj along the normal n: (ti0, ti1, ti2, tj0, tj1, tj2)."""
+    c0 = n1 * t2 - n2 * t1
+    c1 = n2 * t0 - n0 * t2
+    c2 = n0 * t1 - n1 * t0
+    return ri * c0, ri * c1, ri * c2, rj * c0, rj * c1, rj * c2
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _accumulate(force, torque, i, j, f0, f1, f2, ti0, ti1, ti2, tj0, tj1, tj2):
+    """Add an interaction's force F (on i; −F on j) and its torques on i and j."""
     force[i, 0] += f0
     force[i, 1] += f1
     force[i, 2] += f2
     force[j, 0] -= f0
     force[j, 1] -= f1
     force[j, 2] -= f2
-    c0 = n1 * t2 - n2 * t1
-    c1 = n2 * t0 - n0 * t2
-    c2 = n0 * t1 - n1 * t0
-    torque[i, 0] += ri * c0
-    torque[i, 1] += ri * c1
-    torque[i, 2] += ri * c2
-    torque[j, 0] += rj * c0
-    torque[j, 1] += rj * c1
-    torque[j, 2] += rj * c2
+    torque[i, 0] += ti0
+    torque[i, 1] += ti1
+    torque[i, 2] += ti2
+    torque[j, 0] += tj0
+    torque[j, 1] += tj1
+    torque[j, 2] += tj2
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _add_forces(force, torque, i, j, f0, f1, f2, t0, t1, t2, n0, n1, n2, ri, rj):
+    """Add an interaction's force F (on i; −F on j) and the torques of its tangential
+    part t with levers ri, rj (:func:`_torques`)."""
+    ti0, ti1, ti2, tj0, tj1, tj2 = _torques(t0, t1, t2, n0, n1, n2, ri, rj)
+    _accumulate(force, torque, i, j, f0, f1, f2, ti0, ti1, ti2, tj0, tj1, tj2)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -286,19 +371,25 @@ def step_forces(law, particles, h, vgrad, contacts, bonds, out, work, need_stres
     :class:`Scratch`).
 
     Pass 1 streams over the Verlet list and compacts the touching pairs (their indices
-    into ``work.touch`` and their branch vectors into ``work.geom``), zeroing the history
-    and the sliding flag of pairs that separated. ``work.was`` flags the pairs that
-    touched at the previous call (only those can hold a history; 1 for every pair when
-    the list or its histories come from elsewhere, e.g. after a rebuild), so that the
-    history array is not read for the others; pass 2 evaluates the contact law on the
-    touching pairs only and writes their ``contacts.sliding`` flag. The bond pass marks
-    ``bonds.chi_grew`` where χ grows (never clears it). ``need_stress``: fill stress_sum
-    and stiff_diag (else zero); ``need_sums``: fill ``sums`` (Σ|F|, used by the balance
-    check; else zero).
+    into ``work.touch`` and their branch vectors into ``work.geom``), zeroing the
+    history and the sliding flag of pairs that separated. ``work.was`` flags the pairs
+    that touched at the previous call (only those can hold a history; 1 for every pair
+    when the list or its histories come from elsewhere, e.g. after a rebuild), so that
+    the history array is not read for the others; pass 2 evaluates the contact law on
+    the touching pairs only and writes their ``contacts.sliding`` flag, by blocks of
+    BLOCK contacts: a scalar loop gathers a block's inputs into rows (``work.gin``), the
+    law runs on the whole block as one branch-free loop that LLVM vectorises
+    (:func:`_contact_block`: its three square roots and three divisions, a fifth of the
+    kernel's time when scalar, run four lanes at a time with AVX2), and a scalar loop
+    scatters the forces, torques and histories in list order. Vectorising changes no
+    bit: IEEE sqrt, division, product and sum round the same in a vector lane, and no
+    sum is reordered. The bond pass marks ``bonds.chi_grew`` where χ grows (never clears
+    it). ``need_stress``: fill stress_sum and stiff_diag (else zero); ``need_sums``:
+    fill ``sums`` (Σ|F|, used by the balance check; else zero).
 
-    No fastmath: the flags contract, arcp, nsz, afn gain ~13 % here but change the rounding, and a
-    DEM trajectory amplifies any rounding change (a damaging-REV test then sees bonds
-    break that do not break with IEEE arithmetic).
+    No fastmath: the flags contract, arcp, nsz, afn gain ~13 % here but change the
+    rounding, and a DEM trajectory amplifies any rounding change (a damaging-REV test
+    then sees bonds break that do not break with IEEE arithmetic).
     """
     pos = particles.pos
     vel = particles.vel
@@ -341,42 +432,68 @@ def step_forces(law, particles, h, vgrad, contacts, bonds, out, work, need_stres
             tang[c, 2] = 0.0
             sliding[c] = 0
         was[c] = hit
-    # ---- pass 2: the contact law on the touching pairs, in list order
+    # ---- pass 2: the contact law on the touching pairs, by blocks of BLOCK: gather the
+    # block's inputs, evaluate the law on all its lanes at once (vectorised), scatter the
+    # forces in list order (the sums' order, hence their bits, are those of a plain loop)
     acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     sum_f = 0.0
     n_sliding = 0
-    for q in range(m):
-        c = touch[q]
-        i = pair_i[c]
-        j = pair_j[c]
-        d0 = geom[q, 0]
-        d1 = geom[q, 1]
-        d2 = geom[q, 2]
-        dist = np.sqrt(geom[q, 3])
-        inv = 1.0 / dist
-        n0 = d0 * inv
-        n1 = d1 * inv
-        n2 = d2 * inv
-        rad_i = radius[i]
-        rad_j = radius[j]
-        overlap = (rad_i + rad_j) - dist
-        fn = normal_force(law, overlap)
-        ri = rad_i - 0.5 * overlap
-        rj = rad_j - 0.5 * overlap
-        v0, v1, v2, vn, twist = _relative_motion(vel, spin, i, j, d0, d1, d2, n0, n1, n2,
-                                                 ri, rj, lc, dt)
-        t0, t1, t2, capped = tangential_update(law, tang, c, n0, n1, n2, twist, v0, v1, v2,
-                                               vn, fn)
-        sliding[c] = capped
-        n_sliding += capped
-        f0 = -fn * n0 + t0
-        f1 = -fn * n1 + t1
-        f2 = -fn * n2 + t2
-        _add_forces(force, torque, i, j, f0, f1, f2, t0, t1, t2, n0, n1, n2, ri, rj)
-        if need_stress:
-            acc = _love_weber(acc, f0, f1, f2, d0, d1, d2, n0, n1, n2, law.kn)
-        if need_sums:
-            sum_f += np.sqrt(fn * fn + t0 * t0 + t1 * t1 + t2 * t2)
+    gin = work.gin
+    gout = work.gout
+    for q0 in range(0, m, BLOCK):
+        nb = min(BLOCK, m - q0)
+        for k in range(nb):
+            q = q0 + k
+            c = touch[q]
+            i = pair_i[c]
+            j = pair_j[c]
+            gin[(_G_D + 0) * BLOCK + k] = geom[q, 0]
+            gin[(_G_D + 1) * BLOCK + k] = geom[q, 1]
+            gin[(_G_D + 2) * BLOCK + k] = geom[q, 2]
+            gin[(_G_DV + 0) * BLOCK + k] = vel[j, 0] - vel[i, 0]
+            gin[(_G_DV + 1) * BLOCK + k] = vel[j, 1] - vel[i, 1]
+            gin[(_G_DV + 2) * BLOCK + k] = vel[j, 2] - vel[i, 2]
+            gin[(_G_WI + 0) * BLOCK + k] = spin[i, 0]
+            gin[(_G_WI + 1) * BLOCK + k] = spin[i, 1]
+            gin[(_G_WI + 2) * BLOCK + k] = spin[i, 2]
+            gin[(_G_WJ + 0) * BLOCK + k] = spin[j, 0]
+            gin[(_G_WJ + 1) * BLOCK + k] = spin[j, 1]
+            gin[(_G_WJ + 2) * BLOCK + k] = spin[j, 2]
+            gin[(_G_TANG + 0) * BLOCK + k] = tang[c, 0]
+            gin[(_G_TANG + 1) * BLOCK + k] = tang[c, 1]
+            gin[(_G_TANG + 2) * BLOCK + k] = tang[c, 2]
+            gin[_G_DIST2 * BLOCK + k] = geom[q, 3]
+            gin[_G_RI * BLOCK + k] = radius[i]
+            gin[_G_RJ * BLOCK + k] = radius[j]
+        _contact_block(law, lc, gin, gout)
+        for k in range(nb):
+            q = q0 + k
+            c = touch[q]
+            i = pair_i[c]
+            j = pair_j[c]
+            f0 = gout[(_O_F + 0) * BLOCK + k]
+            f1 = gout[(_O_F + 1) * BLOCK + k]
+            f2 = gout[(_O_F + 2) * BLOCK + k]
+            tang[c, 0] = gout[(_O_T + 0) * BLOCK + k]
+            tang[c, 1] = gout[(_O_T + 1) * BLOCK + k]
+            tang[c, 2] = gout[(_O_T + 2) * BLOCK + k]
+            capped = np.int8(gout[_O_CAPPED * BLOCK + k] != 0.0)
+            sliding[c] = capped
+            n_sliding += capped
+            _accumulate(force, torque, i, j, f0, f1, f2, gout[(_O_TI + 0) * BLOCK + k],
+                        gout[(_O_TI + 1) * BLOCK + k], gout[(_O_TI + 2) * BLOCK + k],
+                        gout[(_O_TJ + 0) * BLOCK + k], gout[(_O_TJ + 1) * BLOCK + k],
+                        gout[(_O_TJ + 2) * BLOCK + k])
+            if need_stress:
+                acc = _love_weber(acc, f0, f1, f2, geom[q, 0], geom[q, 1], geom[q, 2],
+                                  gout[(_O_N + 0) * BLOCK + k], gout[(_O_N + 1) * BLOCK + k],
+                                  gout[(_O_N + 2) * BLOCK + k], law.kn)
+            if need_sums:
+                fn = gout[_O_FN * BLOCK + k]
+                t0 = tang[c, 0]
+                t1 = tang[c, 1]
+                t2 = tang[c, 2]
+                sum_f += np.sqrt(fn * fn + t0 * t0 + t1 * t1 + t2 * t2)
 
     # ---- cohesive bonds (none in a scene without bonds: the loop is empty)
     sum_b = 0.0

@@ -265,23 +265,65 @@ def test_chi_grew_marks_exactly_the_calls_where_chi_grows():
 
 
 def test_the_law_functions_alone():
-    from rev.contact_law import (LawParams, bond_force, normal_force, tangential_update,
+    from rev.contact_law import (LawParams, bond_force, normal_force, tangential_force,
                                  at_coulomb_limit)
     law = LawParams(kn=2e7, kt=1e7, mu=0.5, kn_coh=4e7, kt_coh=3e7, delta_n0=1e-6,
                     delta_t0=1e-6, alpha=4.0, chi_star=2.0, dt=1e-8)
     fn = normal_force(law, 1e-6)
     assert fn == 2e7 * 1e-6
     # a slip of 1 m/s along y for one step: Kt·v·dt = 0.1 N > μ·Fn = 10 N? no: stick
-    tang = np.zeros((1, 3))
-    t0, t1, t2, capped = tangential_update(law, tang, 0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0,
-                                           0.0, fn)
+    t0, t1, t2, capped = tangential_force(law, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+                                          0.0, 0.0, fn)
     assert not capped and (t0, t1, t2) == (0.0, 1e7 * 1e-8 * 1.0, 0.0)
-    assert tuple(tang[0]) == (t0, t1, t2)
-    tang[0] = (0.0, 0.0, 30.0)  # beyond μ·Fn = 10 N: capped to the limit
-    t0, t1, t2, capped = tangential_update(law, tang, 0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                                           0.0, fn)
+    # a stored force beyond μ·Fn = 10 N: capped to the limit
+    t0, t1, t2, capped = tangential_force(law, 0.0, 0.0, 30.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                          0.0, 0.0, fn)
     assert capped and np.isclose(t2, 10.0, rtol=1e-15) and t0 == t1 == 0.0
     assert at_coulomb_limit(law, fn, t0, t1, t2)
     k, f, u0, u1, u2 = bond_force(law, 0.25, 2e-7, 1e-7, 0.0, -1e-7)
     assert (k, f) == (0.75 * 4e7, 0.75 * 4e7 * 2e-7)
     assert (u0, u1, u2) == (0.75 * 3e7 * 1e-7, 0.0, 0.75 * 3e7 * -1e-7)
+
+
+def test_blocked_contact_pass_equals_the_pairs_evaluated_one_by_one(frictional_rev):
+    """The time-step kernel evaluates the touching contacts by blocks of BLOCK lanes
+    (gather, vectorised law, scatter). On a 150-sphere REV (several blocks, the last one
+    partial) with varied histories, spins and an affine field, each pair's new history,
+    sliding flag, force and torques are bitwise those of the same pair evaluated alone,
+    summed in list order: no lane reads another pair's data, none is lost or doubled."""
+    from rev.forces import (BLOCK, Contacts, Particles, compute_forces, kernel_packs,
+                            output_buffers)
+    a = frictional_rev.copy()
+    rng = np.random.default_rng(5)
+    n = a.n_particles
+    law, particles, contacts, bonds = kernel_packs(a)
+    vel = 1e-3 * rng.standard_normal((n, 3))
+    spin = 10.0 * rng.standard_normal((n, 3))
+    m = a.pair_i.shape[0]
+    # |t| of a few N against mu Fn ~ 3 N at 20 MPa: some stick, some slide, some are zero
+    tang = 3.0 * rng.standard_normal((m, 3)) * (rng.random((m, 1)) < 0.7)
+    vgrad = 1e-2 * rng.standard_normal((3, 3))
+    p = Particles(a.pos, vel, spin, a.radius, a.mass, a.inertia)
+
+    def evaluate(index):
+        c = Contacts(a.pair_i[index], a.pair_j[index], tang[index].copy(),
+                     np.zeros(len(index), np.int8), a.ref_pos, a.ref_h)
+        out = output_buffers(n)
+        compute_forces(law, p, a.h, vgrad, c, bonds, out, True)
+        return c, out
+
+    whole, out = evaluate(np.arange(m))
+    touching = int(out.counts[0])
+    assert touching > 2 * BLOCK and touching % BLOCK != 0
+    force = np.zeros((n, 3))
+    torque = np.zeros((n, 3))
+    for c in range(m):
+        one, o = evaluate(np.array([c]))
+        assert np.array_equal(one.tang[0], whole.tang[c]) and one.sliding[0] == whole.sliding[c]
+        i, j = a.pair_i[c], a.pair_j[c]
+        force[i] += o.force[i]
+        force[j] += o.force[j]
+        torque[i] += o.torque[i]
+        torque[j] += o.torque[j]
+    assert 0 < whole.sliding.sum() < touching  # both branches of the Coulomb cap ran
+    assert np.array_equal(force, out.force) and np.array_equal(torque, out.torque)
