@@ -10,7 +10,7 @@ plane (:func:`carried`: projection, the rigid twist of the pair about n, rescali
 former magnitude), then the Coulomb cap |Ft| ≤ μ·Fn (:func:`tangential_force`).
 
 Cohesive part: the tangential displacement δt accumulated objectively by the same
-carrying rule (:func:`bond_shear_update`), damage by :func:`rev.damage.damage_update`
+carrying rule (:func:`bond_shear`), damage by :func:`rev.damage.damage_update`
 (eqs. 4–5, :func:`bond_damage`), forces Kn_coh·δn along n and Kt_coh·δt weighted by
 (1 − D) (:func:`bond_force`).
 
@@ -27,7 +27,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from .damage import damage_update, breakage_mode
+from .damage import damage_update, breakage_mode, unchanged_state
 
 LawParams = namedtuple("LawParams", ("kn", "kt", "mu", "kn_coh", "kt_coh", "delta_n0",
                                      "delta_t0", "alpha", "chi_star", "dt"))
@@ -88,13 +88,6 @@ def carried(t0, t1, t2, n0, n1, n2, twist):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def carry(hist, c, n0, n1, n2, twist):
-    """Row ``c`` of a tangential history (hist (M,3): a force or a displacement) carried
-    into the current tangent plane (:func:`carried`)."""
-    return carried(hist[c, 0], hist[c, 1], hist[c, 2], n0, n1, n2, twist)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
 def normal_force(law, overlap):
     """Fn = Kn·overlap [N], > 0 repulsive (for a touching pair, overlap > 0 [m])."""
     return law.kn * overlap
@@ -132,17 +125,22 @@ def at_coulomb_limit(law, fn, t0, t1, t2):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def bond_shear_update(law, disp, b, n0, n1, n2, twist, v0, v1, v2, vn):
-    """One step of the tangential displacement δt of bond ``b`` (disp (B,3) [m]): carried
-    (:func:`carry`), incremented by dt·(v − vn·n), stored back; returns δt."""
-    u0, u1, u2 = carry(disp, b, n0, n1, n2, twist)
+def bond_shear(law, h0, h1, h2, n0, n1, n2, twist, v0, v1, v2, vn):
+    """One step of the tangential displacement δt of a bond whose stored δt is h [m]:
+    carried (:func:`carried`), incremented by dt·(v − vn·n); returns the new δt."""
+    u0, u1, u2 = carried(h0, h1, h2, n0, n1, n2, twist)
     u0 += law.dt * (v0 - vn * n0)
     u1 += law.dt * (v1 - vn * n1)
     u2 += law.dt * (v2 - vn * n2)
-    disp[b, 0] = u0
-    disp[b, 1] = u1
-    disp[b, 2] = u2
     return u0, u1, u2
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def bond_unchanged(law, opening, ut, chi):
+    """(unchanged, D) of :func:`rev.damage.unchanged_state` at opening δn [m], |δt| = ut
+    [m] and the stored χ: where ``unchanged``, :func:`bond_damage` would return (χ, D,
+    −1); branch-free."""
+    return unchanged_state(opening, ut, chi, law.delta_n0, law.delta_t0, law.chi_star)
 
 
 @njit(cache=True, inline="always", error_model="numpy")

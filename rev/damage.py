@@ -136,6 +136,33 @@ def _solve_u(a, b, alpha, lo, hi):
     return u
 
 
+@njit(cache=True, inline="always", fastmath=False)
+def _surely_inside(opening, tangential, chi, delta_n0, delta_t0):
+    """(a, b, ta, tb, inside): a = δn/δn0, b = |δt|/δt0, ta = a/χ, tb = b/χ, and whether
+    G_D(δ, χ) < 0 is certain without a pow: for tb <= 1 and α >= 1, tb**α <= tb, so
+    G <= ta + tb − 1 < 0."""
+    a = opening / delta_n0
+    b = abs(tangential) / delta_t0
+    ta = a / chi
+    tb = b / chi
+    return a, b, ta, tb, (tb <= 1.0) & (ta + tb <= 0.999999)
+
+
+@njit(cache=True, inline="always", fastmath=False)
+def unchanged_state(opening, tangential, chi, delta_n0, delta_t0, chi_star):
+    """(unchanged, D): whether :func:`damage_update` surely returns (χ, D) with χ as
+    stored (χ >= 1, intact, strengths > 0, and inside the current surface by the
+    pow-free bound), and that D. Without a branch, so that a loop over bonds vectorises
+    (:func:`rev.forces.step_forces`); where ``unchanged`` is False, call
+    :func:`damage_update`. D is only meaningful where ``unchanged``."""
+    cs = 1.0 if chi_star < 1.0 else chi_star
+    intact = (chi >= 1.0) & (not ((chi > 1.0) & (chi >= cs)))
+    strong = (delta_n0 > 0.0) & (delta_t0 > 0.0)
+    inside = _surely_inside(opening, tangential, chi, delta_n0, delta_t0)[4]
+    d = (chi - 1.0) / (cs - 1.0) if cs > 1.0 else 0.0
+    return intact & strong & inside, d
+
+
 @njit(cache=True, fastmath=False)
 def damage_update(opening, tangential, chi, delta_n0, delta_t0, alpha, chi_star):
     """One step of the damage rule (eqs. 4–5): (χ_new, D).
@@ -170,12 +197,8 @@ def damage_update(opening, tangential, chi, delta_n0, delta_t0, alpha, chi_star)
     chi_b = CHI_BROKEN_BRITTLE if brittle else chi_star
     if not (delta_n0 > 0.0 and delta_t0 > 0.0):
         return chi_b, 1.0
-    a = opening / delta_n0
-    b = abs(tangential) / delta_t0
-    ta = a / chi
-    tb = b / chi
-    # fast path, no pow: for tb <= 1 and α >= 1, tb**α <= tb, so G <= ta + tb − 1 < 0
-    if not (tb <= 1.0 and ta + tb <= 0.999999):
+    a, b, ta, tb, inside = _surely_inside(opening, tangential, chi, delta_n0, delta_t0)
+    if not inside:
         g = ta + tb ** alpha - 1.0
         if g != g:
             return math.nan, math.nan

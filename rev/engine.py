@@ -192,7 +192,7 @@ def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, co
     # scratch of the force kernel (touching pairs), grown with the Verlet list; ``was``
     # = 1: any pair may hold a history (the list comes from outside this call); a rebuilt
     # list starts with no sliding contact (every pair is re-flagged at the next step)
-    work = scratch_of(contacts.pair_i.shape[0])
+    work = scratch_of(contacts.pair_i.shape[0], bonds.bond_i.shape[0])
     rmax = 0.0
     for i in range(n):
         if radius[i] > rmax:
@@ -218,7 +218,7 @@ def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, co
             contacts = Contacts(new_i, new_j, tang, np.zeros(new_i.shape[0], np.int8),
                                 ref_pos, ref_h)
             if new_i.shape[0] > work.touch.shape[0]:
-                work = scratch_of(new_i.shape[0] + new_i.shape[0] // 8)
+                work = scratch_of(new_i.shape[0] + new_i.shape[0] // 8, bonds.bond_i.shape[0])
             work.was[:] = 1
             ref_pos[:, :] = pos
             ref_h[:, :] = h

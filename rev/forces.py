@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 
 from .contact_law import (law_params, normal_force, tangential_force, at_coulomb_limit,
-                          bond_shear_update, bond_damage, bond_force)
+                          bond_shear, bond_unchanged, bond_damage, bond_force)
 
 # indices of the per-call counters (``counts`` array)
 N_CONTACTS, N_SLIDING, N_BROKEN_OPENING, N_BROKEN_SHEAR = 0, 1, 2, 3
@@ -73,12 +73,27 @@ _N_GIN = 18
 _O_F, _O_T, _O_TI, _O_TJ, _O_N, _O_FN, _O_CAPPED = 0, 3, 6, 9, 12, 15, 16
 _N_GOUT = 17
 
-Scratch = namedtuple("Scratch", ("touch", "geom", "was", "gin", "gout"))
-Scratch.__doc__ = """Work arrays of :func:`step_forces` for a list of M pairs (each ≥ M
-long): touch int64 and geom (·,4) the compacted touching pairs, was int8 the pairs that
-touched at the previous call (1 for every pair when the list or its histories come from
-elsewhere); gin, gout one block's inputs and outputs of the contact law (BLOCK values per
-row, the rows of ``_G_*`` and ``_O_*``)."""
+# the same for the intact bonds (:func:`_bond_block`). Inputs (Scratch.bin): reduced
+# difference s_j − s_i (3), r_i, r_j, reference distance, v_j − v_i (3), ω_i (3), ω_j (3),
+# the stored δt (3), the stored χ
+_BI_A, _BI_RI, _BI_RJ, _BI_REF, _BI_DV, _BI_WI, _BI_WJ, _BI_DISP, _BI_CHI = \
+    0, 3, 4, 5, 6, 9, 12, 15, 18
+_N_BIN = 19
+# outputs (Scratch.bout): branch d (3), n (3), opening δn, levers r_i', r_j', the new δt
+# (3), force on i (3), torque on i (3), on j (3), (1 − D)·Kn_coh, unchanged (1.0 where the
+# damage rule surely keeps the stored χ: rev.damage.unchanged_state), D
+_BO_D, _BO_N, _BO_OPEN, _BO_LI, _BO_LJ, _BO_U, _BO_F, _BO_TI, _BO_TJ, _BO_K, _BO_SAME, \
+    _BO_DAMAGE = 0, 3, 6, 7, 8, 9, 12, 15, 18, 21, 22, 23
+_N_BOUT = 24
+
+Scratch = namedtuple("Scratch", ("touch", "geom", "was", "gin", "gout", "alive", "bin",
+                                 "bout"))
+Scratch.__doc__ = """Work arrays of :func:`step_forces` for a list of M pairs and B bonds:
+touch int64 and geom (·,4) the compacted touching pairs, was int8 the pairs that touched
+at the previous call (1 for every pair when the list or its histories come from
+elsewhere), each ≥ M long; alive int64 (≥ B) the compacted intact bonds; gin, gout one
+block's inputs and outputs of the contact law, bin, bout of the bond law (BLOCK values
+per row, the rows of ``_G_*``, ``_O_*``, ``_BI_*``, ``_BO_*``)."""
 
 
 def output_buffers(n: int) -> Outputs:
@@ -88,11 +103,13 @@ def output_buffers(n: int) -> Outputs:
 
 
 @njit(cache=True, error_model="numpy")
-def scratch_of(m):
-    """:class:`Scratch` for a list of m pairs, every pair flagged as possibly touching."""
-    # the lanes of a block past the last contact are computed too, on finite inputs
+def scratch_of(m, nb):
+    """:class:`Scratch` for a list of m pairs and nb bonds, every pair flagged as
+    possibly touching."""
+    # the lanes of a block past the last contact or bond are computed too, on finite inputs
     return Scratch(np.empty(m, np.int64), np.empty((m, 4)), np.ones(m, np.int8),
-                   np.ones(_N_GIN * BLOCK), np.zeros(_N_GOUT * BLOCK))
+                   np.ones(_N_GIN * BLOCK), np.zeros(_N_GOUT * BLOCK), np.empty(nb, np.int64),
+                   np.ones(_N_BIN * BLOCK), np.zeros(_N_BOUT * BLOCK))
 
 
 def kernel_packs(a):
@@ -111,13 +128,10 @@ def kernel_packs(a):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _branch(pos, hc, i, j):
-    """Branch vector d from i to j [m]: the minimum image a − floor(a + 1/2) of the
-    reduced difference a ∈ (−1, 1), without the rounding call; ``hc`` the cell matrix as
-    a 9-tuple (row major)."""
-    a0 = pos[j, 0] - pos[i, 0]
-    a1 = pos[j, 1] - pos[i, 1]
-    a2 = pos[j, 2] - pos[i, 2]
+def _image(a0, a1, a2, hc):
+    """Branch vector d [m] of the reduced difference a = s_j − s_i ∈ (−1, 1): its minimum
+    image a − floor(a + 1/2), without the rounding call (branch-free), times the cell
+    matrix ``hc`` as a 9-tuple (row major)."""
     x0 = a0 + 0.5
     x1 = a1 + 0.5
     x2 = a2 + 0.5
@@ -127,6 +141,12 @@ def _branch(pos, hc, i, j):
     return (hc[0] * a0 + hc[1] * a1 + hc[2] * a2,
             hc[3] * a0 + hc[4] * a1 + hc[5] * a2,
             hc[6] * a0 + hc[7] * a1 + hc[8] * a2)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _branch(pos, hc, i, j):
+    """Branch vector d from i to j [m] (:func:`_image` of their reduced positions)."""
+    return _image(pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1], pos[j, 2] - pos[i, 2], hc)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -294,7 +314,7 @@ def compute_forces(law, particles, h, vgrad, contacts, bonds, out, update):
     if update:
         bonds.chi_grew[:] = 0
         step_forces(law, particles, h, vgrad, contacts, bonds, out,
-                    scratch_of(contacts.pair_i.shape[0]), True, True)
+                    scratch_of(contacts.pair_i.shape[0], bonds.bond_i.shape[0]), True, True)
         return
     pair_i = contacts.pair_i
     pair_j = contacts.pair_j
@@ -364,6 +384,67 @@ def compute_forces(law, particles, h, vgrad, contacts, bonds, out, update):
 
 
 @njit(cache=True, error_model="numpy")
+def _bond_block(law, hc, lc, bin, bout):
+    """The bond law on one block of intact bonds: BLOCK lanes of ``bin`` (rows ``_BI_*``)
+    into ``bout`` (rows ``_BO_*``), branch-free so that the loop vectorises: geometry,
+    the δt update, and the force as if the damage rule kept the stored χ, with the flag
+    that says where it surely does (the rule itself, when χ may grow, is left to the
+    scalar scatter). Each lane's arithmetic is that of the scalar law, so are its bits."""
+    for k in range(BLOCK):
+        d0, d1, d2 = _image(bin[(_BI_A + 0) * BLOCK + k], bin[(_BI_A + 1) * BLOCK + k],
+                            bin[(_BI_A + 2) * BLOCK + k], hc)
+        dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        inv = 1.0 / dist
+        n0 = d0 * inv
+        n1 = d1 * inv
+        n2 = d2 * inv
+        rad_i = bin[_BI_RI * BLOCK + k]
+        rad_j = bin[_BI_RJ * BLOCK + k]
+        opening = dist - bin[_BI_REF * BLOCK + k]
+        gap = dist - rad_i - rad_j
+        ri = rad_i + 0.5 * gap
+        rj = rad_j + 0.5 * gap
+        v0, v1, v2, vn, twist = _relative_velocity(
+            bin[(_BI_DV + 0) * BLOCK + k], bin[(_BI_DV + 1) * BLOCK + k],
+            bin[(_BI_DV + 2) * BLOCK + k], bin[(_BI_WI + 0) * BLOCK + k],
+            bin[(_BI_WI + 1) * BLOCK + k], bin[(_BI_WI + 2) * BLOCK + k],
+            bin[(_BI_WJ + 0) * BLOCK + k], bin[(_BI_WJ + 1) * BLOCK + k],
+            bin[(_BI_WJ + 2) * BLOCK + k], d0, d1, d2, n0, n1, n2, ri, rj, lc, law.dt)
+        u0, u1, u2 = bond_shear(law, bin[(_BI_DISP + 0) * BLOCK + k],
+                                bin[(_BI_DISP + 1) * BLOCK + k],
+                                bin[(_BI_DISP + 2) * BLOCK + k], n0, n1, n2, twist, v0, v1,
+                                v2, vn)
+        same, damage = bond_unchanged(law, opening, np.sqrt(u0 * u0 + u1 * u1 + u2 * u2),
+                                      bin[_BI_CHI * BLOCK + k])
+        kb, fnc, ktu0, ktu1, ktu2 = bond_force(law, damage, opening, u0, u1, u2)
+        ti0, ti1, ti2, tj0, tj1, tj2 = _torques(ktu0, ktu1, ktu2, n0, n1, n2, ri, rj)
+        bout[(_BO_D + 0) * BLOCK + k] = d0
+        bout[(_BO_D + 1) * BLOCK + k] = d1
+        bout[(_BO_D + 2) * BLOCK + k] = d2
+        bout[(_BO_N + 0) * BLOCK + k] = n0
+        bout[(_BO_N + 1) * BLOCK + k] = n1
+        bout[(_BO_N + 2) * BLOCK + k] = n2
+        bout[_BO_OPEN * BLOCK + k] = opening
+        bout[_BO_LI * BLOCK + k] = ri
+        bout[_BO_LJ * BLOCK + k] = rj
+        bout[(_BO_U + 0) * BLOCK + k] = u0
+        bout[(_BO_U + 1) * BLOCK + k] = u1
+        bout[(_BO_U + 2) * BLOCK + k] = u2
+        bout[(_BO_F + 0) * BLOCK + k] = fnc * n0 + ktu0
+        bout[(_BO_F + 1) * BLOCK + k] = fnc * n1 + ktu1
+        bout[(_BO_F + 2) * BLOCK + k] = fnc * n2 + ktu2
+        bout[(_BO_TI + 0) * BLOCK + k] = ti0
+        bout[(_BO_TI + 1) * BLOCK + k] = ti1
+        bout[(_BO_TI + 2) * BLOCK + k] = ti2
+        bout[(_BO_TJ + 0) * BLOCK + k] = tj0
+        bout[(_BO_TJ + 1) * BLOCK + k] = tj1
+        bout[(_BO_TJ + 2) * BLOCK + k] = tj2
+        bout[_BO_K * BLOCK + k] = kb
+        bout[_BO_SAME * BLOCK + k] = 1.0 if same else 0.0
+        bout[_BO_DAMAGE * BLOCK + k] = damage
+
+
+@njit(cache=True, error_model="numpy")
 def step_forces(law, particles, h, vgrad, contacts, bonds, out, work, need_stress,
                 need_sums):
     """The time-step kernel of the engine: :func:`compute_forces` with ``update = True``
@@ -383,9 +464,11 @@ def step_forces(law, particles, h, vgrad, contacts, bonds, out, work, need_stres
     kernel's time when scalar, run four lanes at a time with AVX2), and a scalar loop
     scatters the forces, torques and histories in list order. Vectorising changes no
     bit: IEEE sqrt, division, product and sum round the same in a vector lane, and no
-    sum is reordered. The bond pass marks ``bonds.chi_grew`` where χ grows (never clears
-    it). ``need_stress``: fill stress_sum and stiff_diag (else zero); ``need_sums``:
-    fill ``sums`` (Σ|F|, used by the balance check; else zero).
+    sum is reordered. The bond pass runs by blocks of intact bonds the same way
+    (:func:`_bond_block`; the damage rule runs in the scatter, only for the bonds whose χ
+    may grow) and marks ``bonds.chi_grew`` where χ grows (never clears it).
+    ``need_stress``: fill stress_sum and stiff_diag (else zero); ``need_sums``: fill
+    ``sums`` (Σ|F|, used by the balance check; else zero).
 
     No fastmath: the flags contract, arcp, nsz, afn gain ~13 % here but change the
     rounding, and a DEM trajectory amplifies any rounding change (a damaging-REV test
@@ -495,53 +578,104 @@ def step_forces(law, particles, h, vgrad, contacts, bonds, out, work, need_stres
                 t2 = tang[c, 2]
                 sum_f += np.sqrt(fn * fn + t0 * t0 + t1 * t1 + t2 * t2)
 
-    # ---- cohesive bonds (none in a scene without bonds: the loop is empty)
+    # ---- cohesive bonds (none in a scene without bonds: the loops are empty), by blocks
+    # of BLOCK intact bonds as the contacts: gather, vectorised law (:func:`_bond_block`),
+    # scatter in list order; the damage rule runs in the scatter only for the bonds whose
+    # χ may grow
     sum_b = 0.0
     n_bond_forces = 0
     n_broken_opening = 0
     n_broken_shear = 0
+    alive = work.alive
+    n_alive = 0
     for b in range(bonds.bond_i.shape[0]):
-        if bonds.mode[b] >= 0:
-            continue
-        i = bonds.bond_i[b]
-        j = bonds.bond_j[b]
-        d0, d1, d2 = _branch(pos, hc, i, j)
-        dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        inv = 1.0 / dist
-        n0 = d0 * inv
-        n1 = d1 * inv
-        n2 = d2 * inv
-        opening = dist - bonds.ref[b]
-        gap = dist - radius[i] - radius[j]
-        ri = radius[i] + 0.5 * gap
-        rj = radius[j] + 0.5 * gap
-        v0, v1, v2, vn, twist = _relative_motion(vel, spin, i, j, d0, d1, d2, n0, n1, n2,
-                                                 ri, rj, lc, dt)
-        u0, u1, u2 = bond_shear_update(law, bonds.disp, b, n0, n1, n2, twist, v0, v1, v2, vn)
-        chi_old = bonds.chi[b]
-        chi_new, damage, mode = bond_damage(law, opening, u0, u1, u2, chi_old)
-        bonds.chi[b] = chi_new
-        if chi_new > chi_old:
-            bonds.chi_grew[b] = 1
-        if mode >= 0:
-            bonds.mode[b] = mode
-            bonds.damage[b] = 1.0
-            if mode == 0:
-                n_broken_opening += 1
-            else:
-                n_broken_shear += 1
-            continue
-        bonds.damage[b] = damage
-        kb, fnc, ktu0, ktu1, ktu2 = bond_force(law, damage, opening, u0, u1, u2)
-        f0 = fnc * n0 + ktu0
-        f1 = fnc * n1 + ktu1
-        f2 = fnc * n2 + ktu2
-        _add_forces(force, torque, i, j, f0, f1, f2, ktu0, ktu1, ktu2, n0, n1, n2, ri, rj)
-        if need_stress:
-            acc = _love_weber(acc, f0, f1, f2, d0, d1, d2, n0, n1, n2, kb)
-        if need_sums:
-            sum_b += np.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
-        n_bond_forces += 1
+        alive[n_alive] = b
+        n_alive += np.int64(bonds.mode[b] < 0)
+    bin = work.bin
+    bout = work.bout
+    disp = bonds.disp
+    for q0 in range(0, n_alive, BLOCK):
+        nb = min(BLOCK, n_alive - q0)
+        for k in range(nb):
+            b = alive[q0 + k]
+            i = bonds.bond_i[b]
+            j = bonds.bond_j[b]
+            bin[(_BI_A + 0) * BLOCK + k] = pos[j, 0] - pos[i, 0]
+            bin[(_BI_A + 1) * BLOCK + k] = pos[j, 1] - pos[i, 1]
+            bin[(_BI_A + 2) * BLOCK + k] = pos[j, 2] - pos[i, 2]
+            bin[_BI_RI * BLOCK + k] = radius[i]
+            bin[_BI_RJ * BLOCK + k] = radius[j]
+            bin[_BI_REF * BLOCK + k] = bonds.ref[b]
+            bin[(_BI_DV + 0) * BLOCK + k] = vel[j, 0] - vel[i, 0]
+            bin[(_BI_DV + 1) * BLOCK + k] = vel[j, 1] - vel[i, 1]
+            bin[(_BI_DV + 2) * BLOCK + k] = vel[j, 2] - vel[i, 2]
+            bin[(_BI_WI + 0) * BLOCK + k] = spin[i, 0]
+            bin[(_BI_WI + 1) * BLOCK + k] = spin[i, 1]
+            bin[(_BI_WI + 2) * BLOCK + k] = spin[i, 2]
+            bin[(_BI_WJ + 0) * BLOCK + k] = spin[j, 0]
+            bin[(_BI_WJ + 1) * BLOCK + k] = spin[j, 1]
+            bin[(_BI_WJ + 2) * BLOCK + k] = spin[j, 2]
+            bin[(_BI_DISP + 0) * BLOCK + k] = disp[b, 0]
+            bin[(_BI_DISP + 1) * BLOCK + k] = disp[b, 1]
+            bin[(_BI_DISP + 2) * BLOCK + k] = disp[b, 2]
+            bin[_BI_CHI * BLOCK + k] = bonds.chi[b]
+        _bond_block(law, hc, lc, bin, bout)
+        for k in range(nb):
+            b = alive[q0 + k]
+            i = bonds.bond_i[b]
+            j = bonds.bond_j[b]
+            u0 = bout[(_BO_U + 0) * BLOCK + k]
+            u1 = bout[(_BO_U + 1) * BLOCK + k]
+            u2 = bout[(_BO_U + 2) * BLOCK + k]
+            disp[b, 0] = u0
+            disp[b, 1] = u1
+            disp[b, 2] = u2
+            n0 = bout[(_BO_N + 0) * BLOCK + k]
+            n1 = bout[(_BO_N + 1) * BLOCK + k]
+            n2 = bout[(_BO_N + 2) * BLOCK + k]
+            if bout[_BO_SAME * BLOCK + k] != 0.0:
+                bonds.damage[b] = bout[_BO_DAMAGE * BLOCK + k]
+                kb = bout[_BO_K * BLOCK + k]
+                f0 = bout[(_BO_F + 0) * BLOCK + k]
+                f1 = bout[(_BO_F + 1) * BLOCK + k]
+                f2 = bout[(_BO_F + 2) * BLOCK + k]
+                ti0 = bout[(_BO_TI + 0) * BLOCK + k]
+                ti1 = bout[(_BO_TI + 1) * BLOCK + k]
+                ti2 = bout[(_BO_TI + 2) * BLOCK + k]
+                tj0 = bout[(_BO_TJ + 0) * BLOCK + k]
+                tj1 = bout[(_BO_TJ + 1) * BLOCK + k]
+                tj2 = bout[(_BO_TJ + 2) * BLOCK + k]
+            else:  # χ may grow: the damage rule, scalar
+                opening = bout[_BO_OPEN * BLOCK + k]
+                chi_old = bonds.chi[b]
+                chi_new, damage, mode = bond_damage(law, opening, u0, u1, u2, chi_old)
+                bonds.chi[b] = chi_new
+                if chi_new > chi_old:
+                    bonds.chi_grew[b] = 1
+                if mode >= 0:
+                    bonds.mode[b] = mode
+                    bonds.damage[b] = 1.0
+                    if mode == 0:
+                        n_broken_opening += 1
+                    else:
+                        n_broken_shear += 1
+                    continue
+                bonds.damage[b] = damage
+                kb, fnc, ktu0, ktu1, ktu2 = bond_force(law, damage, opening, u0, u1, u2)
+                f0 = fnc * n0 + ktu0
+                f1 = fnc * n1 + ktu1
+                f2 = fnc * n2 + ktu2
+                ti0, ti1, ti2, tj0, tj1, tj2 = _torques(ktu0, ktu1, ktu2, n0, n1, n2,
+                                                        bout[_BO_LI * BLOCK + k],
+                                                        bout[_BO_LJ * BLOCK + k])
+            _accumulate(force, torque, i, j, f0, f1, f2, ti0, ti1, ti2, tj0, tj1, tj2)
+            if need_stress:
+                acc = _love_weber(acc, f0, f1, f2, bout[(_BO_D + 0) * BLOCK + k],
+                                  bout[(_BO_D + 1) * BLOCK + k], bout[(_BO_D + 2) * BLOCK + k],
+                                  n0, n1, n2, kb)
+            if need_sums:
+                sum_b += np.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+            n_bond_forces += 1
 
     _store(out, acc, m, n_sliding, n_broken_opening, n_broken_shear, sum_f, sum_b,
            n_bond_forces)

@@ -327,3 +327,60 @@ def test_blocked_contact_pass_equals_the_pairs_evaluated_one_by_one(frictional_r
         torque[j] += o.torque[j]
     assert 0 < whole.sliding.sum() < touching  # both branches of the Coulomb cap ran
     assert np.array_equal(force, out.force) and np.array_equal(torque, out.torque)
+
+
+def test_blocked_bond_pass_equals_the_bonds_evaluated_one_by_one(bonded_rev):
+    """As the contact test above, for the bond pass: its branch-free block computes the
+    geometry, δt and the force where the damage rule surely keeps χ, the scatter runs the
+    rule where χ may grow. With varied δt (some bonds inside, some damaging, some
+    breaking), some damaged and some broken bonds, each bond's δt, χ, D, mode and χ-grew
+    flag, and the summed forces and torques, are bitwise those of the same bond alone."""
+    from rev.forces import (BLOCK, Bonds, Contacts, Particles, compute_forces, kernel_packs,
+                            output_buffers)
+    a = bonded_rev.copy()
+    rng = np.random.default_rng(7)
+    n = a.n_particles
+    law, particles, contacts, bonds = kernel_packs(a)
+    nb = a.bond_i.shape[0]
+    vel = 1e-3 * rng.standard_normal((n, 3))
+    spin = 10.0 * rng.standard_normal((n, 3))
+    vgrad = 1e-2 * rng.standard_normal((3, 3))
+    p = Particles(a.pos, vel, spin, a.radius, a.mass, a.inertia)
+    # δt from well inside the surface to well past it (δt0 sets the scale)
+    disp = law.delta_t0 * rng.uniform(0.0, 1.5, (nb, 1)) * rng.standard_normal((nb, 3)) / 1.7
+    chi = np.where(rng.random(nb) < 0.3, rng.uniform(1.0, law.chi_star, nb), 1.0)
+    mode = np.where(rng.random(nb) < 0.1, 0, -1).astype(np.int8)
+    none = np.zeros(0, np.int32)
+
+    def evaluate(index):
+        b = Bonds(a.bond_i[index], a.bond_j[index], a.bond_ref[index], disp[index].copy(),
+                  chi[index].copy(), np.zeros(len(index)), mode[index].copy(),
+                  np.zeros(len(index), np.int8))
+        c = Contacts(none, none, np.zeros((0, 3)), np.zeros(0, np.int8), a.ref_pos, a.ref_h)
+        out = output_buffers(n)
+        compute_forces(law, p, a.h, vgrad, c, b, out, True)
+        return b, out
+
+    whole, out = evaluate(np.arange(nb))
+    alive = int((mode < 0).sum())
+    assert alive > 2 * BLOCK and alive % BLOCK != 0
+    force = np.zeros((n, 3))
+    torque = np.zeros((n, 3))
+    broken = np.zeros(2, int)
+    for b in range(nb):
+        one, o = evaluate(np.array([b]))
+        for name in ("disp", "chi", "damage", "mode", "chi_grew"):
+            assert np.array_equal(getattr(one, name)[0], getattr(whole, name)[b]), name
+        i, j = a.bond_i[b], a.bond_j[b]
+        force[i] += o.force[i]
+        force[j] += o.force[j]
+        torque[i] += o.torque[i]
+        torque[j] += o.torque[j]
+        broken += o.counts[2:4]
+    # every path ran: χ kept, χ grown (bond holds), newly broken
+    grown = int(((whole.chi_grew == 1) & (whole.mode < 0)).sum())
+    newly = int((whole.mode >= 0).sum() - (mode >= 0).sum())
+    kept = int(((whole.chi_grew == 0) & (whole.mode < 0)).sum())
+    assert grown > 0 and newly > 0 and kept > 0, (grown, newly, kept)
+    assert np.array_equal(broken, out.counts[2:4])
+    assert np.array_equal(force, out.force) and np.array_equal(torque, out.torque)
