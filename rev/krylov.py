@@ -7,9 +7,9 @@ memory grow fast with N (the dense root front alone is 564 DOFs at 300 spheres, 
 need C to round-off: it is a Newton Jacobian, and the condensed operator itself omits
 geometric terms of relative size ≈ 1e-3. So with ``tangent_solver = "iterative"``
 (:class:`rev.point.RevParams`) the tangent solves for the Voigt columns a caller needs
-only (3 for plane strain) by GMRES, the columns in lockstep, from X0 = 0, to a relative
-residual ``‖K_uu x − b‖₂ ≤ tol·‖b‖₂`` per column (the true residual, recomputed at the
-end). The preconditioner is a block D-ILU (:func:`dilu`: 6×6 particle blocks, fill on
+only (3 for plane strain) by block GMRES — the columns share one Krylov space, built
+by applying the operator to all of them at once — from X0 = 0, to a relative residual
+``‖K_uu x − b‖₂ ≤ tol·‖b‖₂`` per column (the true residual, recomputed at the end). The preconditioner is a block D-ILU (:func:`dilu`: 6×6 particle blocks, fill on
 the diagonal blocks only, particles in their own order), applied in Eisenstat's split
 form (:func:`_eisenstat`): because the preconditioner's off-diagonal blocks are K_uu's
 own, an iteration costs one sweep each way and no product by K_uu.
@@ -272,103 +272,197 @@ def matvec(X, diag, k_ab, k_ba, pair_a, pair_b):
     return R
 
 
+@njit(cache=True, inline="always")
+def _subtract(W, h, v, p, n):
+    """W[l] -= h[l]·v for the p rows of W: v read once for all of them."""
+    if p == 3:
+        w0 = W[0]
+        w1 = W[1]
+        w2 = W[2]
+        h0 = h[0]
+        h1 = h[1]
+        h2 = h[2]
+        for t in range(n):
+            vt = v[t]
+            w0[t] -= h0 * vt
+            w1[t] -= h1 * vt
+            w2[t] -= h2 * vt
+    else:
+        for l in range(p):
+            w = W[l]
+            hl = h[l]
+            for t in range(n):
+                w[t] -= hl * v[t]
+
+
 @njit(cache=True)
 def _cycle(F, Dt, Dinv, Er, adj_ptr, adj_q, R, target, active, X, restart):
-    """One GMRES cycle of at most ``restart`` iterations on the split-preconditioned
-    system (:func:`_eisenstat`) from its residuals R (m, n) ((I + L̂)⁻¹ times the true ones) of
-    the active columns: X += (D̃ + U)⁻¹V·y. A column leaves when its residual estimate is below
-    target[c]. Returns the iterations of the cycle."""
+    """One block-GMRES cycle of at most ``restart`` block iterations on the
+    split-preconditioned system (:func:`_eisenstat`) from its residuals R (m, n)
+    ((I + L̂)⁻¹ times the true ones) of the active columns: the p active columns share
+    one Krylov space (block Arnoldi by modified Gram–Schmidt, the block Hessenberg
+    reduced by Givens rotations, p right-hand sides), and X += (D̃ + U)⁻¹V·Y. The cycle
+    ends when every active column's residual estimate is below target[c], or at a
+    breakdown (a new basis vector without a new direction: the block space is
+    exhausted). Returns the block iterations of the cycle (each applies the operator to
+    the p columns at once).
+
+    Against the columns solved side by side, each in its own Krylov space (the solver
+    before 2026-12-21): 19–26 block iterations where those took 25–37 on the states of a
+    300-sphere REV's path, 39 against 63 where a second cycle was needed; the
+    Gram–Schmidt work per iteration is p times larger (``bench/tangent.md``)."""
     m = R.shape[0]
     n = R.shape[1]
     N = n // 6
-    V = np.empty((m, restart + 1, n))     # rows written before they are read
-    H = np.zeros((m, restart + 1, restart))
-    cs = np.zeros((m, restart))
-    sn = np.zeros((m, restart))
-    g = np.zeros((m, restart + 1))
-    k_c = np.zeros(m, np.int64)           # iterations taken per column
-    run = active.copy()
+    V = np.empty((restart + 1, m, n))          # each block written before it is read
+    H = np.empty(((restart + 1) * m, restart * m))   # each column written before it is read
+    G = np.zeros(((restart + 1) * m, m))
+    rot_i = np.empty(restart * m * m, np.int64)  # rotation r acts on rows (rot_i, rot_i + 1)
+    rot_c = np.empty(restart * m * m)
+    rot_s = np.empty(restart * m * m)
+    nrot = 0
+    # the first block: R[act] = V[0]·S0 (modified Gram–Schmidt, S0 in G); a residual in
+    # the span of the ones before it sits this cycle out (its turn comes in the next)
+    act = np.empty(m, np.int64)
+    p = 0
     for c in range(m):
-        if run[c]:
-            beta = np.sqrt(np.dot(R[c], R[c]))
-            if beta > 0.0:
-                V[c, 0] = R[c] / beta
-                g[c, 0] = beta
-            else:
-                run[c] = False
+        if not active[c]:
+            continue
+        nrm = np.sqrt(np.dot(R[c], R[c]))
+        if not nrm > 0.0:
+            continue
+        w = V[0, p]
+        w[:] = R[c]
+        for i in range(p):
+            h = np.dot(w, V[0, i])
+            G[i, p] = h
+            for t in range(n):
+                w[t] -= h * V[0, i, t]
+        hn = np.sqrt(np.dot(w, w))
+        if not hn > 1e-12 * nrm:
+            for i in range(p):
+                G[i, p] = 0.0
+            continue
+        G[p, p] = hn
+        for t in range(n):
+            w[t] /= hn
+        act[p] = c
+        p += 1
+    if p == 0:
+        return 0
     Vk = np.zeros((m, N, 6))
     Wk3 = np.empty((m, N, 6))
     T = np.empty((m, N, 6))
     Wt = np.empty((m, N, 6))
-    it = 0
-    while it < restart and run.any():
+    W = np.empty((p, n))
+    k = 0
+    stop = False
+    while k < restart and not stop:
         Vkf = Vk.reshape(m, n)
-        for c in range(m):
-            if run[c]:
-                Vkf[c] = V[c, it]
-            else:
-                Vkf[c] = 0.0
+        for l in range(p):
+            Vkf[act[l]] = V[k, l]
         _eisenstat(F, Dt, Dinv, Er, adj_ptr, adj_q, Vk, T, Wt, Wk3)
-        Wk = Wk3.reshape(m, n)
-        for c in range(m):
-            if not run[c]:
-                continue
-            w = Wk[c]
-            for j in range(it + 1):             # modified Gram–Schmidt
-                vj = V[c, j]
-                h = np.dot(w, vj)
-                H[c, j, it] = h
-                for i in range(n):
-                    w[i] -= h * vj[i]
+        Wkf = Wk3.reshape(m, n)
+        w0 = np.empty(p)
+        for l in range(p):
+            W[l] = Wkf[act[l]]
+            w0[l] = np.sqrt(np.dot(W[l], W[l]))
+        # block modified Gram–Schmidt against the basis so far
+        hv = np.empty(p)
+        for j in range(k + 1):
+            for i in range(p):
+                vj = V[j, i]
+                for l in range(p):
+                    hv[l] = np.dot(W[l], vj)
+                    H[j * p + i, k * p + l] = hv[l]
+                _subtract(W, hv, vj, p, n)
+        # QR of what is left: the next block and the subdiagonal block of H
+        for l in range(p):
+            w = W[l]
+            for i in range(l):
+                h = np.dot(w, V[k + 1, i])
+                H[(k + 1) * p + i, k * p + l] = h
+                for t in range(n):
+                    w[t] -= h * V[k + 1, i, t]
             hn = np.sqrt(np.dot(w, w))
-            H[c, it + 1, it] = hn
-            for j in range(it):                 # the previous Givens rotations
-                t = cs[c, j] * H[c, j, it] + sn[c, j] * H[c, j + 1, it]
-                H[c, j + 1, it] = -sn[c, j] * H[c, j, it] + cs[c, j] * H[c, j + 1, it]
-                H[c, j, it] = t
-            a_, b_ = H[c, it, it], H[c, it + 1, it]
-            r_ = np.sqrt(a_ * a_ + b_ * b_)
-            cs[c, it] = a_ / r_
-            sn[c, it] = b_ / r_
-            H[c, it, it] = r_
-            H[c, it + 1, it] = 0.0
-            g[c, it + 1] = -sn[c, it] * g[c, it]
-            g[c, it] = cs[c, it] * g[c, it]
-            k_c[c] = it + 1
-            # |g| is the 2-norm of the split system's residual at the current iterate
-            if abs(g[c, it + 1]) <= target[c] or hn == 0.0:
-                run[c] = False
-            else:
-                V[c, it + 1] = w / hn
-        it += 1
-    Y = np.zeros((m, N, 6))                     # V·y per column, then X += (D̃ + U)⁻¹(V·y)
-    Yf = Y.reshape(m, n)
-    for c in range(m):
-        k = k_c[c]
-        if k == 0:
-            continue
-        y = np.zeros(k)
-        for j in range(k - 1, -1, -1):          # back substitution of the triangular H
-            s_ = g[c, j]
-            for l in range(j + 1, k):
-                s_ -= H[c, j, l] * y[l]
-            y[j] = s_ / H[c, j, j]
-        for j in range(k):
-            vj = V[c, j]
-            for i in range(n):
-                Yf[c, i] += y[j] * vj[i]
+            H[(k + 1) * p + l, k * p + l] = hn
+            for i in range(l + 1, p):
+                H[(k + 1) * p + i, k * p + l] = 0.0
+            if hn > 1e-12 * w0[l]:
+                for t in range(n):
+                    V[k + 1, l, t] = w[t] / hn
+            else:                               # no new direction: the last block
+                V[k + 1, l] = 0.0
+                stop = True
+        # Givens: the previous rotations on the new columns, then new ones (bottom up)
+        for l in range(p):
+            c = k * p + l
+            for r in range(nrot):
+                a_ = H[rot_i[r], c]
+                b_ = H[rot_i[r] + 1, c]
+                H[rot_i[r], c] = rot_c[r] * a_ + rot_s[r] * b_
+                H[rot_i[r] + 1, c] = -rot_s[r] * a_ + rot_c[r] * b_
+            for i in range(p, 0, -1):
+                r0 = c + i - 1
+                a_ = H[r0, c]
+                b_ = H[r0 + 1, c]
+                if b_ == 0.0:
+                    continue
+                rr = np.sqrt(a_ * a_ + b_ * b_)
+                cs = a_ / rr
+                sn = b_ / rr
+                H[r0, c] = rr
+                H[r0 + 1, c] = 0.0
+                rot_i[nrot] = r0
+                rot_c[nrot] = cs
+                rot_s[nrot] = sn
+                nrot += 1
+                for q in range(p):
+                    ga = G[r0, q]
+                    gb = G[r0 + 1, q]
+                    G[r0, q] = cs * ga + sn * gb
+                    G[r0 + 1, q] = -sn * ga + cs * gb
+        k += 1
+        # residual estimates: what is left of G below the triangle
+        done = True
+        for q in range(p):
+            s_ = 0.0
+            for r in range(k * p, (k + 1) * p):
+                s_ += G[r, q] * G[r, q]
+            if not np.sqrt(s_) <= target[act[q]]:
+                done = False
+        if done:
+            break
+    # Y = the triangle⁻¹ G, then X += (D̃ + U)⁻¹ V·Y per column
+    nc = k * p
+    Y = np.zeros((nc, p))
+    for q in range(p):
+        for j in range(nc - 1, -1, -1):
+            s_ = G[j, q]
+            for l in range(j + 1, nc):
+                s_ -= H[j, l] * Y[l, q]
+            Y[j, q] = s_ / H[j, j]
+    Yv = np.zeros((m, N, 6))
+    Yf = Yv.reshape(m, n)
+    for q in range(p):
+        yq = Yf[act[q]]
+        for j in range(nc):
+            vj = V[j // p, j % p]
+            y = Y[j, q]
+            for t in range(n):
+                yq[t] += y * vj[t]
     Z = np.zeros((m, N, 6))
-    _backward(F, Dinv, adj_ptr, adj_q, Y, Z)
+    _backward(F, Dinv, adj_ptr, adj_q, Yv, Z)
     X += Z
-    return it
+    return k
 
 
 @njit(cache=True)
 def gmres(diag, k_ab, k_ba, pair_a, pair_b, adj_ptr, adj_q, adj_pair, adj_first, B, tol,
           max_it, restart=RESTART):
-    """K_uu X = B (m, N, 6) by GMRES(``restart``) split-preconditioned by :func:`dilu`
-    (Eisenstat's form, :func:`_eisenstat`), the m columns in lockstep, from X0 = 0, at
-    most ``max_it`` iterations in all. Returns (X, iterations, converged): converged when
+    """K_uu X = B (m, N, 6) by block GMRES(``restart``) split-preconditioned by
+    :func:`dilu` (Eisenstat's form, :func:`_eisenstat`), the m columns in one block
+    (:func:`_cycle`), from X0 = 0, at most ``max_it`` block iterations in all. Returns (X, iterations, converged): converged when
     ‖B_c − K_uu X_c‖₂ ≤ tol·‖B_c‖₂ for every column c, the true residual (recomputed
     after every cycle; a cycle whose estimate met its target but whose true residual did
     not is followed by another from that residual; a column with B_c = 0 has X_c = 0); a

@@ -181,6 +181,45 @@ def test_a_cycle_short_of_the_true_tolerance_is_followed_by_another():
     assert ok and true.max() <= tol
 
 
+def test_block_gmres_takes_no_more_iterations_than_any_column_alone():
+    """The block Krylov space after k iterations holds each column's own Krylov space, so
+    each column's minimal residual is no larger than single-column GMRES gives it: the
+    block meets every column's target in at most the iterations of the slowest column
+    solved alone (the same split-residual targets), and on a system with cycles in
+    fewer. Each answer against the dense solve."""
+    n, tol = 60, 1e-8
+    sysm = _lattice(n, 0.2, seed=2)         # well conditioned: every column converges alone
+    K = dense(*sysm)
+    graph = _particle_graph(sysm[3], sysm[4], n)
+    B = np.random.default_rng(13).standard_normal((3, n, 6))
+    X, its, ok = krylov.gmres(*sysm, *graph, B, tol, 200)
+    alone = []
+    for c in range(3):
+        Xc, its_c, ok_c = krylov.gmres(*sysm, *graph, B[c:c + 1], tol, 200)
+        assert ok_c
+        alone.append(its_c)
+        exact = np.linalg.solve(K, B[c].ravel())
+        assert np.abs(Xc[0].ravel() - exact).max() <= 1e-6 * np.abs(exact).max()
+        assert np.abs(X[c].ravel() - exact).max() <= 1e-6 * np.abs(exact).max()
+    assert ok and its < max(alone)
+
+
+def test_dependent_right_hand_sides_are_solved():
+    """Two equal columns: the second lies in the span of the first when a cycle starts;
+    it sits that cycle out and is solved in the next (not reported as a failure)."""
+    n = 20
+    sysm = _lattice(n, 0.2, seed=6)
+    K = dense(*sysm)
+    graph = _particle_graph(sysm[3], sysm[4], n)
+    rng = np.random.default_rng(14)
+    B = rng.standard_normal((3, n, 6))
+    B[1] = B[0]
+    X, its, ok = krylov.gmres(*sysm, *graph, B, 1e-10, 200)
+    assert ok
+    exact = np.linalg.solve(K, B.reshape(3, -1).T).T
+    assert np.abs(X.reshape(3, -1) - exact).max() <= 1e-8 * np.abs(exact).max()
+
+
 def test_an_overflowing_preconditioner_is_reported_not_looped_on():
     """Tiny diagonal blocks and large lower ones: (I + L̂)⁻¹ overflows the right-hand
     side; gmres says 'not converged' (the caller takes the direct path) instead of
