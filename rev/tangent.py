@@ -124,6 +124,90 @@ def _projector(n):
     return np.eye(3)[None] - n[:, :, None] * n[:, None, :]
 
 
+@njit(cache=True)
+def _contact_stiffness(pi, pj, d, dist, tang, radius, sliding, use_mask, kn, kt, mu,
+                       cone_band, coulomb_coupling, refine):
+    """The touching Verlet pairs and their stiffnesses, in the list's order: (i, j (M,),
+    d, n (M,3), ri, rj (M,), k (M,3,3), k_affine (M,3,3): the sticking stiffness the
+    affine tangent counts). ``refine``: the sliding contacts (the Coulomb cap's mask
+    ``sliding`` per Verlet pair where ``use_mask``, else |t| ≥ μFn; also those within
+    ``cone_band`` of their cone) lose kt along their tangential force and, with
+    ``coulomb_coupling``, gain −μ·Kn s⊗n; a contact without normal force (μ = 0 or no
+    overlap) keeps kn n⊗n only. Each entry is formed by the same operations in the same
+    order as the array expressions this replaced (the same bits)."""
+    P = pi.shape[0]
+    M = 0
+    for q in range(P):
+        if dist[q] < radius[pi[q]] + radius[pj[q]]:
+            M += 1
+    ii = np.empty(M, np.int64)
+    jj = np.empty(M, np.int64)
+    dd = np.empty((M, 3))
+    nv = np.empty((M, 3))
+    ri = np.empty(M)
+    rj = np.empty(M)
+    k = np.empty((M, 3, 3))
+    ka = np.empty((M, 3, 3))
+    fk = mu * kn
+    m = 0
+    for q in range(P):
+        a = pi[q]
+        b = pj[q]
+        rsum = radius[a] + radius[b]
+        r = dist[q]
+        if not r < rsum:
+            continue
+        ii[m] = a
+        jj[m] = b
+        for c in range(3):
+            dd[m, c] = d[q, c]
+            nv[m, c] = d[q, c] / r
+        for x in range(3):
+            for y in range(3):
+                nn = nv[m, x] * nv[m, y]
+                pr = (1.0 if x == y else 0.0) - nn
+                k[m, x, y] = kn * nn + kt * pr
+                ka[m, x, y] = k[m, x, y]
+        if refine:
+            fmax = fk * (rsum - r)
+            t0 = tang[q, 0]
+            t1 = tang[q, 1]
+            t2c = tang[q, 2]
+            # |t|² summed as numpy's einsum('mk,mk->m') sums three terms (numpy 2.4):
+            # (t0² + t2²) + t1² — the bits of the array expression this replaced
+            t2 = (t0 * t0 + t2c * t2c) + t1 * t1
+            if use_mask:
+                slide = sliding[q] and fmax > 0.0 and t2 > 0.0
+            else:
+                slide = t2 >= fmax * fmax * (1.0 - 1e-12) and fmax > 0.0
+            if cone_band > 0.0:
+                g = fmax * (1.0 - cone_band)
+                slide = slide or (t2 >= g * g and fmax > 0.0 and t2 > 0.0)
+            if slide:
+                st = np.sqrt(t2)
+                s0 = t0 / st
+                s1 = t1 / st
+                s2 = t2c / st
+                for x in range(3):
+                    sx = s0 if x == 0 else (s1 if x == 1 else s2)
+                    for y in range(3):
+                        sy = s0 if y == 0 else (s1 if y == 1 else s2)
+                        k[m, x, y] -= kt * sx * sy
+                if coulomb_coupling:
+                    for x in range(3):
+                        sx = s0 if x == 0 else (s1 if x == 1 else s2)
+                        for y in range(3):
+                            k[m, x, y] -= fk * sx * nv[m, y]
+            if fmax <= 0.0:
+                for x in range(3):
+                    for y in range(3):
+                        k[m, x, y] = kn * (nv[m, x] * nv[m, y])
+        ri[m] = 0.5 * (r + radius[a] - radius[b])
+        rj[m] = 0.5 * (r - radius[a] + radius[b])
+        m += 1
+    return ii, jj, dd, nv, ri, rj, k, ka
+
+
 def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SURFACE_TOL,
                   damaging=None, sliding=None, cone_band=0.0, coulomb_coupling=False,
                   with_affine=False):
@@ -144,35 +228,15 @@ def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SUR
                              "assembly (a mask needs the assembly's own, current pair list)")
     if pi.size:
         d, dist = _branch(a, pi, pj)
-        rsum = a.radius[pi] + a.radius[pj]
-        touch = dist < rsum
-        i, j, d, dist, t = pi[touch], pj[touch], d[touch], dist[touch], tang[touch]
+        use_mask = sliding is not None
+        i, j, d, n, ri, rj, k, k_aff = _contact_stiffness(
+            pi.astype(np.int64), pj.astype(np.int64), d, dist, np.ascontiguousarray(tang),
+            a.radius, sliding if use_mask else np.zeros(1, np.bool_), use_mask,
+            float(c.kn), float(c.kt), float(c.friction), float(cone_band),
+            bool(coulomb_coupling), bool(not affine and include_sliding))
         if i.size:
-            n = d / dist[:, None]
-            nn = n[:, :, None] * n[:, None, :]
-            P = _projector(n)
-            k = c.kn * nn + c.kt * P
             if with_affine:
-                aff.append((d, k.copy()))
-            if not affine and include_sliding:
-                fmax = c.friction * c.kn * (rsum[touch] - dist)
-                t2 = np.einsum("mk,mk->m", t, t)
-                if sliding is None:
-                    slide = (t2 >= fmax * fmax * (1.0 - 1e-12)) & (fmax > 0.0)
-                else:
-                    slide = sliding[touch] & (fmax > 0.0) & (t2 > 0.0)
-                if cone_band > 0.0:  # relaxed back inside the cone by less than the band
-                    slide |= (t2 >= (fmax * (1.0 - cone_band)) ** 2) & (fmax > 0.0) & (t2 > 0.0)
-                free = fmax <= 0.0            # μ = 0: no tangential force, no stiffness
-                if np.any(slide):
-                    s = t[slide] / np.sqrt(t2[slide])[:, None]
-                    k[slide] -= c.kt * s[:, :, None] * s[:, None, :]
-                    if coulomb_coupling:  # Ft = μ·Fn·s: dFt_i = −μ·Kn·s (n·Δ)
-                        k[slide] -= (c.friction * c.kn) * s[:, :, None] * n[slide][:, None, :]
-                if np.any(free):
-                    k[free] = c.kn * nn[free]
-            ri = 0.5 * (dist + a.radius[i] - a.radius[j])
-            rj = 0.5 * (dist - a.radius[i] + a.radius[j])
+                aff.append((d, k_aff))
             out.append((i, j, d, n, ri, rj, k))
     b = a.bonds
     if b.active and a.n_bonds:

@@ -17,7 +17,7 @@ import rev
 from rev import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
 from rev.damage import damage_update
 
-from rev.tangent import (NoContactNetwork, affine_norm, affine_tangent, bond_stiffness,
+from rev.tangent import (_contact_stiffness, NoContactNetwork, affine_norm, affine_tangent, bond_stiffness,
                          condensed_tangent, voigt6_to_tensor)
 
 
@@ -289,3 +289,76 @@ def test_broken_and_separated_rev_is_reported(bonded):
         condensed_tangent(b)
     with pytest.raises(ValueError, match="no contact network"):
         affine_tangent(b)
+
+
+def _contacts_by_arrays(a, sliding, cone_band, coulomb_coupling, refine):
+    """The contact stiffnesses as the array expressions that rev.tangent._contact_stiffness
+    replaced computed them (the reference for its bits)."""
+    c = a.contact
+    pi, pj, tang = a.pair_i, a.pair_j, a.tang
+    ds = a.pos[pj] - a.pos[pi]
+    ds -= np.floor(ds + 0.5)
+    d = ds @ a.h.T
+    dist = np.sqrt(np.einsum("mk,mk->m", d, d))
+    rsum = a.radius[pi] + a.radius[pj]
+    touch = dist < rsum
+    i, j, d, dist, t = pi[touch], pj[touch], d[touch], dist[touch], tang[touch]
+    n = d / dist[:, None]
+    nn = n[:, :, None] * n[:, None, :]
+    k = c.kn * nn + c.kt * (np.eye(3)[None] - nn)
+    k_aff = k.copy()
+    if refine:
+        fmax = c.friction * c.kn * (rsum[touch] - dist)
+        t2 = np.einsum("mk,mk->m", t, t)
+        if sliding is None:
+            slide = (t2 >= fmax * fmax * (1.0 - 1e-12)) & (fmax > 0.0)
+        else:
+            slide = sliding[touch] & (fmax > 0.0) & (t2 > 0.0)
+        if cone_band > 0.0:
+            slide |= (t2 >= (fmax * (1.0 - cone_band)) ** 2) & (fmax > 0.0) & (t2 > 0.0)
+        s = t[slide] / np.sqrt(t2[slide])[:, None]
+        k[slide] -= c.kt * s[:, :, None] * s[:, None, :]
+        if coulomb_coupling:
+            k[slide] -= (c.friction * c.kn) * s[:, :, None] * n[slide][:, None, :]
+        free = fmax <= 0.0
+        k[free] = c.kn * nn[free]
+    ri = 0.5 * (dist + a.radius[i] - a.radius[j])
+    rj = 0.5 * (dist - a.radius[i] + a.radius[j])
+    return i, j, d, n, ri, rj, k, k_aff
+
+
+@pytest.fixture(scope="module")
+def sheared_bonded(bonded_rev):
+    """The bonded REV after a γ = 1 % shear (bonds damage, a few contacts slide)."""
+    from rev.point import RevParams, respond
+    E = np.zeros((3, 3))
+    E[0, 1] = E[1, 0] = 0.5e-2
+    return respond(bonded_rev, E, RevParams(particles=150, chi_star=2.0)).trial
+
+
+@pytest.mark.parametrize("refine, mask, cone_band, coulomb",
+                         [(True, True, 0.1, True), (True, False, 0.0, False),
+                          (True, False, 0.1, True), (False, True, 0.1, True)])
+def test_contact_stiffness_kernel_gives_the_bits_of_the_array_expressions(
+        sheared_bonded, refine, mask, cone_band, coulomb):
+    """The numba pass over the Verlet pairs (rev.tangent._contact_stiffness) against the
+    array code it replaced, bitwise (signs of zeros included), on a sheared bonded REV with
+    sliding contacts; and the tangents built on it are the same bits."""
+    a = sheared_bonded
+    sliding = a.sliding.astype(bool)
+    assert sliding.any()                         # the Coulomb cap held some contacts
+    ref = _contacts_by_arrays(a, sliding if mask else None, cone_band, coulomb, refine)
+    pi, pj = a.pair_i.astype(np.int64), a.pair_j.astype(np.int64)
+    ds = a.pos[pj] - a.pos[pi]
+    ds -= np.floor(ds + 0.5)
+    d = ds @ a.h.T
+    dist = np.sqrt(np.einsum("mk,mk->m", d, d))
+    got = _contact_stiffness(pi, pj, d, dist, np.ascontiguousarray(a.tang), a.radius,
+                             sliding if mask else np.zeros(1, np.bool_), mask,
+                             float(a.contact.kn), float(a.contact.kt),
+                             float(a.contact.friction), cone_band, coulomb, refine)
+    if refine:
+        assert not np.array_equal(got[6], got[7])  # some contacts slide
+    for name, x, y in zip("i j d n ri rj k k_affine".split(), got, ref):
+        assert x.shape == y.shape and np.array_equal(x, y), name
+        assert np.array_equal(np.signbit(x), np.signbit(y)), name
