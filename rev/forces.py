@@ -182,6 +182,21 @@ def _relative_motion(vel, spin, i, j, d0, d1, d2, n0, n1, n2, ri, rj, lc, dt):
                               ri, rj, lc, dt)
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _gather_motion(buf, dv_row, wi_row, wj_row, k, i, j, vel, spin):
+    """Lane k of a block's input rows: v_j − v_i into rows dv_row.., ω_i into wi_row..,
+    ω_j into wj_row.. (three rows each; the contact and the bond blocks)."""
+    buf[(dv_row + 0) * BLOCK + k] = vel[j, 0] - vel[i, 0]
+    buf[(dv_row + 1) * BLOCK + k] = vel[j, 1] - vel[i, 1]
+    buf[(dv_row + 2) * BLOCK + k] = vel[j, 2] - vel[i, 2]
+    buf[(wi_row + 0) * BLOCK + k] = spin[i, 0]
+    buf[(wi_row + 1) * BLOCK + k] = spin[i, 1]
+    buf[(wi_row + 2) * BLOCK + k] = spin[i, 2]
+    buf[(wj_row + 0) * BLOCK + k] = spin[j, 0]
+    buf[(wj_row + 1) * BLOCK + k] = spin[j, 1]
+    buf[(wj_row + 2) * BLOCK + k] = spin[j, 2]
+
+
 @njit(cache=True, error_model="numpy")
 def _contact_block(law, lc, gin, gout):
     """The contact law on one block of touching contacts: BLOCK lanes of ``gin`` (rows
@@ -533,15 +548,7 @@ def step_forces(law, particles, h, vgrad, contacts, bonds, out, work, need_stres
             gin[(_G_D + 0) * BLOCK + k] = geom[q, 0]
             gin[(_G_D + 1) * BLOCK + k] = geom[q, 1]
             gin[(_G_D + 2) * BLOCK + k] = geom[q, 2]
-            gin[(_G_DV + 0) * BLOCK + k] = vel[j, 0] - vel[i, 0]
-            gin[(_G_DV + 1) * BLOCK + k] = vel[j, 1] - vel[i, 1]
-            gin[(_G_DV + 2) * BLOCK + k] = vel[j, 2] - vel[i, 2]
-            gin[(_G_WI + 0) * BLOCK + k] = spin[i, 0]
-            gin[(_G_WI + 1) * BLOCK + k] = spin[i, 1]
-            gin[(_G_WI + 2) * BLOCK + k] = spin[i, 2]
-            gin[(_G_WJ + 0) * BLOCK + k] = spin[j, 0]
-            gin[(_G_WJ + 1) * BLOCK + k] = spin[j, 1]
-            gin[(_G_WJ + 2) * BLOCK + k] = spin[j, 2]
+            _gather_motion(gin, _G_DV, _G_WI, _G_WJ, k, i, j, vel, spin)
             gin[(_G_TANG + 0) * BLOCK + k] = tang[c, 0]
             gin[(_G_TANG + 1) * BLOCK + k] = tang[c, 1]
             gin[(_G_TANG + 2) * BLOCK + k] = tang[c, 2]
@@ -606,15 +613,7 @@ def step_forces(law, particles, h, vgrad, contacts, bonds, out, work, need_stres
             bin[_BI_RI * BLOCK + k] = radius[i]
             bin[_BI_RJ * BLOCK + k] = radius[j]
             bin[_BI_REF * BLOCK + k] = bonds.ref[b]
-            bin[(_BI_DV + 0) * BLOCK + k] = vel[j, 0] - vel[i, 0]
-            bin[(_BI_DV + 1) * BLOCK + k] = vel[j, 1] - vel[i, 1]
-            bin[(_BI_DV + 2) * BLOCK + k] = vel[j, 2] - vel[i, 2]
-            bin[(_BI_WI + 0) * BLOCK + k] = spin[i, 0]
-            bin[(_BI_WI + 1) * BLOCK + k] = spin[i, 1]
-            bin[(_BI_WI + 2) * BLOCK + k] = spin[i, 2]
-            bin[(_BI_WJ + 0) * BLOCK + k] = spin[j, 0]
-            bin[(_BI_WJ + 1) * BLOCK + k] = spin[j, 1]
-            bin[(_BI_WJ + 2) * BLOCK + k] = spin[j, 2]
+            _gather_motion(bin, _BI_DV, _BI_WI, _BI_WJ, k, i, j, vel, spin)
             bin[(_BI_DISP + 0) * BLOCK + k] = disp[b, 0]
             bin[(_BI_DISP + 1) * BLOCK + k] = disp[b, 1]
             bin[(_BI_DISP + 2) * BLOCK + k] = disp[b, 2]
