@@ -52,7 +52,7 @@ def extract(commit: str, where: Path) -> str:
 
 def _digest(a) -> str:
     h = hashlib.sha1()
-    for arr in (a.pos, a.vel, a.spin, a.tang, a.h, a.pair_i, a.bond_disp, a.bond_chi,
+    for arr in (a.pos, a.vel, a.spin, a.tang, a.h, a.pair_i, a.pair_j, a.bond_disp, a.bond_chi,
                 a.bond_damage, a.bond_mode):
         h.update(np.ascontiguousarray(arr).tobytes())
     return h.hexdigest()

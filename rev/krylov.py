@@ -9,7 +9,8 @@ geometric terms of relative size ≈ 1e-3. So with ``tangent_solver = "iterative
 (:class:`rev.point.RevParams`) the tangent solves for the Voigt columns a caller needs
 only (3 for plane strain) by block GMRES — the columns share one Krylov space, built
 by applying the operator to all of them at once — from X0 = 0, to a relative residual
-``‖K_uu x − b‖₂ ≤ tol·‖b‖₂`` per column (the true residual, recomputed at the end). The preconditioner is a block D-ILU (:func:`dilu`: 6×6 particle blocks, fill on
+``‖K_uu x − b‖₂ ≤ tol·‖b‖₂`` per column (the true residual, recomputed at the end).
+The preconditioner is a block D-ILU (:func:`dilu`: 6×6 particle blocks, fill on
 the diagonal blocks only, particles in their own order), applied in Eisenstat's split
 form (:func:`_eisenstat`): because the preconditioner's off-diagonal blocks are K_uu's
 own, an iteration costs one sweep each way and no product by K_uu.
@@ -355,6 +356,8 @@ def _cycle(F, Dt, Dinv, Er, adj_ptr, adj_q, R, target, active, X, restart):
     T = np.empty((m, N, 6))
     Wt = np.empty((m, N, 6))
     W = np.empty((p, n))
+    w0 = np.empty(p)                           # |W[l]| before the Gram–Schmidt
+    hv = np.empty(p)
     k = 0
     stop = False
     while k < restart and not stop:
@@ -363,12 +366,10 @@ def _cycle(F, Dt, Dinv, Er, adj_ptr, adj_q, R, target, active, X, restart):
             Vkf[act[l]] = V[k, l]
         _eisenstat(F, Dt, Dinv, Er, adj_ptr, adj_q, Vk, T, Wt, Wk3)
         Wkf = Wk3.reshape(m, n)
-        w0 = np.empty(p)
         for l in range(p):
             W[l] = Wkf[act[l]]
             w0[l] = np.sqrt(np.dot(W[l], W[l]))
         # block modified Gram–Schmidt against the basis so far
-        hv = np.empty(p)
         for j in range(k + 1):
             for i in range(p):
                 vj = V[j, i]
@@ -462,8 +463,8 @@ def gmres(diag, k_ab, k_ba, pair_a, pair_b, adj_ptr, adj_q, adj_pair, adj_first,
           max_it, restart=RESTART):
     """K_uu X = B (m, N, 6) by block GMRES(``restart``) split-preconditioned by
     :func:`dilu` (Eisenstat's form, :func:`_eisenstat`), the m columns in one block
-    (:func:`_cycle`), from X0 = 0, at most ``max_it`` block iterations in all. Returns (X, iterations, converged): converged when
-    ‖B_c − K_uu X_c‖₂ ≤ tol·‖B_c‖₂ for every column c, the true residual (recomputed
+    (:func:`_cycle`), from X0 = 0, at most ``max_it`` block iterations in all. Returns
+    (X, iterations, converged): converged when ‖B_c − K_uu X_c‖₂ ≤ tol·‖B_c‖₂ for every column c, the true residual (recomputed
     after every cycle; a cycle whose estimate met its target but whose true residual did
     not is followed by another from that residual; a column with B_c = 0 has X_c = 0); a
     preconditioner with a singular pivot block returns at once, not converged, and so

@@ -185,19 +185,14 @@ def _contact_stiffness(pi, pj, d, dist, tang, radius, sliding, use_mask, kn, kt,
                 slide = slide or (t2 >= g * g and fmax > 0.0 and t2 > 0.0)
             if slide:
                 st = np.sqrt(t2)
-                s0 = t0 / st
-                s1 = t1 / st
-                s2 = t2c / st
+                sv = (t0 / st, t1 / st, t2c / st)   # the sliding direction
                 for x in range(3):
-                    sx = s0 if x == 0 else (s1 if x == 1 else s2)
                     for y in range(3):
-                        sy = s0 if y == 0 else (s1 if y == 1 else s2)
-                        k[m, x, y] -= kt * sx * sy
+                        k[m, x, y] -= kt * sv[x] * sv[y]
                 if coulomb_coupling:
                     for x in range(3):
-                        sx = s0 if x == 0 else (s1 if x == 1 else s2)
                         for y in range(3):
-                            k[m, x, y] -= fk * sx * nv[m, y]
+                            k[m, x, y] -= fk * sv[x] * nv[m, y]
             if fmax <= 0.0:
                 for x in range(3):
                     for y in range(3):
@@ -230,7 +225,8 @@ def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SUR
         d, dist = _branch(a, pi, pj)
         use_mask = sliding is not None
         i, j, d, n, ri, rj, k, k_aff = _contact_stiffness(
-            pi.astype(np.int64), pj.astype(np.int64), d, dist, np.ascontiguousarray(tang),
+            pi.astype(np.int64, copy=False), pj.astype(np.int64, copy=False), d, dist,
+            np.ascontiguousarray(tang),
             a.radius, sliding if use_mask else np.zeros(1, np.bool_), use_mask,
             float(c.kn), float(c.kt), float(c.friction), float(cone_band),
             bool(coulomb_coupling), bool(not affine and include_sliding))

@@ -17,8 +17,8 @@ import rev
 from rev import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
 from rev.damage import damage_update
 
-from rev.tangent import (_contact_stiffness, NoContactNetwork, affine_norm, affine_tangent, bond_stiffness,
-                         condensed_tangent, voigt6_to_tensor)
+from rev.tangent import (NoContactNetwork, _branch, _contact_stiffness, affine_norm,
+                         affine_tangent, bond_stiffness, condensed_tangent, voigt6_to_tensor)
 
 
 def plane_strain(C6):
@@ -296,10 +296,7 @@ def _contacts_by_arrays(a, sliding, cone_band, coulomb_coupling, refine):
     replaced computed them (the reference for its bits)."""
     c = a.contact
     pi, pj, tang = a.pair_i, a.pair_j, a.tang
-    ds = a.pos[pj] - a.pos[pi]
-    ds -= np.floor(ds + 0.5)
-    d = ds @ a.h.T
-    dist = np.sqrt(np.einsum("mk,mk->m", d, d))
+    d, dist = _branch(a, pi, pj)
     rsum = a.radius[pi] + a.radius[pj]
     touch = dist < rsum
     i, j, d, dist, t = pi[touch], pj[touch], d[touch], dist[touch], tang[touch]
@@ -343,16 +340,13 @@ def test_contact_stiffness_kernel_gives_the_bits_of_the_array_expressions(
         sheared_bonded, refine, mask, cone_band, coulomb):
     """The numba pass over the Verlet pairs (rev.tangent._contact_stiffness) against the
     array code it replaced, bitwise (signs of zeros included), on a sheared bonded REV with
-    sliding contacts; and the tangents built on it are the same bits."""
+    sliding contacts, both from the same branch vectors."""
     a = sheared_bonded
     sliding = a.sliding.astype(bool)
     assert sliding.any()                         # the Coulomb cap held some contacts
     ref = _contacts_by_arrays(a, sliding if mask else None, cone_band, coulomb, refine)
     pi, pj = a.pair_i.astype(np.int64), a.pair_j.astype(np.int64)
-    ds = a.pos[pj] - a.pos[pi]
-    ds -= np.floor(ds + 0.5)
-    d = ds @ a.h.T
-    dist = np.sqrt(np.einsum("mk,mk->m", d, d))
+    d, dist = _branch(a, pi, pj)
     got = _contact_stiffness(pi, pj, d, dist, np.ascontiguousarray(a.tang), a.radius,
                              sliding if mask else np.zeros(1, np.bool_), mask,
                              float(a.contact.kn), float(a.contact.kt),
