@@ -273,6 +273,57 @@ def matvec(X, diag, k_ab, k_ba, pair_a, pair_b):
     return R
 
 
+#: the Gram–Schmidt products may be summed in any order (LLVM then sums them in vector
+#: lanes); a fixed order per compiled kernel, so the same bits run to run on one machine
+_REASSOC = {"reassoc", "nsz"}
+
+
+@njit(cache=True, fastmath=_REASSOC)
+def _dot(w, v):
+    """w·v, summed in lanes."""
+    s = 0.0
+    for t in range(v.shape[0]):
+        s += w[t] * v[t]
+    return s
+
+
+@njit(cache=True, fastmath=_REASSOC)
+def _dot3(w0, w1, w2, v):
+    """(w0·v, w1·v, w2·v), v read once, summed in lanes."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    for t in range(v.shape[0]):
+        vt = v[t]
+        s0 += w0[t] * vt
+        s1 += w1[t] * vt
+        s2 += w2[t] * vt
+    return s0, s1, s2
+
+
+@njit(cache=True, fastmath=_REASSOC)
+def _subtract_dot3(w0, w1, w2, h0, h1, h2, v, x):
+    """w_l −= h_l·v, then (w0·x, w1·x, w2·x) of the updated w_l, in one pass: modified
+    Gram–Schmidt's step with one basis vector fused with its products with the next
+    (each w_l read and written once per basis vector, not twice)."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    for t in range(v.shape[0]):
+        vt = v[t]
+        xt = x[t]
+        y0 = w0[t] - h0 * vt
+        y1 = w1[t] - h1 * vt
+        y2 = w2[t] - h2 * vt
+        w0[t] = y0
+        w1[t] = y1
+        w2[t] = y2
+        s0 += y0 * xt
+        s1 += y1 * xt
+        s2 += y2 * xt
+    return s0, s1, s2
+
+
 @njit(cache=True, inline="always")
 def _subtract(W, h, v, p, n):
     """W[l] -= h[l]·v for the p rows of W: v read once for all of them."""
@@ -369,13 +420,31 @@ def _cycle(F, Dt, Dinv, Er, adj_ptr, adj_q, R, target, active, X, restart):
         for l in range(p):
             W[l] = Wkf[act[l]]
             w0[l] = np.sqrt(np.dot(W[l], W[l]))
-        # block modified Gram–Schmidt against the basis so far
-        for j in range(k + 1):
-            for i in range(p):
-                vj = V[j, i]
+        # block modified Gram–Schmidt against the basis so far (basis vector r is
+        # V[r // p, r % p]); with three columns the subtraction of one basis vector
+        # runs in the same pass as the products with the next (:func:`_subtract_dot3`)
+        nb = (k + 1) * p
+        if p == 3:
+            w0_, w1_, w2_ = W[0], W[1], W[2]
+            h0, h1, h2 = _dot3(w0_, w1_, w2_, V[0, 0])
+            for r in range(nb):
+                H[r, k * p] = h0
+                H[r, k * p + 1] = h1
+                H[r, k * p + 2] = h2
+                if r + 1 < nb:
+                    h0, h1, h2 = _subtract_dot3(w0_, w1_, w2_, h0, h1, h2, V[r // p, r % p],
+                                                V[(r + 1) // p, (r + 1) % p])
+                else:
+                    hv[0] = h0
+                    hv[1] = h1
+                    hv[2] = h2
+                    _subtract(W, hv, V[r // p, r % p], p, n)
+        else:
+            for r in range(nb):
+                vj = V[r // p, r % p]
                 for l in range(p):
-                    hv[l] = np.dot(W[l], vj)
-                    H[j * p + i, k * p + l] = hv[l]
+                    hv[l] = _dot(W[l], vj)
+                    H[r, k * p + l] = hv[l]
                 _subtract(W, hv, vj, p, n)
         # QR of what is left: the next block and the subdiagonal block of H
         for l in range(p):

@@ -204,6 +204,28 @@ def test_block_gmres_takes_no_more_iterations_than_any_column_alone():
     assert ok and its < max(alone)
 
 
+def test_gram_schmidt_kernels_project_out_an_orthonormal_basis():
+    """The fused modified Gram–Schmidt step (krylov._subtract_dot3: subtract one basis
+    vector, then the products with the next, in one pass) swept over an orthonormal basis
+    Q leaves (I − QQᵀ)W, with the products QW as its coefficients; _dot and _dot3 are
+    dot products (summed in lanes: to round-off, not bitwise)."""
+    rng = np.random.default_rng(21)
+    n, nb = 1003, 17                       # not a multiple of any vector width
+    Q = np.ascontiguousarray(np.linalg.qr(rng.standard_normal((n, nb)))[0].T)
+    W0 = rng.standard_normal((3, n))
+    W = W0.copy()
+    h = np.empty((nb, 3))
+    h[0] = krylov._dot3(W[0], W[1], W[2], Q[0])
+    for r in range(1, nb):
+        h[r] = krylov._subtract_dot3(W[0], W[1], W[2], *h[r - 1], Q[r - 1], Q[r])
+    W -= np.outer(h[-1], Q[-1])
+    assert np.allclose(h, Q @ W0.T, rtol=0, atol=1e-12 * np.abs(W0).max() * np.sqrt(n))
+    expect = W0 - (W0 @ Q.T) @ Q
+    assert np.abs(W - expect).max() <= 1e-12 * np.abs(W0).max() * np.sqrt(n)
+    assert np.abs(Q @ W.T).max() <= 1e-12 * np.abs(W0).max() * np.sqrt(n)
+    assert abs(krylov._dot(W0[0], W0[1]) - W0[0] @ W0[1]) <= 1e-13 * n
+
+
 def test_dependent_right_hand_sides_are_solved():
     """Two equal columns: the second lies in the span of the first when a cycle starts;
     it sits that cycle out and is solved in the next (not reported as a failure)."""
