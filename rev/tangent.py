@@ -236,26 +236,21 @@ def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SUR
             out.append((i, j, d, n, ri, rj, k))
     b = a.bonds
     if b.active and a.n_bonds:
-        alive = a.bond_mode < 0
-        if np.any(alive):
+        alive = np.flatnonzero(a.bond_mode < 0)
+        if alive.size:
             i, j = a.bond_i[alive], a.bond_j[alive]
             d, dist = _branch(a, i, j)
-            n = d / dist[:, None]
-            opening = dist - a.bond_ref[alive]
-            k = bond_stiffness(n, opening, a.bond_disp[alive], a.bond_chi[alive],
-                               a.bond_damage[alive], b,
-                               consistent=(not affine) and include_damage,
-                               surface_tol=surface_tol,
-                               damaging=None if damaging is None else damaging[alive])
-            ri = 0.5 * (dist + a.radius[i] - a.radius[j])
-            rj = 0.5 * (dist - a.radius[i] + a.radius[j])
-            keep = np.any(k != 0.0, axis=(1, 2))
-            out.append((i[keep], j[keep], d[keep], n[keep], ri[keep], rj[keep], k[keep]))
+            use_mask = damaging is not None
+            got = _bond_stiffnesses(
+                i.astype(np.int64, copy=False), j.astype(np.int64, copy=False), d, dist,
+                a.bond_ref[alive], a.bond_disp[alive], a.bond_chi[alive],
+                a.bond_damage[alive],
+                np.asarray(damaging, bool)[alive] if use_mask else np.zeros(1, np.bool_),
+                use_mask, a.radius, *_bond_constants(b), bool((not affine) and include_damage),
+                float(surface_tol), bool(with_affine))
+            out.append(got[:7])
             if with_affine:
-                ks = bond_stiffness(n, opening, a.bond_disp[alive], a.bond_chi[alive],
-                                    a.bond_damage[alive], b, consistent=False)
-                keep = np.any(ks != 0.0, axis=(1, 2))
-                aff.append((d[keep], ks[keep]))
+                aff.append(got[7:])
     if not out or sum(x[0].size for x in out) == 0:
         raise NoContactNetwork(_NO_NETWORK)
     lists = tuple(np.concatenate([x[m] for x in out]) for m in range(7))
@@ -297,42 +292,150 @@ def bond_stiffness(n, opening, disp, chi, damage, bonds, *, consistent=True,
     surface (the bond breaks on the next loading increment): the secant is returned.
     Geometric terms (rotation of n) are not included.
     """
-    n = np.asarray(n, float).reshape(-1, 3)
-    disp = np.asarray(disp, float).reshape(-1, 3)
-    opening = np.asarray(opening, float).reshape(-1)
-    chi = np.asarray(chi, float).reshape(-1)
-    keep = 1.0 - np.asarray(damage, float).reshape(-1)
-    nn = n[:, :, None] * n[:, None, :]
-    K = bonds.kn * nn + bonds.kt * _projector(n)
-    k = keep[:, None, None] * K
-    if not (consistent and bonds.chi_star > 1.0):
-        return k
-    dn0, dt0, alpha = bonds.delta_n0, bonds.delta_t0, bonds.alpha
-    ut = np.sqrt(np.einsum("bk,bk->b", disp, disp))
-    aa = opening / dn0
-    bb = ut / dt0
-    chi = np.maximum(chi, 1.0)
-    pw = (bb / chi) ** alpha
-    if damaging is not None:
+    n = np.ascontiguousarray(np.asarray(n, float).reshape(-1, 3))
+    disp = np.ascontiguousarray(np.asarray(disp, float).reshape(-1, 3))
+    opening = np.ascontiguousarray(np.asarray(opening, float).reshape(-1))
+    chi = np.ascontiguousarray(np.asarray(chi, float).reshape(-1))
+    damage = np.ascontiguousarray(np.asarray(damage, float).reshape(-1))
+    use_mask = damaging is not None
+    if use_mask:
         on = np.asarray(damaging, bool).reshape(-1)
         if on.shape != chi.shape:
             raise ValueError(f"damaging has {on.size} entries for {chi.size} bonds")
     else:
-        on = aa / chi + pw - 1.0 > -surface_tol
-    if not np.any(on):
-        return k
-    chi_o = chi[on]
-    g_chi = -(aa[on] / chi_o + alpha * pw[on]) / chi_o
-    g_dn = 1.0 / (chi_o * dn0)
-    that = np.zeros((chi_o.size, 3))
-    g_ut = np.zeros(chi_o.size)
-    pos = ut[on] > 0.0
-    that[pos] = disp[on][pos] / ut[on][pos, None]
-    g_ut[pos] = alpha * pw[on][pos] / ut[on][pos]
-    grad = -(g_dn[:, None] * n[on] + g_ut[:, None] * that) / g_chi[:, None]
-    f_el = bonds.kn * opening[on][:, None] * n[on] + bonds.kt * disp[on]
-    k[on] -= f_el[:, :, None] * grad[:, None, :] / (bonds.chi_star - 1.0)
+        on = np.zeros(1, np.bool_)
+    k = np.empty((n.shape[0], 3, 3))
+    ks = np.empty((3, 3))
+    for b in range(n.shape[0]):
+        _bond_k(n[b, 0], n[b, 1], n[b, 2], opening[b], disp[b, 0], disp[b, 1], disp[b, 2],
+                chi[b], damage[b], use_mask and bool(on[b]), use_mask, *_bond_constants(bonds),
+                bool(consistent), float(surface_tol), k[b], ks)
     return k
+
+
+def _bond_constants(bonds):
+    """(kn, kt, δn0, δt0, α, χ*) of BondParams as floats, :func:`_bond_k`'s order."""
+    return (float(bonds.kn), float(bonds.kt), float(bonds.delta_n0), float(bonds.delta_t0),
+            float(bonds.alpha), float(bonds.chi_star))
+
+
+@njit(cache=True, inline="always")
+def _pow(x, alpha):
+    """x**α as numpy's ``array ** α`` gives it (α ≥ 1): its fast path for α = 2, a
+    square, differs from pow in the last bit."""
+    if alpha == 2.0:
+        return x * x
+    return x ** alpha
+
+
+@njit(cache=True)
+def _bond_k(nx, ny, nz, opening, u0, u1, u2, chi, damage, damaging, use_mask, kn, kt, dn0,
+            dt0, alpha, chi_star, consistent, surface_tol, k, ks):
+    """One bond's :func:`bond_stiffness` into k (3,3), its secant (1 − D)·K into ks
+    (3,3): the operations, and their order, of the array expressions this replaced (the
+    same bits; |δt|² summed as numpy 2.4's einsum sums three terms, (u0² + u2²) + u1²).
+    ``damaging`` (with ``use_mask``): this bond's entry of the mask; without the mask the
+    damage-surface test G_D > −surface_tol decides."""
+    nv = (nx, ny, nz)
+    uv = (u0, u1, u2)
+    keep = 1.0 - damage
+    for x in range(3):
+        for y in range(3):
+            nn = nv[x] * nv[y]
+            K = kn * nn + kt * ((1.0 if x == y else 0.0) - nn)
+            ks[x, y] = keep * K
+            k[x, y] = ks[x, y]
+    if not (consistent and chi_star > 1.0):
+        return
+    ut = np.sqrt((u0 * u0 + u2 * u2) + u1 * u1)
+    aa = opening / dn0
+    bb = ut / dt0
+    chi = max(chi, 1.0)
+    pw = _pow(bb / chi, alpha)
+    if use_mask:
+        on = damaging
+    else:
+        on = aa / chi + pw - 1.0 > -surface_tol
+    if not on:
+        return
+    g_chi = -(aa / chi + alpha * pw) / chi
+    g_dn = 1.0 / (chi * dn0)
+    if ut > 0.0:
+        that = (u0 / ut, u1 / ut, u2 / ut)
+        g_ut = alpha * pw / ut
+    else:
+        that = (0.0, 0.0, 0.0)
+        g_ut = 0.0
+    c = chi_star - 1.0
+    for x in range(3):
+        f_el = kn * opening * nv[x] + kt * uv[x]
+        for y in range(3):
+            grad = -(g_dn * nv[y] + g_ut * that[y]) / g_chi
+            k[x, y] -= f_el * grad / c
+
+
+@njit(cache=True)
+def _bond_stiffnesses(bi, bj, d, dist, ref, disp, chi, damage, damaging, use_mask, radius,
+                      kn, kt, dn0, dt0, alpha, chi_star, consistent, surface_tol, with_secant):
+    """The intact bonds (bi, bj with their branch vectors d, |d|) and their stiffnesses in
+    one pass, as :func:`_interactions` lists them: (i, j, d, n, ri, rj, k) of the bonds
+    whose k is not all zero, and (d, ks) of those whose secant ks is not (with
+    ``with_secant``, else empty) — each entry formed as by the array code this replaced."""
+    B = bi.shape[0]
+    ii = np.empty(B, np.int64)
+    jj = np.empty(B, np.int64)
+    dd = np.empty((B, 3))
+    nv = np.empty((B, 3))
+    ri = np.empty(B)
+    rj = np.empty(B)
+    k = np.empty((B, 3, 3))
+    ds = np.empty((B, 3) if with_secant else (0, 3))
+    ks = np.empty((B, 3, 3) if with_secant else (0, 3, 3))
+    kb = np.empty((3, 3))
+    kbs = np.empty((3, 3))
+    m = 0
+    ms = 0
+    for b in range(B):
+        r = dist[b]
+        n0 = d[b, 0] / r
+        n1 = d[b, 1] / r
+        n2 = d[b, 2] / r
+        _bond_k(n0, n1, n2, r - ref[b], disp[b, 0], disp[b, 1], disp[b, 2], chi[b],
+                damage[b], use_mask and damaging[b], use_mask, kn, kt, dn0, dt0, alpha,
+                chi_star, consistent, surface_tol, kb, kbs)
+        nonzero = False
+        for x in range(3):
+            for y in range(3):
+                if kb[x, y] != 0.0:
+                    nonzero = True
+        if nonzero:
+            a_ = bi[b]
+            c_ = bj[b]
+            ii[m] = a_
+            jj[m] = c_
+            for x in range(3):
+                dd[m, x] = d[b, x]
+                for y in range(3):
+                    k[m, x, y] = kb[x, y]
+            nv[m, 0] = n0
+            nv[m, 1] = n1
+            nv[m, 2] = n2
+            ri[m] = 0.5 * (r + radius[a_] - radius[c_])
+            rj[m] = 0.5 * (r - radius[a_] + radius[c_])
+            m += 1
+        if with_secant:
+            nonzero = False
+            for x in range(3):
+                for y in range(3):
+                    if kbs[x, y] != 0.0:
+                        nonzero = True
+            if nonzero:
+                for x in range(3):
+                    ds[ms, x] = d[b, x]
+                    for y in range(3):
+                        ks[ms, x, y] = kbs[x, y]
+                ms += 1
+    return (ii[:m], jj[:m], dd[:m], nv[:m], ri[:m], rj[:m], k[:m], ds[:ms], ks[:ms])
 
 
 # ----------------------------------------------------------------------- assembly
@@ -384,22 +487,45 @@ def _affine_terms(a):
 
 def affine_norm(assembly, columns=None) -> float:
     """Frobenius norm of :func:`affine_tangent` (of its principal block of the Voigt
-    ``columns`` — those rows and columns — when given), by a faster contraction (B_E
-    and k·B_E contracted as one matrix product): the same value to round-off, not bitwise. For a comparison with the norm of a condensed
-    tangent (:func:`rev.point.form_tangent`'s check of the refined sliding branch), where
-    three-operand einsum was 5 ms of a 300-sphere tangent."""
-    B, k = _affine_terms(assembly)
-    return _affine_norm_of(B, k, assembly.volume, columns)
+    ``columns`` — those rows and columns — when given), by one numba pass over the
+    interactions that forms only that block (:func:`_affine_block`): the same value to
+    round-off, not bitwise. For a comparison with the norm of a condensed tangent
+    (:func:`rev.point.form_tangent`'s check of the refined sliding branch, on every call
+    of the default scene)."""
+    _, _, d, _, _, _, k = _interactions(assembly, affine=True, include_sliding=False,
+                                        include_damage=False)
+    return _affine_norm_of(d, k, assembly.volume, columns)
 
 
-def _affine_norm_of(B, k, volume, columns):
-    """:func:`affine_norm` from B_E (M,3,6) and k (M,3,3)."""
-    kB = np.matmul(k, B)                                   # (M,3,6)
-    C = B.reshape(-1, 6).T @ kB.reshape(-1, 6)
-    if columns is not None:
-        cols = np.asarray(columns, np.int64)
-        C = C[np.ix_(cols, cols)]
-    return float(np.linalg.norm(C)) / volume
+def _affine_norm_of(d, k, volume, columns):
+    """:func:`affine_norm` from the branch vectors d (M,3) and stiffnesses k (M,3,3)."""
+    cols = np.arange(6) if columns is None else np.asarray(columns, np.int64).reshape(-1)
+    C = _affine_block(np.ascontiguousarray(d), np.ascontiguousarray(k), cols)
+    return float(np.sqrt(np.sum(C * C))) / volume
+
+
+@njit(cache=True)
+def _affine_block(d, k, cols):
+    """Σ B_Eᵀ k B_E over the interactions, rows and columns ``cols`` of the Voigt strain
+    (B_E of :func:`_strain_operator`, formed per column, its zeros skipped)."""
+    nc = cols.shape[0]
+    C = np.zeros((nc, nc))
+    Bc = np.empty((3, nc))
+    kB = np.empty((3, nc))
+    for m in range(d.shape[0]):
+        d0, d1, d2 = d[m, 0], d[m, 1], d[m, 2]
+        for q in range(nc):
+            v = cols[q]
+            Bc[0, q] = d0 if v == 0 else (0.5 * d2 if v == 4 else (0.5 * d1 if v == 5 else 0.0))
+            Bc[1, q] = d1 if v == 1 else (0.5 * d2 if v == 3 else (0.5 * d0 if v == 5 else 0.0))
+            Bc[2, q] = d2 if v == 2 else (0.5 * d1 if v == 3 else (0.5 * d0 if v == 4 else 0.0))
+        for s_ in range(3):
+            for q in range(nc):
+                kB[s_, q] = k[m, s_, 0] * Bc[0, q] + k[m, s_, 1] * Bc[1, q] + k[m, s_, 2] * Bc[2, q]
+        for a_ in range(nc):
+            for q in range(nc):
+                C[a_, q] += Bc[0, a_] * kB[0, q] + Bc[1, a_] * kB[1, q] + Bc[2, a_] * kB[2, q]
+    return C
 
 
 # ------------------------------------------------------------- block assembly (numba)
@@ -407,51 +533,79 @@ def _affine_norm_of(B, k, volume, columns):
 # particle, two blocks per interacting pair (rows a cols b, rows b cols a; a < b), and the
 # coupling blocks with the strain E (rows u cols E, rows E cols u). Summation runs in the
 # order of the interaction list: the same bits every call.
+#: the structure of B (3×18): column c has its nonzeros in rows _B_ROW0[c] and, where
+#: _B_ROW1[c] ≥ 0, _B_ROW1[c] (ascending) — translations one, rotations two, the strain
+#: columns (xx, yy, zz) one and (yz, xz, xy) two
+_B_ROW0 = np.array([0, 1, 2, 1, 0, 0] * 3, np.int64)
+_B_ROW1 = np.array([-1, -1, -1, 2, 2, 1] * 3, np.int64)
+
+
 @njit(cache=True)
 def _assemble_blocks(i, j, d, n, ri, rj, k, pair_of, n_particles, n_pairs):
     """Bᵀ k B of every interaction (see the module doc for B: Δ = B·[u_i θ_i u_j θ_j E])
     summed into blocks: diag (N,6,6), K_ab, K_ba (P,6,6), K_uE (N,6,6) rows u cols E,
-    K_Eu (N,6,6) rows E cols u, K_EE (6,6)."""
+    K_Eu (N,6,6) rows E cols u, K_EE (6,6).
+
+    k·B and Bᵀ·(k·B) skip B's structural zeros (:data:`_B_ROW0`, :data:`_B_ROW1`): each
+    entry is the sum of the one or two nonzero terms in row order, which is what the sum
+    of all three terms rounds to (a zero product adds nothing) — the same bits as the
+    dense 3×18 products this replaced, checked on the states of a 300- and a
+    1000-sphere path (``bench/tangent.md``)."""
     diag = np.zeros((n_particles, 6, 6))
     k_ab = np.zeros((n_pairs, 6, 6))
     k_ba = np.zeros((n_pairs, 6, 6))
     k_ue = np.zeros((n_particles, 6, 6))
     k_eu = np.zeros((n_particles, 6, 6))
     k_ee = np.zeros((6, 6))
-    B = np.zeros((3, 18))
-    kB = np.zeros((3, 18))
-    loc = np.zeros((18, 18))
+    r0 = _B_ROW0
+    r1 = _B_ROW1
+    v0 = np.empty(18)          # B[r0[c], c]
+    v1 = np.empty(18)          # B[r1[c], c] where r1[c] >= 0
+    kB = np.empty((3, 18))
+    loc = np.empty((18, 18))
     for m in range(i.shape[0]):
         nx, ny, nz = n[m, 0], n[m, 1], n[m, 2]
-        B[:, :] = 0.0
         for c in range(3):
-            B[c, c] = -1.0
-            B[c, 6 + c] = 1.0
+            v0[c] = -1.0
+            v0[6 + c] = 1.0
+            v1[c] = 0.0
+            v1[6 + c] = 0.0
         # −(r θ) × n = r·[n]×·θ (the columns of θ_i, θ_j)
         for side in range(2):
             c = 3 if side == 0 else 9
             r = ri[m] if side == 0 else rj[m]
-            B[0, c + 1] = -nz * r
-            B[0, c + 2] = ny * r
-            B[1, c + 0] = nz * r
-            B[1, c + 2] = -nx * r
-            B[2, c + 0] = -ny * r
-            B[2, c + 1] = nx * r
-        B[0, 12] = d[m, 0]
-        B[1, 13] = d[m, 1]
-        B[2, 14] = d[m, 2]
-        B[1, 15] = 0.5 * d[m, 2]
-        B[2, 15] = 0.5 * d[m, 1]
-        B[0, 16] = 0.5 * d[m, 2]
-        B[2, 16] = 0.5 * d[m, 0]
-        B[0, 17] = 0.5 * d[m, 1]
-        B[1, 17] = 0.5 * d[m, 0]
+            v0[c] = nz * r            # B[1, c]
+            v1[c] = -ny * r           # B[2, c]
+            v0[c + 1] = -nz * r       # B[0, c + 1]
+            v1[c + 1] = nx * r        # B[2, c + 1]
+            v0[c + 2] = ny * r        # B[0, c + 2]
+            v1[c + 2] = -nx * r       # B[1, c + 2]
+        v0[12] = d[m, 0]
+        v0[13] = d[m, 1]
+        v0[14] = d[m, 2]
+        v0[15] = 0.5 * d[m, 2]        # B[1, 15]
+        v1[15] = 0.5 * d[m, 1]        # B[2, 15]
+        v0[16] = 0.5 * d[m, 2]        # B[0, 16]
+        v1[16] = 0.5 * d[m, 0]        # B[2, 16]
+        v0[17] = 0.5 * d[m, 1]        # B[0, 17]
+        v1[17] = 0.5 * d[m, 0]        # B[1, 17]
         for r_ in range(3):
             for c in range(18):
-                kB[r_, c] = k[m, r_, 0] * B[0, c] + k[m, r_, 1] * B[1, c] + k[m, r_, 2] * B[2, c]
+                t = k[m, r_, r0[c]] * v0[c]
+                if r1[c] >= 0:
+                    t = t + k[m, r_, r1[c]] * v1[c]
+                kB[r_, c] = t
         for r_ in range(18):
-            for c in range(18):
-                loc[r_, c] = B[0, r_] * kB[0, c] + B[1, r_] * kB[1, c] + B[2, r_] * kB[2, c]
+            s0 = r0[r_]
+            s1 = r1[r_]
+            a0 = v0[r_]
+            a1 = v1[r_]
+            if s1 >= 0:
+                for c in range(18):
+                    loc[r_, c] = a0 * kB[s0, c] + a1 * kB[s1, c]
+            else:
+                for c in range(18):
+                    loc[r_, c] = a0 * kB[s0, c]
         a, b, p = i[m], j[m], pair_of[m]
         for r_ in range(6):
             for c in range(6):
@@ -462,13 +616,19 @@ def _assemble_blocks(i, j, d, n, ri, rj, k, pair_of, n_particles, n_pairs):
                 k_eu[a, r_, c] += loc[12 + r_, c]
                 k_eu[b, r_, c] += loc[12 + r_, 6 + c]
                 k_ee[r_, c] += loc[12 + r_, 12 + c]
-                if a < b:
+        if a < b:
+            for r_ in range(6):
+                for c in range(6):
                     k_ab[p, r_, c] += loc[r_, 6 + c]
                     k_ba[p, r_, c] += loc[6 + r_, c]
-                elif a > b:
+        elif a > b:
+            for r_ in range(6):
+                for c in range(6):
                     k_ab[p, r_, c] += loc[6 + r_, c]
                     k_ba[p, r_, c] += loc[r_, 6 + c]
-                else:         # a particle with its own periodic image (a tiny cell)
+        else:         # a particle with its own periodic image (a tiny cell)
+            for r_ in range(6):
+                for c in range(6):
                     diag[a, r_, c] += loc[r_, 6 + c] + loc[6 + r_, c]
     return diag, k_ab, k_ba, k_ue, k_eu, k_ee
 
@@ -907,17 +1067,57 @@ def _blocks(a, include_sliding, include_damage, surface_tol=SURFACE_TOL, damagin
     extra = ()
     if affine_columns is not False:
         extra = (None if lists[7] is None else
-                 _affine_norm_of(_strain_operator(lists[7]), lists[8], a.volume,
-                                 affine_columns),)
+                 _affine_norm_of(lists[7], lists[8], a.volume, affine_columns),)
     N = a.n_particles
-    i = i.astype(np.int64)
-    j = j.astype(np.int64)
-    key = np.minimum(i, j) * N + np.maximum(i, j)
-    pairs, pair_of = np.unique(key, return_inverse=True)
+    i = i.astype(np.int64, copy=False)
+    j = j.astype(np.int64, copy=False)
+    pair_a, pair_b, pair_of = _pair_index(i, j, N)
     blocks = _assemble_blocks(i, j, np.ascontiguousarray(d), np.ascontiguousarray(n), ri,
-                              rj, np.ascontiguousarray(k), pair_of.reshape(-1).astype(np.int64),
-                              N, pairs.size)
-    return blocks + (pairs // N, pairs % N) + extra
+                              rj, np.ascontiguousarray(k), pair_of, N, pair_a.size)
+    return blocks + (pair_a, pair_b) + extra
+
+
+@njit(cache=True)
+def _pair_index(i, j, n_particles):
+    """The distinct particle pairs of the interactions (i, j) and each interaction's
+    pair: (pair_a, pair_b (P,), pair_a < pair_b or equal for a particle's own image,
+    ascending by (pair_a, pair_b); pair_of (M,)) — what ``np.unique`` of the keys
+    min·N + max gives, by a counting sort on the smaller particle (O(M + N))."""
+    M = i.shape[0]
+    lo = np.empty(M, np.int64)
+    hi = np.empty(M, np.int64)
+    start = np.zeros(n_particles + 1, np.int64)
+    for m in range(M):
+        lo[m] = min(i[m], j[m])
+        hi[m] = max(i[m], j[m])
+        start[lo[m] + 1] += 1
+    for p in range(n_particles):
+        start[p + 1] += start[p]
+    fill = start[:-1].copy()
+    order = np.empty(M, np.int64)
+    for m in range(M):
+        order[fill[lo[m]]] = m
+        fill[lo[m]] += 1
+    for p in range(n_particles):         # a few interactions per particle: insertion sort
+        for t in range(start[p] + 1, start[p + 1]):
+            m = order[t]
+            u = t
+            while u > start[p] and hi[order[u - 1]] > hi[m]:
+                order[u] = order[u - 1]
+                u -= 1
+            order[u] = m
+    pair_a = np.empty(M, np.int64)
+    pair_b = np.empty(M, np.int64)
+    pair_of = np.empty(M, np.int64)
+    P = 0
+    for t in range(M):
+        m = order[t]
+        if P == 0 or pair_a[P - 1] != lo[m] or pair_b[P - 1] != hi[m]:
+            pair_a[P] = lo[m]
+            pair_b[P] = hi[m]
+            P += 1
+        pair_of[m] = P - 1
+    return pair_a[:P].copy(), pair_b[:P].copy(), pair_of
 
 
 def _particle_graph(pair_a, pair_b, n_particles):
@@ -1057,7 +1257,22 @@ def _iterative(live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b, cols, tol):
                      float(tol), ITERATIVE_MAX_IT)
     if not ok or not np.all(np.isfinite(X)):
         return None
-    return -np.einsum("pab,cpb->ac", k_eu, X)
+    return _relaxation(k_eu, X)
+
+
+@njit(cache=True)
+def _relaxation(k_eu, X):
+    """−K_Eu·X (6, m) for X (m, N, 6): the relaxation term of the Schur complement."""
+    m = X.shape[0]
+    S = np.zeros((6, m))
+    for c in range(m):
+        for p in range(X.shape[1]):
+            for a_ in range(6):
+                s_ = 0.0
+                for b in range(6):
+                    s_ += k_eu[p, a_, b] * X[c, p, b]
+                S[a_, c] -= s_
+    return S
 
 
 def _solve(live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b):

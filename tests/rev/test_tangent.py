@@ -12,6 +12,7 @@
 """
 import numpy as np
 import pytest
+from numba import njit
 
 import rev
 from rev import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
@@ -356,3 +357,188 @@ def test_contact_stiffness_kernel_gives_the_bits_of_the_array_expressions(
     for name, x, y in zip("i j d n ri rj k k_affine".split(), got, ref):
         assert x.shape == y.shape and np.array_equal(x, y), name
         assert np.array_equal(np.signbit(x), np.signbit(y)), name
+
+
+def _bonds_by_arrays(n, opening, disp, chi, damage, bonds, consistent, surface_tol, damaging):
+    """Intact bonds' stiffnesses as the array expressions that rev.tangent._bond_k
+    replaced computed them (the reference for its bits)."""
+    keep = 1.0 - damage
+    nn = n[:, :, None] * n[:, None, :]
+    k = keep[:, None, None] * (bonds.kn * nn + bonds.kt * (np.eye(3)[None] - nn))
+    if not (consistent and bonds.chi_star > 1.0):
+        return k
+    dn0, dt0, alpha = bonds.delta_n0, bonds.delta_t0, bonds.alpha
+    ut = np.sqrt(np.einsum("bk,bk->b", disp, disp))
+    aa, bb = opening / dn0, ut / dt0
+    chi = np.maximum(chi, 1.0)
+    pw = (bb / chi) ** alpha
+    on = damaging if damaging is not None else aa / chi + pw - 1.0 > -surface_tol
+    chi_o = chi[on]
+    g_chi = -(aa[on] / chi_o + alpha * pw[on]) / chi_o
+    g_dn = 1.0 / (chi_o * dn0)
+    that = np.zeros((chi_o.size, 3))
+    g_ut = np.zeros(chi_o.size)
+    pos = ut[on] > 0.0
+    that[pos] = disp[on][pos] / ut[on][pos, None]
+    g_ut[pos] = alpha * pw[on][pos] / ut[on][pos]
+    grad = -(g_dn[:, None] * n[on] + g_ut[:, None] * that) / g_chi[:, None]
+    f_el = bonds.kn * opening[on][:, None] * n[on] + bonds.kt * disp[on]
+    k[on] -= f_el[:, :, None] * grad[:, None, :] / (bonds.chi_star - 1.0)
+    return k
+
+
+@pytest.mark.parametrize("alpha", [4.0, 2.0, 1.5, 1.0])
+def test_bond_stiffness_kernel_gives_the_bits_of_the_array_expressions(sheared_bonded,
+                                                                        alpha):
+    """rev.tangent.bond_stiffness (one numba pass, _bond_k) and the bond list of
+    _interactions (_bond_stiffnesses) against the array code they replaced, bitwise
+    (signs of zeros included): secant and consistent, the damage-surface test and the
+    mask, a bond without tangential displacement, α on and off numpy's fast path of
+    ``**`` (α = 2: a square, not pow)."""
+    from dataclasses import replace
+
+    from rev.tangent import SURFACE_TOL, _bond_constants, _bond_stiffnesses
+    a = sheared_bonded
+    bonds = replace(a.bonds, alpha=alpha)
+    alive = np.flatnonzero(a.bond_mode < 0)
+    i, j = a.bond_i[alive].astype(np.int64), a.bond_j[alive].astype(np.int64)
+    d, dist = _branch(a, i, j)
+    n = d / dist[:, None]
+    opening = dist - a.bond_ref[alive]
+    disp = a.bond_disp[alive].copy()
+    disp[0] = 0.0                                 # |δt| = 0: t̂ and its gradient are zero
+    chi, damage = a.bond_chi[alive], a.bond_damage[alive]
+    mask = chi > 1.0
+    assert 0 < mask.sum() < mask.size             # some bonds damaged, some not
+    for consistent, damaging in ((False, None), (True, None), (True, mask)):
+        ref = _bonds_by_arrays(n, opening, disp, chi, damage, bonds, consistent,
+                               SURFACE_TOL, damaging)
+        got = bond_stiffness(n, opening, disp, chi, damage, bonds, consistent=consistent,
+                             damaging=damaging)
+        assert np.array_equal(got, ref) and np.array_equal(np.signbit(got), np.signbit(ref))
+        use = damaging is not None
+        lists = _bond_stiffnesses(i, j, d, dist, a.bond_ref[alive], disp, chi, damage,
+                                  damaging if use else np.zeros(1, np.bool_), use, a.radius,
+                                  *_bond_constants(bonds), consistent, SURFACE_TOL, True)
+        keep = np.any(ref != 0.0, axis=(1, 2))
+        sec = _bonds_by_arrays(n, opening, disp, chi, damage, bonds, False, 0.0, None)
+        keep_s = np.any(sec != 0.0, axis=(1, 2))
+        expect = (i[keep], j[keep], d[keep], n[keep],
+                  0.5 * (dist + a.radius[i] - a.radius[j])[keep],
+                  0.5 * (dist - a.radius[i] + a.radius[j])[keep], ref[keep],
+                  d[keep_s], sec[keep_s])
+        for name, x, y in zip("i j d n ri rj k d_secant k_secant".split(), lists, expect):
+            assert x.shape == y.shape and np.array_equal(x, y), (name, consistent)
+            assert np.array_equal(np.signbit(x), np.signbit(y)), (name, consistent)
+        assert consistent == (not np.array_equal(ref, sec))   # the damage terms act
+
+
+def test_pair_index_is_numpy_unique_of_the_pair_keys():
+    """rev.tangent._pair_index (a counting sort) against np.unique of min·N + max:
+    the same pairs in the same order and the same inverse, with repeated pairs, both
+    orientations and a particle paired with its own periodic image."""
+    from rev.tangent import _pair_index
+    rng = np.random.default_rng(5)
+    N = 40
+    i = rng.integers(0, N, 300)
+    j = rng.integers(0, N, 300)
+    j[:5] = i[:5]                                 # own images
+    i[10:20], j[10:20] = j[20:30], i[20:30]       # the same pairs reversed
+    key = np.minimum(i, j) * N + np.maximum(i, j)
+    pairs, inv = np.unique(key, return_inverse=True)
+    pa, pb, of = _pair_index(i.astype(np.int64), j.astype(np.int64), N)
+    assert np.array_equal(pa, pairs // N) and np.array_equal(pb, pairs % N)
+    assert np.array_equal(of, inv.reshape(-1))
+
+
+
+@njit
+def _dense_assembly(i, j, d, n, ri, rj, k, pair_of, n_particles, n_pairs):
+    """rev.tangent._assemble_blocks as it was before it skipped B's zeros: the
+    dense 3×18 products (the reference for its bits)."""
+    diag = np.zeros((n_particles, 6, 6))
+    k_ab = np.zeros((n_pairs, 6, 6))
+    k_ba = np.zeros((n_pairs, 6, 6))
+    k_ue = np.zeros((n_particles, 6, 6))
+    k_eu = np.zeros((n_particles, 6, 6))
+    k_ee = np.zeros((6, 6))
+    B = np.zeros((3, 18))
+    kB = np.zeros((3, 18))
+    loc = np.zeros((18, 18))
+    for m in range(i.shape[0]):
+        nx, ny, nz = n[m, 0], n[m, 1], n[m, 2]
+        B[:, :] = 0.0
+        for c in range(3):
+            B[c, c] = -1.0
+            B[c, 6 + c] = 1.0
+        # −(r θ) × n = r·[n]×·θ (the columns of θ_i, θ_j)
+        for side in range(2):
+            c = 3 if side == 0 else 9
+            r = ri[m] if side == 0 else rj[m]
+            B[0, c + 1] = -nz * r
+            B[0, c + 2] = ny * r
+            B[1, c + 0] = nz * r
+            B[1, c + 2] = -nx * r
+            B[2, c + 0] = -ny * r
+            B[2, c + 1] = nx * r
+        B[0, 12] = d[m, 0]
+        B[1, 13] = d[m, 1]
+        B[2, 14] = d[m, 2]
+        B[1, 15] = 0.5 * d[m, 2]
+        B[2, 15] = 0.5 * d[m, 1]
+        B[0, 16] = 0.5 * d[m, 2]
+        B[2, 16] = 0.5 * d[m, 0]
+        B[0, 17] = 0.5 * d[m, 1]
+        B[1, 17] = 0.5 * d[m, 0]
+        for r_ in range(3):
+            for c in range(18):
+                kB[r_, c] = k[m, r_, 0] * B[0, c] + k[m, r_, 1] * B[1, c] + k[m, r_, 2] * B[2, c]
+        for r_ in range(18):
+            for c in range(18):
+                loc[r_, c] = B[0, r_] * kB[0, c] + B[1, r_] * kB[1, c] + B[2, r_] * kB[2, c]
+        a, b, p = i[m], j[m], pair_of[m]
+        for r_ in range(6):
+            for c in range(6):
+                diag[a, r_, c] += loc[r_, c]
+                diag[b, r_, c] += loc[6 + r_, 6 + c]
+                k_ue[a, r_, c] += loc[r_, 12 + c]
+                k_ue[b, r_, c] += loc[6 + r_, 12 + c]
+                k_eu[a, r_, c] += loc[12 + r_, c]
+                k_eu[b, r_, c] += loc[12 + r_, 6 + c]
+                k_ee[r_, c] += loc[12 + r_, 12 + c]
+                if a < b:
+                    k_ab[p, r_, c] += loc[r_, 6 + c]
+                    k_ba[p, r_, c] += loc[6 + r_, c]
+                elif a > b:
+                    k_ab[p, r_, c] += loc[6 + r_, c]
+                    k_ba[p, r_, c] += loc[r_, 6 + c]
+                else:         # a particle with its own periodic image (a tiny cell)
+                    diag[a, r_, c] += loc[r_, 6 + c] + loc[6 + r_, c]
+    return diag, k_ab, k_ba, k_ue, k_eu, k_ee
+
+
+
+def test_block_assembly_gives_the_bits_of_the_dense_products(sheared_bonded):
+    """rev.tangent._assemble_blocks, which skips B's structural zeros, against the dense
+    3×18 products it replaced, bitwise (signs of zeros included), on the interactions of
+    a sheared bonded REV (contacts sliding, bonds damaging) — and on the same list with
+    every interaction's i and j swapped (the K_ab / K_ba branch) and one pair made a
+    particle's own image."""
+    from rev.tangent import SURFACE_TOL, _assemble_blocks, _interactions, _pair_index
+    a = sheared_bonded
+    i, j, d, n, ri, rj, k = _interactions(a, affine=False, include_sliding=True,
+                                          include_damage=True, surface_tol=SURFACE_TOL,
+                                          cone_band=0.1, coulomb_coupling=True)
+    N = a.n_particles
+    for swap in (False, True):
+        ii, jj = (j, i) if swap else (i, j)
+        ii, jj = ii.astype(np.int64).copy(), jj.astype(np.int64).copy()
+        if swap:
+            jj[0] = ii[0]
+        pa, pb, of = _pair_index(ii, jj, N)
+        args = (ii, jj, np.ascontiguousarray(d), np.ascontiguousarray(n), ri, rj,
+                np.ascontiguousarray(k), of, N, pa.size)
+        got, ref = _assemble_blocks(*args), _dense_assembly(*args)
+        for name, x, y in zip("diag k_ab k_ba k_ue k_eu k_ee".split(), got, ref):
+            assert np.array_equal(x, y), (name, swap)
+            assert np.array_equal(np.signbit(x), np.signbit(y)), (name, swap)
