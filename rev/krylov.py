@@ -28,7 +28,9 @@ LU (700+ DOFs) and extra products cost more than they saved.
 What makes it safe and deterministic:
 
 - no state: X0 = 0 and the preconditioner are functions of the blocks alone, so the same
-  state gives the same bits in serial, MPI and resumed runs;
+  state gives the same bits in serial, MPI and resumed runs on one machine (the
+  Gram–Schmidt products are summed in vector lanes whose width is the CPU's, as BLAS
+  ``ddot`` summed them before);
 - a run that does not reach ``tol`` in ``max_it`` iterations (a near-singular K_uu of
   the non-associated sliding branch, a stagnating Krylov space) says so, and the caller
   (:func:`rev.tangent.condensed_tangent`) takes the direct path instead.

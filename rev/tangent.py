@@ -241,11 +241,16 @@ def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SUR
             i, j = a.bond_i[alive], a.bond_j[alive]
             d, dist = _branch(a, i, j)
             use_mask = damaging is not None
+            if use_mask:
+                damaging = np.asarray(damaging, bool)
+                if damaging.shape != (a.n_bonds,):
+                    raise ValueError(f"damaging has {damaging.size} entries for the "
+                                     f"{a.n_bonds} bonds of the assembly")
             got = _bond_stiffnesses(
                 i.astype(np.int64, copy=False), j.astype(np.int64, copy=False), d, dist,
                 a.bond_ref[alive], a.bond_disp[alive], a.bond_chi[alive],
                 a.bond_damage[alive],
-                np.asarray(damaging, bool)[alive] if use_mask else np.zeros(1, np.bool_),
+                damaging[alive] if use_mask else np.zeros(1, np.bool_),
                 use_mask, a.radius, *_bond_constants(b), bool((not affine) and include_damage),
                 float(surface_tol), bool(with_affine))
             out.append(got[:7])
@@ -293,23 +298,35 @@ def bond_stiffness(n, opening, disp, chi, damage, bonds, *, consistent=True,
     Geometric terms (rotation of n) are not included.
     """
     n = np.ascontiguousarray(np.asarray(n, float).reshape(-1, 3))
-    disp = np.ascontiguousarray(np.asarray(disp, float).reshape(-1, 3))
-    opening = np.ascontiguousarray(np.asarray(opening, float).reshape(-1))
-    chi = np.ascontiguousarray(np.asarray(chi, float).reshape(-1))
-    damage = np.ascontiguousarray(np.asarray(damage, float).reshape(-1))
+    B = n.shape[0]
+
+    def per_bond(x):                        # a scalar stands for every bond, as before
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(x, float).reshape(-1), (B,)))
+
+    disp = np.ascontiguousarray(np.broadcast_to(np.asarray(disp, float).reshape(-1, 3),
+                                                (B, 3)))
+    opening, chi, damage = per_bond(opening), per_bond(chi), per_bond(damage)
     use_mask = damaging is not None
     if use_mask:
         on = np.asarray(damaging, bool).reshape(-1)
         if on.shape != chi.shape:
             raise ValueError(f"damaging has {on.size} entries for {chi.size} bonds")
     else:
-        on = np.zeros(1, np.bool_)
+        on = np.zeros(B, np.bool_)
+    return _bond_ks(n, opening, disp, chi, damage, on, use_mask, *_bond_constants(bonds),
+                    bool(consistent), float(surface_tol))
+
+
+@njit(cache=True)
+def _bond_ks(n, opening, disp, chi, damage, on, use_mask, kn, kt, dn0, dt0, alpha, chi_star,
+             consistent, surface_tol):
+    """:func:`bond_stiffness`'s loop over the bonds (:func:`_bond_k`)."""
     k = np.empty((n.shape[0], 3, 3))
     ks = np.empty((3, 3))
     for b in range(n.shape[0]):
         _bond_k(n[b, 0], n[b, 1], n[b, 2], opening[b], disp[b, 0], disp[b, 1], disp[b, 2],
-                chi[b], damage[b], use_mask and bool(on[b]), use_mask, *_bond_constants(bonds),
-                bool(consistent), float(surface_tol), k[b], ks)
+                chi[b], damage[b], on[b], use_mask, kn, kt, dn0, dt0, alpha, chi_star,
+                consistent, surface_tol, k[b], ks)
     return k
 
 
@@ -321,8 +338,11 @@ def _bond_constants(bonds):
 
 @njit(cache=True, inline="always")
 def _pow(x, alpha):
-    """x**α as numpy's ``array ** α`` gives it (α ≥ 1): its fast path for α = 2, a
-    square, differs from pow in the last bit."""
+    """x**α as the replaced array code's ``array ** α`` gave it on this project's
+    machine (α ≥ 1): numpy's power loop squares for an exponent of 2.0 (pow can differ
+    in the last bit) and otherwise calls the C library's pow, as this does. (On a CPU
+    with AVX512 numpy's loop calls SVML's pow instead: there the replaced code's bits
+    could differ from these in the last place.)"""
     if alpha == 2.0:
         return x * x
     return x ** alpha
@@ -499,7 +519,7 @@ def affine_norm(assembly, columns=None) -> float:
 
 def _affine_norm_of(d, k, volume, columns):
     """:func:`affine_norm` from the branch vectors d (M,3) and stiffnesses k (M,3,3)."""
-    cols = np.arange(6) if columns is None else np.asarray(columns, np.int64).reshape(-1)
+    cols = np.arange(6) if columns is None else np.arange(6)[np.asarray(columns, np.int64)]
     C = _affine_block(np.ascontiguousarray(d), np.ascontiguousarray(k), cols)
     return float(np.sqrt(np.sum(C * C))) / volume
 
@@ -549,7 +569,8 @@ def _assemble_blocks(i, j, d, n, ri, rj, k, pair_of, n_particles, n_pairs):
     k·B and Bᵀ·(k·B) skip B's structural zeros (:data:`_B_ROW0`, :data:`_B_ROW1`): each
     entry is the sum of the one or two nonzero terms in row order, which is what the sum
     of all three terms rounds to (a zero product adds nothing) — the same bits as the
-    dense 3×18 products this replaced, checked on the states of a 300- and a
+    dense 3×18 products this replaced for a finite k (an inf or NaN in k no longer
+    spreads into every column through 0·inf), checked on the states of a 300- and a
     1000-sphere path (``bench/tangent.md``)."""
     diag = np.zeros((n_particles, 6, 6))
     k_ab = np.zeros((n_pairs, 6, 6))
@@ -1082,7 +1103,8 @@ def _pair_index(i, j, n_particles):
     """The distinct particle pairs of the interactions (i, j) and each interaction's
     pair: (pair_a, pair_b (P,), pair_a < pair_b or equal for a particle's own image,
     ascending by (pair_a, pair_b); pair_of (M,)) — what ``np.unique`` of the keys
-    min·N + max gives, by a counting sort on the smaller particle (O(M + N))."""
+    min·N + max gives, by a counting sort on the smaller particle and an insertion sort
+    within each (O(M + N + Σ deg²), deg a particle's interactions as the smaller one)."""
     M = i.shape[0]
     lo = np.empty(M, np.int64)
     hi = np.empty(M, np.int64)

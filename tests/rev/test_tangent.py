@@ -10,6 +10,8 @@
 - the consistent damage tangent of one bond against finite differences of the damage law;
 - no contact network -> NoContactNetwork (a ValueError).
 """
+import math
+
 import numpy as np
 import pytest
 from numba import njit
@@ -371,7 +373,10 @@ def _bonds_by_arrays(n, opening, disp, chi, damage, bonds, consistent, surface_t
     ut = np.sqrt(np.einsum("bk,bk->b", disp, disp))
     aa, bb = opening / dn0, ut / dt0
     chi = np.maximum(chi, 1.0)
-    pw = (bb / chi) ** alpha
+    # numpy's power loop squares for α = 2 and otherwise calls the C library's pow here
+    # (on an AVX512 CPU it calls SVML's: the reference is the C library's)
+    base = bb / chi
+    pw = base ** alpha if alpha == 2.0 else np.array([math.pow(x, alpha) for x in base])
     on = damaging if damaging is not None else aa / chi + pw - 1.0 > -surface_tol
     chi_o = chi[on]
     g_chi = -(aa[on] / chi_o + alpha * pw[on]) / chi_o
@@ -405,11 +410,12 @@ def test_bond_stiffness_kernel_gives_the_bits_of_the_array_expressions(sheared_b
     d, dist = _branch(a, i, j)
     n = d / dist[:, None]
     opening = dist - a.bond_ref[alive]
-    disp = a.bond_disp[alive].copy()
-    disp[0] = 0.0                                 # |δt| = 0: t̂ and its gradient are zero
     chi, damage = a.bond_chi[alive], a.bond_damage[alive]
     mask = chi > 1.0
     assert 0 < mask.sum() < mask.size             # some bonds damaged, some not
+    disp = a.bond_disp[alive].copy()
+    z = np.flatnonzero(mask)[0]
+    disp[z] = 0.0                  # a damaging bond with |δt| = 0: t̂ and its term are zero
     for consistent, damaging in ((False, None), (True, None), (True, mask)):
         ref = _bonds_by_arrays(n, opening, disp, chi, damage, bonds, consistent,
                                SURFACE_TOL, damaging)
@@ -431,6 +437,8 @@ def test_bond_stiffness_kernel_gives_the_bits_of_the_array_expressions(sheared_b
             assert x.shape == y.shape and np.array_equal(x, y), (name, consistent)
             assert np.array_equal(np.signbit(x), np.signbit(y)), (name, consistent)
         assert consistent == (not np.array_equal(ref, sec))   # the damage terms act
+        if damaging is not None:
+            assert not np.array_equal(ref[z], sec[z])             # also on bond z
 
 
 def test_pair_index_is_numpy_unique_of_the_pair_keys():
@@ -542,3 +550,11 @@ def test_block_assembly_gives_the_bits_of_the_dense_products(sheared_bonded):
         for name, x, y in zip("diag k_ab k_ba k_ue k_eu k_ee".split(), got, ref):
             assert np.array_equal(x, y), (name, swap)
             assert np.array_equal(np.signbit(x), np.signbit(y)), (name, swap)
+
+
+def test_a_damage_mask_of_the_wrong_length_is_refused(bonded):
+    """``damaging`` must hold one entry per bond of the assembly (n_bonds)."""
+    with pytest.raises(ValueError, match="damaging has"):
+        condensed_tangent(bonded, damaging=np.zeros(bonded.n_bonds + 1, bool))
+    with pytest.raises(IndexError):
+        affine_norm(bonded, columns=(0, 6))

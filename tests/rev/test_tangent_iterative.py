@@ -204,14 +204,18 @@ def test_block_gmres_takes_no_more_iterations_than_any_column_alone():
     assert ok and its < max(alone)
 
 
-def test_gram_schmidt_kernels_project_out_an_orthonormal_basis():
-    """The fused modified Gram–Schmidt step (krylov._subtract_dot3: subtract one basis
-    vector, then the products with the next, in one pass) swept over an orthonormal basis
-    Q leaves (I − QQᵀ)W, with the products QW as its coefficients; _dot and _dot3 are
-    dot products (summed in lanes: to round-off, not bitwise)."""
+def test_gram_schmidt_kernels_are_modified_gram_schmidt():
+    """The fused step (krylov._subtract_dot3: subtract one basis vector, then the
+    products with the next, in one pass) swept over a basis gives modified Gram–Schmidt's
+    coefficients and result — each product taken with the vector already reduced by the
+    basis vectors before it — against a sequential reference. The basis is orthonormal
+    only to 1e-4, so classical Gram–Schmidt (every product with the original vector)
+    differs from modified by far more than the tolerance; _dot and _dot3 are dot
+    products (summed in lanes: to round-off, not bitwise)."""
     rng = np.random.default_rng(21)
     n, nb = 1003, 17                       # not a multiple of any vector width
-    Q = np.ascontiguousarray(np.linalg.qr(rng.standard_normal((n, nb)))[0].T)
+    Q = np.linalg.qr(rng.standard_normal((n, nb)))[0].T
+    Q = np.ascontiguousarray(Q + 1e-4 * rng.standard_normal(Q.shape) / np.sqrt(n))
     W0 = rng.standard_normal((3, n))
     W = W0.copy()
     h = np.empty((nb, 3))
@@ -219,10 +223,16 @@ def test_gram_schmidt_kernels_project_out_an_orthonormal_basis():
     for r in range(1, nb):
         h[r] = krylov._subtract_dot3(W[0], W[1], W[2], *h[r - 1], Q[r - 1], Q[r])
     W -= np.outer(h[-1], Q[-1])
-    assert np.allclose(h, Q @ W0.T, rtol=0, atol=1e-12 * np.abs(W0).max() * np.sqrt(n))
-    expect = W0 - (W0 @ Q.T) @ Q
-    assert np.abs(W - expect).max() <= 1e-12 * np.abs(W0).max() * np.sqrt(n)
-    assert np.abs(Q @ W.T).max() <= 1e-12 * np.abs(W0).max() * np.sqrt(n)
+    ref_W = W0.copy()
+    ref_h = np.empty((nb, 3))
+    for r in range(nb):                    # modified Gram–Schmidt, one vector at a time
+        ref_h[r] = ref_W @ Q[r]
+        ref_W -= np.outer(ref_h[r], Q[r])
+    classical = W0 - (W0 @ Q.T) @ Q
+    tol = 1e-12 * np.abs(W0).max() * np.sqrt(n)
+    assert np.abs(h - ref_h).max() <= tol
+    assert np.abs(W - ref_W).max() <= tol
+    assert np.abs(classical - ref_W).max() > 1e3 * tol     # the oracle tells them apart
     assert abs(krylov._dot(W0[0], W0[1]) - W0[0] @ W0[1]) <= 1e-13 * n
 
 
