@@ -328,25 +328,23 @@ def _subtract_dot3(w0, w1, w2, h0, h1, h2, v, x):
 
 @njit(cache=True, inline="always")
 def _subtract(W, h, v, p, n):
-    """W[l] -= h[l]·v for the p rows of W: v read once for all of them."""
-    if p == 3:
-        w0 = W[0]
-        w1 = W[1]
-        w2 = W[2]
-        h0 = h[0]
-        h1 = h[1]
-        h2 = h[2]
+    """W[l] -= h[l]·v for the p rows of W."""
+    for l in range(p):
+        w = W[l]
+        hl = h[l]
         for t in range(n):
-            vt = v[t]
-            w0[t] -= h0 * vt
-            w1[t] -= h1 * vt
-            w2[t] -= h2 * vt
-    else:
-        for l in range(p):
-            w = W[l]
-            hl = h[l]
-            for t in range(n):
-                w[t] -= hl * v[t]
+            w[t] -= hl * v[t]
+
+
+@njit(cache=True, inline="always")
+def _project_out(w, Q, count, coef, row, col):
+    """Modified Gram–Schmidt of w against the first ``count`` rows of Q: w −= (w·q_i) q_i
+    in turn, each product written to coef[row + i, col]."""
+    for i in range(count):
+        h = np.dot(w, Q[i])
+        coef[row + i, col] = h
+        for t in range(w.shape[0]):
+            w[t] -= h * Q[i, t]
 
 
 @njit(cache=True)
@@ -387,11 +385,7 @@ def _cycle(F, Dt, Dinv, Er, adj_ptr, adj_q, R, target, active, X, restart):
             continue
         w = V[0, p]
         w[:] = R[c]
-        for i in range(p):
-            h = np.dot(w, V[0, i])
-            G[i, p] = h
-            for t in range(n):
-                w[t] -= h * V[0, i, t]
+        _project_out(w, V[0], p, G, 0, p)
         hn = np.sqrt(np.dot(w, w))
         if not hn > 1e-12 * nrm:
             for i in range(p):
@@ -451,11 +445,7 @@ def _cycle(F, Dt, Dinv, Er, adj_ptr, adj_q, R, target, active, X, restart):
         # QR of what is left: the next block and the subdiagonal block of H
         for l in range(p):
             w = W[l]
-            for i in range(l):
-                h = np.dot(w, V[k + 1, i])
-                H[(k + 1) * p + i, k * p + l] = h
-                for t in range(n):
-                    w[t] -= h * V[k + 1, i, t]
+            _project_out(w, V[k + 1], l, H, (k + 1) * p, k * p + l)
             hn = np.sqrt(np.dot(w, w))
             H[(k + 1) * p + l, k * p + l] = hn
             for i in range(l + 1, p):

@@ -119,11 +119,6 @@ def _pairs(a):
     return a.pair_i, a.pair_j, a.tang
 
 
-def _projector(n):
-    """I − n⊗n, (M,3,3)."""
-    return np.eye(3)[None] - n[:, :, None] * n[:, None, :]
-
-
 @njit(cache=True)
 def _contact_stiffness(pi, pj, d, dist, tang, radius, sliding, use_mask, kn, kt, mu,
                        cone_band, coulomb_coupling, refine):
@@ -394,6 +389,17 @@ def _bond_k(nx, ny, nz, opening, u0, u1, u2, chi, damage, damaging, use_mask, kn
             k[x, y] -= f_el * grad / c
 
 
+@njit(cache=True, inline="always")
+def _any_nonzero(k):
+    """Whether a 3×3 stiffness has an entry that is not 0 (a NaN counts, as in
+    ``np.any(k != 0.0)``)."""
+    for x in range(3):
+        for y in range(3):
+            if k[x, y] != 0.0:
+                return True
+    return False
+
+
 @njit(cache=True)
 def _bond_stiffnesses(bi, bj, d, dist, ref, disp, chi, damage, damaging, use_mask, radius,
                       kn, kt, dn0, dt0, alpha, chi_star, consistent, surface_tol, with_secant):
@@ -423,12 +429,7 @@ def _bond_stiffnesses(bi, bj, d, dist, ref, disp, chi, damage, damaging, use_mas
         _bond_k(n0, n1, n2, r - ref[b], disp[b, 0], disp[b, 1], disp[b, 2], chi[b],
                 damage[b], use_mask and damaging[b], use_mask, kn, kt, dn0, dt0, alpha,
                 chi_star, consistent, surface_tol, kb, kbs)
-        nonzero = False
-        for x in range(3):
-            for y in range(3):
-                if kb[x, y] != 0.0:
-                    nonzero = True
-        if nonzero:
+        if _any_nonzero(kb):
             a_ = bi[b]
             c_ = bj[b]
             ii[m] = a_
@@ -443,30 +444,16 @@ def _bond_stiffnesses(bi, bj, d, dist, ref, disp, chi, damage, damaging, use_mas
             ri[m] = 0.5 * (r + radius[a_] - radius[c_])
             rj[m] = 0.5 * (r - radius[a_] + radius[c_])
             m += 1
-        if with_secant:
-            nonzero = False
+        if with_secant and _any_nonzero(kbs):
             for x in range(3):
+                ds[ms, x] = d[b, x]
                 for y in range(3):
-                    if kbs[x, y] != 0.0:
-                        nonzero = True
-            if nonzero:
-                for x in range(3):
-                    ds[ms, x] = d[b, x]
-                    for y in range(3):
-                        ks[ms, x, y] = kbs[x, y]
-                ms += 1
+                    ks[ms, x, y] = kbs[x, y]
+            ms += 1
     return (ii[:m], jj[:m], dd[:m], nv[:m], ri[:m], rj[:m], k[:m], ds[:ms], ks[:ms])
 
 
 # ----------------------------------------------------------------------- assembly
-def _cross_matrix(n):
-    """[n]× (M,3,3): [n]×·v = n × v."""
-    z = np.zeros(n.shape[0])
-    return np.stack([np.stack([z, -n[:, 2], n[:, 1]], 1),
-                     np.stack([n[:, 2], z, -n[:, 0]], 1),
-                     np.stack([-n[:, 1], n[:, 0], z], 1)], 1)
-
-
 def _strain_operator(d):
     """B_E (M,3,6): E·d as a function of the Voigt strain (engineering shear)."""
     m = d.shape[0]
@@ -527,24 +514,20 @@ def _affine_norm_of(d, k, volume, columns):
 @njit(cache=True)
 def _affine_block(d, k, cols):
     """Σ B_Eᵀ k B_E over the interactions, rows and columns ``cols`` of the Voigt strain
-    (B_E of :func:`_strain_operator`, formed per column, its zeros skipped)."""
+    (B_E of :func:`_strain_operator`; its nonzeros as :func:`_assemble_blocks` forms
+    them)."""
     nc = cols.shape[0]
     C = np.zeros((nc, nc))
-    Bc = np.empty((3, nc))
-    kB = np.empty((3, nc))
+    v0 = np.zeros(18)
+    v1 = np.zeros(18)
+    kB = np.empty((3, 6))
+    loc = np.empty((6, 6))
     for m in range(d.shape[0]):
-        d0, d1, d2 = d[m, 0], d[m, 1], d[m, 2]
-        for q in range(nc):
-            v = cols[q]
-            Bc[0, q] = d0 if v == 0 else (0.5 * d2 if v == 4 else (0.5 * d1 if v == 5 else 0.0))
-            Bc[1, q] = d1 if v == 1 else (0.5 * d2 if v == 3 else (0.5 * d0 if v == 5 else 0.0))
-            Bc[2, q] = d2 if v == 2 else (0.5 * d1 if v == 3 else (0.5 * d0 if v == 4 else 0.0))
-        for s_ in range(3):
-            for q in range(nc):
-                kB[s_, q] = k[m, s_, 0] * Bc[0, q] + k[m, s_, 1] * Bc[1, q] + k[m, s_, 2] * Bc[2, q]
+        _strain_columns(d[m, 0], d[m, 1], d[m, 2], v0, v1)
+        _btkb(k[m], v0, v1, 12, 6, kB, loc)      # the six strain columns, then the block
         for a_ in range(nc):
             for q in range(nc):
-                C[a_, q] += Bc[0, a_] * kB[0, q] + Bc[1, a_] * kB[1, q] + Bc[2, a_] * kB[2, q]
+                C[a_, q] += loc[cols[a_], cols[q]]
     return C
 
 
@@ -560,13 +543,56 @@ _B_ROW0 = np.array([0, 1, 2, 1, 0, 0] * 3, np.int64)
 _B_ROW1 = np.array([-1, -1, -1, 2, 2, 1] * 3, np.int64)
 
 
+@njit(cache=True, inline="always")
+def _strain_columns(d0, d1, d2, v0, v1):
+    """B's strain columns 12–17 (Voigt xx, yy, zz, yz, xz, xy; E·d, engineering shear)
+    as their nonzeros: v0[c] = B[_B_ROW0[c], c], v1[c] = B[_B_ROW1[c], c]."""
+    v0[12] = d0
+    v0[13] = d1
+    v0[14] = d2
+    v0[15] = 0.5 * d2        # B[1, 15]
+    v1[15] = 0.5 * d1        # B[2, 15]
+    v0[16] = 0.5 * d2        # B[0, 16]
+    v1[16] = 0.5 * d0        # B[2, 16]
+    v0[17] = 0.5 * d1        # B[0, 17]
+    v1[17] = 0.5 * d0        # B[1, 17]
+
+
+@njit(cache=True, inline="always")
+def _btkb(k, v0, v1, c0, nc, kB, loc):
+    """loc[a, q] = (Bᵀ k B)[c0 + a, c0 + q] for the columns c0 … c0 + nc − 1 of B (3×18,
+    its nonzeros v0, v1 in rows _B_ROW0, _B_ROW1), skipping B's structural zeros;
+    kB[:, q] holds (k B)[:, c0 + q]."""
+    r0 = _B_ROW0
+    r1 = _B_ROW1
+    for r_ in range(3):
+        for q in range(nc):
+            c = c0 + q
+            t = k[r_, r0[c]] * v0[c]
+            if r1[c] >= 0:
+                t = t + k[r_, r1[c]] * v1[c]
+            kB[r_, q] = t
+    for a_ in range(nc):
+        c = c0 + a_
+        s0 = r0[c]
+        s1 = r1[c]
+        a0 = v0[c]
+        a1 = v1[c]
+        if s1 >= 0:
+            for q in range(nc):
+                loc[a_, q] = a0 * kB[s0, q] + a1 * kB[s1, q]
+        else:
+            for q in range(nc):
+                loc[a_, q] = a0 * kB[s0, q]
+
+
 @njit(cache=True)
 def _assemble_blocks(i, j, d, n, ri, rj, k, pair_of, n_particles, n_pairs):
     """Bᵀ k B of every interaction (see the module doc for B: Δ = B·[u_i θ_i u_j θ_j E])
     summed into blocks: diag (N,6,6), K_ab, K_ba (P,6,6), K_uE (N,6,6) rows u cols E,
     K_Eu (N,6,6) rows E cols u, K_EE (6,6).
 
-    k·B and Bᵀ·(k·B) skip B's structural zeros (:data:`_B_ROW0`, :data:`_B_ROW1`): each
+    k·B and Bᵀ·(k·B) skip B's structural zeros (:func:`_btkb`): each
     entry is the sum of the one or two nonzero terms in row order, which is what the sum
     of all three terms rounds to (a zero product adds nothing) — the same bits as the
     dense 3×18 products this replaced for a finite k (an inf or NaN in k no longer
@@ -578,10 +604,8 @@ def _assemble_blocks(i, j, d, n, ri, rj, k, pair_of, n_particles, n_pairs):
     k_ue = np.zeros((n_particles, 6, 6))
     k_eu = np.zeros((n_particles, 6, 6))
     k_ee = np.zeros((6, 6))
-    r0 = _B_ROW0
-    r1 = _B_ROW1
-    v0 = np.empty(18)          # B[r0[c], c]
-    v1 = np.empty(18)          # B[r1[c], c] where r1[c] >= 0
+    v0 = np.empty(18)          # B[_B_ROW0[c], c]
+    v1 = np.empty(18)          # B[_B_ROW1[c], c] where _B_ROW1[c] >= 0
     kB = np.empty((3, 18))
     loc = np.empty((18, 18))
     for m in range(i.shape[0]):
@@ -601,32 +625,8 @@ def _assemble_blocks(i, j, d, n, ri, rj, k, pair_of, n_particles, n_pairs):
             v1[c + 1] = nx * r        # B[2, c + 1]
             v0[c + 2] = ny * r        # B[0, c + 2]
             v1[c + 2] = -nx * r       # B[1, c + 2]
-        v0[12] = d[m, 0]
-        v0[13] = d[m, 1]
-        v0[14] = d[m, 2]
-        v0[15] = 0.5 * d[m, 2]        # B[1, 15]
-        v1[15] = 0.5 * d[m, 1]        # B[2, 15]
-        v0[16] = 0.5 * d[m, 2]        # B[0, 16]
-        v1[16] = 0.5 * d[m, 0]        # B[2, 16]
-        v0[17] = 0.5 * d[m, 1]        # B[0, 17]
-        v1[17] = 0.5 * d[m, 0]        # B[1, 17]
-        for r_ in range(3):
-            for c in range(18):
-                t = k[m, r_, r0[c]] * v0[c]
-                if r1[c] >= 0:
-                    t = t + k[m, r_, r1[c]] * v1[c]
-                kB[r_, c] = t
-        for r_ in range(18):
-            s0 = r0[r_]
-            s1 = r1[r_]
-            a0 = v0[r_]
-            a1 = v1[r_]
-            if s1 >= 0:
-                for c in range(18):
-                    loc[r_, c] = a0 * kB[s0, c] + a1 * kB[s1, c]
-            else:
-                for c in range(18):
-                    loc[r_, c] = a0 * kB[s0, c]
+        _strain_columns(d[m, 0], d[m, 1], d[m, 2], v0, v1)
+        _btkb(k[m], v0, v1, 0, 18, kB, loc)
         a, b, p = i[m], j[m], pair_of[m]
         for r_ in range(6):
             for c in range(6):

@@ -16,14 +16,27 @@ import scipy.sparse.linalg as spla
 import rev
 from rev import BondParams, ContactParams, ParticleParams
 from rev.point import RevParams, respond
-from rev.tangent import (REGULARISATION, SURFACE_TOL, NoContactNetwork, _cross_matrix,
-                         _branch, _pairs, _projector, _strain_operator, bond_stiffness,
+from rev.tangent import (REGULARISATION, SURFACE_TOL, NoContactNetwork,
+                         _branch, _pairs, _strain_operator, bond_stiffness,
                          condensed_tangent)
 
 RTOL = 1e-10
 
 
 # ------------------------------------------------- the replaced implementation (oracle)
+def _projector(n):
+    """I − n⊗n, (M,3,3)."""
+    return np.eye(3)[None] - n[:, :, None] * n[:, None, :]
+
+
+def _cross_matrix(n):
+    """[n]× (M,3,3): [n]×·v = n × v."""
+    z = np.zeros(n.shape[0])
+    return np.stack([np.stack([z, -n[:, 2], n[:, 1]], 1),
+                     np.stack([n[:, 2], z, -n[:, 0]], 1),
+                     np.stack([-n[:, 1], n[:, 0], z], 1)], 1)
+
+
 def _old_interactions(a, *, include_sliding, include_damage, surface_tol=SURFACE_TOL,
                       damaging=None):
     c = a.contact
