@@ -14,13 +14,15 @@ case whose estimated size (:func:`case_size`) exceeds the available memory::
     [loading]   confining_pressure σ3 [Pa], platens ("smooth"|"rough"),
                 axial_strain = [targets...] (negative in compression), visited from 0
     [steps]     initial_increment, min_increment, max_increment, cut_factor, grow_factor,
-                strategy (strict|floor|carry|viscous), accept_cap, floor_factor,
-                floor_probes, viscosity, accept_max_increment,
+                strategy (strict|certified|floor|carry|viscous), accept_cap,
+                certify_factor, accept_stress_cap [Pa], floor_factor, floor_probes,
+                viscosity, accept_max_increment,
                 easy_iterations, grow_after (K > 0: grow also after K uncut steps at
                 one increment; 0 off), max_steps   (increments in axial strain)
     [newton]    atol [N/m], rtol, stol, stol_rtol, max_iterations, stagnation_iterations,
                 line_search, tangent_every (1 full Newton, K > 1 modified, 0 once per solve),
-                anderson (m > 0: Anderson acceleration of the corrections, depth m; 0 off)
+                anderson (m > 0: Anderson acceleration of the corrections, depth m; 0 off),
+                stress_tol [Pa], rate_window, rate_stop, secant (none|increment|iterate)
     [output]    xdmf (bool), figures (bool)
 
 The default case (``fe2dem run`` without CASE) is the one file ``cases/biaxial_rev.toml``,
@@ -54,19 +56,28 @@ SCHEMA: dict[str, dict] = {
               "easy_iterations": 4, "grow_after": 0, "max_steps": 100_000,
               # through the peak (fem.stepping): strict | floor | carry | viscous
               "strategy": "strict", "accept_cap": 2e-2, "floor_factor": 8.0,
-              "floor_probes": 6, "viscosity": 0.0, "accept_max_increment": math.inf},
+              "floor_probes": 6, "viscosity": 0.0, "accept_max_increment": math.inf,
+              "certify_factor": 2.0, "accept_stress_cap": math.inf},
     "newton": {"atol": 1e-10, "rtol": 1e-8, "stol": 0.0, "stol_rtol": 1e-6,
                "max_iterations": 20, "stagnation_iterations": 0, "line_search": False,
                # 1 full Newton; K > 1 re-form the tangent every K iterations; 0 once per solve
                "tangent_every": 1,
                # m > 0: Anderson-mix each correction with the last m (fem.newton); 0 off
-               "anderson": 0},
+               "anderson": 0,
+               # converged when the stress-equivalent residual ≤ stress_tol [Pa]; 0 off
+               "stress_tol": 0.0,
+               # stop when the best residual contracts by ≥ rate_stop per iterate over
+               # rate_window iterates; 0 off
+               "rate_window": 0, "rate_stop": 0.98,
+               # per-point secant correction of the tangent: none | increment | iterate
+               "secant": "none"},
     "output": {"xdmf": True, "figures": True},
 }
 TYPES = {"element": str, "platens": str, "axial_strain": list, "line_search": bool,
          "xdmf": bool, "figures": bool, "nx": int, "ny": int, "easy_iterations": int,
          "grow_after": int, "max_steps": int, "max_iterations": int, "strategy": str, "floor_probes": int,
-         "stagnation_iterations": int, "tangent_every": int,
+         "stagnation_iterations": int, "tangent_every": int, "rate_window": int,
+         "secant": str,
          "anderson": int}
 
 DEFAULT_CASE = ("cases", "biaxial_rev.toml")  # (package, file): cases/biaxial_rev.toml
@@ -97,6 +108,11 @@ RANGES = {
     "stagnation_iterations": (0, 10_000, False, False, ""),
     "tangent_every": (0, 10_000, False, False, "(0 = once per solve, 1 = full Newton)"),
     "anderson": (0, 10, False, False, "(history depth; 0 = off)"),
+    "stress_tol": (0.0, 1e12, False, False, "Pa (0 = off)"),
+    "rate_window": (0, 10_000, False, False, "(iterates; 0 = off)"),
+    "rate_stop": (0.0, 1.0, True, False, "(contraction per iterate)"),
+    "certify_factor": (0.0, 1e6, True, False, ""),
+    "accept_stress_cap": (0.0, math.inf, True, False, "Pa"),
 }
 # upper bounds of material parameters the material classes leave open (SI)
 MATERIAL_RANGES = {

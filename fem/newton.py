@@ -87,14 +87,17 @@ class Reason(IntEnum):
     CONVERGED_ATOL = 2
     CONVERGED_RTOL = 3
     CONVERGED_STOL = 4
+    CONVERGED_STRESS = 5  # the stress-equivalent residual met stress_tol [Pa]
     ACCEPTED_AT_FLOOR = 10  # best iterate at or below a measured residual floor, under a cap
     ACCEPTED_CARRIED = 11  # best iterate under a cap, its out-of-balance carried on
     ACCEPTED_REGULARIZED = 12  # converged on the viscous-regularised residual (η > 0)
+    ACCEPTED_CERTIFIED = 13  # stopped converging, repeatable, a bracketed jump explains it
     DIVERGED_LINEAR_SOLVE = -3
     DIVERGED_NAN = -4
     DIVERGED_MAX_IT = -5
     DIVERGED_LINE_SEARCH = -6
     DIVERGED_STAGNATION = -7
+    DIVERGED_RATE = -8  # the best residual's contraction over rate_window ≥ rate_stop
     DIVERGED_MATERIAL_FAILURE = -10
     DIVERGED_ABOVE_CAP = -11  # regularised solve converged, true residual above the cap
 
@@ -115,6 +118,7 @@ class Reason(IntEnum):
 
 
 STAGNATION_DECREASE = 0.99  # a new best residual must be below this × the previous best
+SECANTS = ("none", "increment", "iterate")
 ANDERSON_MAX = 10  # the deepest Anderson history accepted
 ANDERSON_GROWTH = 10.0  # a mixed correction longer than this × the plain one is not used
 
@@ -162,15 +166,32 @@ class NewtonOptions:
     stagnation_iterations: int = 0  # w > 0: stop when w iterates bring no new best; 0 = off
     tangent_every: int = 1  # 1 full Newton; K > 1 re-form every K iterates; 0 only at k = 0
     anderson: int = 0  # m > 0: Anderson-mix each correction with the last m; 0 = off
+    stress_tol: float = 0.0  # converged when the stress-equivalent residual ≤ this [Pa]; 0 off
+    rate_window: int = 0  # w > 0: stop when the best residual contracts by ≥ rate_stop per
+    # iterate over the last w iterates (it stopped converging); 0 = off
+    rate_stop: float = 0.98  # the contraction factor per iterate that counts as stopped [-]
+    secant: str = "none"  # per-point rank-1 secant correction of the tangent (module doc)
 
     def __post_init__(self):
         for name in ("atol", "rtol", "stol", "stol_rtol"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} = {value!r} is outside the valid range [0, inf)")
-        if self.atol == 0 and self.rtol == 0 and (self.stol == 0 or self.stol_rtol == 0):
-            raise ValueError("atol, rtol and stol (or stol_rtol) are all 0: Newton could "
-                             "never converge")
+        if not (np.isfinite(self.stress_tol) and self.stress_tol >= 0):
+            raise ValueError(f"stress_tol = {self.stress_tol!r} is outside the valid range "
+                             f"[0, inf) Pa")
+        if self.atol == 0 and self.rtol == 0 and self.stress_tol == 0 and \
+                (self.stol == 0 or self.stol_rtol == 0):
+            raise ValueError("atol, rtol, stress_tol and stol (or stol_rtol) are all 0: "
+                             "Newton could never converge")
+        if isinstance(self.rate_window, bool) or int(self.rate_window) != self.rate_window \
+                or self.rate_window < 0:
+            raise ValueError(f"rate_window = {self.rate_window!r} must be an integer >= 0 "
+                             f"(0 = off)")
+        if not (0 < self.rate_stop <= 1):
+            raise ValueError(f"rate_stop = {self.rate_stop!r} is outside the valid range (0, 1]")
+        if self.secant not in SECANTS:
+            raise ValueError(f"secant = {self.secant!r} is not one of {SECANTS}")
         if int(self.max_iterations) != self.max_iterations or self.max_iterations < 1:
             raise ValueError(f"max_iterations = {self.max_iterations!r} must be an integer >= 1")
         if int(self.line_search_max_halvings) != self.line_search_max_halvings or \
@@ -206,6 +227,7 @@ class State:
     internal_force: np.ndarray
     residual_norm: float
     reference_norm: float
+    stress_residual: float  # sqrt(R_fᵀ M_ff⁻¹ R_f / Ω) [Pa], Problem.stress_residual
     t_material: float
     finite: bool
     tangent_formed: bool = True  # False: ``tangent`` is NaN, see form_tangent
@@ -233,7 +255,8 @@ def evaluate_state(problem, material, u: np.ndarray, tangent: bool = True) -> St
                         + np.sum(r[problem.dirichlet_dofs] ** 2)))
     if later:
         tangent = np.full_like(tangent, np.nan)  # whatever came back: never assembled
-    return State(u, strain, stress, tangent, status, diagnostics, f_int, r_norm, ref,
+    s_norm = problem.stress_residual(r) if np.isfinite(r_norm) else float("nan")
+    return State(u, strain, stress, tangent, status, diagnostics, f_int, r_norm, ref, s_norm,
                  t_material, finite and np.isfinite(r_norm), tangent_formed=not later)
 
 
@@ -259,12 +282,38 @@ def form_tangent(material, state: State) -> float:
     return seconds
 
 
-def _stiffness(problem, state: State):
-    """The FE stiffness of a state's tangent; refuses a tangent that was never formed."""
+SECANT_MIN_STRAIN = 1e-12  # a point whose strain moved less than this keeps its tangent
+
+
+def secant_corrected(tangent: np.ndarray, strain: np.ndarray, stress: np.ndarray,
+                     strain_ref: np.ndarray, stress_ref: np.ndarray) -> np.ndarray:
+    """Per Gauss point, the rank-1 (Broyden) correction of ``tangent`` (ngp, 3, 3) that makes
+    it reproduce the secant from a reference: ``C' = C + (Δσ − C Δε) Δεᵀ / (ΔεᵀΔε)``, with
+    ``Δε = strain − strain_ref`` and ``Δσ = stress − stress_ref`` (Voigt, engineering
+    shear). ``C' Δε = Δσ`` exactly and ``C' v = C v`` for every ``v ⟂ Δε``: the tangent
+    keeps what it knows across the path and sees, along the path, what the material did
+    over it — a jump, or a softening the tangent is blind to. Points whose strain moved by
+    less than SECANT_MIN_STRAIN keep ``C``."""
+    d_eps = strain - strain_ref
+    d_sig = stress - stress_ref
+    norm2 = np.einsum("ga,ga->g", d_eps, d_eps)
+    miss = d_sig - np.einsum("gab,gb->ga", tangent, d_eps)
+    use = norm2 > SECANT_MIN_STRAIN ** 2
+    scale = np.where(use, 1.0 / np.where(use, norm2, 1.0), 0.0)
+    return tangent + np.einsum("ga,gb->gab", miss * scale[:, None], d_eps)
+
+
+def _stiffness(problem, state: State, reference: State | None = None):
+    """The FE stiffness of a state's tangent (secant-corrected towards ``reference`` when
+    given, :func:`secant_corrected`); refuses a tangent that was never formed."""
     if not state.tangent_formed:
         raise RuntimeError("Newton: assembling a stiffness from a tangent that was not "
                            "formed (an evaluation with tangent=False)")
-    return problem.assembler.stiffness(state.tangent)
+    tangent = state.tangent
+    if reference is not None:
+        tangent = secant_corrected(tangent, state.strain, state.stress, reference.strain,
+                                   reference.stress)
+    return problem.assembler.stiffness(tangent)
 
 
 @dataclass
@@ -281,6 +330,20 @@ class NewtonResult:
     @property
     def converged(self) -> bool:
         return self.reason.converged
+
+
+def _stopped_converging(merits: list, window: int, stop: float) -> bool:
+    """The rate test: over the last ``window`` iterates the lowest residual so far fell by
+    less than ``stop`` per iterate, ``(b_k / b_{k−w})^(1/w) ≥ stop`` with ``b`` the running
+    minimum — a sequence that still contracts (linearly, from an approximate tangent) goes
+    on; one that cycles or creeps stops."""
+    if len(merits) <= window:
+        return False
+    best = np.minimum.accumulate(np.asarray(merits, dtype=np.float64))
+    old, new = best[-1 - window], best[-1]
+    if not (old > 0):
+        return False
+    return bool((new / old) ** (1.0 / window) >= stop)
 
 
 LINEAR_RESIDUAL_TOL = 1e-6  # relative residual of the linear solve beyond which K is singular
@@ -342,6 +405,7 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
     state = evaluate_state(problem, material, np.array(u_start, dtype=np.float64),
                            tangent=False)
     u_ref = state.u.copy()
+    start_state, previous_state = state, None  # the references of options.secant
     evaluations = 1
     tangents = 0
     stiffness = None  # the last assembled (regularised) stiffness, reused between formings
@@ -379,6 +443,7 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
         rec = {"iteration": k, "residual_norm": state.residual_norm,
                "relative_residual": state.residual_norm / state.reference_norm
                if state.reference_norm > 0 else np.nan,
+               "stress_residual": state.stress_residual,
                "increment_norm": inc, "t_material": t_material, "t_assembly_solve": t_solve,
                "tangent_formed": bool(formed)}
         if viscous is not None:
@@ -395,6 +460,7 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
         if prescribed_done:
             merits.append(r_k)
         w = options.stagnation_iterations
+        rw = options.rate_window
         if np.any(state.status != 0):
             reason = Reason.DIVERGED_MATERIAL_FAILURE
         elif not state.finite:
@@ -404,12 +470,16 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
                 reason = Reason.CONVERGED_ATOL
             elif r_k <= options.rtol * state.reference_norm:
                 reason = Reason.CONVERGED_RTOL
+            elif options.stress_tol > 0 and state.stress_residual <= options.stress_tol:
+                reason = Reason.CONVERGED_STRESS
             elif k >= 2 and previous_step <= options.stol * np.linalg.norm(state.u[free]) \
                     and r_k <= options.stol_rtol * state.reference_norm:
                 reason = Reason.CONVERGED_STOL
             elif w and len(merits) > w and \
                     min(merits[-w:]) > STAGNATION_DECREASE * min(merits[:-w]):
                 reason = Reason.DIVERGED_STAGNATION
+            elif rw and _stopped_converging(merits, rw, options.rate_stop):
+                reason = Reason.DIVERGED_RATE
         if reason == Reason.ITERATING and k == options.max_iterations:
             reason = Reason.DIVERGED_MAX_IT
         if reason != Reason.ITERATING:
@@ -428,7 +498,9 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
         t0 = time.perf_counter()
         rhs = -(state.internal_force - problem.external_force)
         if formed:
-            stiffness = _stiffness(problem, state)
+            reference = start_state if options.secant == "increment" else \
+                previous_state if options.secant == "iterate" else None
+            stiffness = _stiffness(problem, state, reference)
             if viscous is not None:
                 stiffness = stiffness + viscous
         if viscous is not None:
@@ -468,7 +540,7 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
                 row(k + 1, np.nan, 0.0)
                 return finish(Reason.DIVERGED_LINE_SEARCH, k + 1)
             step_norm *= alpha
-        state = trial
+        previous_state, state = state, trial
         previous_step = step_norm
         prescribed_done = True
     raise AssertionError("unreachable")  # pragma: no cover

@@ -44,10 +44,37 @@ class Problem:
         if np.asarray(self.external_force).shape != (n,):
             raise ValueError(f"external_force must have shape ({n},)")
         self.free_dofs = np.setdiff1d(np.arange(n), self.dirichlet_dofs)
+        self._mass_lu = None  # LU of M_ff = (∫BᵀB dΩ)_ff, see stress_residual
 
     @property
     def n_points(self) -> int:
         return self.assembler.n_points
+
+    @property
+    def area(self) -> float:
+        """Ω [m²] per unit thickness: the sum of the quadrature weights."""
+        return float(np.sum(self.assembler.weights))
+
+    def stress_residual(self, residual: np.ndarray) -> float:
+        """The stress-equivalent norm of a nodal force vector [Pa]: ``sqrt(R_fᵀ M_ff⁻¹ R_f / Ω)``.
+
+        ``residual`` (n_dofs,) [N/m]; only its free DOFs enter. ``M = ∫ BᵀB dΩ`` is the
+        stiffness of a unit Voigt modulus, so ``τ = B M_ff⁻¹ R_f`` is the smallest
+        (L2) compatible stress field whose nodal forces are ``R_f`` and the norm is its
+        RMS over the specimen. Independent of the mesh: a stress noise of RMS s per Gauss
+        point gives about the same figure on any refinement (tests/fem/test_residual_measure.py),
+        where the Euclidean nodal norm falls with h. ``M_ff`` is factorised once.
+        """
+        r = np.asarray(residual, dtype=np.float64)[self.free_dofs]
+        if self._mass_lu is None:
+            import scipy.sparse.linalg as spla
+            eye = np.broadcast_to(np.eye(3), (self.assembler.n_points, 3, 3))
+            M = self.assembler.stiffness(eye).tocsc()[self.free_dofs][:, self.free_dofs]
+            self._mass_lu = spla.splu(M.tocsc())
+        if not np.all(np.isfinite(r)):
+            return float("nan")
+        value = float(r @ self._mass_lu.solve(r)) / self.area
+        return float(np.sqrt(max(value, 0.0)))
 
     def dirichlet_values(self, load: float) -> np.ndarray:
         return self.dirichlet_base + load * self.dirichlet_rate

@@ -11,14 +11,17 @@ import math
 __all__ = ["NEWTON_COLUMNS", "STEP_COLUMNS", "ATTEMPT_COLUMNS", "CsvRecorder"]
 
 NEWTON_COLUMNS = ("step", "attempt", "iteration", "load", "residual_norm", "relative_residual",
-                  "increment_norm", "t_material", "t_assembly_solve", "tangent_formed")
+                  "stress_residual", "increment_norm", "t_material", "t_assembly_solve", "tangent_formed")
 STEP_COLUMNS = ("step", "time", "load", "axial_strain", "top_reaction", "iterations", "cuts",
-                "reason", "residual_norm", "relative_residual", "floor", "floor_method",
-                "floor_evaluations", "material_evaluations", "tangent_formations", "wall_time")
+                "reason", "residual_norm", "relative_residual", "stress_residual", "floor",
+                "floor_method", "floor_evaluations", "certificate", "jump_stress",
+                "repeat_stress", "bracket_strain", "certificate_evaluations",
+                "material_evaluations", "tangent_formations", "wall_time")
 ATTEMPT_COLUMNS = ("step", "attempt", "load", "increment", "iterations", "reason",
-                   "material_step_factor", "committed", "relative_residual", "failure",
-                   "floor", "floor_method", "floor_evaluations", "material_evaluations",
-                   "tangent_formations")
+                   "material_step_factor", "committed", "relative_residual", "stress_residual",
+                   "failure", "floor", "floor_method", "floor_evaluations", "certificate",
+                   "jump_stress", "repeat_stress", "bracket_strain", "certificate_evaluations",
+                   "material_evaluations", "tangent_formations")
 
 
 def _fmt(value):

@@ -83,9 +83,14 @@ from fem.newton import NewtonOptions, Reason, evaluate_state, form_tangent, newt
 __all__ = ["LoadProgram", "StepOptions", "RunResult", "run_steps", "controller_state",
            "step_summary", "material_failure", "STRATEGIES"]
 
-STRATEGIES = ("strict", "floor", "carry", "viscous")
-# Newton stops after which "floor" and "carry" may accept the best iterate
-ACCEPTABLE = (Reason.DIVERGED_MAX_IT, Reason.DIVERGED_STAGNATION, Reason.DIVERGED_LINE_SEARCH)
+STRATEGIES = ("strict", "certified", "floor", "carry", "viscous")
+# Newton stops after which "certified", "floor" and "carry" may accept the best iterate
+ACCEPTABLE = (Reason.DIVERGED_MAX_IT, Reason.DIVERGED_STAGNATION, Reason.DIVERGED_LINE_SEARCH,
+              Reason.DIVERGED_RATE)
+REPEAT_TOL = 1e-9  # certified: re-evaluating the best iterate moves its residual by ≤ this × it
+CERTIFICATE_TRAIL = 8  # certified: the bracket goes to the farthest of this many last iterates
+BISECTIONS = 10  # certified: at most this many halvings of each point's bracket ...
+JUMP_PERSISTS = 0.8  # ... ended once the located change falls by less than this factor
 
 
 @dataclass(frozen=True)
@@ -145,6 +150,8 @@ class StepOptions:
     viscosity: float = 0.0  # viscous: η of η·K0·(u − u_n) [-]
     accept_max_increment: float = np.inf  # floor, carry: accept only at increments ≤ this
     grow_after: int = 0  # K > 0: also grow after K uncut steps at one increment; 0 off
+    certify_factor: float = 2.0  # certified: residual ≤ this × the bracketed jump [-]
+    accept_stress_cap: float = np.inf  # certified: largest stress residual accepted [Pa]
 
     def __post_init__(self):
         for name in ("initial_increment", "min_increment", "max_increment"):
@@ -179,12 +186,30 @@ class StepOptions:
         if not (self.accept_max_increment > 0):
             raise ValueError(f"accept_max_increment = {self.accept_max_increment!r} is outside "
                              f"the valid range (0, inf]")
+        if not (self.certify_factor > 0 and np.isfinite(self.certify_factor)):
+            raise ValueError(f"certify_factor = {self.certify_factor!r} is outside the valid "
+                             f"range (0, inf)")
+        if not (self.accept_stress_cap > 0):
+            raise ValueError(f"accept_stress_cap = {self.accept_stress_cap!r} is outside the "
+                             f"valid range (0, inf] Pa")
         if not (self.viscosity >= 0 and np.isfinite(self.viscosity)):
             raise ValueError(f"viscosity = {self.viscosity!r} is outside the valid range [0, inf)")
         if (self.strategy == "viscous") != (self.viscosity > 0):
             raise ValueError(f"viscosity = {self.viscosity!r} with strategy = {self.strategy!r}: "
                              f"valid is viscosity in (0, inf) with strategy 'viscous' and "
                              f"viscosity = 0 otherwise")
+
+
+    @property
+    def acceptance_increment(self) -> float:
+        """The largest increment at which a step may be accepted unconverged: for
+        "floor" and "carry" ``accept_max_increment``; for "certified" the smaller of it and
+        a quarter of ``max_increment`` (of ``initial_increment`` when that is infinite),
+        so that a smaller increment is always tried before an acceptance."""
+        if self.strategy != "certified":
+            return float(self.accept_max_increment)
+        scale = self.max_increment if np.isfinite(self.max_increment) else self.initial_increment
+        return float(min(self.accept_max_increment, 0.25 * scale))
 
 
 @dataclass
@@ -220,7 +245,8 @@ def _step_record(problem, step, t, load, state, iterations, cuts, reason, wall):
             if height else np.nan,
             "top_reaction": problem.reaction(state.internal_force),
             "iterations": iterations, "cuts": cuts, "reason": reason,
-            "residual_norm": state.residual_norm, "wall_time": wall}
+            "residual_norm": state.residual_norm, "stress_residual": state.stress_residual,
+            "wall_time": wall}
 
 
 def material_failure(material, state) -> str:
@@ -252,6 +278,18 @@ def _floor_columns(floor, floor_evaluations: int, material_evaluations: int,
             "tangent_formations": int(tangent_formations)}
 
 
+NO_CERTIFICATE = {"certificate": "none", "jump_stress": 0.0, "repeat_stress": 0.0,
+                  "bracket_strain": 0.0, "certificate_evaluations": 0}
+
+
+def _certificate_columns(cert: dict | None, evaluations: int) -> dict:
+    """The certificate of the committed (or refused) attempt, and the step's evaluations
+    spent on certificates (:func:`_certify`); finite numbers everywhere."""
+    out = dict(NO_CERTIFICATE if cert is None else cert)
+    out["certificate_evaluations"] = int(evaluations)
+    return out
+
+
 def step_summary(records) -> dict:
     """Counts over step records (step 0 left out): ``steps``, ``converged_steps``,
     ``accepted_steps`` (any ACCEPTED_* reason), ``accepted_by_reason`` {name: count},
@@ -267,6 +305,12 @@ def step_summary(records) -> dict:
             "accepted_steps": len(accepted), "accepted_by_reason": by_reason,
             "max_accepted_relative_residual":
                 max((float(r["relative_residual"]) for r in accepted), default=0.0),
+            "max_accepted_stress_residual":
+                max((float(r.get("stress_residual", np.nan)) for r in accepted), default=0.0),
+            "max_stress_residual":
+                max((float(r.get("stress_residual", np.nan)) for r in steps), default=0.0),
+            "certificate_evaluations":
+                sum(int(r.get("certificate_evaluations", 0)) for r in steps),
             "material_evaluations": sum(int(r.get("material_evaluations", 0)) for r in steps),
             "floor_evaluations": sum(int(r.get("floor_evaluations", 0)) for r in steps),
             "tangent_formations": sum(int(r.get("tangent_formations", 0)) for r in steps)}
@@ -303,6 +347,99 @@ def _accept(problem, material, result, steps: StepOptions):
         return None, None, floor, probe_evaluations, evaluations
     reason = Reason.ACCEPTED_AT_FLOOR if floor is not None else Reason.ACCEPTED_CARRIED
     return reason, state, floor, probe_evaluations, evaluations
+
+
+def _evaluate_strain(material, strain: np.ndarray):
+    """The material's stress at a strain field (ngp, 3) that need not be compatible (a
+    bracket per point), residual only; ``(stress, ok)``."""
+    from fem.material import check_response, forms_tangent_later
+    later = forms_tangent_later(material)
+    response = material.evaluate(strain, tangent=False) if later else material.evaluate(strain)
+    stress, _, status, _ = check_response(response, strain.shape[0])
+    return stress, bool(np.all(np.isfinite(stress)) and np.all(np.asarray(status) == 0))
+
+
+def _certify(problem, material, result, steps: StepOptions):
+    """Strategy "certified": decide on the best iterate of a solve that stopped converging.
+
+    Returns ``(reason or None, state to commit, certificate columns, evaluations)``. The
+    evaluations are new ones, none of them one of Newton's residuals:
+
+    - *repeatable*: ``u*`` (the best iterate) is evaluated again, twice in a row and
+      last (it is then the material's trial state, to be committed); both out-of-balance
+      forces must equal the best iterate's to REPEAT_TOL — a response that depends on
+      how often it was called (at least one that alternates with it) is refused;
+    - *a located jump explains the residual*: per Gauss point, the strain segment from
+      ``ε*`` to the strain of the farthest of Newton's last CERTIFICATE_TRAIL iterates
+      (the region Newton explored; a jump it cycles across lies in it) is bisected BISECTIONS times, every point its own
+      segment in one evaluation of the field per bisection, keeping the half over which
+      that point's stress changes more. The located changes ``Δσ_g``, mapped through
+      Bᵀ to nodal forces, have a stress-equivalent norm ``j_k`` [Pa] at bisection k: a
+      smooth or kinked response halves it at every bisection, a jump keeps its whole
+      size, so the bisections stop once ``j_k ≥ JUMP_PERSISTS · j_{k−1}`` (k ≥ 2: what
+      is left is jumps), and ``j = j_k`` is the jump that the response makes within
+      the region; a change that still halves after BISECTIONS is no jump (refused).
+      The step is accepted iff the residual
+      ``s`` [Pa] ≤ ``certify_factor · j``, ``s ≤ accept_stress_cap`` and the relative
+      residual ≤ ``accept_cap``.
+
+    A response that Newton merely approaches slowly, or whose kinks (loading/unloading)
+    it cycles across, has ``j ≪ s`` and is refused (then cut, as in strict mode).
+    """
+    def refused(why, **figures):
+        return None, None, {**NO_CERTIFICATE, "certificate": f"refused-{why}", **figures}
+
+    best = result.best
+    if best is None or result.reason not in ACCEPTABLE:
+        return (*refused("no-best"), 0)
+    relative = best.residual_norm / best.reference_norm if best.reference_norm > 0 else np.inf
+    if not (relative <= steps.accept_cap and best.stress_residual <= steps.accept_stress_cap):
+        return (*refused("above-cap"), 0)
+    recent = [u for u, _ in result.trail[-CERTIFICATE_TRAIL:]]
+    gaps = [float(np.linalg.norm(u - best.u)) for u in recent]
+    if not gaps or max(gaps) == 0.0:
+        return (*refused("no-spread"), 0)
+    asm = problem.assembler
+    lo = best.strain.copy()
+    hi = asm.strain(recent[int(np.argmax(gaps))])
+    bracket = float(np.max(np.abs(hi - lo)))
+    s_lo = best.stress.copy()
+    s_hi, ok = _evaluate_strain(material, hi)
+    n = 1
+    located = [problem.stress_residual(asm.internal_force(s_hi - s_lo))]
+    persists = False
+    for level in range(1, BISECTIONS + 1):
+        if not ok:
+            break
+        mid = 0.5 * (lo + hi)
+        s_mid, ok = _evaluate_strain(material, mid)
+        n += 1
+        left = np.sum((s_mid - s_lo) ** 2, axis=1) >= np.sum((s_hi - s_mid) ** 2, axis=1)
+        hi, s_hi = np.where(left[:, None], mid, hi), np.where(left[:, None], s_mid, s_hi)
+        lo, s_lo = np.where(left[:, None], lo, mid), np.where(left[:, None], s_lo, s_mid)
+        located.append(problem.stress_residual(asm.internal_force(s_hi - s_lo)))
+        if level >= 2 and located[-1] >= JUMP_PERSISTS * located[-2]:
+            persists = True  # the change no longer halves with the segment: a jump
+            break
+    # twice in a row: a response that alternates with the call count differs in one of them
+    twice = [evaluate_state(problem, material, best.u, tangent=False) for _ in range(2)]
+    again = twice[-1]
+    n += 2
+    figures = {"bracket_strain": bracket}
+    if not (ok and all(a.finite and np.all(a.status == 0) for a in twice)):
+        return (*refused("bracket-failed", **figures), n)
+    free = problem.free_dofs
+    drift = max(float(np.linalg.norm((a.internal_force - best.internal_force)[free]))
+                for a in twice)
+    figures["repeat_stress"] = again.stress_residual
+    if not drift <= REPEAT_TOL * max(best.residual_norm, 1e-300):
+        return (*refused("not-repeatable", **figures), n)
+    jump = located[-1]
+    figures["jump_stress"] = jump
+    if not (persists and again.stress_residual <= steps.certify_factor * jump):
+        return (*refused("no-jump", **figures), n)
+    cert = {**NO_CERTIFICATE, "certificate": "located-jump", **figures}
+    return Reason.ACCEPTED_CERTIFIED, again, cert, n
 
 
 def calm_steps(records, increment: float, limit: int) -> int:
@@ -365,6 +502,7 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                             time.perf_counter() - t0)
         rec0["relative_residual"] = _relative(state0)
         rec0.update(_floor_columns(None, 0, 1))
+        rec0.update(_certificate_columns(None, 0))
         records = [rec0]
         _notify(observers, "on_step", rec0, state0)
         t, increment, step = 0.0, steps.initial_increment, 0
@@ -387,7 +525,7 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                              f"at {_where(program, t)}", u, records)
         step += 1
         cuts, attempt = 0, 0
-        evaluations, probe_evaluations, tangents = 0, 0, 0
+        evaluations, probe_evaluations, tangents, certificate_evaluations = 0, 0, 0, 0
         t_step = time.perf_counter()
         try_inc = min(increment, steps.max_increment)
         while True:
@@ -406,12 +544,21 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
             tangents += result.tangents
             if result.converged and not np.all(np.isfinite(result.state.u)):
                 result.reason = Reason.DIVERGED_NAN  # never commit a non-finite state
-            reason, state, floor = result.reason, result.state, None
+            reason, state, floor, cert = result.reason, result.state, None, None
             if result.converged and viscous is not None:
                 relative = state.residual_norm / state.reference_norm \
                     if state.reference_norm > 0 else np.inf
                 reason = Reason.ACCEPTED_REGULARIZED if relative <= steps.accept_cap \
                     else Reason.DIVERGED_ABOVE_CAP
+            elif not result.converged and steps.strategy == "certified" \
+                    and dt <= steps.acceptance_increment * (1 + 1e-9) \
+                    and (cuts > 0 or dt <= steps.min_increment * (1 + 1e-9)):
+                accepted, accepted_state, cert, n_eval = _certify(problem, material, result,
+                                                                   steps)
+                certificate_evaluations += n_eval
+                evaluations += n_eval
+                if accepted is not None:
+                    reason, state = accepted, accepted_state
             elif not result.converged and steps.strategy in ("floor", "carry") \
                     and dt <= steps.accept_max_increment * (1 + 1e-9):
                 accepted, accepted_state, floor, n_probe, n_eval = _accept(
@@ -436,8 +583,10 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                      "increment": dt, "iterations": result.iterations, "reason": reason.name,
                      "material_step_factor": factor,
                      "committed": bool(reason.committed and not retry_smaller),
-                     "relative_residual": _relative(state), "failure": failure,
-                     **_floor_columns(floor, probe_evaluations, evaluations, tangents)})
+                     "relative_residual": _relative(state),
+                     "stress_residual": state.stress_residual, "failure": failure,
+                     **_floor_columns(floor, probe_evaluations, evaluations, tangents),
+                     **_certificate_columns(cert, certificate_evaluations)})
             if reason.committed and not retry_smaller:
                 break
             cuts += 1
@@ -460,10 +609,12 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                            reason.name, time.perf_counter() - t_step)
         rec["relative_residual"] = _relative(state)
         rec.update(_floor_columns(floor, probe_evaluations, evaluations, tangents))
+        rec.update(_certificate_columns(cert, certificate_evaluations))
         records.append(rec)
         _notify(observers, "on_step", rec, state)
         increment = try_inc  # the nominal increment, not one clipped at a target
-        stalled = reason in (Reason.ACCEPTED_AT_FLOOR, Reason.ACCEPTED_CARRIED)
+        stalled = reason in (Reason.ACCEPTED_AT_FLOOR, Reason.ACCEPTED_CARRIED,
+                             Reason.ACCEPTED_CERTIFIED)
         easy = result.iterations <= steps.easy_iterations and cuts == 0 and not stalled
         if easy or (steps.grow_after and increment < steps.max_increment and
                     calm_steps(records, increment, steps.grow_after) >= steps.grow_after):

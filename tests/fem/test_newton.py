@@ -178,9 +178,10 @@ def test_stol_converges_where_the_residual_is_at_round_off():
 
 def test_reason_classes():
     assert [r.name for r in Reason if r.converged] == ["CONVERGED_ATOL", "CONVERGED_RTOL",
-                                                       "CONVERGED_STOL"]
+                                                       "CONVERGED_STOL", "CONVERGED_STRESS"]
     assert [r.name for r in Reason if r.accepted] == ["ACCEPTED_AT_FLOOR", "ACCEPTED_CARRIED",
-                                                      "ACCEPTED_REGULARIZED"]
+                                                      "ACCEPTED_REGULARIZED",
+                                                      "ACCEPTED_CERTIFIED"]
     assert all(r.committed == (r.converged or r.accepted) for r in Reason)
     assert not any(r.committed for r in Reason if r.name.startswith("DIVERGED"))
 
