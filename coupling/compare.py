@@ -22,7 +22,7 @@ __all__ = ["compare_command", "add_parser"]
 
 
 def _check(args) -> tuple[list, Path]:
-    from coupling.driver import check_out
+    from coupling.driver import check_out, real_out
     from coupling.figures import read_run
 
     runs = []
@@ -33,7 +33,7 @@ def _check(args) -> tuple[list, Path]:
     text = args.out
     if not text.strip() or "\0" in text:
         raise ValueError(f"--out {text!r} is not a folder name")
-    out = Path(text)
+    out = real_out(text)  # 'a/new/../b' is a/b: a/new is never created
     for run in runs:
         if out.exists() and out.resolve() == run.folder.resolve():
             raise ValueError(f"--out {out} is the run folder {run.folder}: its own figures "

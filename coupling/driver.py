@@ -24,17 +24,30 @@ run of it, and says so.
 
 Safety: every input (case, flags, the manifest of a resume) is validated before ``DIR``
 is touched or any REV prepared; the case's estimated memory is checked against the
-available memory; a refused call leaves no folder behind. ``--force`` moves the previous
-run's files aside into ``DIR/.previous-<n>`` and deletes them only once the new run has
-written its first checkpoint (or finished); if the new run fails before that, they are
-put back. Files other than a run's own are never moved or deleted.
+available memory; a refused call leaves no folder behind (``a/new/../b`` is ``a/b``: no
+``a/new`` is created). A run writes ``DIR/.fe2dem-run`` (its run id, also in
+``summary.json``) before any other file: ``DIR`` must be new, empty, or a run folder so
+marked, and never a filesystem root or a home directory. ``--force`` writes only into a
+marked folder: it moves the previous run's own files (:data:`RUN_FILES` and the
+``case.to-step-K.toml`` of a ``--with``) aside into ``DIR/.previous-<n>`` and deletes
+them only once the new run has written its first checkpoint (or finished); if the new run
+fails before that, they are put back. Files other than a run's own are never moved or
+deleted (a ``checkpoint/`` holding other files, or a run file that is a link, a folder or
+a FIFO, is refused). ``--resume`` refuses, before anything is touched, a manifest that is
+not a regular file or whose digest does not match, record files (CSV) that are links or
+whose checkpointed bytes differ from their digests, a ``case.toml`` that differs from the
+case the checkpoint ran (the keys named; a ``--with`` stopped before its first
+checkpoint is recognised by its ``case.to-step-K.toml``), and a checkpoint of an older
+fe2dem (no digests).
 """
 from __future__ import annotations
 
 import json
 import math
 import os
+import re
 import shutil
+import stat
 import sys
 import time
 from pathlib import Path
@@ -42,6 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from coupling.case import build_options, check_memory, default_case, dump_toml, load_case
+from coupling.checkpoint import CHECKPOINT_DIR, CHECKPOINT_FILE, _kind
 from coupling.material_kinds import MaterialContext, material_factory
 
 __all__ = ["RUN_CSV_FILES", "RUN_FILES", "build", "run_case", "run_command", "add_parser",
@@ -153,38 +167,169 @@ def say(stream, text: str) -> None:
 
 # --- the output folder ----------------------------------------------------------------
 
+def real_out(out) -> Path:
+    """``out`` as the folder it names: a path with ``..`` is resolved first (the kernel
+    resolves ``a/b/../c`` through ``a/b``, which may not exist yet: creating it would leave
+    an empty ``a/b`` behind, and ``a/c`` would be taken for new when it exists)."""
+    out = Path(out)
+    return Path(os.path.realpath(out)) if ".." in out.parts else out
+
+
+def _name_max(folder: Path) -> int:
+    try:
+        return os.pathconf(folder, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        return 255
+
+
 def check_out(out, force: bool, flag: str = "--out") -> None:
     """Refuse an output folder that cannot be used; touches nothing. ``flag`` names the
     option in the message."""
     text = os.fspath(out)
     if not text.strip() or "\0" in text:
         raise ValueError(f"{flag} {text!r} is not a folder name")
-    out = Path(text)
+    shown, out = Path(text), real_out(text)
     if out.exists() or out.is_symlink():
         if not out.is_dir():
-            raise ValueError(f"{flag} {out} exists and is not a directory")
+            raise ValueError(f"{flag} {shown} exists and is not a directory")
         if any(out.iterdir()) and not force:
-            raise ValueError(f"{flag} {out} exists and is not empty (use --force to "
+            raise ValueError(f"{flag} {shown} exists and is not empty (use --force to "
                              f"overwrite: the previous run is moved aside first)")
         if not os.access(out, os.W_OK | os.X_OK):
-            raise ValueError(f"{flag} {out} is not writable")
+            raise ValueError(f"{flag} {shown} is not writable")
         return
-    parent = out.absolute().parent
+    parent, missing = out.absolute().parent, [out.absolute().name]
     while not parent.exists():
         if parent.is_symlink():
-            raise ValueError(f"{flag} {out}: {parent} is a broken symbolic link")
+            raise ValueError(f"{flag} {shown}: {parent} is a broken symbolic link")
+        missing.append(parent.name)
         parent = parent.parent
     if not parent.is_dir():
-        raise ValueError(f"{flag} {out}: {parent} is a file, not a folder")
+        raise ValueError(f"{flag} {shown}: {parent} is a file, not a folder")
+    limit = _name_max(parent)
+    for name in missing:
+        if len(os.fsencode(name)) > limit:
+            raise ValueError(f"{flag} {shown}: the folder name {name[:20]!r}... is "
+                             f"{len(os.fsencode(name))} bytes long, longer than the file "
+                             f"system allows ({limit}): use a shorter name")
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise ValueError(f"{flag} {out}: cannot create it, {parent} is not writable")
+        raise ValueError(f"{flag} {shown}: cannot create it, {parent} is not writable")
+
+
+#: DIR/.fe2dem-run: written into a run folder before anything else of a run; only a
+#: folder holding it (or a new or empty one) is ever written into by ``--force``
+MARKER = ".fe2dem-run"
+#: files of a run besides :data:`RUN_FILES`: the cases a ``--resume --with`` replaced
+_RUN_FILE_PATTERN = re.compile(r"^case\.to-step-\d+\.toml$")
+
+
+def run_marker(folder) -> dict | None:
+    """The marker of a run folder fe2dem made (``{"run_id": ...}``), or None: no marker,
+    or something else in its place (never opened unless a small regular file)."""
+    path = Path(folder) / MARKER
+    try:
+        st = os.lstat(path)
+        if not stat.S_ISREG(st.st_mode) or st.st_size > 4096:
+            return None
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+        with os.fdopen(fd, "rb") as fh:
+            marker = json.loads(fh.read(4097).decode("utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(marker, dict) or marker.get("fe2dem") != "run folder" \
+            or not isinstance(marker.get("run_id"), str):
+        return None
+    return marker
+
+
+def _write_marker(out: Path) -> dict:
+    """Mark ``out`` as a run folder fe2dem made (kept as it is if already marked)."""
+    marker = run_marker(out)
+    if marker is None:
+        import uuid
+        marker = {"fe2dem": "run folder", "run_id": uuid.uuid4().hex,
+                  "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        _atomic_write(out / MARKER, json.dumps(marker) + "\n")
+    return marker
+
+
+def _protected(folder: Path) -> str | None:
+    """Why ``folder`` (resolved) can never be a run folder: a filesystem root or a home
+    directory; None otherwise."""
+    if folder.parent == folder:
+        return "a filesystem root"
+    homes = {Path.home()}
+    try:
+        import pwd
+        homes |= {Path(p.pw_dir) for p in pwd.getpwall() if p.pw_dir not in ("", "/")}
+    except (ImportError, KeyError, OSError):
+        pass
+    if os.environ.get("HOME"):
+        homes.add(Path(os.environ["HOME"]))
+    for home in homes:
+        try:
+            if folder == home.resolve():
+                return "a home directory"
+        except (OSError, RuntimeError):
+            continue
+    return None
+
+
+def _own_files(out: Path) -> list[str]:
+    """The names of the files a run wrote in ``out`` (what ``--force`` moves aside)."""
+    return [n for n in sorted(os.listdir(out)) if n in RUN_FILES or _RUN_FILE_PATTERN.match(n)]
+
+
+def check_run_folder(out, force: bool, flag: str = "--out") -> None:
+    """:func:`check_out`, and a run folder's own rules (touches nothing): never a
+    filesystem root or a home directory; a folder that holds anything must be a run
+    folder fe2dem made (:data:`MARKER`), and is written into only with ``force``, which
+    then moves aside only the run's own files: a look-alike of a run file that fe2dem did
+    not write (a user's ``case.toml`` or ``steps.csv``, a ``checkpoint/`` holding other
+    files) is never moved or deleted."""
+    check_out(out, force, flag)
+    shown, out = Path(os.fspath(out)), real_out(out)
+    real = Path(os.path.realpath(out))
+    why = _protected(real)
+    if why is not None:
+        raise ValueError(f"{flag} {shown} is {why} ({real}): a run needs a folder of its "
+                         f"own; give a new one, e.g. {flag} {shown / 'runs' / 'NAME'}")
+    if not real.is_dir():
+        return  # new
+    entries = sorted(os.listdir(real))
+    if not entries:
+        return
+    if run_marker(real) is None:
+        listed = ", ".join(entries[:4]) + (", ..." if len(entries) > 4 else "")
+        raise ValueError(f"{flag} {shown} is not a run folder fe2dem made (no {MARKER} "
+                         f"in it; a run of an older fe2dem has none either) and holds "
+                         f"{listed}: --force replaces only a run folder of fe2dem's; give "
+                         f"a new or empty folder, or move those files away; nothing was "
+                         f"changed")
+    for name in _own_files(real):
+        st = os.lstat(real / name)
+        want_dir = name == CHECKPOINT_DIR
+        if stat.S_ISLNK(st.st_mode) or stat.S_ISDIR(st.st_mode) != want_dir \
+                or not (want_dir or stat.S_ISREG(st.st_mode)):
+            raise ValueError(f"{flag} {shown}: {name} is {_kind(st.st_mode)}, not what "
+                             f"fe2dem writes there: --force does not move it; move it "
+                             f"away first; nothing was changed")
+        if want_dir:
+            foreign = sorted(p for p in os.listdir(real / name)
+                             if not CHECKPOINT_FILE.match(p))
+            if foreign:
+                raise ValueError(f"{flag} {shown}: {name}/ holds files that are not "
+                                 f"fe2dem's checkpoint files ({', '.join(foreign[:4])}): "
+                                 f"--force would delete them; move them away first; "
+                                 f"nothing was changed")
 
 
 def _make_out(out: Path, flag: str = "--out") -> list[Path]:
     """Create ``out`` (and missing parents); the folders created, outermost first."""
+    out = real_out(out)
     created = []
     for p in reversed([out, *out.parents]):
-        if not p.exists():
+        if not os.path.lexists(p):
             created.append(p)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -196,19 +341,21 @@ def _make_out(out: Path, flag: str = "--out") -> list[Path]:
 
 def _remove_created(created: list[Path]) -> None:
     """Remove the folders this call created, if they are still empty (a refused call
-    leaves nothing behind)."""
+    leaves nothing behind); one never created (mkdir failed before it) is skipped."""
     for p in reversed(created):
         try:
             p.rmdir()
+        except FileNotFoundError:
+            continue
         except OSError:
             return
 
 
 def _move_aside(out: Path) -> Path | None:
-    """Move the run files (:data:`RUN_FILES`) of ``out`` into ``out/.previous-<n>``;
-    nothing else is moved. None if there were none. ValueError (all moves undone) if a
-    move fails."""
-    present = [n for n in RUN_FILES if os.path.lexists(out / n)]
+    """Move the run files (:data:`RUN_FILES`, and the cases a ``--with`` replaced) of
+    ``out`` into ``out/.previous-<n>``; nothing else is moved. None if there were none.
+    ValueError (all moves undone) if a move fails."""
+    present = _own_files(out)
     if not present:
         return None
     n = 1
@@ -236,13 +383,12 @@ def _put_back(out: Path, aside: Path | None) -> None:
     new run's files go, the previous ones come back."""
     if aside is None or not aside.is_dir():
         return
-    for name in RUN_FILES:
+    for name in _own_files(out):
         p = out / name
-        if os.path.lexists(p):
-            if p.is_dir() and not p.is_symlink():
-                shutil.rmtree(p, ignore_errors=True)
-            else:
-                p.unlink(missing_ok=True)
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
     for p in aside.iterdir():
         os.rename(p, out / p.name)
     aside.rmdir()
@@ -342,7 +488,7 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
 
     from . import checkpoint as ckpt
 
-    out = Path(out)
+    out = real_out(out)
     if not (isinstance(checkpoint_every, int) and not isinstance(checkpoint_every, bool)
             and checkpoint_every >= 0):
         raise ValueError(f"checkpoint_every = {checkpoint_every!r} is out of range: valid is "
@@ -354,12 +500,12 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
     size = check_memory(case, memory_share)
     if resume:
         manifest = ckpt.load_manifest(out, RUN_CSV_FILES)  # validated, nothing touched
-        for name in RUN_FILES:  # a resume writes these: none may lead outside the run
-            if os.path.lexists(out / name):
-                ckpt._inside(out, name, f"--resume {out}:")
+        check_resumed_case(out, manifest, case, resumed_with)
+        _check_run_files(out)
+        _check_csv_headers(out)
     else:
         manifest = None
-        check_out(out, force)
+        check_run_folder(out, force)
     created = [] if resume else _make_out(out)
     if case["material"]["kind"] == "rev":
         m = case["material"]
@@ -410,6 +556,7 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
         else:
             if force:
                 aside = _move_aside(out)
+            _write_marker(out)  # before any other file: the folder is a run's
             _atomic_write(out / "case.toml", dump_toml(case))
         t0 = time.perf_counter()
         recorder = CsvRecorder(*(out / name for name in RUN_CSV_FILES),
@@ -436,7 +583,7 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
                                              seconds=checkpoint_seconds,
                                              initial=periodic and manifest is None,
                                              increment=steps.initial_increment,
-                                             on_written=written)
+                                             on_written=written, case=case)
             if manifest is not None:
                 checkpointer.last_step = manifest["step"]
             observers.append(checkpointer)
@@ -461,7 +608,9 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
     result.signal = checkpointer.signal if checkpointer is not None else None
     if case["output"]["figures"]:
         _write_figures(out)
-    summary = {"name": case["name"], "completed": result.completed, "reason": result.reason.name,
+    marker = run_marker(out)
+    summary = {"name": case["name"], "run_id": marker["run_id"] if marker else None,
+               "completed": result.completed, "reason": result.reason.name,
                "message": result.message, "n_steps": len(result.steps) - 1,
                "n_gauss_points": problem.n_points, "n_dofs": int(problem.assembler.n_dofs),
                "final_axial_strain": result.steps[-1]["axial_strain"],
@@ -478,6 +627,65 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
                **step_summary(result.steps)}
     _atomic_write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return result
+
+
+def _check_run_files(out: Path) -> None:
+    """Before a resume writes into ``out``: each of the run's own files is what fe2dem
+    wrote there (a regular file; ``checkpoint`` a folder), inside the run, never a
+    symbolic link (a resume would write through it) nor a FIFO (it would block)."""
+    for name in _own_files(out):
+        path = out / name
+        from . import checkpoint as ckpt
+        ckpt._inside(out, name, f"--resume {out}:")  # a link out of the run, named so
+        st = os.lstat(path)
+        ok = stat.S_ISDIR(st.st_mode) if name == CHECKPOINT_DIR else stat.S_ISREG(st.st_mode)
+        if not ok:
+            raise ValueError(f"--resume {out}: {path} is {_kind(st.st_mode)}, not the "
+                             f"{'folder' if name == CHECKPOINT_DIR else 'regular file'} "
+                             f"fe2dem wrote there; nothing was changed")
+
+
+def _check_csv_headers(out: Path) -> None:
+    """Before a resume appends rows: each CSV file's header names the columns this
+    version records (rows of other columns under it would misalign every later row)."""
+    import csv
+    import io
+
+    from fem.records import ATTEMPT_COLUMNS, NEWTON_COLUMNS, STEP_COLUMNS
+    for name, columns in zip(RUN_CSV_FILES, (NEWTON_COLUMNS, STEP_COLUMNS, ATTEMPT_COLUMNS)):
+        try:
+            head = _read_regular(out / name, 1 << 16).split(b"\n", 1)[0].decode("utf-8")
+            header = next(csv.reader(io.StringIO(head)), [])
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            raise ValueError(f"--resume {out}: cannot read the header of {name} ({exc})") \
+                from None
+        if tuple(header) != tuple(columns):
+            lacks = [c for c in columns if c not in header]
+            how = f"it lacks {', '.join(lacks[:5])}" if lacks else "other or more columns"
+            raise ValueError(f"--resume {out}: {name} was written with other columns than "
+                             f"this fe2dem records ({how}): rows appended to it would not "
+                             f"line up; start the case again in a new folder; nothing was "
+                             f"changed")
+
+
+def check_resumed_case(out: Path, manifest: dict, case: dict, resumed_with=None) -> None:
+    """The case a resume continues under against the case its checkpoint ran (the
+    manifest's ``case``): the same, or (``resumed_with``: a ``--resume --with``) changed
+    only where ``--with`` may change it. ValueError naming the keys otherwise."""
+    from . import checkpoint as ckpt
+    ran = ckpt._canonical(manifest["case"])
+    if resumed_with:
+        resume_changes(ran, ckpt._canonical(case), f"--resume {out} --with:")
+        return
+    changed = ckpt.case_differences(ran, case)
+    if changed:
+        raise ValueError(f"--resume {out}: {out / 'case.toml'} differs from the case its "
+                         f"checkpoint (step {manifest['step']}) ran, in "
+                         f"{', '.join(changed[:8])}{', ...' if len(changed) > 8 else ''}: "
+                         f"a run's case.toml is not edited (the case it ran is in "
+                         f"{ckpt.checkpoint_dir(out) / ckpt.MANIFEST}, 'case'); to "
+                         f"continue under other solver settings, restore it and give "
+                         f"--resume {out} --with CASE; nothing was changed")
 
 
 # --- command line ---------------------------------------------------------------------
@@ -525,13 +733,45 @@ def resume_changes(old: dict, new: dict, where: str) -> list[str]:
     return changed
 
 
+def _case_toml_changes(out: Path, manifest: dict, case: dict) -> list[str] | None:
+    """None where ``DIR/case.toml`` (``case``) is the case the checkpoint ran; the keys
+    it changes where it is the case of a ``--resume --with`` stopped before its first
+    checkpoint (the case it replaced, ``DIR/case.to-step-K.toml``, is the checkpoint's,
+    and it changes only what ``--with`` may); ValueError naming the keys otherwise (an
+    edited ``case.toml``)."""
+    from . import checkpoint as ckpt
+    if not ckpt.case_differences(manifest["case"], case):
+        return None
+    previous = out / previous_case_name(manifest["step"])
+    try:
+        if stat.S_ISREG(os.lstat(previous).st_mode) and \
+                not ckpt.case_differences(manifest["case"], load_case(previous)):
+            return resume_changes(ckpt._canonical(manifest["case"]), ckpt._canonical(case),
+                                  f"--resume {out}:")
+    except (OSError, ValueError):
+        pass
+    check_resumed_case(out, manifest, case)  # raises, naming the keys
+    return None
+
+
+def _read_regular(path: Path, limit: int = 1 << 26) -> bytes:
+    """The bytes of regular file ``path`` (OSError otherwise: never blocks on a FIFO)."""
+    from . import checkpoint as ckpt
+    try:
+        fd = ckpt.open_regular(path, str(path))
+    except ValueError as exc:
+        raise OSError(str(exc)) from None
+    with os.fdopen(fd, "rb") as fh:
+        return fh.read(limit)
+
+
 def finished_run(out: Path) -> dict | None:
     """The summary of a run in ``out`` that ended by itself (completed, or stopped by its
     step controller): resuming it would change nothing. None if it was interrupted, killed
     (no summary) or the summary is unreadable."""
     path = out / "summary.json"
     try:
-        summary = json.loads(path.read_text())
+        summary = json.loads(_read_regular(path).decode("utf-8"))
     except (OSError, ValueError):
         return None
     if not isinstance(summary, dict) or summary.get("interrupted") \
@@ -600,8 +840,7 @@ def mpi_world():
 def _lost_steps(out: Path) -> str:
     """', its N committed steps recomputed' when ``out/steps.csv`` holds steps past 0."""
     try:
-        with open(out / "steps.csv", newline="") as fh:
-            n = sum(1 for _ in fh) - 2  # the header and step 0
+        n = _read_regular(out / "steps.csv", 1 << 30).count(b"\n") - 2  # header, step 0
     except OSError:
         return ""
     return f"; its {n} committed step(s) are recomputed" if n > 0 else ""
@@ -616,7 +855,7 @@ def run_command(args) -> int:
             raise ValueError(f"{flag} {value!r} is not a folder name")
     changed = None  # the keys --with changes, on a resume
     if args.resume is not None:
-        out = Path(args.resume)
+        out = real_out(args.resume)
         if args.case is not None:
             raise ValueError(f"--resume {out} continues the case of {out / 'case.toml'}; "
                              f"do not give a CASE ({args.case})")
@@ -629,7 +868,7 @@ def run_command(args) -> int:
             raise ValueError(f"--resume {out}: no such run folder")
         if not (out / "case.toml").is_file():
             raise ValueError(f"--resume {out}: {out / 'case.toml'} does not exist")
-        case = load_case(out / "case.toml")
+        case = own_case = load_case(out / "case.toml")
         if args.with_case is not None:
             new_case = load_case(args.with_case)
             changed = resume_changes(case, new_case, f"--resume {out} --with {args.with_case}:")
@@ -647,12 +886,23 @@ def run_command(args) -> int:
         # so it starts again from its case.toml: the same bits as a fresh run of it, its
         # files set aside as --force does. Every rank decides alike (rank 0 changes
         # nothing before the workers have built their REVs).
-        restart = not (ckpt.checkpoint_dir(out) / ckpt.MANIFEST).is_file()
+        restart = not ckpt.has_manifest(out)  # a FIFO, a folder, a link: an error
         if restart and changed is not None:
             raise ValueError(f"--resume {out} --with {args.with_case}: the run has no "
                              f"checkpoint to continue from; start CASE as a new run")
+        if restart and run_marker(out) is None:
+            raise ValueError(f"--resume {out}: no checkpoint to continue from, and no run "
+                             f"marker {out / MARKER}: the folder was not made by this "
+                             f"fe2dem (a run of an older fe2dem, or not a run), so "
+                             f"restarting would replace files fe2dem cannot tell are its "
+                             f"own; nothing was changed; start the case again in a new "
+                             f"folder: fe2dem run {out / 'case.toml'} --out NEW_DIR")
         if not restart:
-            ckpt.load_manifest(out, RUN_CSV_FILES)  # every rank checks it before any REV is built
+            # every rank checks it before any REV is built
+            manifest = ckpt.load_manifest(out, RUN_CSV_FILES)
+            pending = _case_toml_changes(out, manifest, own_case)
+            if pending is not None and changed is None:
+                changed = pending  # a --with stopped before its first checkpoint
     elif args.with_case is not None:
         raise ValueError(f"--with {args.with_case} changes the case of a resumed run: give "
                          f"--resume DIR too")

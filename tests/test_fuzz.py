@@ -249,7 +249,7 @@ def generate(seed: int = SEED) -> list[dict]:
          and None),
         ("step -1", lambda m: m.update(step=-1)), ("step '4'", lambda m: m.update(step="4")),
         ("step true", lambda m: m.update(step=True)), ("step 1e12", lambda m: m.update(step=10**12)),
-        ("format 2", lambda m: m.update(format=2)),
+        ("format 99", lambda m: m.update(format=99)),
         ("outputs ../victim.txt", lambda m: m["outputs"].update({"../victim.txt": 0})),
         ("outputs case.toml", lambda m: m["outputs"].update({"case.toml": 0})),
         ("outputs absolute", lambda m: m["outputs"].update({"/etc/hostname": 0})),
@@ -326,7 +326,7 @@ def generate(seed: int = SEED) -> list[dict]:
             ("steps.csv shorter", short_steps, ["steps.csv", "shorter"]),
             ("case.toml not TOML", case_edit("[mesh\n"), ["case.toml"]),
             ("case.toml another mesh", case_edit(ELASTIC.replace("nx = 4", "nx = 3")),
-             ["Gauss points"]),
+             ["mesh.nx", "differs from the case its checkpoint"]),
             ("case.toml bad value", case_edit(ELASTIC.replace("nx = 4", "nx = true")),
              ["mesh.nx"])]:
         add("run-file", label, resume, words, corrupt=corrupt)

@@ -82,6 +82,14 @@ def test_existing_output_is_not_overwritten_without_force(tmp_path, capsys):
     assert driver.main(args) == 2
     assert "--force" in capsys.readouterr().err
     assert not (out / "steps.csv").exists()
+    # not a run folder fe2dem made: --force is refused too (issue 36, item 2)
+    assert driver.main(args + ["--force"]) == 2
+    assert "not a run folder fe2dem made" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+    # a run folder of fe2dem's with a user's file in it: --force keeps that file
+    (out / "keep.txt").unlink()
+    assert driver.main(args) == 0
+    (out / "keep.txt").write_text("precious")
     assert driver.main(args + ["--force"]) == 0
     assert (out / "steps.csv").exists() and (out / "keep.txt").read_text() == "precious"
 
