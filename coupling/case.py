@@ -16,7 +16,7 @@ case whose estimated size (:func:`case_size`) exceeds the available memory::
     [steps]     initial_increment, min_increment, max_increment, cut_factor, grow_factor,
                 strategy (strict|certified|floor|carry|viscous), accept_cap,
                 certify_factor, accept_stress_cap [Pa], floor_factor, floor_probes,
-                viscosity, accept_max_increment,
+                viscosity, accept_max_increment, predictor (tangent|extrapolate),
                 easy_iterations, grow_after (K > 0: grow also after K uncut steps at
                 one increment; 0 off), max_steps   (increments in axial strain)
     [newton]    atol [N/m], rtol, stol, stol_rtol, max_iterations, stagnation_iterations,
@@ -57,7 +57,9 @@ SCHEMA: dict[str, dict] = {
               # through the peak (fem.stepping): strict | floor | carry | viscous
               "strategy": "strict", "accept_cap": 2e-2, "floor_factor": 8.0,
               "floor_probes": 6, "viscosity": 0.0, "accept_max_increment": math.inf,
-              "certify_factor": 2.0, "accept_stress_cap": math.inf},
+              "certify_factor": 2.0, "accept_stress_cap": math.inf,
+              # the first iterate of a step: tangent | extrapolate (fem.stepping)
+              "predictor": "tangent"},
     "newton": {"atol": 1e-10, "rtol": 1e-8, "stol": 0.0, "stol_rtol": 1e-6,
                "max_iterations": 20, "stagnation_iterations": 0, "line_search": False,
                # 1 full Newton; K > 1 re-form the tangent every K iterations; 0 once per solve
@@ -77,7 +79,7 @@ TYPES = {"element": str, "platens": str, "axial_strain": list, "line_search": bo
          "xdmf": bool, "figures": bool, "nx": int, "ny": int, "easy_iterations": int,
          "grow_after": int, "max_steps": int, "max_iterations": int, "strategy": str, "floor_probes": int,
          "stagnation_iterations": int, "tangent_every": int, "rate_window": int,
-         "secant": str,
+         "secant": str, "predictor": str,
          "anderson": int}
 
 DEFAULT_CASE = ("cases", "biaxial_rev.toml")  # (package, file): cases/biaxial_rev.toml

@@ -542,13 +542,18 @@ def load_state(out, manifest: dict) -> dict:
     try:
         with np.load(path, allow_pickle=False) as data:
             u = np.array(data["u"])
+            # the committed displacement of the step before (the extrapolating predictor)
+            u_previous = np.array(data["u_previous"]) if "u_previous" in data.files else None
     except (OSError, ValueError, KeyError, EOFError) as exc:
         raise ValueError(f"--resume {out}: unreadable checkpoint file {path}: {exc}") from None
-    if u.ndim != 1 or u.dtype != np.float64 or not np.all(np.isfinite(u)):
-        raise ValueError(f"--resume {out}: {path}: 'u' is not a finite float64 vector")
+    for name, value in (("u", u), ("u_previous", u_previous)):
+        if value is not None and (value.ndim != 1 or value.dtype != np.float64 or
+                                  not np.all(np.isfinite(value)) or value.shape != u.shape):
+            raise ValueError(f"--resume {out}: {path}: {name!r} is not a finite float64 "
+                             f"vector of {u.size} values")
     return {"step": manifest["step"], "time": manifest["time"],
             "increment": manifest["increment"], "reason": manifest["reason"], "u": u,
-            "records": manifest["records"]}
+            "records": manifest["records"], "u_previous": u_previous}
 
 
 def truncate_outputs(out, manifest: dict) -> None:
@@ -694,7 +699,10 @@ class Checkpointer:
         step = int(controller["step"])
         material = save_material(self.material, self.dir, step)
         fe = f"fe_s{step:06d}.npz"
-        atomic_savez(self.dir / fe, {"u": np.asarray(controller["u"], dtype=np.float64)})
+        arrays = {"u": np.asarray(controller["u"], dtype=np.float64)}
+        if controller.get("u_previous") is not None:
+            arrays["u_previous"] = np.asarray(controller["u_previous"], dtype=np.float64)
+        atomic_savez(self.dir / fe, arrays)
         outputs = {name: self._output_entry(name) for name in self.outputs}
         manifest = {"format": FORMAT, "step": step, "time": controller["time"],
                     "increment": controller["increment"], "reason": controller["reason"],

@@ -18,11 +18,35 @@ status → DIVERGED_MATERIAL_FAILURE; singular or non-finite linear solve →
 DIVERGED_LINEAR_SOLVE (see below); no sufficient decrease in the backtracking line search
 → DIVERGED_LINE_SEARCH; with ``stagnation_iterations = w > 0``, the lowest residual of the
 last w iterates not below ``STAGNATION_DECREASE`` × the lowest before them →
-DIVERGED_STAGNATION; ``max_iterations`` corrections without convergence →
+DIVERGED_STAGNATION; the rate test below → DIVERGED_RATE; ``max_iterations`` corrections
+without convergence →
 DIVERGED_MAX_IT. Nothing here commits the material; the caller does that. Whatever the
 reason, the result carries the iterate with the lowest residual (``best``) and the trail
 of iterates, for a step controller that accepts a step at a measured floor
 (:mod:`fem.stepping`); the ACCEPTED_* reasons are given there, never here.
+
+Units (``stress_tol`` [Pa]): besides the Euclidean nodal norm ``‖R_free‖`` [N/m] and its
+ratio to the reference, every state carries its stress-equivalent residual
+``sqrt(R_fᵀ M_ff⁻¹ R_f / Ω)`` [Pa] (:meth:`fem.problem.Problem.stress_residual`, ``M = ∫BᵀB
+dΩ``): the RMS of the smallest compatible stress field whose nodal forces are the
+out-of-balance. It does not depend on the mesh (the same Gauss-point stress noise gives
+the same figure on any refinement, where the relative residual grows as 1/√h), so a
+tolerance in it can be stated against σ3 and against the REV noise at a point.
+``‖R‖_σ ≤ stress_tol`` → CONVERGED_STRESS.
+
+The rate test (``rate_window = w > 0``): with ``b_k`` the lowest residual up to iterate k,
+Newton stops with DIVERGED_RATE when ``(b_k / b_{k−w})^(1/w) ≥ rate_stop`` (0.98 by
+default: less than 15 % gained over 8 iterates) — a sequence that still contracts,
+however slowly (a tangent blind to the REV's softening converges linearly at 0.7–0.95
+per iterate), goes on to the budget; one that cycles or creeps stops.
+
+Secant corrections of the tangent (``secant``): ``"increment"`` corrects every Gauss
+point's tangent by the rank-1 (Broyden) update that makes it reproduce the secant from the
+committed state to the iterate, ``"iterate"`` the secant from the previous iterate
+(:func:`secant_corrected`); ``"none"`` (the default) assembles the tangent as it is. They
+cost no evaluation. Measured (``cases/README.md``): on a smooth softening law seen through
+its elastic tangent they cut the iterations 2–4×; on the REV specimen both are worse than
+none (the REV's secants carry its avalanches).
 
 Regularisation (``viscous = η K0``, a sparse matrix): Newton then solves
 ``R(u) + η K0 (u − u_start) = 0`` with the tangent ``K + η K0`` — a macro viscous force
@@ -326,6 +350,8 @@ class NewtonResult:
     trail: list = field(default_factory=list)  # (u, ‖R_free‖) of every candidate, in order
     evaluations: int = 0  # material evaluations (line-search trials included)
     tangents: int = 0  # iterates whose tangent was formed and assembled
+    merits: list = field(default_factory=list)  # the residuals the rate test saw, in order
+    # (every iterate with the prescribed displacements imposed)
 
     @property
     def converged(self) -> bool:
@@ -380,7 +406,7 @@ def linear_solve(K, rhs, x, dofs):
 def newton_solve(problem, material, u_start: np.ndarray, load: float,
                  options: NewtonOptions = NewtonOptions(),
                  on_iteration: Callable[[dict], None] | None = None,
-                 viscous=None) -> NewtonResult:
+                 viscous=None, guess: np.ndarray | None = None) -> NewtonResult:
     """Solve ``R(u) = 0`` with ``u_D = problem.dirichlet_values(load)``, from ``u_start``.
 
     ``u_start`` is the committed displacement; the first correction imposes the change of
@@ -398,15 +424,37 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
     docstring). Candidates for ``best`` and ``trail``: every evaluated state (line-search
     trials included) whose prescribed displacements are imposed and whose response is
     finite with every status 0.
+
+    ``guess``: None, or a first iterate (n_dofs,) with the prescribed displacements
+    ``u_D`` already imposed (the step controller's extrapolation of the path,
+    :mod:`fem.stepping`, ``predictor = "extrapolate"``); Newton then starts there instead
+    of at ``u_start`` with the tangent predictor. A guess whose response is not finite, or
+    has a failed Gauss point, is dropped for the tangent predictor (one more evaluation).
     """
     dofs = problem.dirichlet_dofs
     free = problem.free_dofs
     u_D = problem.dirichlet_values(load)
-    state = evaluate_state(problem, material, np.array(u_start, dtype=np.float64),
-                           tangent=False)
-    u_ref = state.u.copy()
-    start_state, previous_state = state, None  # the references of options.secant
-    evaluations = 1
+    u_ref = np.array(u_start, dtype=np.float64)
+    evaluations = 0
+    start_state = state = None
+    if guess is None or options.secant == "increment":
+        start_state = evaluate_state(problem, material, u_ref.copy(), tangent=False)
+        evaluations += 1
+    if guess is not None:
+        guess = np.array(guess, dtype=np.float64)
+        if guess.shape != u_ref.shape or not np.array_equal(guess[dofs], u_D):
+            raise ValueError("guess must be a (n_dofs,) displacement with u_D imposed")
+        state = evaluate_state(problem, material, guess, tangent=False)
+        evaluations += 1
+        if not (state.finite and np.all(state.status == 0)):
+            # the extrapolation left the material's range: the tangent predictor instead,
+            # from u_start evaluated again (the material's last evaluation must be it)
+            state = None
+            start_state = evaluate_state(problem, material, u_ref.copy(), tangent=False)
+            evaluations += 1
+    if state is None:
+        state = start_state
+    previous_state = None  # the references of options.secant: start_state, previous_state
     tangents = 0
     stiffness = None  # the last assembled (regularised) stiffness, reused between formings
     every = options.tangent_every
@@ -437,7 +485,8 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
                 best[0] = s
 
     def finish(reason, k):
-        return NewtonResult(reason, state, k, history, best[0], trail, evaluations, tangents)
+        return NewtonResult(reason, state, k, history, best[0], trail, evaluations, tangents,
+                            list(merits))
 
     def row(k, inc, t_solve, formed=False):
         rec = {"iteration": k, "residual_norm": state.residual_norm,

@@ -38,6 +38,16 @@ carries the true out-of-balance force of its committed state against the *total*
 and reaction forces (``residual_norm``, ``relative_residual``).
 
 - ``"strict"`` (default): only converged attempts are committed (the behaviour above).
+- ``"certified"``: as strict, except that a step may be committed unconverged, as
+  ACCEPTED_CERTIFIED, when all of these hold: it was cut at least once (or is at the
+  minimum increment) and its increment is ≤ :attr:`StepOptions.acceptance_increment`
+  (a quarter of ``max_increment`` unless ``accept_max_increment`` is smaller); that
+  attempt ran its whole Newton budget (the rate test does not stop it) and the rate
+  test says its residual had stopped falling at the end; its best iterate is repeatable
+  (evaluated twice more, the same out-of-balance force); and a jump located by per-point
+  bisection of the region Newton explored explains its residual (:func:`_certify`). The
+  certificate's figures (``certificate``, ``jump_stress`` and ``repeat_stress`` [Pa],
+  ``bracket_strain``, ``certificate_evaluations``) are in steps.csv and attempts.csv.
 - ``"floor"``: when Newton stops on DIVERGED_MAX_IT, DIVERGED_STAGNATION or
   DIVERGED_LINE_SEARCH, its best iterate (lowest ‖R_free‖) is committed as
   ACCEPTED_AT_FLOOR iff its relative residual ≤ ``accept_cap`` and its residual ≤ a floor
@@ -54,6 +64,15 @@ and reaction forces (``residual_norm``, ``relative_residual``).
   committed displacement); a converged attempt is committed as ACCEPTED_REGULARIZED if its
   true relative residual (the viscous force left out of balance) is ≤ ``accept_cap``, and
   is otherwise refused as DIVERGED_ABOVE_CAP and cut.
+
+Predictor (``StepOptions.predictor``): ``"tangent"`` (default) starts every attempt at the
+committed state and imposes the prescribed increment through its tangent;
+``"extrapolate"`` starts at ``u + (dt/dt_last)(u − u_previous)`` with ``u_D`` imposed —
+the committed path continued, softening included, which the REV's stiff tangent cannot
+predict (one evaluation and one solve fewer per attempt, and fewer iterations: −30 % REV
+evaluations on the default case, cases/README.md). Not across a turn of the load
+program, nor at step 1; ``u_previous`` is part of the controller state, so a restart
+continues bit for bit.
 
 An accepted state that is not the material's last evaluation (after probes, or when the
 best iterate was not the last one) is evaluated once more before ``commit()``; the
@@ -73,17 +92,19 @@ committed state's). :func:`step_summary` counts them.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from fem.floor import measure_floor
-from fem.newton import NewtonOptions, Reason, evaluate_state, form_tangent, newton_solve
+from fem.newton import (NewtonOptions, Reason, _stopped_converging, evaluate_state,
+                        form_tangent, newton_solve)
 
 __all__ = ["LoadProgram", "StepOptions", "RunResult", "run_steps", "controller_state",
            "step_summary", "material_failure", "STRATEGIES"]
 
 STRATEGIES = ("strict", "certified", "floor", "carry", "viscous")
+PREDICTORS = ("tangent", "extrapolate")
 # Newton stops after which "certified", "floor" and "carry" may accept the best iterate
 ACCEPTABLE = (Reason.DIVERGED_MAX_IT, Reason.DIVERGED_STAGNATION, Reason.DIVERGED_LINE_SEARCH,
               Reason.DIVERGED_RATE)
@@ -150,6 +171,7 @@ class StepOptions:
     viscosity: float = 0.0  # viscous: η of η·K0·(u − u_n) [-]
     accept_max_increment: float = np.inf  # floor, carry: accept only at increments ≤ this
     grow_after: int = 0  # K > 0: also grow after K uncut steps at one increment; 0 off
+    predictor: str = "tangent"  # first iterate: "tangent" | "extrapolate" (module docstring)
     certify_factor: float = 2.0  # certified: residual ≤ this × the bracketed jump [-]
     accept_stress_cap: float = np.inf  # certified: largest stress residual accepted [Pa]
 
@@ -186,6 +208,8 @@ class StepOptions:
         if not (self.accept_max_increment > 0):
             raise ValueError(f"accept_max_increment = {self.accept_max_increment!r} is outside "
                              f"the valid range (0, inf]")
+        if self.predictor not in PREDICTORS:
+            raise ValueError(f"predictor = {self.predictor!r} is not one of {PREDICTORS}")
         if not (self.certify_factor > 0 and np.isfinite(self.certify_factor)):
             raise ValueError(f"certify_factor = {self.certify_factor!r} is outside the valid "
                              f"range (0, inf)")
@@ -359,10 +383,13 @@ def _evaluate_strain(material, strain: np.ndarray):
     return stress, bool(np.all(np.isfinite(stress)) and np.all(np.asarray(status) == 0))
 
 
-def _certify(problem, material, result, steps: StepOptions):
+def _certify(problem, material, result, steps: StepOptions, newton: NewtonOptions):
     """Strategy "certified": decide on the best iterate of a solve that stopped converging.
 
-    Returns ``(reason or None, state to commit, certificate columns, evaluations)``. The
+    Returns ``(reason or None, state to commit, certificate columns, evaluations)``. Only
+    an attempt after a cut, at an increment ≤ ``acceptance_increment``, gets here, and it
+    has run its whole Newton budget (no rate stop); it is refused at once if the rate test
+    (``rate_window``, ``rate_stop``) says its residual was still falling at the end. The
     evaluations are new ones, none of them one of Newton's residuals:
 
     - *repeatable*: ``u*`` (the best iterate) is evaluated again, twice in a row and
@@ -392,6 +419,9 @@ def _certify(problem, material, result, steps: StepOptions):
     best = result.best
     if best is None or result.reason not in ACCEPTABLE:
         return (*refused("no-best"), 0)
+    if newton.rate_window and not _stopped_converging(result.merits, newton.rate_window,
+                                                      newton.rate_stop):
+        return (*refused("still-converging"), 0)  # the budget ran out, not the progress
     relative = best.residual_norm / best.reference_norm if best.reference_norm > 0 else np.inf
     if not (relative <= steps.accept_cap and best.stress_residual <= steps.accept_stress_cap):
         return (*refused("above-cap"), 0)
@@ -458,11 +488,31 @@ def calm_steps(records, increment: float, limit: int) -> int:
     return n
 
 
-def controller_state(step: int, t: float, increment: float, reason: Reason, u, records) -> dict:
-    """The step controller between two steps: all :func:`run_steps` needs to continue."""
+def controller_state(step: int, t: float, increment: float, reason: Reason, u, records,
+                     u_previous=None) -> dict:
+    """The step controller between two steps: all :func:`run_steps` needs to continue
+    (``u_previous``: the committed displacement of the step before, which the
+    extrapolating predictor needs; None before step 2)."""
     return {"step": int(step), "time": float(t), "increment": float(increment),
             "reason": Reason(reason).name, "u": np.array(u, dtype=np.float64),
-            "records": [dict(r) for r in records]}
+            "records": [dict(r) for r in records],
+            "u_previous": None if u_previous is None else np.array(u_previous,
+                                                                   dtype=np.float64)}
+
+
+def _extrapolated(problem, program: LoadProgram, u, u_previous, t: float, t_previous: float,
+                  dt: float, load: float):
+    """The first iterate along the committed path: ``u + (dt/dt_last)(u − u_previous)``
+    with ``u_D(load)`` imposed, or None where there is no path to follow (no step before,
+    or the load turns at ``t``)."""
+    if u_previous is None or not (t > t_previous):
+        return None
+    before, now = program.load(t_previous), program.load(t)
+    if np.sign(load - now) != np.sign(now - before) or now == before:
+        return None  # the program turned: the last step's direction is no guide
+    guess = u + (dt / (t - t_previous)) * (u - u_previous)
+    guess[problem.dirichlet_dofs] = problem.dirichlet_values(load)
+    return guess if np.all(np.isfinite(guess)) else None
 
 
 def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
@@ -504,6 +554,7 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
         rec0.update(_floor_columns(None, 0, 1))
         rec0.update(_certificate_columns(None, 0))
         records = [rec0]
+        u_previous = None
         _notify(observers, "on_step", rec0, state0)
         t, increment, step = 0.0, steps.initial_increment, 0
         reason = Reason.CONVERGED_ATOL
@@ -516,6 +567,11 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
         reason = Reason[start["reason"]]
         if len(records) != step + 1:
             raise ValueError(f"start: {len(records)} records for step {step}")
+        u_previous = start.get("u_previous")
+        if u_previous is not None:
+            u_previous = np.array(u_previous, dtype=np.float64)
+            if u_previous.shape != u.shape or not np.all(np.isfinite(u_previous)):
+                raise ValueError(f"start: u_previous must be finite with shape {u.shape}")
 
     end = program.duration
     tiny = 1e-12 * max(end, steps.min_increment)
@@ -539,7 +595,19 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                 _notify(observers, "on_iteration",
                         {"step": step, "attempt": _a, "time": _t, "load": _l, **row})
 
-            result = newton_solve(problem, material, u, load, newton, on_iteration, viscous)
+            guess = None
+            if steps.predictor == "extrapolate" and step >= 2:
+                guess = _extrapolated(problem, program, u, u_previous, t,
+                                      float(records[-2]["time"]), dt, load)
+            # certified: an attempt that could be accepted spends its whole budget (the
+            # rate test decides at its end whether it had stopped converging)
+            eligible = steps.strategy == "certified" \
+                and dt <= steps.acceptance_increment * (1 + 1e-9) \
+                and (cuts > 0 or dt <= steps.min_increment * (1 + 1e-9))
+            options = replace(newton, rate_window=0, stagnation_iterations=0) \
+                if eligible else newton
+            result = newton_solve(problem, material, u, load, options, on_iteration, viscous,
+                                  guess=guess)
             evaluations += result.evaluations
             tangents += result.tangents
             if result.converged and not np.all(np.isfinite(result.state.u)):
@@ -550,11 +618,9 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
                     if state.reference_norm > 0 else np.inf
                 reason = Reason.ACCEPTED_REGULARIZED if relative <= steps.accept_cap \
                     else Reason.DIVERGED_ABOVE_CAP
-            elif not result.converged and steps.strategy == "certified" \
-                    and dt <= steps.acceptance_increment * (1 + 1e-9) \
-                    and (cuts > 0 or dt <= steps.min_increment * (1 + 1e-9)):
+            elif not result.converged and eligible:
                 accepted, accepted_state, cert, n_eval = _certify(problem, material, result,
-                                                                   steps)
+                                                                   steps, newton)
                 certificate_evaluations += n_eval
                 evaluations += n_eval
                 if accepted is not None:
@@ -603,7 +669,7 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
             try_inc = max(dt * steps.cut_factor, steps.min_increment)
 
         material.commit()
-        u = state.u.copy()
+        u_previous, u = u, state.u.copy()
         t = t + dt
         rec = _step_record(problem, step, t, load, state, result.iterations, cuts,
                            reason.name, time.perf_counter() - t_step)
@@ -621,7 +687,7 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
             increment = min(increment * steps.grow_factor, steps.max_increment)
         stop = None
         if any(getattr(obs, "on_commit", None) is not None for obs in observers):
-            ctrl = controller_state(step, t, increment, reason, u, records)
+            ctrl = controller_state(step, t, increment, reason, u, records, u_previous)
             for obs in observers:
                 fn = getattr(obs, "on_commit", None)
                 said = fn(ctrl) if fn is not None else None

@@ -460,3 +460,38 @@ def test_resume_with_a_changed_case_continues_a_finished_run_further(tmp_path, c
     assert summary["completed"] and summary["resumed_from_step"] == k
     assert summary["resumed_with"] == {"step": k, "previous_case": f"case.to-step-{k}.toml",
                                        "changed": ["loading.axial_strain", "newton.rtol"]}
+
+
+CERTIFIED = {'strategy = "floor"': 'strategy = "certified"\npredictor = "extrapolate"',
+             "max_increment = 1.0e-4": "max_increment = 4.0e-4",
+             "initial_increment = 1.0e-4": "initial_increment = 2.0e-4",
+             "rtol = 1.0e-9": "rtol = 0.0\natol = 0.0\nstress_tol = 1.0e3",
+             "max_iterations = 15": "max_iterations = 60\nrate_window = 8",
+             "stagnation_iterations = 3": "", "axial_strain = [-0.002]": "axial_strain = [-0.003]",
+             "xdmf = false": "xdmf = true"}
+
+
+def test_sigkill_on_the_certified_extrapolated_path_then_resume_is_bitwise(tmp_path):
+    """The staircase case with strategy = "certified" and the extrapolating predictor:
+    killed right after the checkpoint that follows its first ACCEPTED_CERTIFIED step, it
+    resumes bitwise (the predictor's previous displacement travels in the checkpoint)."""
+    text = (CASES / "biaxial_staircase.toml").read_text()
+    for old, new in CERTIFIED.items():
+        assert old in text
+        text = text.replace(old, new)
+    case = tmp_path / "case.toml"
+    case.write_text(text)
+    run([str(case), "--out", str(tmp_path / "ref")])
+    steps = read_csv(tmp_path / "ref" / "steps.csv")
+    accepted = [int(s["step"]) for s in steps if s["reason"] == "ACCEPTED_CERTIFIED"]
+    assert accepted, [s["reason"] for s in steps]
+    k = accepted[0] + 1
+    out = tmp_path / "killed"
+    proc = subprocess.run([sys.executable, "-c", KILL_AFTER_MANIFEST, "run", str(case), "--out",
+                           str(out), "--quiet", "--checkpoint-every", "1"],
+                          capture_output=True, text=True, timeout=300, env={**os.environ, "K": str(k)})
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    with np.load(out / "checkpoint" / f"fe_s{k:06d}.npz") as data:
+        assert "u_previous" in data.files
+    run(["--resume", str(out)])
+    assert_same_run(tmp_path / "ref", out)
