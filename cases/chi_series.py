@@ -1,6 +1,7 @@
 """The headline figures of the FE² χ* series through the peak (issue 15 §3), from the
-committed records of ``cases/chi_series_results/`` (and ``default_run_results/``, the
-χ* = 3 run at 100 spheres): no run is repeated here.
+committed records of ``cases/chi_series_results/`` (``chi3_floor/`` is the χ* = 3 run at
+100 spheres: the default case as it ran with the floor strategy, 2026-12-17, like the
+rest of the series): no run is repeated here.
 
     python -m cases.chi_series --out FIG_DIR [--results cases]
 
@@ -38,7 +39,7 @@ RUNS = (
     ("χ* = 1", "chi_series_results/chi1", 100, 1.0, "chi"),
     ("χ* = 1.5", "chi_series_results/chi1_5", 100, 1.5, "chi"),
     ("χ* = 2", "chi_series_results/chi2", 100, 2.0, "chi"),
-    ("χ* = 3", "default_run_results", 100, 3.0, "chi"),
+    ("χ* = 3", "chi_series_results/chi3_floor", 100, 3.0, "chi"),
     ("χ* = 5", "chi_series_results/chi5", 100, 5.0, "chi"),
     ("χ* = 3, equal strength", "chi_series_results/equalstrength_chi3", 100, 3.0, "equal"),
     ("χ* = 5, equal strength", "chi_series_results/equalstrength_chi5", 100, 5.0, "equal"),

@@ -119,10 +119,13 @@ class _Progress:
             self._where(record)  # the clock starts at the prepared state
             return
         floor = f" floor {record['floor']:.3g}" if record.get("floor") else ""
+        if record.get("jump_stress"):
+            floor += f" jump {record['jump_stress']:.3g} Pa"
         line = (f"step {record['step']:4d}  axial strain {record['axial_strain']:+.4e}  "
                 f"reaction {record['top_reaction']:+.4e} N/m  it {record['iterations']:2d}  "
                 f"cuts {record['cuts']}  {record['reason']}  "
-                f"residual {record.get('relative_residual', float('nan')):.2e}{floor}"
+                f"residual {record.get('stress_residual', float('nan')):.3g} Pa "
+                f"({record.get('relative_residual', float('nan')):.2e}){floor}"
                 f"{self._where(record)}")
         if self.tty:
             print(f"\r{line}\033[K", end="", file=self.stream, flush=True)
@@ -136,7 +139,7 @@ class _Progress:
             return
         line = (f"step {row['step']:4d}  attempt {row['attempt']}  load {row['load']:+.4e}  "
                 f"Newton it {row['iteration']:2d}  residual "
-                f"{row.get('relative_residual', float('nan')):.2e}")
+                f"{row.get('stress_residual', float('nan')):.3g} Pa")
         print(f"\r{line}\033[K", end="", file=self.stream, flush=True)
         self._open = True
 
@@ -960,7 +963,8 @@ def run_command(args) -> int:
     if books["accepted_steps"]:
         print(f"{books['accepted_steps']} of {books['steps']} steps accepted without "
               f"converging ({', '.join(f'{k} {v}' for k, v in books['accepted_by_reason'].items())}); "
-              f"largest accepted relative residual {books['max_accepted_relative_residual']:.3g}")
+              f"largest accepted residual {books['max_accepted_stress_residual']:.3g} Pa "
+              f"(relative {books['max_accepted_relative_residual']:.3g})")
     print(f"{result.message}; output in {out}")
     if result.interrupted:
         print(f"fe2dem: continue with: fe2dem run --resume {out}", file=sys.stderr)

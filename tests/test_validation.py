@@ -41,8 +41,11 @@ def elastic_raw():
 
 
 def existing_output(tmp_path):
+    """An earlier run's folder (marked as fe2dem's, so --force may replace it)."""
+    from coupling.driver import _write_marker
     out = tmp_path / "out"
     (out / "checkpoint").mkdir(parents=True)
+    _write_marker(out)
     (out / "steps.csv").write_text("step,time\n0,0.0\n")
     (out / "checkpoint" / "manifest.json").write_text('{"step": 7}\n')
     return out

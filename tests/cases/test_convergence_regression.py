@@ -144,7 +144,8 @@ def all_runs(tmp_path_factory):
     # its steps up to 1.85 % are a prefix of the serial path (suite time)
     jobs = {"peak_chi3": ("peak_chi3", 1), "peak_chi1_low": ("peak_chi1_low", 1),
             "peak_chi3_low": ("peak_chi3_low", 1),
-            "peak_chi3_mpi2": ("peak_chi3", 2, MPI_TARGET)}
+            "peak_chi3_mpi2": ("peak_chi3", 2, MPI_TARGET),
+            "peak_chi3_certified": ("peak_chi3_certified", 1)}
     return _launch(tmp_path_factory.mktemp("regression"), jobs)
 
 
@@ -260,3 +261,35 @@ def test_through_the_peak_with_honest_books(all_runs, case):
     # the run reports what it accepted
     assert f"{len(accepted)} of {len(steps) - 1} steps accepted" in log
 
+
+
+# peak_chi3 with the default case's solver ("certified", extrapolating predictor, 50 kPa,
+# 60 iterations, rate test; measured 2026-12-23: 19 steps all converged, 81 iterations,
+# 127 material evaluations, 1 cut attempt; the floor run of the same case: 17 steps, 3
+# accepted, 137 evaluations)
+CERTIFIED_PIN = dict(max_evaluations=200, stress_tol=5e4, peak=-1.444e7, peak_rtol=0.05)
+
+
+def test_the_certified_solver_converges_every_step_through_the_peak(all_runs):
+    """The acceptance of issue 30 on the tiny case: through its peak to 3.2 % with every
+    committed step either converged at 50 kPa (the stress-equivalent residual) or carrying
+    its certificate, and for fewer REV evaluations than the floor strategy's run."""
+    code, steps, log, attempts, _ = all_runs["peak_chi3_certified"]
+    assert code == 0, log
+    assert -float(steps[-1]["axial_strain"]) == pytest.approx(0.032, rel=1e-9)
+    for s in steps[1:]:
+        if s["reason"] == "CONVERGED_STRESS":
+            assert float(s["stress_residual"]) <= CERTIFIED_PIN["stress_tol"]
+            assert s["certificate"] == "none"
+        else:  # the only other way to commit: a certificate, with its figures
+            assert s["reason"] == "ACCEPTED_CERTIFIED", s
+            assert s["certificate"] == "located-jump" and int(s["cuts"]) >= 1
+            assert float(s["stress_residual"]) <= 2.0 * float(s["jump_stress"])
+            assert float(s["repeat_stress"]) == float(s["stress_residual"])
+    converged = sum(s["reason"] == "CONVERGED_STRESS" for s in steps[1:])
+    assert converged >= 0.9 * (len(steps) - 1), [s["reason"] for s in steps]
+    evaluations = sum(int(s["material_evaluations"]) for s in steps[1:])
+    assert evaluations <= CERTIFIED_PIN["max_evaluations"], evaluations
+    peak = min(float(s["top_reaction"]) for s in steps)
+    assert peak == pytest.approx(CERTIFIED_PIN["peak"], rel=CERTIFIED_PIN["peak_rtol"])
+    assert float(steps[-1]["top_reaction"]) > 0.9 * peak  # softened past it

@@ -384,6 +384,17 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+def kill_after_checkpoint(case: Path, out: Path, k: int) -> Path:
+    """Run ``case`` into ``out`` with a checkpoint every step, SIGKILLed right after the
+    manifest of step ``k`` is written (KILL_AFTER_MANIFEST)."""
+    proc = subprocess.run([sys.executable, "-c", KILL_AFTER_MANIFEST, "run", str(case), "--out",
+                           str(out), "--quiet", "--checkpoint-every", "1"],
+                          capture_output=True, text=True, timeout=300, env={**os.environ, "K": str(k)})
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    assert manifest_step(out) == k and not (out / "summary.json").exists()
+    return out
+
+
 def test_sigkill_on_the_floor_path_then_resume_is_bitwise(tmp_path):
     """The analytic staircase case (cases/biaxial_staircase.toml) through its jumps with
     strategy = "floor": killed right after the checkpoint of the step that follows its
@@ -398,12 +409,7 @@ def test_sigkill_on_the_floor_path_then_resume_is_bitwise(tmp_path):
     accepted = [int(s["step"]) for s in steps if s["reason"] == "ACCEPTED_AT_FLOOR"]
     assert len(accepted) >= 2, steps
     k = accepted[0] + 1
-    out = tmp_path / "killed"
-    proc = subprocess.run([sys.executable, "-c", KILL_AFTER_MANIFEST, "run", str(case), "--out",
-                           str(out), "--quiet", "--checkpoint-every", "1"],
-                          capture_output=True, text=True, timeout=300, env={**os.environ, "K": str(k)})
-    assert proc.returncode == -signal.SIGKILL, proc.stderr
-    assert manifest_step(out) == k and not (out / "summary.json").exists()
+    out = kill_after_checkpoint(case, tmp_path / "killed", k)
     run(["--resume", str(out)])
     assert_same_run(tmp_path / "ref", out)
     assert [s["reason"] for s in read_csv(out / "steps.csv")].count("ACCEPTED_AT_FLOOR") == len(accepted)
@@ -486,11 +492,7 @@ def test_sigkill_on_the_certified_extrapolated_path_then_resume_is_bitwise(tmp_p
     accepted = [int(s["step"]) for s in steps if s["reason"] == "ACCEPTED_CERTIFIED"]
     assert accepted, [s["reason"] for s in steps]
     k = accepted[0] + 1
-    out = tmp_path / "killed"
-    proc = subprocess.run([sys.executable, "-c", KILL_AFTER_MANIFEST, "run", str(case), "--out",
-                           str(out), "--quiet", "--checkpoint-every", "1"],
-                          capture_output=True, text=True, timeout=300, env={**os.environ, "K": str(k)})
-    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    out = kill_after_checkpoint(case, tmp_path / "killed", k)
     with np.load(out / "checkpoint" / f"fe_s{k:06d}.npz") as data:
         assert "u_previous" in data.files
     run(["--resume", str(out)])

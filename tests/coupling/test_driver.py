@@ -365,10 +365,10 @@ def test_progress_shows_cut_attempts_as_they_happen_and_follows_newton_on_a_tty(
     tty = Tty()
     progress = driver._Progress(tty)
     progress.on_iteration({"step": 3, "attempt": 2, "load": -1e-3, "iteration": 4,
-                           "relative_residual": 1.5e-3})
+                           "relative_residual": 1.5e-3, "stress_residual": 2.5e4})
     progress.on_attempt({"step": 3, "attempt": 2, "committed": False, "reason": "DIVERGED_MAX_IT",
                          "iterations": 15, "increment": 5e-5})
     progress.close()
     shown = tty.getvalue()
-    assert "\rstep    3  attempt 2" in shown and "Newton it  4  residual 1.50e-03" in shown
+    assert "\rstep    3  attempt 2" in shown and "Newton it  4  residual 2.5e+04 Pa" in shown
     assert "attempt 2 refused: DIVERGED_MAX_IT after 15 iterations at increment 5e-05" in shown

@@ -364,7 +364,7 @@ def test_a_with_stopped_before_its_first_checkpoint_continues_under_its_case(kil
 # --- older run folders -------------------------------------------------------------------
 
 def test_compare_still_reads_a_run_folder_of_an_older_fe2dem(tmp_path, capsys):
-    old = CASES / "default_run_results"
+    old = CASES / "chi_series_results" / "chi3_floor"  # the floor-strategy default run
     assert not (old / driver.MARKER).exists()
     figures = tmp_path / "figs"
     code, err = fe2dem(["compare", str(old), "--out", f"{tmp_path}/new/../figs", "--quiet"],
