@@ -292,4 +292,9 @@ def test_the_certified_solver_converges_every_step_through_the_peak(all_runs):
     assert evaluations <= CERTIFIED_PIN["max_evaluations"], evaluations
     peak = min(float(s["top_reaction"]) for s in steps)
     assert peak == pytest.approx(CERTIFIED_PIN["peak"], rel=CERTIFIED_PIN["peak_rtol"])
-    assert float(steps[-1]["top_reaction"]) > 0.9 * peak  # softened past it
+    # softened past it: the mean past twice the peak strain (measured 0.85; the last
+    # step alone scatters by ±4 % on these 40-sphere REVs)
+    at = next(-float(s["axial_strain"]) for s in steps if float(s["top_reaction"]) == peak)
+    tail = [float(s["top_reaction"]) / peak for s in steps
+            if -float(s["axial_strain"]) >= 2 * at - 1e-12]
+    assert len(tail) >= 3 and sum(tail) / len(tail) < 0.92, tail
