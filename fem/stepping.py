@@ -398,9 +398,9 @@ def _certify(problem, material, result, steps: StepOptions, newton: NewtonOption
       how often it was called (at least one that alternates with it) is refused;
     - *a located jump explains the residual*: per Gauss point, the strain segment from
       ``ε*`` to the strain of the farthest of Newton's last CERTIFICATE_TRAIL iterates
-      (the region Newton explored; a jump it cycles across lies in it) is bisected BISECTIONS times, every point its own
-      segment in one evaluation of the field per bisection, keeping the half over which
-      that point's stress changes more. The located changes ``Δσ_g``, mapped through
+      (the region Newton explored; a jump it cycles across lies in it) is bisected, up
+      to BISECTIONS times, every point its own segment in one evaluation of the field
+      per bisection, keeping the half over which that point's stress changes more. The located changes ``Δσ_g``, mapped through
       Bᵀ to nodal forces, have a stress-equivalent norm ``j_k`` [Pa] at bisection k: a
       smooth or kinked response halves it at every bisection, a jump keeps its whole
       size, so the bisections stop once ``j_k ≥ JUMP_PERSISTS · j_{k−1}`` (k ≥ 2: what
