@@ -5,8 +5,9 @@ kernel that inlines or calls a function of another file (``engine._step_loop`` c
 ``forces.step_forces``) keeps running the old callee after that file is edited (seen: a
 mutation of the bond force in forces.py had no effect until the cache was removed). So
 unless the user has chosen ``NUMBA_CACHE_DIR``, the cache lives in a directory named by a
-hash of all of ``rev``'s sources and the numba/numpy versions: any edit (a ``git pull``
-included) compiles afresh, and switching back to a known version finds its cache again.
+hash of all of ``rev``'s sources (``rev/contact/`` included) and the numba/numpy versions:
+any edit (a ``git pull`` included) compiles afresh, and switching back to a known version
+finds its cache again.
 """
 from __future__ import annotations
 
@@ -19,11 +20,13 @@ def source_hash() -> str:
     import numpy as np
     here = os.path.dirname(os.path.abspath(__file__))
     h = hashlib.sha256(f"numba {numba.__version__} numpy {np.__version__}".encode())
-    for name in sorted(os.listdir(here)):
-        if name.endswith(".py"):
-            h.update(name.encode())
-            with open(os.path.join(here, name), "rb") as fh:
-                h.update(fh.read())
+    names = [name for name in os.listdir(here) if name.endswith(".py")]
+    names += [os.path.join("contact", name) for name in os.listdir(os.path.join(here, "contact"))
+              if name.endswith(".py")]  # the contact laws' package
+    for name in sorted(names):
+        h.update(name.encode())
+        with open(os.path.join(here, name), "rb") as fh:
+            h.update(fh.read())
     return h.hexdigest()[:16]
 
 

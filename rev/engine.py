@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from .contact import stiffness_bound
 from .forces import Contacts, kernel_packs, output_buffers, scratch_of, step_forces, \
     N_CONTACTS, SUM_CONTACT_FORCE, SUM_BOND_FORCE, N_BOND_FORCES
 from .neighbors import cell_list_pairs, cell_widths, inverse3, max_displacement2, rebuild_due, \
@@ -120,7 +121,7 @@ def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, co
     last the :class:`~rev.forces.Contacts` of the final Verlet list (rebuilt lists are new
     arrays).
 
-    Packs: ``law`` :class:`~rev.contact_law.LawParams`, ``particles``
+    Packs: ``law`` the law's ``Params`` (:func:`rev.contact.law_params`), ``particles``
     :class:`~rev.forces.Particles`, ``cell`` :class:`Cell`, ``contacts``
     :class:`~rev.forces.Contacts`, ``bonds`` :class:`~rev.forces.Bonds` (its ``chi_grew``
     is cleared here, then marks the bonds whose χ grew during this call), ``dynamics``
@@ -406,9 +407,11 @@ class RunResult:
 def servo_rate_cap(a: Assembly, control: CellControl) -> float:
     """The cap on a servo component's |ε̇| [1/s]: the rate of inertial number
     ``a.servo.max_inertial_number`` at the largest servo target pressure (no servo: the
-    cap is unused; a zero target falls back to 1e-6·Kn/d, the stiffness's own stress)."""
+    cap is unused; a zero target falls back to 1e-6·kn/d, the stiffness's own stress, kn
+    the contact law's normal stiffness bound, :func:`rev.contact.stiffness_bound`)."""
     targets = np.abs(control.target[control.stress_controlled])
-    floor = 1e-6 * a.contact.kn / (2.0 * a.particles.radius_mean)
+    kn = stiffness_bound(a.contact, a.particles)[0]
+    floor = 1e-6 * kn / (2.0 * a.particles.radius_mean)
     pressure = max(float(targets.max()) if targets.size else 0.0, floor)
     return a.inertial_rate(a.servo.max_inertial_number, pressure)
 

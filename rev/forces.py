@@ -1,5 +1,5 @@
-"""The force kernels: the contact law of :mod:`rev.contact_law` summed over the Verlet
-list and the bond list (eq. 1).
+"""The force kernels: the contact law of :mod:`rev.contact` summed over the Verlet list
+and the bond list (eq. 1).
 
 Conventions (``DESIGN.md``): for a pair (i, j) the branch vector d points from i to j,
 n = d/|d|; ``overlap`` = r_i + r_j − |d| > 0 in compression for contacts; ``opening``
@@ -12,7 +12,8 @@ tangential history is zeroed when the pair separates. Cohesive part: a static bo
 independent of contact detection; once broken a bond is never evaluated again.
 
 The kernels take typed packs (namedtuples, which numba accepts as arguments): the law's
-constants :class:`~rev.contact_law.LawParams`, the particle arrays :class:`Particles`,
+constants (the ``Params`` of the scene's law, :func:`rev.contact.law_params`; each kernel is
+compiled once per law), the particle arrays :class:`Particles`,
 the Verlet list with its history :class:`Contacts`, the bonds with theirs
 :class:`Bonds`, and the outputs :class:`Outputs`. :func:`kernel_packs` builds them from
 an :class:`~rev.state.Assembly` (views of its arrays: the kernels advance them in place).
@@ -24,8 +25,8 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from .contact_law import (law_params, normal_force, tangential_force, at_coulomb_limit,
-                          bond_shear, bond_unchanged, bond_damage, bond_force)
+from .contact import (law_params, normal_force, stiffness, tangential_force,
+                      at_coulomb_limit, bond_shear, bond_unchanged, bond_damage, bond_force)
 
 # indices of the per-call counters (``counts`` array)
 N_CONTACTS, N_SLIDING, N_BROKEN_OPENING, N_BROKEN_SHEAR = 0, 1, 2, 3
@@ -55,8 +56,9 @@ engine's loop at their start)."""
 Outputs = namedtuple("Outputs", ("force", "torque", "stress_sum", "stiff_diag", "counts",
                                  "sums"))
 Outputs.__doc__ = """The force kernels' outputs (overwritten): force, torque (N,3) [N, N·m];
-stress_sum (3,3) = Σ F_i ⊗ d [N·m]; stiff_diag (3,) = Σ k (n_a d_a)² [N·m], the affine
-stiffness of each normal component times V (used by the servo); counts (N_COUNTS,) int64
+stress_sum (3,3) = Σ F_i ⊗ d [N·m]; stiff_diag (3,) = Σ k (n_a d_a)² [N·m] (k the normal
+stiffness of each interaction), the affine stiffness of each normal component times V
+(used by the servo); counts (N_COUNTS,) int64
 and sums (N_SUMS,) (see the module constants)."""
 
 # touching contacts evaluated together by the contact law of :func:`step_forces` (its
@@ -69,9 +71,10 @@ BLOCK = 64
 _G_D, _G_DIST2, _G_RI, _G_RJ, _G_DV, _G_WI, _G_WJ, _G_TANG = 0, 3, 4, 5, 6, 9, 12, 15
 _N_GIN = 18
 # rows of a block's outputs (Scratch.gout): force on i (3), tangential force (3), torque on
-# i (3), on j (3), normal n (3), Fn, capped (1.0 where the Coulomb cap held)
-_O_F, _O_T, _O_TI, _O_TJ, _O_N, _O_FN, _O_CAPPED = 0, 3, 6, 9, 12, 15, 16
-_N_GOUT = 17
+# i (3), on j (3), normal n (3), Fn, capped (1.0 where the Coulomb cap held), the normal
+# stiffness dFn/dδ
+_O_F, _O_T, _O_TI, _O_TJ, _O_N, _O_FN, _O_CAPPED, _O_KN = 0, 3, 6, 9, 12, 15, 16, 17
+_N_GOUT = 18
 
 # the same for the intact bonds (:func:`_bond_block`). Inputs (Scratch.bin): reduced
 # difference s_j − s_i (3), r_i, r_j, reference distance, v_j − v_i (3), ω_i (3), ω_j (3),
@@ -113,8 +116,8 @@ def scratch_of(m, nb):
 
 
 def kernel_packs(a):
-    """(law, particles, contacts, bonds) of an :class:`~rev.state.Assembly`: its
-    :class:`~rev.contact_law.LawParams` and views of its arrays, which the kernels advance
+    """(law, particles, contacts, bonds) of an :class:`~rev.state.Assembly`: its law's
+    ``Params`` (:func:`rev.contact.law_params`) and views of its arrays, which the kernels advance
     in place. The one place the kernels' inputs are read from an Assembly."""
     if a.sliding.shape != a.pair_i.shape:
         a.sliding = np.zeros(a.pair_i.shape[0], np.int8)
@@ -215,7 +218,8 @@ def _contact_block(law, lc, gin, gout):
         rad_i = gin[_G_RI * BLOCK + k]
         rad_j = gin[_G_RJ * BLOCK + k]
         overlap = (rad_i + rad_j) - dist
-        fn = normal_force(law, overlap)
+        fn = normal_force(law, overlap, rad_i, rad_j)
+        kn, kt = stiffness(law, overlap, rad_i, rad_j)
         ri = rad_i - 0.5 * overlap
         rj = rad_j - 0.5 * overlap
         v0, v1, v2, vn, twist = _relative_velocity(
@@ -226,7 +230,7 @@ def _contact_block(law, lc, gin, gout):
             gin[(_G_WJ + 2) * BLOCK + k], d0, d1, d2, n0, n1, n2, ri, rj, lc, law.dt)
         t0, t1, t2, capped = tangential_force(
             law, gin[(_G_TANG + 0) * BLOCK + k], gin[(_G_TANG + 1) * BLOCK + k],
-            gin[(_G_TANG + 2) * BLOCK + k], n0, n1, n2, twist, v0, v1, v2, vn, fn)
+            gin[(_G_TANG + 2) * BLOCK + k], n0, n1, n2, twist, v0, v1, v2, vn, fn, kt)
         gout[(_O_F + 0) * BLOCK + k] = -fn * n0 + t0
         gout[(_O_F + 1) * BLOCK + k] = -fn * n1 + t1
         gout[(_O_F + 2) * BLOCK + k] = -fn * n2 + t2
@@ -245,6 +249,7 @@ def _contact_block(law, lc, gin, gout):
         gout[(_O_N + 2) * BLOCK + k] = n2
         gout[_O_FN * BLOCK + k] = fn
         gout[_O_CAPPED * BLOCK + k] = 1.0 if capped else 0.0
+        gout[_O_KN * BLOCK + k] = kn
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -315,8 +320,9 @@ def _store(out, acc, n_contacts, n_sliding, n_broken_opening, n_broken_shear, su
 def compute_forces(law, particles, h, vgrad, contacts, bonds, out, update):
     """Net force and torque on every particle, and the Love–Weber sums, into ``out``.
 
-    ``law`` :class:`~rev.contact_law.LawParams`, ``particles`` :class:`Particles`, h (3,3)
-    cell [m], vgrad (3,3) velocity gradient L [1/s], ``contacts`` :class:`Contacts`,
+    ``law`` the law's ``Params`` (:func:`rev.contact.law_params`), ``particles``
+    :class:`Particles`, h (3,3) cell [m], vgrad (3,3) velocity gradient L [1/s],
+    ``contacts`` :class:`Contacts`,
     ``bonds`` :class:`Bonds`, ``out`` :class:`Outputs`. ``update``: advance histories (a
     time step: the engine's kernel :func:`step_forces`, so that every test of this
     function tests the production kernel; ``bonds.chi_grew`` is cleared first) or only
@@ -356,7 +362,8 @@ def compute_forces(law, particles, h, vgrad, contacts, bonds, out, update):
         n1 = d1 / dist
         n2 = d2 / dist
         overlap = rsum - dist
-        fn = normal_force(law, overlap)
+        fn = normal_force(law, overlap, radius[i], radius[j])
+        kn, kt = stiffness(law, overlap, radius[i], radius[j])
         t0 = tang[c, 0]
         t1 = tang[c, 1]
         t2 = tang[c, 2]
@@ -370,7 +377,7 @@ def compute_forces(law, particles, h, vgrad, contacts, bonds, out, update):
         f2 = -fn * n2 + t2
         _add_forces(out.force, out.torque, i, j, f0, f1, f2, t0, t1, t2, n0, n1, n2,
                     radius[i] - 0.5 * overlap, radius[j] - 0.5 * overlap)
-        acc = _love_weber(acc, f0, f1, f2, d0, d1, d2, n0, n1, n2, law.kn)
+        acc = _love_weber(acc, f0, f1, f2, d0, d1, d2, n0, n1, n2, kn)
     sum_b = 0.0
     n_bond_forces = 0
     for b in range(bonds.bond_i.shape[0]):
@@ -577,7 +584,7 @@ def step_forces(law, particles, h, vgrad, contacts, bonds, out, work, need_stres
             if need_stress:
                 acc = _love_weber(acc, f0, f1, f2, geom[q, 0], geom[q, 1], geom[q, 2],
                                   gout[(_O_N + 0) * BLOCK + k], gout[(_O_N + 1) * BLOCK + k],
-                                  gout[(_O_N + 2) * BLOCK + k], law.kn)
+                                  gout[(_O_N + 2) * BLOCK + k], gout[_O_KN * BLOCK + k])
             if need_sums:
                 fn = gout[_O_FN * BLOCK + k]
                 t0 = tang[c, 0]

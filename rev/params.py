@@ -71,15 +71,25 @@ class ParticleParams(_Params):
         return 0.5 * (self.radius_min + self.radius_max)
 
 
+#: the contact laws, each a module of :mod:`rev.contact` (the interface is described there)
+CONTACT_LAWS = ("linear",)
+
+
 @dataclass(frozen=True)
 class ContactParams(_Params):
-    """Granular-frictional part of the contact law (linear springs, Coulomb)."""
+    """Granular-frictional part of the contact law: which law, its parameters, Coulomb.
 
-    kn: float = 1e7        # normal stiffness Kn [N/m]
-    kt: float = 1e7        # tangential stiffness Kt [N/m]
+    ``law = "linear"`` (:mod:`rev.contact.linear`): Fn = Kn·δ, tangential spring Kt.
+    """
+
+    kn: float = 1e7        # normal stiffness Kn [N/m] (linear law)
+    kt: float = 1e7        # tangential stiffness Kt [N/m] (linear law)
     friction: float = 0.5  # Coulomb coefficient μ [-]
+    law: str = "linear"    # one of CONTACT_LAWS
 
     def __post_init__(self):
+        _check("law", self.law, isinstance(self.law, str) and self.law in CONTACT_LAWS,
+               f"one of {', '.join(repr(name) for name in CONTACT_LAWS)}")
         for name in ("kn", "kt", "friction"):
             _finite(name, getattr(self, name))
         _check("kn", self.kn, self.kn > 0, "> 0 N/m")

@@ -62,8 +62,10 @@ class RevParams:
     radius_min: float = 250e-6       # [m]
     radius_max: float = 350e-6       # [m]
     density: float = 2700.0          # [kg/m^3]
-    kn: float = 1e7                  # contact normal stiffness [N/m]
-    kt: float = 1e7                  # contact tangential stiffness [N/m]
+    # the contact law, one of rev.params.CONTACT_LAWS: "linear" (Fn = kn·δ, spring kt)
+    contact_law: str = "linear"
+    kn: float = 1e7                  # contact normal stiffness [N/m] (linear law)
+    kt: float = 1e7                  # contact tangential stiffness [N/m] (linear law)
     friction: float = 0.5            # μ
     bonds: bool = True
     kn_coh: float = 1e7              # [N/m]
@@ -147,7 +149,8 @@ class RevParams:
         from .params import BondParams, ContactParams, DynamicsParams, ParticleParams
         particles = ParticleParams(n_particles=self.particles, radius_min=self.radius_min,
                                    radius_max=self.radius_max, density=self.density)
-        contact = ContactParams(kn=self.kn, kt=self.kt, friction=self.friction)
+        contact = ContactParams(kn=self.kn, kt=self.kt, friction=self.friction,
+                                law=self.contact_law)
         try:
             bonds = BondParams(enabled=self.bonds, kn=self.kn_coh, kt=self.kt_coh,
                                delta_n0=self.delta_n0, delta_t0=self.delta_t0,
@@ -172,7 +175,7 @@ class RevParams:
 
 
 # rev parameter names that differ from the case keys, by the class that checks them
-_SCENE_KEYS = {"n_particles": "particles", "enabled": "bonds"}
+_SCENE_KEYS = {"n_particles": "particles", "enabled": "bonds", "law": "contact_law"}
 _BOND_KEYS = {"kn": "kn_coh", "kt": "kt_coh"}
 
 

@@ -181,7 +181,10 @@ def _code_fingerprint() -> str:
     import numba
     here = os.path.dirname(os.path.abspath(__file__))
     h = hashlib.sha256(f"numba {numba.__version__} numpy {np.__version__}".encode())
-    for name in ("contact_law.py", "forces.py", "engine.py", "neighbors.py", "damage.py",
+    contact = sorted(os.path.join("contact", name)
+                     for name in os.listdir(os.path.join(here, "contact"))
+                     if name.endswith(".py"))  # every contact law
+    for name in (*contact, "forces.py", "engine.py", "neighbors.py", "damage.py",
                  "state.py", "prepare.py", "params.py", "stability.py"):
         with open(os.path.join(here, name), "rb") as fh:
             h.update(fh.read())

@@ -1,7 +1,8 @@
 """The time-step bound of the explicit integration from the network's stiffest mode.
 
 Leapfrog (velocity Verlet) on a linear network is stable while ω_max·dt < 2, with ω_max²
-the largest eigenvalue of M⁻¹K: K the stiffness of every touching contact (Kn, Kt) and
+the largest eigenvalue of M⁻¹K: K the stiffness of every touching contact (kn, kt of its
+contact law at its overlap, :func:`rev.contact.pair_stiffnesses`) and
 every holding bond ((1 − D)·Kn_coh, (1 − D)·Kt_coh), on the six degrees of freedom of each
 sphere (translation, mass m; rotation, inertia 0.4·m·r²). The highest mode of a bonded
 packing is rotational: the tangential springs act at a lever arm ≈ r on an inertia
@@ -23,6 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .contact import law_params, pair_stiffnesses
+
 #: leapfrog's stability limit on ω·dt
 OMEGA_DT_LIMIT = 2.0
 #: ω of a loaded network over the prepared one that the guard allows for
@@ -42,8 +45,8 @@ def _springs(a):
         overlap = a.radius[i] + a.radius[j] - dist
         t = overlap > 0
         if np.any(t):
-            kn = np.full(int(t.sum()), a.contact.kn)
-            kt = np.full(int(t.sum()), a.contact.kt)
+            kn, kt = pair_stiffnesses(law_params(a), overlap[t], a.radius[i[t]],
+                                      a.radius[j[t]])
             rows.append((i[t], j[t], d[t] / dist[t, None], a.radius[i[t]] - 0.5 * overlap[t],
                          a.radius[j[t]] - 0.5 * overlap[t], kn, kt))
     if a.bonds.active and a.bond_i.shape[0]:

@@ -22,6 +22,7 @@ import tempfile
 
 import numpy as np
 
+from .contact import stiffness_bound
 from .params import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
 
 _ARRAYS = (
@@ -161,12 +162,14 @@ class Assembly:
         return float(inertial / self.inertial_time(pressure))
 
     def _k_max(self) -> float:
-        k = self.contact.kn + (self.bonds.kn if self.bonds.active else 0.0)
-        return max(k, self.contact.kt + (self.bonds.kt if self.bonds.active else 0.0))
+        kn, kt = stiffness_bound(self.contact, self.particles)
+        k = kn + (self.bonds.kn if self.bonds.active else 0.0)
+        return max(k, kt + (self.bonds.kt if self.bonds.active else 0.0))
 
     def stable_time_step(self) -> float:
-        """dt = dt_fraction · sqrt(m_min / k_max), k_max = max(Kn + Kn_coh, Kt + Kt_coh)
-        (the bond terms only if bonded) [s]."""
+        """dt = dt_fraction · sqrt(m_min / k_max), k_max = max(kn + Kn_coh, kt + Kt_coh)
+        (the bond terms only if bonded) [s], kn, kt the contact law's stiffness bound
+        (:func:`rev.contact.stiffness_bound`: Kn, Kt for the linear law)."""
         return self.dynamics.dt_fraction * float(np.sqrt(self.mass.min() / self._k_max()))
 
     def reference_omega(self) -> float:

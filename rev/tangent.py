@@ -23,16 +23,21 @@ increment is V·dσ = Σ dF_i ⊗ d, whose symmetric part is ∂W/∂e with W = 
 6×6 E-block of the assembled stiffness is V·C_affine, and the condensed operator is its
 Schur complement after equilibrium of the particles (forces and torques).
 
-Interaction stiffnesses k:
+Interaction stiffnesses k (a contact's from its contact law at its overlap:
+:func:`rev.contact.pair_stiffness` with the law's kn, kt, μ·kn, :func:`rev.contact.tangent_terms`;
+constants Kn, Kt for the linear law):
 
 * contact, sticking: kn n⊗n + kt (I − n⊗n) (full tangent-plane projector);
-* contact, sliding (condensed with ``include_sliding``; detected as in
-  :mod:`rev.forces`: |Ft| ≥ μ·Kn·overlap up to 1e-12 relative): kn n⊗n +
-  kt (I − n⊗n − s⊗s), s = Ft/|Ft| the slip direction. This is the *simple* plastic
-  tangent: no tangential stiffness along the slip and none of the Mohr–Coulomb coupling
-  μ·kn s⊗n of the fully consistent Coulomb tangent (it would make k non-symmetric; the
-  condensation below would accept it, but it is omitted). A contact with μ·Fn = 0 (μ = 0)
-  has no tangential stiffness at all;
+* contact, sliding (condensed with ``include_sliding``: the contacts the Coulomb cap held
+  at the last step when the caller passes that mask, else those with |Ft| ≥ μ·Fn up to
+  1e-12 relative; with ``cone_band`` also those within that fraction of their cone):
+  kn n⊗n + kt (I − n⊗n − s⊗s), s = Ft/|Ft| the slip direction — no tangential stiffness
+  along the slip — and, with ``coulomb_coupling``, the Mohr–Coulomb coupling −μ·kn s⊗n of
+  the consistent Coulomb tangent (the cap μ·Fn follows the overlap), which makes k
+  non-symmetric; the condensation handles that. :class:`rev.point.RevParams` turns the
+  coupling on by default (``coulomb_coupling = True``, ``sliding_band = 0.1``); the
+  functions here default to the symmetric form. A contact with μ·Fn = 0 (μ = 0) has no
+  tangential stiffness at all;
 * intact bond (mode −1, bonds active): (1 − D)(kn_coh n⊗n + kt_coh (I − n⊗n)), in
   parallel with the contact of the same pair if they touch;
 * bond whose damage is growing (condensed with ``include_damage``): the consistent tangent
@@ -68,6 +73,7 @@ import scipy.sparse.linalg as spla
 from numba import njit
 from numba.typed import List
 
+from .contact import law_params, pair_stiffness, tangent_terms
 from .krylov import gmres
 from .neighbors import cell_list_pairs, transfer_history
 
@@ -120,16 +126,16 @@ def _pairs(a):
 
 
 @njit(cache=True)
-def _contact_stiffness(pi, pj, d, dist, tang, radius, sliding, use_mask, kn, kt, mu,
-                       cone_band, coulomb_coupling, refine):
+def _contact_stiffness(pi, pj, d, dist, tang, radius, sliding, use_mask, law, cone_band,
+                       coulomb_coupling, refine):
     """The touching Verlet pairs and their stiffnesses, in the list's order: (i, j (M,),
     d, n (M,3), ri, rj (M,), k (M,3,3), k_affine (M,3,3): the sticking stiffness the
-    affine tangent counts). ``refine``: the sliding contacts (the Coulomb cap's mask
-    ``sliding`` per Verlet pair where ``use_mask``, else |t| ≥ μFn; also those within
-    ``cone_band`` of their cone) lose kt along their tangential force and, with
-    ``coulomb_coupling``, gain −μ·Kn s⊗n; a contact without normal force (μ = 0 or no
-    overlap) keeps kn n⊗n only. Each entry is formed by the same operations in the same
-    order as the array expressions this replaced (the same bits)."""
+    affine tangent counts), each k the contact law's :func:`rev.contact.pair_stiffness`
+    at the pair's overlap (``law`` the law's ``Params``). ``refine``: the sliding contacts
+    (the Coulomb cap's mask ``sliding`` per Verlet pair where ``use_mask``, else |t| ≥ μFn;
+    also those within ``cone_band`` of their cone) lose kt along their tangential force
+    and, with ``coulomb_coupling``, gain −μ·kn s⊗n; a contact without normal force (μ = 0)
+    keeps kn n⊗n only."""
     P = pi.shape[0]
     M = 0
     for q in range(P):
@@ -143,7 +149,6 @@ def _contact_stiffness(pi, pj, d, dist, tang, radius, sliding, use_mask, kn, kt,
     rj = np.empty(M)
     k = np.empty((M, 3, 3))
     ka = np.empty((M, 3, 3))
-    fk = mu * kn
     m = 0
     for q in range(P):
         a = pi[q]
@@ -157,19 +162,19 @@ def _contact_stiffness(pi, pj, d, dist, tang, radius, sliding, use_mask, kn, kt,
         for c in range(3):
             dd[m, c] = d[q, c]
             nv[m, c] = d[q, c] / r
-        for x in range(3):
-            for y in range(3):
-                nn = nv[m, x] * nv[m, y]
-                pr = (1.0 if x == y else 0.0) - nn
-                k[m, x, y] = kn * nn + kt * pr
-                ka[m, x, y] = k[m, x, y]
+        n0 = nv[m, 0]
+        n1 = nv[m, 1]
+        n2 = nv[m, 2]
+        kn, kt, mu_kn, fmax = tangent_terms(law, rsum - r, radius[a], radius[b])
+        pair_stiffness(ka, m, n0, n1, n2, kn, kt, False, 0.0, 0.0, 0.0, mu_kn, False, False)
+        slide = False
+        s0 = s1 = s2 = 0.0
         if refine:
-            fmax = fk * (rsum - r)
             t0 = tang[q, 0]
             t1 = tang[q, 1]
             t2c = tang[q, 2]
             # |t|² summed as numpy's einsum('mk,mk->m') sums three terms (numpy 2.4):
-            # (t0² + t2²) + t1² — the bits of the array expression this replaced
+            # (t0² + t2²) + t1², the order of the sliding test's reference
             t2 = (t0 * t0 + t2c * t2c) + t1 * t1
             if use_mask:
                 slide = sliding[q] and fmax > 0.0 and t2 > 0.0
@@ -180,18 +185,11 @@ def _contact_stiffness(pi, pj, d, dist, tang, radius, sliding, use_mask, kn, kt,
                 slide = slide or (t2 >= g * g and fmax > 0.0 and t2 > 0.0)
             if slide:
                 st = np.sqrt(t2)
-                sv = (t0 / st, t1 / st, t2c / st)   # the sliding direction
-                for x in range(3):
-                    for y in range(3):
-                        k[m, x, y] -= kt * sv[x] * sv[y]
-                if coulomb_coupling:
-                    for x in range(3):
-                        for y in range(3):
-                            k[m, x, y] -= fk * sv[x] * nv[m, y]
-            if fmax <= 0.0:
-                for x in range(3):
-                    for y in range(3):
-                        k[m, x, y] = kn * (nv[m, x] * nv[m, y])
+                s0 = t0 / st   # the sliding direction
+                s1 = t1 / st
+                s2 = t2c / st
+        pair_stiffness(k, m, n0, n1, n2, kn, kt, slide, s0, s1, s2, mu_kn,
+                       coulomb_coupling, refine and fmax <= 0.0)
         ri[m] = 0.5 * (r + radius[a] - radius[b])
         rj[m] = 0.5 * (r - radius[a] + radius[b])
         m += 1
@@ -206,7 +204,6 @@ def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SUR
     Verlet pair of ``a`` (the contacts the Coulomb cap hit), replacing the |t| ≥ μFn test.
     ``with_affine``: two more, d and k of the interactions as ``affine=True`` lists them
     (the same bits), from the same geometry pass."""
-    c = a.contact
     out = []
     aff = []
     pi, pj, tang = _pairs(a)
@@ -223,8 +220,8 @@ def _interactions(a, *, affine, include_sliding, include_damage, surface_tol=SUR
             pi.astype(np.int64, copy=False), pj.astype(np.int64, copy=False), d, dist,
             np.ascontiguousarray(tang),
             a.radius, sliding if use_mask else np.zeros(1, np.bool_), use_mask,
-            float(c.kn), float(c.kt), float(c.friction), float(cone_band),
-            bool(coulomb_coupling), bool(not affine and include_sliding))
+            law_params(a), float(cone_band), bool(coulomb_coupling),
+            bool(not affine and include_sliding))
         if i.size:
             if with_affine:
                 aff.append((d, k_aff))

@@ -5,7 +5,7 @@ on the integrator.
 """
 import numpy as np
 
-from rev.contact_law import LawParams
+from rev.contact.linear import LinearParams
 from rev.forces import Bonds, Contacts, Particles, compute_forces, output_buffers
 
 
@@ -46,7 +46,7 @@ class Pair:
     def forces(self, dt=1e-8, update=True, vgrad=None):
         pos = np.mod(self.x / self.box + 0.5, 1.0)
         b = self.bond
-        law = LawParams(*(float(v) for v in (self.kn, self.kt, self.mu, b["kn"], b["kt"],
+        law = LinearParams(*(float(v) for v in (self.kn, self.kt, self.mu, b["kn"], b["kt"],
                                               b["delta_n0"], b["delta_t0"], b["alpha"],
                                               b["chi_star"], dt)))
         particles = Particles(pos, self.vel, self.spin, self.radius, np.ones(2), np.ones(2))

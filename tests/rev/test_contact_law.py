@@ -265,19 +265,21 @@ def test_chi_grew_marks_exactly_the_calls_where_chi_grows():
 
 
 def test_the_law_functions_alone():
-    from rev.contact_law import (LawParams, bond_force, normal_force, tangential_force,
-                                 at_coulomb_limit)
-    law = LawParams(kn=2e7, kt=1e7, mu=0.5, kn_coh=4e7, kt_coh=3e7, delta_n0=1e-6,
-                    delta_t0=1e-6, alpha=4.0, chi_star=2.0, dt=1e-8)
-    fn = normal_force(law, 1e-6)
+    from rev.contact import (bond_force, normal_force, stiffness, tangential_force,
+                             at_coulomb_limit)
+    from rev.contact.linear import LinearParams
+    law = LinearParams(kn=2e7, kt=1e7, mu=0.5, kn_coh=4e7, kt_coh=3e7, delta_n0=1e-6,
+                       delta_t0=1e-6, alpha=4.0, chi_star=2.0, dt=1e-8)
+    fn = normal_force(law, 1e-6, 1e-3, 2e-3)
     assert fn == 2e7 * 1e-6
+    assert stiffness(law, 1e-6, 1e-3, 2e-3) == (2e7, 1e7)
     # a slip of 1 m/s along y for one step: Kt·v·dt = 0.1 N > μ·Fn = 10 N? no: stick
     t0, t1, t2, capped = tangential_force(law, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
-                                          0.0, 0.0, fn)
+                                          0.0, 0.0, fn, law.kt)
     assert not capped and (t0, t1, t2) == (0.0, 1e7 * 1e-8 * 1.0, 0.0)
     # a stored force beyond μ·Fn = 10 N: capped to the limit
     t0, t1, t2, capped = tangential_force(law, 0.0, 0.0, 30.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                                          0.0, 0.0, fn)
+                                          0.0, 0.0, fn, law.kt)
     assert capped and np.isclose(t2, 10.0, rtol=1e-15) and t0 == t1 == 0.0
     assert at_coulomb_limit(law, fn, t0, t1, t2)
     k, f, u0, u1, u2 = bond_force(law, 0.25, 2e-7, 1e-7, 0.0, -1e-7)

@@ -182,7 +182,7 @@ def test_spatial_sort_changes_numbering_not_physics(bonded_rev):
 
 
 def test_law_pack_of_an_assembly(bonded_rev, frictional_rev):
-    from rev.contact_law import law_params
+    from rev.contact import law_params
     law = law_params(bonded_rev)
     b, c = bonded_rev.bonds, bonded_rev.contact
     assert law == (c.kn, c.kt, c.friction, b.kn, b.kt, b.delta_n0, b.delta_t0, b.alpha,

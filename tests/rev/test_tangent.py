@@ -18,6 +18,7 @@ from numba import njit
 
 import rev
 from rev import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
+from rev.contact import law_params
 from rev.damage import damage_update
 
 from rev.tangent import (NoContactNetwork, _branch, _contact_stiffness, affine_norm,
@@ -352,8 +353,7 @@ def test_contact_stiffness_kernel_gives_the_bits_of_the_array_expressions(
     d, dist = _branch(a, pi, pj)
     got = _contact_stiffness(pi, pj, d, dist, np.ascontiguousarray(a.tang), a.radius,
                              sliding if mask else np.zeros(1, np.bool_), mask,
-                             float(a.contact.kn), float(a.contact.kt),
-                             float(a.contact.friction), cone_band, coulomb, refine)
+                             law_params(a), cone_band, coulomb, refine)
     if refine:
         assert not np.array_equal(got[6], got[7])  # some contacts slide
     for name, x, y in zip("i j d n ri rj k k_affine".split(), got, ref):
