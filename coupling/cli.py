@@ -106,6 +106,23 @@ def _describe(exc: BaseException) -> tuple[str, int]:
            f"the traceback)", 1
 
 
+#: the rank of this process, as MPI launchers announce it (MPICH's Hydra, Open MPI, PMIx)
+_RANK_VARS = ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK")
+
+
+def worker_rank() -> bool:
+    """Whether this process is a rank other than 0 of an MPI launch: every rank
+    validates the same input alike, and rank 0 alone reports a refusal (a worker's own
+    failures are :func:`coupling.driver._worker_failed`'s)."""
+    for var in _RANK_VARS:
+        try:
+            if int(os.environ.get(var, "")) > 0:
+                return True
+        except ValueError:
+            continue
+    return False
+
+
 def report_error(exc: BaseException, debug: bool = False) -> int:
     """The one report of an exception that reached the top (the serial run's and rank 0's
     under MPI): one line ``fe2dem: error: ...`` on stderr, the traceback with ``debug``;
@@ -137,6 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit:
         raise
     except BaseException as exc:  # noqa: BLE001 - the one top-level handler
+        if worker_rank():  # rank 0 reports the same refusal, once
+            return _describe(exc)[1]
         return report_error(exc, debug)
 
 

@@ -38,7 +38,10 @@ not a regular file or whose digest does not match, record files (CSV) that are l
 whose checkpointed bytes differ from their digests, a ``case.toml`` that differs from the
 case the checkpoint ran (the keys named; a ``--with`` stopped before its first
 checkpoint is recognised by its ``case.to-step-K.toml``), and a checkpoint of an older
-fe2dem (no digests).
+fe2dem (no digests). Under MPI every rank validates the input alike and rank 0 alone
+reports a refusal, once; rank 0 checks the folder (or the checkpoint) before any rank
+builds a REV and tells the workers, so that a refusal needs no MPI_Abort; nothing runs
+past an MPI_Abort.
 """
 from __future__ import annotations
 
@@ -501,14 +504,7 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
         raise ValueError(f"checkpoint_seconds = {checkpoint_seconds!r} is out of range: "
                          f"valid is a finite number >= 0 [s]")
     size = check_memory(case, memory_share)
-    if resume:
-        manifest = ckpt.load_manifest(out, RUN_CSV_FILES)  # validated, nothing touched
-        check_resumed_case(out, manifest, case, resumed_with)
-        _check_run_files(out)
-        _check_csv_headers(out)
-    else:
-        manifest = None
-        check_run_folder(out, force)
+    manifest = check_before_writing(case, out, force, resume, resumed_with)
     created = [] if resume else _make_out(out)
     if case["material"]["kind"] == "rev":
         m = case["material"]
@@ -630,6 +626,24 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
                **step_summary(result.steps)}
     _atomic_write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return result
+
+
+def check_before_writing(case: dict, out, force: bool = False, resume: bool = False,
+                         resumed_with: list[str] | None = None) -> dict | None:
+    """What :func:`run_case` refuses before it touches ``out``: the folder
+    (:func:`check_run_folder`), or for ``resume`` the checkpoint's manifest, its case and
+    the run's own files; touches nothing. The manifest of a resume (None otherwise)."""
+    from . import checkpoint as ckpt
+
+    out = real_out(out)
+    if not resume:
+        check_run_folder(out, force)
+        return None
+    manifest = ckpt.load_manifest(out, RUN_CSV_FILES)  # validated, nothing touched
+    check_resumed_case(out, manifest, case, resumed_with)
+    _check_run_files(out)
+    _check_csv_headers(out)
+    return manifest
 
 
 def _check_run_files(out: Path) -> None:
@@ -924,15 +938,32 @@ def run_command(args) -> int:
         # only REVs are farmed: N ranks would run N copies into the same directory
         raise ValueError(f"material.kind = {case['material']['kind']!r} runs in one process; "
                          f"launch it without mpiexec (only kind = 'rev' uses MPI ranks)")
+    resume = args.resume is not None and not restart
     if comm is not None and comm.Get_rank() != 0:
         # a worker rank: hold a block of REVs and serve rank 0 until it says stop; signals
         # are rank 0's business (it checkpoints, with the workers' help, then stops them)
         import signal
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, signal.SIG_IGN)
-        _, material, *_ = build(case)
-        material.farm.serve()
+        refused = comm.bcast(None, root=0)  # rank 0's verdict on the folder
+        if refused:
+            return refused  # rank 0 reports it, once
+        try:
+            _, material, *_ = build(case)
+            material.farm.serve()
+        except BaseException as exc:  # noqa: BLE001 - a worker never returns with it
+            _worker_failed(comm, exc, getattr(args, "debug", False))
         return 0
+    if comm is not None:
+        # rank 0 alone writes the folder: it checks it before any rank builds a REV and
+        # tells the workers, so that a refusal is one line and no MPI_Abort
+        try:
+            check_before_writing(case, out, args.force or restart, resume, changed)
+        except BaseException as exc:
+            from .cli import _describe
+            comm.bcast(_describe(exc)[1], root=0)
+            raise
+        comm.bcast(0, root=0)
     if restart:
         print(f"--resume {out}: no checkpoint yet (the run stopped before its first one, "
               f"e.g. during its step-0 evaluation{_lost_steps(out)}): starting it again "
@@ -942,7 +973,7 @@ def run_command(args) -> int:
                           progress=None if args.quiet else sys.stdout,
                           checkpoint_every=args.checkpoint_every,
                           checkpoint_seconds=args.checkpoint_seconds,
-                          resume=args.resume is not None and not restart, signals=True,
+                          resume=resume, signals=True,
                           resumed_with=changed,
                           memory_share=share)
     except BaseException as exc:
@@ -957,7 +988,7 @@ def run_command(args) -> int:
             print(f"fe2dem: continue with: fe2dem run --resume {out}", file=sys.stderr,
                   flush=True)
         sys.stderr.flush()
-        comm.Abort(code)
+        _abort(comm, code)
     from fem import step_summary
     books = step_summary(result.steps)
     if books["accepted_steps"]:
@@ -970,6 +1001,40 @@ def run_command(args) -> int:
         print(f"fe2dem: continue with: fe2dem run --resume {out}", file=sys.stderr)
         return 128 + int(result.signal) if result.signal else 1
     return 0 if result.completed else 1
+
+
+#: seconds a worker rank that failed waits for rank 0 to report and end the run (rank 0
+#: fails alike: building the REVs is collective, its errors reach every rank) before it
+#: reports its own error and ends the run itself
+WORKER_GRACE = 30.0
+
+
+def _abort(comm, code: int):
+    """End every rank with ``code``; never returns (MPI_Abort may return before the
+    launcher has ended this process: nothing may run after it)."""
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        comm.Abort(code)
+    finally:
+        os._exit(code)
+
+
+def _worker_failed(comm, exc: BaseException, debug: bool = False):
+    """A worker rank's exception: rank 0 has the same one (the case is validated alike
+    on every rank, the REV preparation's errors are gathered to every rank) and reports
+    it once, then ends every rank; should it not within :data:`WORKER_GRACE` seconds,
+    this rank reports its own and ends the run. Never returns."""
+    from .cli import _describe, _error_line
+    deadline = time.monotonic() + WORKER_GRACE
+    while time.monotonic() < deadline:
+        time.sleep(0.05)
+    message, code = _describe(exc)
+    _error_line(f"rank {comm.Get_rank()}: {message}")
+    if debug:
+        import traceback
+        traceback.print_exception(exc)
+    _abort(comm, code)
 
 
 def _count(text: str) -> int:
