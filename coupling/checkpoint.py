@@ -678,6 +678,23 @@ class Checkpointer:
             return f"{signal.Signals(self.signal).name} ({where})"
         return None
 
+    def _remove_step_files(self, step: int) -> None:
+        """Delete the files of a checkpoint of ``step`` whose manifest was not written
+        (the last manifest written names none of them: its step is an earlier one)."""
+        if step == self.last_step:
+            return
+        tag = re.compile(rf"^(fe|material|rev)_s{step:06d}(_g\d+-\d+)?\.npz$")
+        try:
+            names = os.listdir(self.dir)
+        except OSError:
+            return
+        for name in names:
+            if tag.match(name):
+                try:
+                    os.unlink(self.dir / name)
+                except OSError:
+                    pass
+
     def _output_entry(self, name: str) -> dict:
         """{size, rows, sha256} of output ``name`` now (the bytes written so far)."""
         path = self.out / name
@@ -697,24 +714,29 @@ class Checkpointer:
 
     def write(self, controller: dict) -> None:
         step = int(controller["step"])
-        material = save_material(self.material, self.dir, step)
-        fe = f"fe_s{step:06d}.npz"
-        arrays = {"u": np.asarray(controller["u"], dtype=np.float64)}
-        if controller.get("u_previous") is not None:
-            arrays["u_previous"] = np.asarray(controller["u_previous"], dtype=np.float64)
-        atomic_savez(self.dir / fe, arrays)
-        outputs = {name: self._output_entry(name) for name in self.outputs}
-        manifest = {"format": FORMAT, "step": step, "time": controller["time"],
-                    "increment": controller["increment"], "reason": controller["reason"],
-                    "n_points": self.n_points, "fe": fe, "material": material,
-                    "outputs": outputs, "xdmf_steps": step + 1 if self.xdmf else 0,
-                    "records": controller["records"], "case": self.case}
-        for value in (manifest["time"], manifest["increment"]):
+        for key in ("time", "increment"):  # refused before any file is written
+            value = controller[key]
             if not math.isfinite(value):
-                raise ValueError(f"checkpoint: non-finite controller state {value!r}")
-        manifest = _canonical(manifest)  # the digest is of what a reader will parse
-        manifest["digest"] = manifest_digest(manifest)
-        _atomic_text(self.dir / MANIFEST, json.dumps(manifest) + "\n")
+                raise ValueError(f"checkpoint: non-finite controller state {key} = {value!r}")
+        try:
+            material = save_material(self.material, self.dir, step)
+            fe = f"fe_s{step:06d}.npz"
+            arrays = {"u": np.asarray(controller["u"], dtype=np.float64)}
+            if controller.get("u_previous") is not None:
+                arrays["u_previous"] = np.asarray(controller["u_previous"], dtype=np.float64)
+            atomic_savez(self.dir / fe, arrays)
+            outputs = {name: self._output_entry(name) for name in self.outputs}
+            manifest = {"format": FORMAT, "step": step, "time": controller["time"],
+                        "increment": controller["increment"], "reason": controller["reason"],
+                        "n_points": self.n_points, "fe": fe, "material": material,
+                        "outputs": outputs, "xdmf_steps": step + 1 if self.xdmf else 0,
+                        "records": controller["records"], "case": self.case}
+            manifest = _canonical(manifest)  # the digest is of what a reader will parse
+            manifest["digest"] = manifest_digest(manifest)
+            _atomic_text(self.dir / MANIFEST, json.dumps(manifest) + "\n")
+        except BaseException:
+            self._remove_step_files(step)  # no orphans of a checkpoint never written
+            raise
         keep = {MANIFEST, fe, *_files_of(material)}
         for p in self.dir.iterdir():  # older checkpoints and temporaries of killed writes
             if p.name not in keep:

@@ -9,7 +9,9 @@ the minimum increment that fails stops the run with ``completed = False`` and th
 after the observers have seen every committed step. After a converged attempt, a material
 whose ``suggested_step_factor`` is < 1 gets the step redone with that fraction (not below
 the minimum increment). After ``easy_iterations`` or fewer iterations the increment grows
-by ``grow_factor`` up to ``max_increment``. With ``grow_after`` = K > 0 it also grows after
+by ``grow_factor`` up to ``max_increment``, and never past the program's largest span
+between two consecutive targets (every attempt is clipped at its target by then: the
+bound changes no step, it keeps the increment finite over many targets). With ``grow_after`` = K > 0 it also grows after
 K consecutive steps committed without a cut at the same increment, however many iterations
 they took and whatever their reason (a run past its peak, whose steps are never "easy",
 otherwise keeps the smallest increment a cut ever gave it); the K steps are read from the
@@ -575,6 +577,10 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
 
     end = program.duration
     tiny = 1e-12 * max(end, steps.min_increment)
+    # the increment never grows past the program's largest span between two knots: every
+    # attempt is clipped at the next knot already (knot - t <= span), so this changes no
+    # step, only keeps the nominal increment finite (it grew to inf over many targets)
+    span = max(float(np.max(np.diff(program.knots[0]))), steps.min_increment)
     while t < end - tiny:
         if step >= steps.max_steps:
             return RunResult(False, reason, f"stopped: max_steps = {steps.max_steps} reached "
@@ -684,7 +690,7 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
         easy = result.iterations <= steps.easy_iterations and cuts == 0 and not stalled
         if easy or (steps.grow_after and increment < steps.max_increment and
                     calm_steps(records, increment, steps.grow_after) >= steps.grow_after):
-            increment = min(increment * steps.grow_factor, steps.max_increment)
+            increment = min(increment * steps.grow_factor, steps.max_increment, span)
         stop = None
         if any(getattr(obs, "on_commit", None) is not None for obs in observers):
             ctrl = controller_state(step, t, increment, reason, u, records, u_previous)

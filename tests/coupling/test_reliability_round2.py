@@ -143,3 +143,92 @@ def test_a_worker_that_fails_alone_reports_it_and_ends_the_run(tmp_path):
     lines = fe2dem_lines(proc.stderr)
     assert len(lines) == 1 and "rank 1: RuntimeError: injected on rank 1 only" in lines[0], \
         proc.stderr
+
+
+# --- item 17: the increment is bounded by the program's largest span -----------------------
+
+def many_targets(tmp_path, n: int, grow="100.0", figures=False) -> Path:
+    """The elastic case with n alternating targets (-1 %, -0.5 %), growing ×100 per easy
+    step, no max_increment: the nominal increment passed 1e308 after ~155 steps."""
+    text = ELASTIC.read_text().replace(
+        "axial_strain = [-0.01, -0.005]",
+        "axial_strain = [" + ", ".join(["-0.01", "-0.005"] * (n // 2)) + "]")
+    assert text != ELASTIC.read_text()
+    text += f"grow_factor = {grow}\n"
+    if not figures:
+        text += "\n[output]\nxdmf = false\nfigures = false\n"
+    path = tmp_path / "many.toml"
+    path.write_text(text)
+    return path
+
+
+def test_a_valid_case_of_many_targets_runs_to_its_end_with_a_finite_increment(tmp_path):
+    """Was: 'fe2dem: error: checkpoint: non-finite controller state inf' (exit 2) at the
+    checkpoint of step 160, fe_s000160.npz / material_s000160.npz left behind."""
+    import json
+    case, out = many_targets(tmp_path, 160), tmp_path / "out"
+    proc = cli(["run", str(case), "--out", str(out), "--quiet"])
+    assert proc.returncode == 0, proc.stderr
+    assert "completed: 161 steps" in proc.stdout
+    m = json.loads((out / "checkpoint" / "manifest.json").read_text())
+    assert m["step"] == 160 and m["increment"] == 0.01  # the first span, 0 -> -1 %
+    assert sorted(os.listdir(out / "checkpoint")) == [
+        "fe_s000160.npz", "manifest.json", "material_s000160.npz"]
+
+
+def test_the_span_bound_changes_no_step_and_keeps_every_increment_finite():
+    """Every attempt is clipped at its target already once the increment passes the span:
+    the steps are the program's knots, one per target, and the controller's increment
+    (what a checkpoint records) stays at the largest span."""
+    from fem import (ElasticParams, LinearElastic, LoadProgram, NewtonOptions, StepOptions,
+                     biaxial_mesh, biaxial_problem, run_steps)
+    problem = biaxial_problem(biaxial_mesh(0.05, 0.1, 2, 4), "Q1", 20e6, "smooth")
+    material = LinearElastic(ElasticParams(1e9, 0.25), problem.n_points,
+                             initial_stress=[-20e6, -20e6, 0.0])
+    program = LoadProgram([-0.01, -0.005] * 100)
+
+    class Controller:
+        increments = []
+
+        def on_commit(self, controller):
+            self.increments.append(controller["increment"])
+
+    seen = Controller()
+    result = run_steps(problem, material, program, StepOptions(2.5e-3, 1e-6, grow_factor=100.0),
+                       NewtonOptions(), [seen])
+    assert result.completed
+    assert max(seen.increments) == 0.01 and all(v > 0 for v in seen.increments)
+    times, loads = program.knots
+    steps = result.steps[1:]
+    assert [r["load"] for r in steps[:2]] == [-0.0025, -0.01]  # x100: clipped at -1 %
+    assert [r["load"] for r in steps[2:]] == list(loads[2:])  # one step per target, exactly
+    assert [r["time"] for r in steps[1:]] == pytest.approx(list(times[1:]), rel=1e-12)
+
+
+def test_a_refused_checkpoint_leaves_no_file_behind(tmp_path, monkeypatch):
+    """A non-finite controller state is refused before any file is written; a write that
+    fails before its manifest removes the files it wrote; the previous checkpoint stands."""
+    import numpy as np
+
+    from coupling import checkpoint as ckpt
+    from fem import ElasticParams, LinearElastic
+
+    material = LinearElastic(ElasticParams(1e9, 0.25), 4)
+    writer = ckpt.Checkpointer(tmp_path, material, 1, signals=False)
+
+    def controller(step, increment=1e-3):
+        return {"step": step, "time": 0.1 * step, "increment": increment,
+                "reason": "CONVERGED_ATOL", "u": np.zeros(6), "records": []}
+
+    writer.write(controller(3))
+    before = snapshot(tmp_path)
+    with pytest.raises(ValueError, match="non-finite controller state increment = inf"):
+        writer.write(controller(4, increment=float("inf")))
+    assert snapshot(tmp_path) == before
+
+    def full_disk(path, text):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(ckpt, "_atomic_text", full_disk)
+    with pytest.raises(OSError):
+        writer.write(controller(5))
+    assert snapshot(tmp_path) == before
