@@ -71,10 +71,9 @@ BLOCK = 64
 _G_D, _G_DIST2, _G_RI, _G_RJ, _G_DV, _G_WI, _G_WJ, _G_TANG = 0, 3, 4, 5, 6, 9, 12, 15
 _N_GIN = 18
 # rows of a block's outputs (Scratch.gout): force on i (3), tangential force (3), torque on
-# i (3), on j (3), normal n (3), Fn, capped (1.0 where the Coulomb cap held), the normal
-# stiffness dFn/dδ
-_O_F, _O_T, _O_TI, _O_TJ, _O_N, _O_FN, _O_CAPPED, _O_KN = 0, 3, 6, 9, 12, 15, 16, 17
-_N_GOUT = 18
+# i (3), on j (3), normal n (3), Fn, capped (1.0 where the Coulomb cap held)
+_O_F, _O_T, _O_TI, _O_TJ, _O_N, _O_FN, _O_CAPPED = 0, 3, 6, 9, 12, 15, 16
+_N_GOUT = 17
 
 # the same for the intact bonds (:func:`_bond_block`). Inputs (Scratch.bin): reduced
 # difference s_j − s_i (3), r_i, r_j, reference distance, v_j − v_i (3), ω_i (3), ω_j (3),
@@ -219,7 +218,7 @@ def _contact_block(law, lc, gin, gout):
         rad_j = gin[_G_RJ * BLOCK + k]
         overlap = (rad_i + rad_j) - dist
         fn = normal_force(law, overlap, rad_i, rad_j)
-        kn, kt = stiffness(law, overlap, rad_i, rad_j)
+        kt = stiffness(law, overlap, rad_i, rad_j)[1]
         ri = rad_i - 0.5 * overlap
         rj = rad_j - 0.5 * overlap
         v0, v1, v2, vn, twist = _relative_velocity(
@@ -249,7 +248,6 @@ def _contact_block(law, lc, gin, gout):
         gout[(_O_N + 2) * BLOCK + k] = n2
         gout[_O_FN * BLOCK + k] = fn
         gout[_O_CAPPED * BLOCK + k] = 1.0 if capped else 0.0
-        gout[_O_KN * BLOCK + k] = kn
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -582,9 +580,14 @@ def step_forces(law, particles, h, vgrad, contacts, bonds, out, work, need_stres
                         gout[(_O_TJ + 0) * BLOCK + k], gout[(_O_TJ + 1) * BLOCK + k],
                         gout[(_O_TJ + 2) * BLOCK + k])
             if need_stress:
+                # the normal stiffness at the block's overlap (same bits); a constant for
+                # the linear law, whose kernel then computes no overlap here
+                rad_i = radius[i]
+                rad_j = radius[j]
+                kn = stiffness(law, (rad_i + rad_j) - np.sqrt(geom[q, 3]), rad_i, rad_j)[0]
                 acc = _love_weber(acc, f0, f1, f2, geom[q, 0], geom[q, 1], geom[q, 2],
                                   gout[(_O_N + 0) * BLOCK + k], gout[(_O_N + 1) * BLOCK + k],
-                                  gout[(_O_N + 2) * BLOCK + k], gout[_O_KN * BLOCK + k])
+                                  gout[(_O_N + 2) * BLOCK + k], kn)
             if need_sums:
                 fn = gout[_O_FN * BLOCK + k]
                 t0 = tang[c, 0]
