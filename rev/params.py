@@ -72,7 +72,7 @@ class ParticleParams(_Params):
 
 
 #: the contact laws, each a module of :mod:`rev.contact` (the interface is described there)
-CONTACT_LAWS = ("linear",)
+CONTACT_LAWS = ("linear", "hertz_mindlin")
 
 
 @dataclass(frozen=True)
@@ -80,21 +80,32 @@ class ContactParams(_Params):
     """Granular-frictional part of the contact law: which law, its parameters, Coulomb.
 
     ``law = "linear"`` (:mod:`rev.contact.linear`): Fn = Kn·δ, tangential spring Kt.
+    ``law = "hertz_mindlin"`` (:mod:`rev.contact.hertz_mindlin`): Fn = (4/3)E*·sqrt(R*)·δ^{3/2},
+    tangential spring 8G*·sqrt(R*·δ), E* and G* from the grains' ``young_modulus`` and
+    ``poisson_ratio``; its time step is set by the stiffness at δ = ``dt_overlap``·R*.
+    Every field is checked whichever the law; a law reads only its own.
     """
 
     kn: float = 1e7        # normal stiffness Kn [N/m] (linear law)
     kt: float = 1e7        # tangential stiffness Kt [N/m] (linear law)
     friction: float = 0.5  # Coulomb coefficient μ [-]
     law: str = "linear"    # one of CONTACT_LAWS
+    young_modulus: float = 70e9  # E of the grains [Pa] (Hertz–Mindlin)
+    poisson_ratio: float = 0.25  # ν of the grains [-] (Hertz–Mindlin)
+    dt_overlap: float = 0.05     # δ/R* of the stiffness that sets dt [-] (Hertz–Mindlin)
 
     def __post_init__(self):
         _check("law", self.law, isinstance(self.law, str) and self.law in CONTACT_LAWS,
                f"one of {', '.join(repr(name) for name in CONTACT_LAWS)}")
-        for name in ("kn", "kt", "friction"):
+        for name in ("kn", "kt", "friction", "young_modulus", "poisson_ratio", "dt_overlap"):
             _finite(name, getattr(self, name))
         _check("kn", self.kn, self.kn > 0, "> 0 N/m")
         _check("kt", self.kt, self.kt >= 0, ">= 0 N/m")
         _check("friction", self.friction, self.friction >= 0, ">= 0")
+        _check("young_modulus", self.young_modulus, self.young_modulus > 0, "> 0 Pa")
+        _check("poisson_ratio", self.poisson_ratio, -1 < self.poisson_ratio <= 0.5,
+               "in (-1, 0.5]")
+        _check("dt_overlap", self.dt_overlap, 0 < self.dt_overlap <= 1, "in (0, 1]")
 
 
 @dataclass(frozen=True)

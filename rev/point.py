@@ -62,11 +62,15 @@ class RevParams:
     radius_min: float = 250e-6       # [m]
     radius_max: float = 350e-6       # [m]
     density: float = 2700.0          # [kg/m^3]
-    # the contact law, one of rev.params.CONTACT_LAWS: "linear" (Fn = kn·δ, spring kt)
+    # the contact law, one of rev.params.CONTACT_LAWS: "linear" (Fn = kn·δ, spring kt) or
+    # "hertz_mindlin" (Fn = 4/3 E* sqrt(R*) δ^1.5, spring 8 G* sqrt(R* δ); rev.params)
     contact_law: str = "linear"
     kn: float = 1e7                  # contact normal stiffness [N/m] (linear law)
     kt: float = 1e7                  # contact tangential stiffness [N/m] (linear law)
     friction: float = 0.5            # μ
+    young_modulus: float = 70e9      # grains' E [Pa] (Hertz–Mindlin)
+    poisson_ratio: float = 0.25      # grains' ν, in (-1, 0.5] (Hertz–Mindlin)
+    dt_overlap: float = 0.05         # δ/R* whose stiffness sets dt, in (0, 1] (Hertz–Mindlin)
     bonds: bool = True
     kn_coh: float = 1e7              # [N/m]
     kt_coh: float = 1e7              # [N/m]
@@ -150,7 +154,8 @@ class RevParams:
         particles = ParticleParams(n_particles=self.particles, radius_min=self.radius_min,
                                    radius_max=self.radius_max, density=self.density)
         contact = ContactParams(kn=self.kn, kt=self.kt, friction=self.friction,
-                                law=self.contact_law)
+                                law=self.contact_law, young_modulus=self.young_modulus,
+                                poisson_ratio=self.poisson_ratio, dt_overlap=self.dt_overlap)
         try:
             bonds = BondParams(enabled=self.bonds, kn=self.kn_coh, kt=self.kt_coh,
                                delta_n0=self.delta_n0, delta_t0=self.delta_t0,
