@@ -398,8 +398,7 @@ def validate_manifest(out, manifest, outputs=None) -> dict:
         raise ValueError(f"'material' kind {material.get('kind')!r} is not 'state_dict' or "
                          f"'rev_blocks'")
     for path, keys in files:
-        if not path.is_file():
-            raise ValueError(f"checkpoint file {path.name} is missing")
+        os.close(open_regular(path, f"checkpoint file {path.name}"))  # a FIFO: named
         _check_npz(path, keys)
     if not isinstance(manifest["case"], dict):
         raise ValueError(f"'case' = {manifest['case']!r} is not the case the run ran")

@@ -6,7 +6,9 @@ refused (cut) attempts stacked and hatched) and ``residuals.png`` (the relative 
 of every Newton iterate, from ``newton.csv``), one colour per run, each labelled with its
 case name, folder and key parameters.
 
-Every ``DIR`` must be a run folder (a ``steps.csv`` of step records); ``FIG_DIR`` must be
+Every ``DIR`` must be a run folder (a ``steps.csv`` of step records; each record file and
+``case.toml`` a regular file, or absent where an early fe2dem wrote none: a FIFO, a
+device or a folder in its place is an error naming it, never opened); ``FIG_DIR`` must be
 new or empty, or ``--force`` (only the figures of the same names are replaced), and may
 not be one of the runs. All of it is checked before anything is written: a refused call
 leaves no folder behind, and a failure while drawing removes what it created.

@@ -883,8 +883,13 @@ def run_command(args) -> int:
             raise ValueError(f"--resume {out} writes into {out}; --out {args.out} differs")
         if not out.is_dir():
             raise ValueError(f"--resume {out}: no such run folder")
-        if not (out / "case.toml").is_file():
-            raise ValueError(f"--resume {out}: {out / 'case.toml'} does not exist")
+        try:
+            mode = os.lstat(out / "case.toml").st_mode
+        except FileNotFoundError:
+            raise ValueError(f"--resume {out}: {out / 'case.toml'} does not exist") from None
+        if not stat.S_ISREG(mode):  # never opened: a FIFO would block
+            raise ValueError(f"--resume {out}: {out / 'case.toml'} is {_kind(mode)}, not "
+                             f"the regular file fe2dem wrote there; nothing was changed")
         case = own_case = load_case(out / "case.toml")
         if args.with_case is not None:
             new_case = load_case(args.with_case)

@@ -44,8 +44,44 @@ def _number(text):
         return text
 
 
-def _read_csv(path: Path) -> list[dict]:
-    with open(path, newline="") as fh:
+def _open_record(path: Path, missing_ok: bool = True):
+    """A text file object of the record file ``path`` (a regular file, or a link to one),
+    None if it is absent and ``missing_ok``. Never blocks: a FIFO, a device or a folder in
+    its place is a ValueError naming it (checked before it is opened, which is
+    non-blocking, and again on the open file)."""
+    import os
+    import stat
+
+    from coupling.checkpoint import _kind
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        if missing_ok and not os.path.lexists(path):
+            return None
+        raise ValueError(f"{path} is missing (or a broken link)") from None
+    except OSError as exc:
+        raise ValueError(f"{path}: {exc.strerror or exc}") from None
+    why = f"{path} is {_kind(st.st_mode)}, not a regular file (a run folder's files are " \
+          f"regular files: put the run's own back, or leave that folder out)"
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(why)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as exc:
+        raise ValueError(f"{path}: {exc.strerror or exc}") from None
+    now = os.fstat(fd)
+    if not stat.S_ISREG(now.st_mode):
+        os.close(fd)
+        raise ValueError(why)
+    return open(fd, newline="", encoding="utf-8")
+
+
+def _read_csv(path: Path, missing_ok: bool = False) -> list[dict]:
+    """The rows of CSV file ``path`` (a regular file; [] if absent and ``missing_ok``)."""
+    fh = _open_record(path, missing_ok)
+    if fh is None:
+        return []
+    with fh:
         return [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(fh)]
 
 
@@ -82,15 +118,18 @@ class Run:
 
 def read_run(folder) -> Run:
     """The records of run folder ``folder``; ValueError if it is not one (no
-    ``steps.csv``, or one that cannot be read as a run's)."""
+    ``steps.csv``, or one that cannot be read as a run's), or if one of its files is not
+    a regular file (:func:`_open_record`: a FIFO is named, never opened)."""
     folder = Path(folder)
     if not folder.is_dir():
         raise ValueError(f"{folder} is not a run folder (no such folder)")
     path = folder / "steps.csv"
-    if not path.is_file():
+    if not path.exists() and not path.is_symlink():
         raise ValueError(f"{folder} is not a run folder (no steps.csv)")
     try:
         steps = _read_csv(path)
+    except ValueError as exc:  # a FIFO, a folder, a device: named, never opened
+        raise ValueError(f"{folder} is not a run folder: {exc}") from None
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise ValueError(f"{folder} is not a run folder ({path} cannot be read: {exc})") from None
     needed = ("step", "axial_strain", "top_reaction", "iterations", "cuts", "reason")
@@ -101,15 +140,19 @@ def read_run(folder) -> Run:
         raise ValueError(f"{folder} is not a run folder ({path} holds no step records with "
                          f"the columns {', '.join(needed)})")
     tables = {}
-    for name in ("attempts", "newton"):
+    for name in ("attempts", "newton"):  # absent in a run of an early fe2dem: []
         try:
-            tables[name] = _read_csv(folder / f"{name}.csv")
+            tables[name] = _read_csv(folder / f"{name}.csv", missing_ok=True)
         except (OSError, UnicodeDecodeError, csv.Error):
             tables[name] = []
-    try:
-        case = tomllib.loads((folder / "case.toml").read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-        case = {}
+    case = {}
+    fh = _open_record(folder / "case.toml")  # a FIFO is an error, never a hang
+    if fh is not None:
+        try:
+            with fh:
+                case = tomllib.loads(fh.read(1 << 20))
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+            case = {}
     return Run(folder, steps, tables["attempts"], tables["newton"], case)
 
 

@@ -232,3 +232,81 @@ def test_a_refused_checkpoint_leaves_no_file_behind(tmp_path, monkeypatch):
     with pytest.raises(OSError):
         writer.write(controller(5))
     assert snapshot(tmp_path) == before
+
+
+# --- item 5: a FIFO in place of any file fe2dem reads is an error, never a hang ----------
+
+@pytest.fixture(scope="module")
+def killed_softening(tmp_path_factory):
+    """A softening run checkpointed at step 6, its summary removed (a killed run)."""
+    root = tmp_path_factory.mktemp("round2-killed")
+    proc = cli(["run", str(SOFTENING), "--out", str(root / "run"), "--checkpoint-every", "3",
+                "--quiet"])
+    assert proc.returncode == 0, proc.stderr
+    (root / "run" / "summary.json").unlink()
+    return root / "run"
+
+
+def fifo_copy(run: Path, tmp_path: Path, name: str) -> Path:
+    import shutil
+    out = tmp_path / "run"
+    shutil.copytree(run, out, symlinks=True)
+    (out / name).unlink(missing_ok=True)
+    os.mkfifo(out / name)
+    return out
+
+
+@pytest.mark.parametrize("name", ["steps.csv", "newton.csv", "attempts.csv", "case.toml"])
+def test_compare_refuses_a_fifo_in_a_run_folder_naming_it(name, killed_softening, tmp_path):
+    """Was: compare blocked forever opening the FIFO (newton.csv, attempts.csv,
+    case.toml)."""
+    out = fifo_copy(killed_softening, tmp_path, name)
+    before = snapshot(tmp_path)
+    proc = cli(["compare", str(out), "--out", str(tmp_path / "figs"), "--quiet"], timeout=30)
+    one_error(proc.returncode, proc.stderr, f"{out / name} is a FIFO, not a regular file")
+    assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("kind", ["folder", "dangling link"])
+def test_compare_refuses_a_record_that_is_a_folder_or_a_dangling_link(kind, killed_softening,
+                                                                       tmp_path, capsys):
+    import shutil
+    out = tmp_path / "run"
+    shutil.copytree(killed_softening, out, symlinks=True)
+    (out / "newton.csv").unlink()
+    if kind == "folder":
+        (out / "newton.csv").mkdir()
+    else:
+        (out / "newton.csv").symlink_to("nowhere.csv")
+    code, err = fe2dem(["compare", str(out), "--out", str(tmp_path / "figs"), "--quiet"],
+                       capsys)
+    one_error(code, err, str(out / "newton.csv"),
+              "a folder, not a regular file" if kind == "folder" else "broken link")
+    assert not (tmp_path / "figs").exists()
+
+
+def test_compare_reads_a_folder_without_attempts_or_newton_and_a_linked_record(
+        killed_softening, tmp_path, capsys):
+    """Absent records of an early fe2dem are still no error; a link to a regular file is
+    read (compare writes nothing into the run folder)."""
+    import shutil
+    out = tmp_path / "run"
+    shutil.copytree(killed_softening, out, symlinks=True)
+    (out / "attempts.csv").unlink()
+    os.rename(out / "newton.csv", tmp_path / "newton.csv")
+    (out / "newton.csv").symlink_to(tmp_path / "newton.csv")
+    from coupling.figures import read_run
+    run = read_run(out)
+    assert run.attempts == [] and len(run.newton) > 0 and run.case["name"] == "biaxial_softening"
+
+
+@pytest.mark.parametrize("name", ["summary.json", "case.toml", "steps.csv", "newton.csv",
+                                  "attempts.csv", "fields.h5", "fields.xdmf",
+                                  "checkpoint/manifest.json", "checkpoint/fe_s000006.npz",
+                                  "checkpoint/material_s000006.npz"])
+def test_resume_refuses_a_fifo_in_place_of_any_file_it_reads(name, killed_softening, tmp_path):
+    out = fifo_copy(killed_softening, tmp_path, name)
+    before = snapshot(tmp_path)
+    proc = cli(["run", "--resume", str(out), "--quiet"], timeout=30)
+    one_error(proc.returncode, proc.stderr, Path(name).name, "FIFO", "not")
+    assert snapshot(tmp_path) == before
