@@ -143,15 +143,26 @@ def check_range(where: str, value, spec) -> None:
                          f"{_range_text(lo, hi, lo_open, hi_open, unit)}")
 
 
-def _number(where: str, value, want=float):
-    """``value`` as a finite float (or an int for ``want=int``); a bool is not a number."""
+def _number(where: str, value, want=float, spec=None):
+    """``value`` as a finite float (or an int for ``want=int``); a bool is not a number.
+    ``spec``: the key's range (:data:`RANGES`), named when an integer is too large to be
+    a float."""
     if want is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ValueError(f"{where} must be an integer, got {value!r}")
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"{where} must be a number, got {value!r}")
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:  # an integer of hundreds of digits
+        try:
+            digits = len(str(abs(value)))
+        except ValueError:  # more digits than Python converts
+            digits = int(value.bit_length() * math.log10(2)) + 1
+        valid = f"valid is {_range_text(*spec)}" if spec else "valid is a finite number"
+        raise ValueError(f"{where} = an integer of {digits} digits is out of range: "
+                         f"{valid}") from None
     if math.isnan(value):
         raise ValueError(f"{where} = nan is not a number (valid: a finite number)")
     return value
@@ -162,7 +173,7 @@ def _check_type(section: str, key: str, value):
     where = f"'{section}.{key}'"
     spec = RANGES.get(key)
     if want in (float, int):
-        value = _number(where, value, want)
+        value = _number(where, value, want, spec)
         if want is float and math.isinf(value) and not (spec and math.isinf(spec[1])
                                                         and value > 0):
             raise ValueError(f"{where} = {value!r} is out of range: valid is a finite number")
@@ -176,7 +187,7 @@ def _check_type(section: str, key: str, value):
             raise ValueError(f"{where} has {len(value)} entries: valid is at most 10000")
         out = []
         for i, v in enumerate(value):
-            v = _number(f"{where}[{i}]", v)
+            v = _number(f"{where}[{i}]", v, float, spec)
             if spec:
                 check_range(f"{where}[{i}]", v, spec)
             out.append(v)
@@ -230,7 +241,8 @@ def _resolve_material(material: dict) -> dict:
         want = fields[key].type if isinstance(fields[key].type, str) else \
             getattr(fields[key].type, "__name__", "")
         if want in ("float", "int"):
-            value = _number(where, value, float if want == "float" else int)
+            value = _number(where, value, float if want == "float" else int,
+                            MATERIAL_RANGES.get(key))
             if want == "float" and math.isinf(value):
                 raise ValueError(f"{where} = {value!r} is out of range: valid is a finite number")
             if key in MATERIAL_RANGES:
@@ -326,7 +338,11 @@ def load_case(path, extra_materials=None) -> dict:
     text = read_text(path)
     try:
         raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except RecursionError:
+        raise ValueError(f"{path}: not a case: its arrays or tables are nested too deeply "
+                         f"to be read (a case nests them two levels at most: [table] and "
+                         f"key = [numbers]); remove the nesting") from None
+    except ValueError as exc:  # TOMLDecodeError, an integer of over 4300 digits
         raise ValueError(f"{path}: not valid TOML: {exc}") from None
     try:
         return resolve_case(raw, extra_materials)

@@ -154,11 +154,44 @@ def save_material(material, directory, tag: int) -> dict:
     return {"kind": "state_dict", "file": name}
 
 
+def _check_state(path: Path, state: dict, expected: dict) -> None:
+    """``state`` (read from ``path``) has the arrays of ``expected`` (the state_dict() of
+    the freshly built material): the same names, shapes and dtypes; ValueError naming the
+    first difference."""
+    lacks = sorted(set(expected) - set(state))
+    extra = sorted(set(state) - set(expected))
+    if lacks or extra:
+        raise ValueError(f"checkpoint file {path} does not hold this material's state: "
+                         f"it lacks {', '.join(lacks) or 'nothing'} and holds "
+                         f"{', '.join(extra) or 'nothing'} besides")
+    for key, want in expected.items():
+        want, got = np.asarray(want), state[key]
+        if got.shape != want.shape or got.dtype != want.dtype:
+            raise ValueError(f"checkpoint file {path}: '{key}' is {got.dtype} {got.shape}, "
+                             f"this material's is {want.dtype} {want.shape}")
+        if np.issubdtype(got.dtype, np.floating) and np.all(np.isfinite(want)) \
+                and not np.all(np.isfinite(got)):
+            raise ValueError(f"checkpoint file {path}: '{key}' holds non-finite values")
+
+
 def load_material(material, directory, description: dict) -> None:
+    """Restore ``material`` from the files of ``description`` (:func:`save_material`).
+    ValueError naming the file if it does not hold this material's state (other arrays,
+    shapes or dtypes: a damaged or foreign file); nothing of the material changes then."""
     own = getattr(material, "load_checkpoint", None)
     if description.get("kind") == "state_dict":
-        with np.load(Path(directory) / description["file"], allow_pickle=False) as data:
-            material.load_state_dict({k: data[k] for k in data.files})
+        path = Path(directory) / description["file"]
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                state = {k: data[k] for k in data.files}
+        except (OSError, ValueError, EOFError, KeyError) as exc:  # not an .npz of arrays
+            raise ValueError(f"checkpoint file {path} cannot be read ({exc})") from None
+        _check_state(path, state, material.state_dict())
+        try:
+            material.load_state_dict(state)
+        except (KeyError, ValueError, TypeError, IndexError) as exc:
+            raise ValueError(f"checkpoint file {path} does not hold this material's state "
+                             f"({type(exc).__name__}: {exc})") from None
         return
     if own is None:
         raise ValueError(f"checkpoint: the material cannot read a {description.get('kind')!r} "
@@ -375,7 +408,11 @@ def validate_manifest(out, manifest, outputs=None) -> dict:
         raise ValueError(f"'material' = {material!r} is not a JSON object")
     files = [(fe, ("u",))]
     if material.get("kind") == "state_dict":
-        files.append((_inside(ckdir, material.get("file"), "'material.file'"), ()))
+        path = _inside(ckdir, material.get("file"), "'material.file'")
+        if path == fe:
+            raise ValueError(f"'material.file' {material.get('file')!r} is the FE file "
+                             f"('fe'), not the material's")
+        files.append((path, ()))
     elif material.get("kind") == "rev_blocks":
         blocks = material.get("blocks")
         if material.get("n_points") != n_points or not isinstance(blocks, list):

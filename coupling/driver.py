@@ -240,7 +240,7 @@ def run_marker(folder) -> dict | None:
         fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
         with os.fdopen(fd, "rb") as fh:
             marker = json.loads(fh.read(4097).decode("utf-8"))
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return None
     if not isinstance(marker, dict) or marker.get("fe2dem") != "run folder" \
             or not isinstance(marker.get("run_id"), str):
@@ -545,7 +545,13 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
             if start["u"].shape != (problem.assembler.n_dofs,):
                 raise ValueError(f"{where} the checkpoint has {start['u'].size} DOFs, the "
                                  f"case {problem.assembler.n_dofs}")
-            ckpt.load_material(material, ckpt.checkpoint_dir(out), manifest["material"])
+            try:
+                ckpt.load_material(material, ckpt.checkpoint_dir(out), manifest["material"])
+            except ValueError as exc:
+                raise ValueError(f"--resume {out}: {exc}: the checkpoint is damaged; "
+                                 f"nothing was changed (restore {ckpt.checkpoint_dir(out)} "
+                                 f"from a copy, or start the case again in a new folder)") \
+                    from None
             ckpt.truncate_outputs(out, manifest)  # only now is anything changed
             if resumed_with:  # --with: the case the steps after the checkpoint run under
                 previous = out / previous_case_name(manifest["step"])
@@ -789,7 +795,7 @@ def finished_run(out: Path) -> dict | None:
     path = out / "summary.json"
     try:
         summary = json.loads(_read_regular(path).decode("utf-8"))
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return None
     if not isinstance(summary, dict) or summary.get("interrupted") \
             or "completed" not in summary:

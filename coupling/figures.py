@@ -151,7 +151,7 @@ def read_run(folder) -> Run:
         try:
             with fh:
                 case = tomllib.loads(fh.read(1 << 20))
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        except (OSError, ValueError, RecursionError):  # UTF-8, TOML, nesting
             case = {}
     return Run(folder, steps, tables["attempts"], tables["newton"], case)
 

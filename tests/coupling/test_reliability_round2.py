@@ -310,3 +310,99 @@ def test_resume_refuses_a_fifo_in_place_of_any_file_it_reads(name, killed_soften
     proc = cli(["run", "--resume", str(out), "--quiet"], timeout=30)
     one_error(proc.returncode, proc.stderr, Path(name).name, "FIFO", "not")
     assert snapshot(tmp_path) == before
+
+
+# --- item 20: bad input is reported as bad input (exit 2), naming what to change ----------
+
+def edited_case(tmp_path, old: str, new: str, name="case.toml") -> Path:
+    text = ELASTIC.read_text()
+    assert old in text
+    path = tmp_path / name
+    path.write_text(text.replace(old, new))
+    return path
+
+
+@pytest.mark.parametrize("old, new, words", [
+    ("nx = 4", "nx = 4\n\n[deep]\nx = " + "[" * 100_000 + "]" * 100_000,
+     ["nested too deeply", "remove the nesting"]),
+    ("width = 0.05", "width = " + "9" * 400,
+     ["'mesh.width' = an integer of 400 digits is out of range", "[1e-09, 1000] m"]),
+    ("young_modulus = 1.0e9", "young_modulus = " + "9" * 400,
+     ["'material.young_modulus' = an integer of 400 digits", "Pa"]),
+    ("axial_strain = [-0.01, -0.005]", "axial_strain = [-0.01, -" + "9" * 400 + "]",
+     ["'loading.axial_strain'[1] = an integer of 400 digits", "[-1, 1]"]),
+    ("width = 0.05", "width = " + "9" * 5000, ["not valid TOML", "4300 digits"]),
+], ids=["nested 100000 deep", "400-digit width", "400-digit young_modulus",
+        "400-digit target", "5000-digit width"])
+def test_an_absurd_case_file_is_one_error_line_exit_2(old, new, words, tmp_path, capsys):
+    """Was: RecursionError / OverflowError, 'a failure inside fe2dem', exit 1."""
+    case = edited_case(tmp_path, old, new)
+    before = snapshot(tmp_path)
+    code, err = fe2dem(["run", str(case), "--out", str(tmp_path / "out"), "--quiet"], capsys)
+    one_error(code, err, str(case), *words)
+    assert snapshot(tmp_path) == before
+
+
+def test_the_overflow_guard_keeps_an_infinite_max_increment_and_large_integers():
+    import tomllib
+
+    from coupling.case import resolve_case
+    raw = tomllib.loads(ELASTIC.read_text())
+    raw["steps"]["max_increment"] = float("inf")
+    raw["mesh"]["nx"] = 10**400  # an integer key: its range names it
+    with pytest.raises(ValueError, match=r"'mesh.nx' = 9*1?0* is out of range"):
+        resolve_case(raw)
+    raw["mesh"]["nx"] = 4
+    assert resolve_case(raw)["steps"]["max_increment"] == float("inf")
+
+
+def damage_material(out: Path, how: str):
+    import json
+
+    import numpy as np
+
+    from coupling import checkpoint as ckpt
+    d = out / "checkpoint"
+    m = json.loads((d / "manifest.json").read_text())
+    path = d / m["material"]["file"]
+    with np.load(path) as z:
+        state = {k: z[k] for k in z.files}
+    if how == "material.file is the FE file":
+        m["material"]["file"] = m["fe"]
+        m["digest"] = ckpt.manifest_digest(m)  # a forger who recomputes the digest
+        (d / "manifest.json").write_text(json.dumps(m))
+        return
+    if how == "the FE file's arrays":
+        state = {"u": np.zeros(3)}
+    elif how == "float32 arrays":
+        state = {k: v.astype(np.float32) for k, v in state.items()}
+    elif how == "kappa cut short":
+        state["kappa"] = state["kappa"][:5]
+    elif how == "kappa nan":
+        state["kappa"] = np.full_like(state["kappa"], np.nan)
+    elif how == "object arrays":
+        state = {k: v.astype(object) for k, v in state.items()}
+    with open(path, "wb") as fh:
+        np.savez(fh, **state)
+
+
+@pytest.mark.parametrize("how, words", [
+    ("material.file is the FE file", ["'material.file'", "is the FE file"]),
+    ("the FE file's arrays", ["lacks initial_stress, kappa", "holds u"]),
+    ("float32 arrays", ["is float32", "this material's is float64"]),
+    ("kappa cut short", ["'kappa' is float64 (5,)"]),
+    ("kappa nan", ["'kappa' holds non-finite values"]),
+    ("object arrays", ["cannot be read"]),
+])
+def test_resume_refuses_a_material_checkpoint_that_is_not_the_materials(
+        how, words, killed_softening, tmp_path, capsys):
+    """Was: KeyError ('a failure inside fe2dem', exit 1), or for float32 arrays a resume
+    under silently rounded state."""
+    import shutil
+    out = tmp_path / "run"
+    shutil.copytree(killed_softening, out, symlinks=True)
+    damage_material(out, how)
+    before = snapshot(tmp_path)
+    code, err = fe2dem(["run", "--resume", str(out), "--quiet"], capsys)
+    one_error(code, err, f"--resume {out}", "checkpoint", *words)
+    assert snapshot(tmp_path) == before
