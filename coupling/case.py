@@ -32,7 +32,6 @@ any directory.
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import tomllib
@@ -118,7 +117,9 @@ RANGES = {
 }
 # upper bounds of material parameters the material classes leave open (SI)
 MATERIAL_RANGES = {
-    "young_modulus": (0.0, 1e13, True, False, "Pa"),
+    # a physical stiffness: 1 Pa (a gel is ~1 kPa); 5e-324 Pa was accepted and stopped
+    # the run with DIVERGED_LINEAR_SOLVE
+    "young_modulus": (1.0, 1e13, False, False, "Pa"),
     "particles": (8, 10_000_000, False, False, "spheres per REV"),
     "realizations": (1, 100_000, False, False, ""),
     "seed": (0, 2**32 - 1, False, False, ""),
@@ -197,10 +198,39 @@ def _check_type(section: str, key: str, value):
     return value
 
 
+#: Unicode categories never in a name: controls (C0, DEL, C1), format characters
+#: (zero-width spaces, direction marks; but the zero-width joiner of emoji sequences),
+#: line and paragraph separators (U+2028 splits a terminal line), surrogates
+_NAME_REFUSED_CATEGORIES = {"Cc": "a control character", "Cf": "an invisible format character",
+                            "Zl": "a line separator", "Zp": "a paragraph separator",
+                            "Cs": "a lone surrogate (not text)"}
+_ZWJ = "\u200d"  # joins emoji into one (a family, a flag): part of a visible name
+
+
+def _refused_character(name: str) -> str | None:
+    """Why a character of ``name`` is refused, naming it; None if none is."""
+    import unicodedata
+    for i, c in enumerate(name):
+        if c == _ZWJ:
+            continue
+        category = unicodedata.category(c)
+        if category in _NAME_REFUSED_CATEGORIES:
+            what = unicodedata.name(c, "") or ("DELETE" if c == "\x7f" else "")
+            label = f"U+{ord(c):04X}{' ' + what if what else ''}"
+            return f"{label} at position {i}, {_NAME_REFUSED_CATEGORIES[category]}"
+    return None
+
+
 def check_name(name) -> str:
-    """A case ``name`` is a folder name (the default ``runs/<name>``), never a path."""
+    """A case ``name`` is a folder name (the default ``runs/<name>``), never a path, and
+    holds no control, invisible format or separator character (:func:`_refused_character`:
+    DEL, U+200B, U+2028 ... are named)."""
     if not isinstance(name, str):
         raise ValueError(f"'name' must be a string, got {name!r}")
+    why = _refused_character(name)
+    if why is not None:
+        raise ValueError(f"'name' = {name!r} holds {why}: valid is a name of visible "
+                         f"characters (use --out for a folder of any name)")
     bad = (not name or name in (".", "..") or len(name) > NAME_MAX
            or any(c in name for c in "/\\:") or any(ord(c) < 32 for c in name)
            or name != name.strip())
@@ -385,11 +415,34 @@ def build_options(case: dict) -> dict:
     return built
 
 
+_TOML_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n",
+                 "\f": "\\f", "\r": "\\r"}
+
+
+def _toml_string(text: str) -> str:
+    """``text`` as a TOML basic string: every character as itself (UTF-8), but the quote,
+    the backslash and the control characters TOML forbids (U+0000-U+001F, U+007F), which
+    are escaped; a lone surrogate (no character at all) is a ValueError. (JSON's escapes
+    are not TOML's: an emoji became a pair of surrogate escapes, which TOML refuses.)"""
+    out = []
+    for c in text:
+        if c in _TOML_ESCAPES:
+            out.append(_TOML_ESCAPES[c])
+        elif ord(c) < 0x20 or ord(c) == 0x7F:
+            out.append(f"\\u{ord(c):04X}")
+        elif 0xD800 <= ord(c) <= 0xDFFF:
+            raise ValueError(f"cannot write {text!r} to TOML: it holds a lone surrogate "
+                             f"U+{ord(c):04X}")
+        else:
+            out.append(c)
+    return '"' + "".join(out) + '"'
+
+
 def _toml_value(value) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, str):
-        return json.dumps(value)
+        return _toml_string(value)
     if isinstance(value, float):
         if math.isinf(value):
             return "inf" if value > 0 else "-inf"

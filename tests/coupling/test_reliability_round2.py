@@ -406,3 +406,68 @@ def test_resume_refuses_a_material_checkpoint_that_is_not_the_materials(
     code, err = fe2dem(["run", "--resume", str(out), "--quiet"], capsys)
     one_error(code, err, f"--resume {out}", "checkpoint", *words)
     assert snapshot(tmp_path) == before
+
+
+# --- item 16: names and materials refused up front; case.toml valid for any name ---------
+
+@pytest.mark.parametrize("char, words", [
+    ("\x7f", "U+007F DELETE"), ("\u200b", "U+200B ZERO WIDTH SPACE"),
+    ("\u2028", "U+2028 LINE SEPARATOR"), ("\u2029", "U+2029 PARAGRAPH SEPARATOR"),
+    ("\u200e", "U+200E LEFT-TO-RIGHT MARK"), ("\x85", "U+0085"),
+    ("\ufeff", "U+FEFF ZERO WIDTH NO-BREAK SPACE"),
+], ids=["DEL", "ZWSP", "LS", "PS", "LRM", "NEL", "BOM"])
+def test_a_name_with_an_invisible_or_control_character_is_refused_naming_it(
+        char, words, tmp_path, capsys, monkeypatch):
+    """Was: accepted (U+2028 split the 'output in' line), a runs/ folder made."""
+    case = edited_case(tmp_path, 'name = "biaxial_elastic"', 'name = "a\\u%04X b"' % ord(char))
+    monkeypatch.chdir(tmp_path)
+    before = snapshot(tmp_path)
+    code, err = fe2dem(["run", str(case), "--quiet"], capsys)
+    line = one_error(code, err, words, "position 1", "visible characters")
+    assert char not in line  # the line itself is never split
+    assert snapshot(tmp_path) == before  # no runs/
+
+
+@pytest.mark.parametrize("name", ["\N{GRINNING FACE}" * 3,
+                                  "\N{MAN}\u200d\N{WOMAN}\u200d\N{GIRL}",  # one emoji
+                                  "caf\u00e9 \u4e2d\u6587", 'a "quoted" name'],
+                         ids=["emoji", "zwj family", "accents, CJK", "quotes"])
+def test_case_toml_is_valid_toml_for_any_accepted_name_and_reruns(name, tmp_path, capsys):
+    """Was: an emoji written as a pair of surrogate escapes, which no TOML reader (nor a
+    --resume) accepts."""
+    import tomllib
+
+    from coupling.case import dump_toml, load_case
+    case = load_case(ELASTIC)
+    case["name"] = name
+    assert tomllib.loads(dump_toml(case)) == tomllib.loads(dump_toml(load_case(ELASTIC))) \
+        | {"name": name}
+    toml_name = name.replace('"', '\\"')
+    path = edited_case(tmp_path, 'name = "biaxial_elastic"', f'name = "{toml_name}"')
+    out = tmp_path / "out"
+    assert fe2dem(["run", str(path), "--out", str(out), "--quiet"], capsys)[0] == 0
+    assert load_case(out / "case.toml") == case  # what a --resume reads back
+    code, err = fe2dem(["run", str(out / "case.toml"), "--out", str(tmp_path / "again"),
+                        "--quiet"], capsys)
+    assert code == 0, err
+
+
+def test_toml_strings_escape_what_toml_forbids():
+    import tomllib
+
+    from coupling.case import _toml_string
+    for text in ["tab\there", "nl\nx", "\x00\x01\x1f\x7f", "\u2028", '"\\']:
+        assert tomllib.loads("v = " + _toml_string(text))["v"] == text, repr(text)
+    with pytest.raises(ValueError, match="lone surrogate U\\+D800"):
+        _toml_string("a\ud800")
+
+
+@pytest.mark.parametrize("value", ["5e-324", "1e-3", "0.5"])
+def test_a_young_modulus_below_one_pascal_is_refused(value, tmp_path, capsys):
+    """Was: 5e-324 Pa accepted, then 'stopped: Newton DIVERGED_LINEAR_SOLVE'."""
+    case = edited_case(tmp_path, "young_modulus = 1.0e9", f"young_modulus = {value}")
+    code, err = fe2dem(["run", str(case), "--out", str(tmp_path / "out"), "--quiet"], capsys)
+    one_error(code, err, "'material.young_modulus'", "valid is [1, 1e+13] Pa")
+    assert not (tmp_path / "out").exists()
+    ok = edited_case(tmp_path, "young_modulus = 1.0e9", "young_modulus = 1.0", "one.toml")
+    assert fe2dem(["run", str(ok), "--out", str(tmp_path / "one"), "--quiet"], capsys)[0] == 0
