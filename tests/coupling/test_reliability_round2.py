@@ -37,9 +37,10 @@ import os, sys
 from coupling import driver
 MODE = os.environ["PROBE"]
 case = driver.load_case(sys.argv[2])
-case["material"]["kind"] = "rev"
+case["material"].update(kind="rev", realizations=1, particles=8)
 driver.load_case = lambda path, extra=None: case
-driver.check_memory = lambda case, share=1.0: {}
+real_check = driver.check_memory  # the FE's estimate: no REV is prepared
+driver.check_memory = lambda case, share=1.0: real_check(dict(case, material={}), share)
 driver.WORKER_GRACE = 1.0
 class Farm:
     def serve(self):
@@ -47,8 +48,17 @@ class Farm:
         MPI.COMM_WORLD.bcast(None, root=0)  # waits on rank 0, as the REV farm does
 class Material:
     farm = Farm()
+real_build = driver.build
 def build(case, extra=None):
     from mpi4py import MPI
+    comm = MPI.COMM_WORLD
+    if MODE == "runs" and comm.Get_rank() == 0:  # the elastic case, served by rank 1
+        elastic = dict(case, material={k: v for k, v in case["material"].items()
+                                       if k not in ("realizations", "particles")})
+        elastic["material"]["kind"] = "elastic"
+        problem, material, *rest = real_build(elastic)
+        material.close = lambda: comm.bcast(("stop", None), root=0)
+        return (problem, material, *rest)
     if MODE == "folder":
         raise AssertionError("a REV was built for a refused folder")
     if MODE == "worker fails" and MPI.COMM_WORLD.Get_rank() == 1:
@@ -60,7 +70,7 @@ def run_case(*args, **kwargs):
     if MODE == "worker fails":
         MPI.COMM_WORLD.recv(source=1)  # rank 0 waits on the worker, as on the REV farm
     raise ValueError("refused on rank 0 while running")
-if MODE != "folder":
+if MODE not in ("folder", "runs"):
     driver.run_case = run_case
 class ReturningAbort:  # an MPI_Abort that returns before the launcher ends the process
     def __init__(self, comm):
@@ -119,6 +129,17 @@ def test_rank_0s_folder_refusal_under_mpiexec_is_one_line_before_any_rev_and_no_
     one_error(proc.returncode, proc.stderr, "not empty")
     before["probe.py"] = snapshot(tmp_path)["probe.py"]
     assert snapshot(tmp_path) == before
+
+
+@pytest.mark.mpi
+def test_a_run_under_mpiexec_still_runs_after_rank_0s_verdict(tmp_path):
+    """The control of the refusals: rank 0 checks the folder, tells the worker, runs the
+    case while the worker serves, and releases it at the end; exit 0, nothing on stderr."""
+    out = tmp_path / "out"
+    proc = mpirun(["run", str(ELASTIC), "--out", str(out), "--quiet"], "runs", tmp_path)
+    assert proc.returncode == 0 and not fe2dem_lines(proc.stderr), proc.stderr
+    assert "completed: 4 steps" in proc.stdout
+    assert (out / "steps.csv").read_text().count("\n") == 6  # header, steps 0-4
 
 
 @pytest.mark.mpi
