@@ -522,6 +522,7 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
     closers = []
     start = None
     checkpointer = None
+    failure = None  # the exception the run failed with, if any
     aside = None
     first_checkpoint = {"step": None}
     reporter = _Progress(progress, program)
@@ -593,7 +594,8 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
                 checkpointer.last_step = manifest["step"]
             observers.append(checkpointer)
         result = run_steps(problem, material, program, steps, newton, observers, start=start)
-    except BaseException:
+    except BaseException as exc:
+        failure = exc
         if aside is not None and first_checkpoint["step"] is None:
             for c in closers:  # the new run's files are closed before they go
                 c.close()
@@ -609,6 +611,8 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
         close = getattr(material, "close", None)
         if close is not None:  # an MPI farm releases its worker ranks here
             close()
+            if failure is not None:  # the workers are not waiting: no MPI_Abort needed
+                failure.fe2dem_ranks_released = True
     _discard(aside)
     result.signal = checkpointer.signal if checkpointer is not None else None
     if case["output"]["figures"]:
@@ -999,6 +1003,8 @@ def run_command(args) -> int:
             print(f"fe2dem: continue with: fe2dem run --resume {out}", file=sys.stderr,
                   flush=True)
         sys.stderr.flush()
+        if getattr(exc, "fe2dem_ranks_released", False):
+            return code  # the farm released every worker: every rank ends by itself
         _abort(comm, code)
     from fem import step_summary
     books = step_summary(result.steps)

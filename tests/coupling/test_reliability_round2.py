@@ -58,6 +58,10 @@ def build(case, extra=None):
         elastic["material"]["kind"] = "elastic"
         problem, material, *rest = real_build(elastic)
         material.close = lambda: comm.bcast(("stop", None), root=0)
+        if os.environ.get("FAIL_AFTER_BUILD"):
+            def state_dict():
+                raise ValueError("injected after the REVs were built")
+            material.state_dict = state_dict  # the step-0 checkpoint fails
         return (problem, material, *rest)
     if MODE == "folder":
         raise AssertionError("a REV was built for a refused folder")
@@ -140,6 +144,19 @@ def test_a_run_under_mpiexec_still_runs_after_rank_0s_verdict(tmp_path):
     assert proc.returncode == 0 and not fe2dem_lines(proc.stderr), proc.stderr
     assert "completed: 4 steps" in proc.stdout
     assert (out / "steps.csv").read_text().count("\n") == 6  # header, steps 0-4
+
+
+@pytest.mark.mpi
+def test_a_failure_after_the_workers_were_released_is_one_line_and_no_abort(tmp_path,
+                                                                           monkeypatch):
+    """Rank 0 fails after the farm was built (a checkpoint, a damaged material state on
+    --resume): the farm releases the workers, so the run ends with rank 0's one line and
+    its exit code, without MPI_Abort (whose own line would follow)."""
+    monkeypatch.setenv("FAIL_AFTER_BUILD", "1")
+    proc = mpirun(["run", str(ELASTIC), "--out", str(tmp_path / "out"), "--quiet"], "runs",
+                  tmp_path)
+    assert "MPI_Abort" not in proc.stderr, proc.stderr
+    one_error(proc.returncode, proc.stderr, "injected after the REVs were built")
 
 
 @pytest.mark.mpi
