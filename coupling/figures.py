@@ -139,6 +139,12 @@ def read_run(folder) -> Run:
     if not steps or any(k not in steps[0] for k in needed) or not all(map(complete, steps)):
         raise ValueError(f"{folder} is not a run folder ({path} holds no step records with "
                          f"the columns {', '.join(needed)})")
+    for i, row in enumerate(steps):  # a committed state is always finite
+        bad = [k for k in needed if k != "reason" and not np.isfinite(row[k])]
+        if bad:
+            raise ValueError(f"{path}, record {i + 1} (step {row['step']:g}): {bad[0]} = "
+                             f"{row[bad[0]]} is not a committed step's value (a run records "
+                             f"finite states only): the file is damaged; leave that run out")
     tables = {}
     for name in ("attempts", "newton"):  # absent in a run of an early fe2dem: []
         try:

@@ -509,3 +509,25 @@ def test_a_young_modulus_below_one_pascal_is_refused(value, tmp_path, capsys):
     assert not (tmp_path / "out").exists()
     ok = edited_case(tmp_path, "young_modulus = 1.0e9", "young_modulus = 1.0", "one.toml")
     assert fe2dem(["run", str(ok), "--out", str(tmp_path / "one"), "--quiet"], capsys)[0] == 0
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_compare_refuses_non_finite_step_records_naming_the_row(value, killed_softening,
+                                                                tmp_path, capsys):
+    """Was: plotted silently (matplotlib leaves the point out)."""
+    import csv
+    import shutil
+    out = tmp_path / "run"
+    shutil.copytree(killed_softening, out, symlinks=True)
+    with open(out / "steps.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    rows[3]["top_reaction"] = value
+    with open(out / "steps.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    code, err = fe2dem(["compare", str(out), "--out", str(tmp_path / "figs"), "--quiet"],
+                       capsys)
+    one_error(code, err, f"{out / 'steps.csv'}, record 4 (step 3): top_reaction = {value}",
+              "damaged")
+    assert not (tmp_path / "figs").exists()
