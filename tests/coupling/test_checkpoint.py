@@ -219,7 +219,9 @@ def test_a_kill_while_writing_a_checkpoint_leaves_the_previous_one(tmp_path, mon
         driver.run_case(case, out, checkpoint_every=1)
     manifest = ckpt.load_manifest(out)  # intact, and every file it names exists
     assert manifest["step"] == 2
-    assert (out / "checkpoint" / "fe_s000003.npz").exists()  # the unfinished one's files
+    # the unfinished checkpoint's state files were removed with it (no orphans)
+    assert not (out / "checkpoint" / "fe_s000003.npz").exists()
+    assert (out / "checkpoint" / "fe_s000002.npz").exists()
     monkeypatch.setattr(ckpt, "_atomic_text", real)
     driver.run_case(case, out, resume=True, checkpoint_every=1)
     ref = tmp_path / "ref"
