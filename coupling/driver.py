@@ -1024,6 +1024,7 @@ def run_command(args) -> int:
 #: fails alike: building the REVs is collective, its errors reach every rank) before it
 #: reports its own error and ends the run itself
 WORKER_GRACE = 30.0
+ABORT_FLUSH = 0.5  # seconds between a rank's last line and its MPI_Abort
 
 
 def _abort(comm, code: int):
@@ -1032,6 +1033,9 @@ def _abort(comm, code: int):
     try:
         sys.stdout.flush()
         sys.stderr.flush()
+        # let the launcher forward what this rank wrote before MPI_Abort tears the job
+        # down (MPICH's proxies may drop a rank's last lines otherwise)
+        time.sleep(ABORT_FLUSH)
         comm.Abort(code)
     finally:
         os._exit(code)
