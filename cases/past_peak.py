@@ -57,7 +57,6 @@ def measures(run: Path) -> dict:
     peak_strain = -float(steps[k]["axial_strain"])
     end_strain = -float(steps[-1]["axial_strain"])
     post = steps[k + 1:]
-    post_numbers = {int(s["step"]) for s in post}
     post_evaluations = sum(int(s["material_evaluations"]) for s in post)
     span = end_strain - peak_strain
     converged = [s for s in committed if s["reason"].startswith("CONVERGED")]
@@ -78,7 +77,6 @@ def measures(run: Path) -> dict:
         "post_evaluations_per_0.1%": post_evaluations / (span * 1000) if span > 0 else math.nan,
         "max_stress_residual": _max(_stress(s) for s in committed),
         "max_converged_stress_residual": _max(_stress(s) for s in converged),
-        "_post_steps": sorted(post_numbers),
     }
 
 

@@ -257,6 +257,16 @@ class State:
     tangent_formed: bool = True  # False: ``tangent`` is NaN, see form_tangent
 
 
+def material_response(material, strain: np.ndarray, tangent: bool = True):
+    """The checked response of ``material`` at ``strain`` (ngp, 3), which need not be
+    compatible: ``(stress, tangent, status, diagnostics, later)``; ``tangent=False`` asks a
+    material with ``form_tangent`` for its stress only (``later`` True: its tangent is
+    whatever came back, never to be assembled)."""
+    later = not tangent and forms_tangent_later(material)
+    response = material.evaluate(strain, tangent=False) if later else material.evaluate(strain)
+    return (*check_response(response, strain.shape[0]), later)
+
+
 def evaluate_state(problem, material, u: np.ndarray, tangent: bool = True) -> State:
     """Evaluate the material at ``u`` and the residual norms (no side effect on commits).
 
@@ -266,11 +276,9 @@ def evaluate_state(problem, material, u: np.ndarray, tangent: bool = True) -> St
     """
     asm = problem.assembler
     strain = asm.strain(u)
-    later = not tangent and forms_tangent_later(material)
     t0 = time.perf_counter()
-    response = material.evaluate(strain, tangent=False) if later else material.evaluate(strain)
+    stress, tangent, status, diagnostics, later = material_response(material, strain, tangent)
     t_material = time.perf_counter() - t0
-    stress, tangent, status, diagnostics = check_response(response, asm.n_points)
     finite = bool(np.all(np.isfinite(stress)) and (later or np.all(np.isfinite(tangent))))
     f_int = asm.internal_force(np.where(np.isfinite(stress), stress, 0.0))
     r = f_int - problem.external_force

@@ -70,7 +70,7 @@ class Problem:
             import scipy.sparse.linalg as spla
             eye = np.broadcast_to(np.eye(3), (self.assembler.n_points, 3, 3))
             M = self.assembler.stiffness(eye).tocsc()[self.free_dofs][:, self.free_dofs]
-            self._mass_lu = spla.splu(M.tocsc())
+            self._mass_lu = spla.splu(M)
         if not np.all(np.isfinite(r)):
             return float("nan")
         value = float(r @ self._mass_lu.solve(r)) / self.area

@@ -11,7 +11,8 @@ import math
 __all__ = ["NEWTON_COLUMNS", "STEP_COLUMNS", "ATTEMPT_COLUMNS", "CsvRecorder"]
 
 NEWTON_COLUMNS = ("step", "attempt", "iteration", "load", "residual_norm", "relative_residual",
-                  "stress_residual", "increment_norm", "t_material", "t_assembly_solve", "tangent_formed")
+                  "stress_residual", "increment_norm", "t_material", "t_assembly_solve",
+                  "tangent_formed")
 STEP_COLUMNS = ("step", "time", "load", "axial_strain", "top_reaction", "iterations", "cuts",
                 "reason", "residual_norm", "relative_residual", "stress_residual", "floor",
                 "floor_method", "floor_evaluations", "certificate", "jump_stress",

@@ -100,7 +100,7 @@ import numpy as np
 
 from fem.floor import measure_floor
 from fem.newton import (NewtonOptions, Reason, _stopped_converging, evaluate_state,
-                        form_tangent, newton_solve)
+                        form_tangent, material_response, newton_solve)
 
 __all__ = ["LoadProgram", "StepOptions", "RunResult", "run_steps", "controller_state",
            "step_summary", "material_failure", "STRATEGIES"]
@@ -224,7 +224,6 @@ class StepOptions:
             raise ValueError(f"viscosity = {self.viscosity!r} with strategy = {self.strategy!r}: "
                              f"valid is viscosity in (0, inf) with strategy 'viscous' and "
                              f"viscosity = 0 otherwise")
-
 
     @property
     def acceptance_increment(self) -> float:
@@ -378,10 +377,7 @@ def _accept(problem, material, result, steps: StepOptions):
 def _evaluate_strain(material, strain: np.ndarray):
     """The material's stress at a strain field (ngp, 3) that need not be compatible (a
     bracket per point), residual only; ``(stress, ok)``."""
-    from fem.material import check_response, forms_tangent_later
-    later = forms_tangent_later(material)
-    response = material.evaluate(strain, tangent=False) if later else material.evaluate(strain)
-    stress, _, status, _ = check_response(response, strain.shape[0])
+    stress, _, status, _, _ = material_response(material, strain, tangent=False)
     return stress, bool(np.all(np.isfinite(stress)) and np.all(np.asarray(status) == 0))
 
 
@@ -402,8 +398,8 @@ def _certify(problem, material, result, steps: StepOptions, newton: NewtonOption
       ``ε*`` to the strain of the farthest of Newton's last CERTIFICATE_TRAIL iterates
       (the region Newton explored; a jump it cycles across lies in it) is bisected, up
       to BISECTIONS times, every point its own segment in one evaluation of the field
-      per bisection, keeping the half over which that point's stress changes more. The located changes ``Δσ_g``, mapped through
-      Bᵀ to nodal forces, have a stress-equivalent norm ``j_k`` [Pa] at bisection k: a
+      per bisection, keeping the half over which that point's stress changes more. The
+      located changes ``Δσ_g``, mapped through Bᵀ to nodal forces, have a stress-equivalent norm ``j_k`` [Pa] at bisection k: a
       smooth or kinked response halves it at every bisection, a jump keeps its whole
       size, so the bisections stop once ``j_k ≥ JUMP_PERSISTS · j_{k−1}`` (k ≥ 2: what
       is left is jumps), and ``j = j_k`` is the jump that the response makes within
@@ -453,12 +449,14 @@ def _certify(problem, material, result, steps: StepOptions, newton: NewtonOption
         if level >= 2 and located[-1] >= JUMP_PERSISTS * located[-2]:
             persists = True  # the change no longer halves with the segment: a jump
             break
+    figures = {"bracket_strain": bracket}
+    if not ok:
+        return (*refused("bracket-failed", **figures), n)
     # twice in a row: a response that alternates with the call count differs in one of them
     twice = [evaluate_state(problem, material, best.u, tangent=False) for _ in range(2)]
     again = twice[-1]
     n += 2
-    figures = {"bracket_strain": bracket}
-    if not (ok and all(a.finite and np.all(a.status == 0) for a in twice)):
+    if not all(a.finite and np.all(a.status == 0) for a in twice):
         return (*refused("bracket-failed", **figures), n)
     free = problem.free_dofs
     drift = max(float(np.linalg.norm((a.internal_force - best.internal_force)[free]))
