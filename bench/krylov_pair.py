@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 import rev.tangent as tangent
-from rev import krylov
+from rev import blocks, krylov, multifrontal
 from rev.bench_call import PLANE_ROWS, strain_path
 from rev.point import RevParams, prepare_realization, respond
 
@@ -71,9 +71,9 @@ def gmres_args(system):
     """The arguments of ``gmres`` for a captured system (both modules take the same), and
     K_Eu to form the relaxation term S = −K_Eu X."""
     live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b, cols, tol = system
-    dreg = tangent._regularised(live, diag, 1.0)
+    dreg = multifrontal.regularised(live, diag, 1.0)
     rhs = np.ascontiguousarray(k_ue[:, :, cols].transpose(2, 0, 1))
-    graph = tangent._particle_graph(pair_a, pair_b, diag.shape[0])
+    graph = blocks.particle_graph(pair_a, pair_b, diag.shape[0])
     return (dreg, k_ab, k_ba, pair_a, pair_b, *graph, rhs, float(tol),
             tangent.ITERATIVE_MAX_IT), k_eu
 

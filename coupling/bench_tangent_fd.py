@@ -45,7 +45,7 @@ import numpy as np
 
 from fem.floor import noise_level
 from rev.point import RevParams, prepare_realization, respond
-from rev.tangent import affine_tangent, condensed_tangent
+from rev.tangent import TangentOptions, affine_tangent, condensed_tangent
 
 from .voigt import PLANE_ROWS, strain_to_tensor, tangent6_to_plane, tensor_to_stress
 
@@ -209,18 +209,19 @@ def operators(committed, response, variants=False) -> dict:
     damaging = trial.bond_chi > committed.bond_chi if trial.n_bonds else None
     sliding = trial.sliding.astype(bool) \
         if not trial.needs_list and trial.sliding.shape == trial.pair_i.shape else None
+    masks = {"damaging": damaging, "sliding": sliding}
+
+    def plane(**options):        # the standard sliding branch unless the coupling is asked
+        return tangent6_to_plane(condensed_tangent(
+            trial, TangentOptions(**{"coulomb_coupling": False, **options}), **masks))
     return {
         "condensed": tangent6_to_plane(response.tangent),
-        "secant": tangent6_to_plane(condensed_tangent(trial, include_damage=False,
-                                                      damaging=damaging, sliding=sliding)),
-        "elastic": tangent6_to_plane(condensed_tangent(trial, include_sliding=False,
-                                                       include_damage=False)),
+        "secant": plane(include_damage=False),
+        "elastic": tangent6_to_plane(condensed_tangent(trial, TangentOptions(
+            include_sliding=False, include_damage=False))),
         "affine": tangent6_to_plane(affine_tangent(trial)),
-        **({"coupled": tangent6_to_plane(condensed_tangent(
-                trial, damaging=damaging, sliding=sliding, coulomb_coupling=True)),
-            "coupled_band": tangent6_to_plane(condensed_tangent(
-                trial, damaging=damaging, sliding=sliding, coulomb_coupling=True,
-                cone_band=0.1))} if variants else {}),
+        **({"coupled": plane(coulomb_coupling=True),
+            "coupled_band": plane(coulomb_coupling=True, cone_band=0.1)} if variants else {}),
     }
 
 

@@ -29,11 +29,13 @@ import time
 import numpy as np
 
 from .point import RevParams, load_and_relax, prepare_realization, respond
-from .tangent import condensed_tangent
+from .tangent import TangentOptions, condensed_tangent
 
 ORACLE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests",
                       "rev", "test_tangent_fast.py")
 SIGMA0 = 20e6
+#: the sliding branch of the replaced tangent (it had no Coulomb coupling)
+SYMMETRIC = TangentOptions(coulomb_coupling=False)
 CHI_STAR = 3.0
 
 
@@ -71,7 +73,7 @@ def bench(n: int, reps: int, preload: float, increment: float, old) -> dict:
         r, t_call = _timed(respond, committed, strain, params, pressure=first.pressure)
         _, t_dem = _timed(load_and_relax, committed.copy(), strain, params, first.pressure)
         damaging = r.trial.bond_chi > committed.bond_chi
-        C_new, t_new = _timed(condensed_tangent, r.trial, damaging=damaging)
+        C_new, t_new = _timed(condensed_tangent, r.trial, SYMMETRIC, damaging=damaging)
         C_old, t_old = (_timed(old, r.trial, damaging=damaging) if old is not None
                         else (None, np.nan))
         if rep:

@@ -103,7 +103,7 @@ def _blk_mul(A, B, out):
 
 @njit(cache=True)
 def dilu(diag, k_ab, k_ba, adj_ptr, adj_q, adj_pair, adj_first):
-    """Block D-ILU of K_uu on the particle graph (rev.tangent._particle_graph: CSR by
+    """Block D-ILU of K_uu on the particle graph (rev.blocks.particle_graph: CSR by
     particle, ascending neighbour), in the particles' own order: the preconditioner
 
         M = (I + L̂)(D̃ + U),   L̂ = L D̃⁻¹,
@@ -257,7 +257,7 @@ def _eisenstat(F, Dt, Dinv, Er, adj_ptr, adj_q, V, T, W, out):
 @njit(cache=True)
 def matvec(X, diag, k_ab, k_ba, pair_a, pair_b):
     """K_uu·X for X (m, N, 6), m a multiple of 3, K_uu in the 6×6 particle blocks of
-    rev.tangent (a diagonal block per particle, K_ab rows a cols b and K_ba rows b cols a
+    rev.blocks (a diagonal block per particle, K_ab rows a cols b and K_ba rows b cols a
     per pair)."""
     m = X.shape[0]
     N = X.shape[1]

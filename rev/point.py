@@ -311,11 +311,12 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
             refined = params.sliding_band > 0 or params.coulomb_coupling
             solve = {"solver": params.tangent_solver, "tol": params.tangent_tol,
                      "columns": columns}
-            branch = {"damaging": damaging, "sliding": sliding,
-                      "cone_band": params.sliding_band,
-                      "coulomb_coupling": params.coulomb_coupling}
+            masks = {"damaging": damaging, "sliding": sliding}
+            chosen = tangents.TangentOptions(cone_band=params.sliding_band,
+                                             coulomb_coupling=params.coulomb_coupling,
+                                             **solve)
             if not refined:
-                c6 = tangents.condensed_tangent(trial, **branch, **solve)
+                c6 = tangents.condensed_tangent(trial, chosen, **masks)
             else:
                 # the refined sliding branch is non-associated: K_uu can come near a
                 # singular point and the condensation returns nonsense (once in 15 states,
@@ -327,13 +328,13 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
                 # which the full-norm check let through.) The affine norm comes from the
                 # same geometry pass as the tangent.
                 c6, affine = tangents.condensed_tangent_and_affine_norm(
-                    trial, norm_columns=_checked_block(params, columns), **branch, **solve)
+                    trial, chosen, norm_columns=_checked_block(params, columns), **masks)
                 finite = np.all(np.isfinite(c6))
                 if finite and affine is None:
                     raise tangents.NoContactNetwork("no affine network to check against")
                 if not (finite and _norm(c6, params, columns) <= affine):
-                    c6 = tangents.condensed_tangent(trial, damaging=damaging,
-                                                    sliding=sliding, **solve)
+                    standard = tangents.TangentOptions(coulomb_coupling=False, **solve)
+                    c6 = tangents.condensed_tangent(trial, standard, **masks)
     except (tangents.NoContactNetwork, np.linalg.LinAlgError):
         return np.zeros((6, 6)), 0, RevStatus.TANGENT_FAILED
     return c6, 0, RevStatus.OK

@@ -17,7 +17,7 @@ from rev import (Assembly, BondParams, ContactParams, DynamicsParams, ParticlePa
                  RevParams, ServoParams, prepare)
 from rev.contact import LAWS, law_params, normal_force, stiffness_bound
 from rev.stability import omega_max
-from rev.tangent import _contact_stiffness
+from rev.interactions import _contact_stiffness
 
 E, NU, MU = 70e9, 0.25, 0.5
 HM = ContactParams(law="hertz_mindlin", young_modulus=E, poisson_ratio=NU, friction=MU)
@@ -110,7 +110,7 @@ def test_tangential_spring_is_mindlin_and_capped_by_coulomb():
 
 
 def _tangent_k(overlap, tang):
-    """The condensed tangent's 3×3 stiffness of the pair (rev.tangent._contact_stiffness,
+    """The condensed tangent's 3×3 stiffness of the pair (rev.interactions._contact_stiffness,
     sliding detected by |t| ≥ μFn, Coulomb coupling on)."""
     p = pair(overlap, tang)
     d = (p.x[1] - p.x[0])[None, :]

@@ -21,8 +21,16 @@ from rev import BondParams, ContactParams, DynamicsParams, ParticleParams, Servo
 from rev.contact import law_params
 from rev.damage import damage_update
 
-from rev.tangent import (NoContactNetwork, _branch, _contact_stiffness, affine_norm,
-                         affine_tangent, bond_stiffness, condensed_tangent, voigt6_to_tensor)
+from rev.interactions import _branch, _contact_stiffness, bond_stiffness
+from rev.tangent import (NoContactNetwork, TangentOptions, affine_norm, affine_tangent,
+                         condensed_tangent, voigt6_to_tensor)
+
+
+def condensed(a, *, damaging=None, sliding=None, coulomb_coupling=False, **options):
+    """rev.tangent.condensed_tangent with its TangentOptions as keywords; the Coulomb
+    coupling off unless asked (the symmetric sliding branch these oracles hold)."""
+    return condensed_tangent(a, TangentOptions(coulomb_coupling=coulomb_coupling, **options),
+                             damaging=damaging, sliding=sliding)
 
 
 def plane_strain(C6):
@@ -65,7 +73,7 @@ def test_simple_cubic_affine_is_analytic_and_condensed_equals_affine():
     assert a.pair_i.size == 3 * a.n_particles
     before = arrays_of(a)
     C_aff = affine_tangent(a)
-    C_con = condensed_tangent(a)
+    C_con = condensed(a)
     # per particle: 3 contacts, d = spacing along an axis; V = N·spacing³
     expected = np.diag([kn / spacing] * 3 + [kt / (2 * spacing)] * 3)
     np.testing.assert_allclose(C_aff, expected, rtol=1e-12, atol=1e-9 * kn / spacing)
@@ -112,7 +120,7 @@ def test_voigt_conventions_engineering_shear():
 def test_symmetric_and_positive_definite_on_jammed_rev(which, request):
     a = request.getfixturevalue(which)
     C_aff = affine_tangent(a)
-    C_con = condensed_tangent(a, include_sliding=False)       # sticking by construction
+    C_con = condensed(a, include_sliding=False)       # sticking by construction
     for C in (C_aff, C_con):
         assert np.abs(C - C.T).max() <= 1e-10 * np.abs(C).max()
         assert np.linalg.eigvalsh(0.5 * (C + C.T)).min() > 0.0
@@ -133,11 +141,11 @@ def test_affine_norm_is_the_norm_of_the_affine_tangent(which, request):
 
 def test_frictionless_rotation_dofs_do_not_break_the_factorisation(frictional):
     a = frictional.replace(contact=ContactParams(friction=0.0))
-    C = condensed_tangent(a)               # every contact free tangentially: no spin stiffness
+    C = condensed(a)               # every contact free tangentially: no spin stiffness
     assert np.all(np.isfinite(C))
     assert np.abs(C - C.T).max() <= 1e-8 * np.abs(C).max()
     assert np.linalg.eigvalsh(0.5 * (C + C.T))[[0, 1, 2]].max() > 0
-    assert np.linalg.norm(C) < np.linalg.norm(condensed_tangent(frictional, include_sliding=False))
+    assert np.linalg.norm(C) < np.linalg.norm(condensed(frictional, include_sliding=False))
 
 
 # ----------------------------------------------------------- finite differences
@@ -164,7 +172,7 @@ def _fd_plane_strain(a, h, relax_tol=1e-5, relax_max_steps=100000):
 
 
 def test_against_finite_differences_of_deform(bonded):
-    C_con = plane_strain(condensed_tangent(bonded))
+    C_con = plane_strain(condensed(bonded))
     C_aff = plane_strain(affine_tangent(bonded))
     fds = [_fd_plane_strain(bonded, h) for h in (3e-6, 1e-5)]
     # the FD itself is stable across perturbation sizes
@@ -188,8 +196,8 @@ def test_sliding_reduces_the_condensed_tangent(frictional):
     assert rev.run(b, rev.CellControl.strain_rate(rate), 4000).ok    # ε = ∓0.4 %, no relaxation
     m = rev.measure(b)
     assert m["n_sliding"] >= 0.05 * m["n_contacts"]
-    C_slide = condensed_tangent(b)
-    C_stick = condensed_tangent(b, include_sliding=False)
+    C_slide = condensed(b)
+    C_stick = condensed(b, include_sliding=False)
     assert np.linalg.norm(C_slide) < 0.97 * np.linalg.norm(C_stick)
     # removing stiffness can only soften: C_stick − C_slide is PSD (both symmetric)
     assert np.abs(C_slide - C_slide.T).max() <= 1e-8 * np.abs(C_slide).max()
@@ -254,8 +262,8 @@ def test_damage_tangent_against_finite_differences_of_a_damaging_rev(bonded):
     e0, h = 0.0035, 1e-5
     out0 = rev.deform(b, np.diag([e0, 0.0, 0.0]), 4000, relax_tol=1e-5, relax_max_steps=100000)
     assert out0["status"] == 0 and out0["bonds_damaged"] > 0 and out0["bonds_broken"] == 0
-    C_dmg = condensed_tangent(b)
-    C_sec = condensed_tangent(b, include_damage=False)
+    C_dmg = condensed(b)
+    C_sec = condensed(b, include_damage=False)
     c = b.copy()
     out1 = rev.deform(c, np.diag([e0 + h, 0.0, 0.0]), 200, relax_tol=1e-5,
                       relax_max_steps=100000)
@@ -290,13 +298,13 @@ def test_broken_and_separated_rev_is_reported(bonded):
     b.h = 1.2 * b.h               # every contact opened (dilute)
     b.needs_list = True
     with pytest.raises(ValueError, match="no contact network"):
-        condensed_tangent(b)
+        condensed(b)
     with pytest.raises(ValueError, match="no contact network"):
         affine_tangent(b)
 
 
 def _contacts_by_arrays(a, sliding, cone_band, coulomb_coupling, refine):
-    """The contact stiffnesses as the array expressions that rev.tangent._contact_stiffness
+    """The contact stiffnesses as the array expressions that rev.interactions._contact_stiffness
     replaced computed them (the reference for its bits)."""
     c = a.contact
     pi, pj, tang = a.pair_i, a.pair_j, a.tang
@@ -342,7 +350,7 @@ def sheared_bonded(bonded_rev):
                           (True, False, 0.1, True), (False, True, 0.1, True)])
 def test_contact_stiffness_kernel_gives_the_bits_of_the_array_expressions(
         sheared_bonded, refine, mask, cone_band, coulomb):
-    """The numba pass over the Verlet pairs (rev.tangent._contact_stiffness) against the
+    """The numba pass over the Verlet pairs (rev.interactions._contact_stiffness) against the
     array code it replaced, bitwise (signs of zeros included), on a sheared bonded REV with
     sliding contacts, both from the same branch vectors."""
     a = sheared_bonded
@@ -362,7 +370,7 @@ def test_contact_stiffness_kernel_gives_the_bits_of_the_array_expressions(
 
 
 def _bonds_by_arrays(n, opening, disp, chi, damage, bonds, consistent, surface_tol, damaging):
-    """Intact bonds' stiffnesses as the array expressions that rev.tangent._bond_k
+    """Intact bonds' stiffnesses as the array expressions that rev.interactions._bond_k
     replaced computed them (the reference for its bits)."""
     keep = 1.0 - damage
     nn = n[:, :, None] * n[:, None, :]
@@ -395,14 +403,14 @@ def _bonds_by_arrays(n, opening, disp, chi, damage, bonds, consistent, surface_t
 @pytest.mark.parametrize("alpha", [4.0, 2.0, 1.5, 1.0])
 def test_bond_stiffness_kernel_gives_the_bits_of_the_array_expressions(sheared_bonded,
                                                                         alpha):
-    """rev.tangent.bond_stiffness (one numba pass, _bond_k) and the bond list of
-    _interactions (_bond_stiffnesses) against the array code they replaced, bitwise
+    """rev.interactions.bond_stiffness (one numba pass, _bond_k) and the bond list of
+    interactions (_bond_stiffnesses) against the array code they replaced, bitwise
     (signs of zeros included): secant and consistent, the damage-surface test and the
     mask, a bond without tangential displacement, α on and off numpy's fast path of
     ``**`` (α = 2: a square, not pow)."""
     from dataclasses import replace
 
-    from rev.tangent import SURFACE_TOL, _bond_constants, _bond_stiffnesses
+    from rev.interactions import SURFACE_TOL, _bond_constants, _bond_stiffnesses
     a = sheared_bonded
     bonds = replace(a.bonds, alpha=alpha)
     alive = np.flatnonzero(a.bond_mode < 0)
@@ -442,10 +450,10 @@ def test_bond_stiffness_kernel_gives_the_bits_of_the_array_expressions(sheared_b
 
 
 def test_pair_index_is_numpy_unique_of_the_pair_keys():
-    """rev.tangent._pair_index (a counting sort) against np.unique of min·N + max:
+    """rev.blocks.pair_index (a counting sort) against np.unique of min·N + max:
     the same pairs in the same order and the same inverse, with repeated pairs, both
     orientations and a particle paired with its own periodic image."""
-    from rev.tangent import _pair_index
+    from rev.blocks import pair_index as _pair_index
     rng = np.random.default_rng(5)
     N = 40
     i = rng.integers(0, N, 300)
@@ -462,7 +470,7 @@ def test_pair_index_is_numpy_unique_of_the_pair_keys():
 
 @njit
 def _dense_assembly(i, j, d, n, ri, rj, k, pair_of, n_particles, n_pairs):
-    """rev.tangent._assemble_blocks as it was before it skipped B's zeros: the
+    """rev.blocks.assemble_blocks as it was before it skipped B's zeros: the
     dense 3×18 products (the reference for its bits)."""
     diag = np.zeros((n_particles, 6, 6))
     k_ab = np.zeros((n_pairs, 6, 6))
@@ -527,16 +535,16 @@ def _dense_assembly(i, j, d, n, ri, rj, k, pair_of, n_particles, n_pairs):
 
 
 def test_block_assembly_gives_the_bits_of_the_dense_products(sheared_bonded):
-    """rev.tangent._assemble_blocks, which skips B's structural zeros, against the dense
+    """rev.blocks.assemble_blocks, which skips B's structural zeros, against the dense
     3×18 products it replaced, bitwise (signs of zeros included), on the interactions of
     a sheared bonded REV (contacts sliding, bonds damaging) — and on the same list with
     every interaction's i and j swapped (the K_ab / K_ba branch) and one pair made a
     particle's own image."""
-    from rev.tangent import SURFACE_TOL, _assemble_blocks, _interactions, _pair_index
+    from rev.blocks import assemble_blocks as _assemble_blocks, pair_index as _pair_index
+    from rev.interactions import interactions
     a = sheared_bonded
-    i, j, d, n, ri, rj, k = _interactions(a, affine=False, include_sliding=True,
-                                          include_damage=True, surface_tol=SURFACE_TOL,
-                                          cone_band=0.1, coulomb_coupling=True)
+    i, j, d, n, ri, rj, k = interactions(a, TangentOptions(cone_band=0.1,
+                                                           coulomb_coupling=True))
     N = a.n_particles
     for swap in (False, True):
         ii, jj = (j, i) if swap else (i, j)
@@ -555,6 +563,6 @@ def test_block_assembly_gives_the_bits_of_the_dense_products(sheared_bonded):
 def test_a_damage_mask_of_the_wrong_length_is_refused(bonded):
     """``damaging`` must hold one entry per bond of the assembly (n_bonds)."""
     with pytest.raises(ValueError, match="damaging has"):
-        condensed_tangent(bonded, damaging=np.zeros(bonded.n_bonds + 1, bool))
+        condensed(bonded, damaging=np.zeros(bonded.n_bonds + 1, bool))
     with pytest.raises(IndexError):
         affine_norm(bonded, columns=(0, 6))

@@ -16,11 +16,19 @@ import scipy.sparse.linalg as spla
 import rev
 from rev import BondParams, ContactParams, ParticleParams
 from rev.point import RevParams, respond
-from rev.tangent import (REGULARISATION, SURFACE_TOL, NoContactNetwork,
-                         _branch, _pairs, _strain_operator, bond_stiffness,
-                         condensed_tangent)
+from rev.blocks import strain_operator as _strain_operator
+from rev.interactions import SURFACE_TOL, _branch, _pairs, bond_stiffness
+from rev.multifrontal import REGULARISATION
+from rev.tangent import NoContactNetwork, TangentOptions, condensed_tangent
 
 RTOL = 1e-10
+
+
+def condensed(a, *, damaging=None, sliding=None, coulomb_coupling=False, **options):
+    """rev.tangent.condensed_tangent with its TangentOptions as keywords; the Coulomb
+    coupling off unless asked (the symmetric sliding branch these oracles hold)."""
+    return condensed_tangent(a, TangentOptions(coulomb_coupling=coulomb_coupling, **options),
+                             damaging=damaging, sliding=sliding)
 
 
 # ------------------------------------------------- the replaced implementation (oracle)
@@ -154,7 +162,7 @@ def old_condensed_tangent(a, *, include_sliding=True, include_damage=True,
 # ------------------------------------------------------------------------ helpers
 def assert_same_tangent(a, **kw):
     C_old = old_condensed_tangent(a, **kw)
-    C_new = condensed_tangent(a, **kw)
+    C_new = condensed(a, **kw)
     err = np.abs(C_new - C_old).max() / np.abs(C_old).max()
     print("relative difference to the replaced implementation:", err)
     assert err <= RTOL, err
@@ -200,7 +208,7 @@ def test_sticking_and_secant(bonded_rev, frictional_rev):
 
 def test_sliding(sheared):
     C = assert_same_tangent(sheared)
-    assert np.linalg.norm(C) < np.linalg.norm(condensed_tangent(sheared, include_sliding=False))
+    assert np.linalg.norm(C) < np.linalg.norm(condensed(sheared, include_sliding=False))
 
 
 def test_damaging_bonds_with_the_mask(damaged):
@@ -235,7 +243,7 @@ def test_no_contact_network_is_reported(bonded_rev):
     b.bond_mode[:] = 0
     b.h = 1.2 * b.h
     b.needs_list = True
-    for f in (condensed_tangent, old_condensed_tangent):
+    for f in (condensed, old_condensed_tangent):
         with pytest.raises(NoContactNetwork, match="no contact network"):
             f(b)
 
@@ -244,26 +252,26 @@ def test_superlu_fallback_and_linalgerror(damaged, monkeypatch):
     """A failed multifrontal factorisation (singular pivot block, or a backward error
     too large) falls back to SuperLU with partial pivoting — the same tangent; when that
     fails too, at every regularisation, LinAlgError (rev.respond: TANGENT_FAILED)."""
-    import rev.tangent as tangent
+    import rev.multifrontal as multifrontal
     a, damaging = damaged
-    C = condensed_tangent(a, damaging=damaging)
+    C = condensed(a, damaging=damaging)
 
     def singular(*args):
         raise np.linalg.LinAlgError("singular pivot block")
 
-    monkeypatch.setattr(tangent, "_multifrontal", singular)
-    C_fallback = condensed_tangent(a, damaging=damaging)
+    monkeypatch.setattr(multifrontal, "_multifrontal", singular)
+    C_fallback = condensed(a, damaging=damaging)
     assert np.abs(C_fallback - C).max() <= RTOL * np.abs(C).max()
     monkeypatch.undo()
-    monkeypatch.setattr(tangent, "_residual", lambda *args: np.inf)
-    C_fallback = condensed_tangent(a, damaging=damaging)
+    monkeypatch.setattr(multifrontal, "_residual", lambda *args: np.inf)
+    C_fallback = condensed(a, damaging=damaging)
     assert np.abs(C_fallback - C).max() <= RTOL * np.abs(C).max()
 
     def exactly_singular(*args, **kwargs):
         raise RuntimeError("Factor is exactly singular")
 
-    monkeypatch.setattr(tangent.spla, "splu", exactly_singular)
-    for f in (condensed_tangent, old_condensed_tangent):
+    monkeypatch.setattr(multifrontal.spla, "splu", exactly_singular)
+    for f in (condensed, old_condensed_tangent):
         with pytest.raises(np.linalg.LinAlgError):
             f(a, damaging=damaging)
     r = respond(a, a.strain(), RevParams(particles=150))
@@ -278,17 +286,17 @@ def test_sliding_mask_replaces_the_coulomb_test(sheared):
     fmax = c.friction * c.kn * (a.radius[a.pair_i] + a.radius[a.pair_j] - dist)
     t2 = np.einsum("mk,mk->m", a.tang, a.tang)
     coulomb = (t2 >= fmax * fmax * (1.0 - 1e-12)) & (fmax > 0.0)
-    C = condensed_tangent(a)
-    np.testing.assert_array_equal(condensed_tangent(a, sliding=coulomb), C)
+    C = condensed(a)
+    np.testing.assert_array_equal(condensed(a, sliding=coulomb), C)
     none = np.zeros(a.pair_i.size, bool)
-    np.testing.assert_array_equal(condensed_tangent(a, sliding=none),
-                                  condensed_tangent(a, include_sliding=False))
+    np.testing.assert_array_equal(condensed(a, sliding=none),
+                                  condensed(a, include_sliding=False))
     with pytest.raises(ValueError, match="sliding has"):
-        condensed_tangent(a, sliding=none[:-1])
+        condensed(a, sliding=none[:-1])
 
 
 def test_same_bits_every_call(damaged):
     a, damaging = damaged
-    C = condensed_tangent(a, damaging=damaging)
+    C = condensed(a, damaging=damaging)
     for _ in range(2):
-        np.testing.assert_array_equal(condensed_tangent(a, damaging=damaging), C)
+        np.testing.assert_array_equal(condensed(a, damaging=damaging), C)

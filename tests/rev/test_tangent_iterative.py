@@ -16,9 +16,17 @@ import rev
 import rev.tangent as tangent
 from rev import krylov
 from rev.point import RevParams, form_tangent, respond
-from rev.tangent import _particle_graph, condensed_tangent
+from rev.blocks import particle_graph as _particle_graph
+from rev.tangent import TangentOptions, condensed_tangent
 
 PLANE = (0, 1, 5)
+
+
+def condensed(a, *, damaging=None, sliding=None, coulomb_coupling=False, **options):
+    """rev.tangent.condensed_tangent with its TangentOptions as keywords; the Coulomb
+    coupling off unless asked (the symmetric sliding branch these oracles hold)."""
+    return condensed_tangent(a, TangentOptions(coulomb_coupling=coulomb_coupling, **options),
+                             damaging=damaging, sliding=sliding)
 
 
 def block_system(n, pairs, seed, asym=0.1):
@@ -331,10 +339,10 @@ def damaging_state(bonded_rev):
                          ids=["secant", "consistent"])
 def test_iterative_tangent_follows_the_tolerance(bonded_rev, frictional_rev, kw):
     for a in (bonded_rev, frictional_rev):
-        ref = condensed_tangent(a, **kw)
+        ref = condensed(a, **kw)
         errs = []
         for tol in (1e-2, 1e-4, 1e-8):
-            C = condensed_tangent(a, solver="iterative", tol=tol, columns=PLANE, **kw)
+            C = condensed(a, solver="iterative", tol=tol, columns=PLANE, **kw)
             others = [c for c in range(6) if c not in PLANE]
             assert np.all(C[:, others] == 0.0)
             err = np.abs(C[:, PLANE] - ref[:, PLANE]).max() / np.abs(ref[:, PLANE]).max()
@@ -347,23 +355,23 @@ def test_iterative_tangent_on_a_damaging_state(damaging_state):
     committed, r = damaging_state
     damaging = r.trial.bond_chi > committed.bond_chi
     kw = dict(damaging=damaging, cone_band=0.1, coulomb_coupling=True)
-    ref = condensed_tangent(r.trial, **kw)
-    C = condensed_tangent(r.trial, solver="iterative", tol=1e-4, columns=None, **kw)
+    ref = condensed(r.trial, **kw)
+    C = condensed(r.trial, solver="iterative", tol=1e-4, columns=None, **kw)
     assert np.abs(C - ref).max() <= 1e-4 * np.abs(ref).max()      # all six columns
     assert np.abs(ref - ref.T).max() > 1e-6 * np.abs(ref).max()   # non-symmetric K
 
 
 def test_no_convergence_falls_back_to_the_direct_bits(damaging_state, monkeypatch):
     committed, r = damaging_state
-    ref = condensed_tangent(r.trial)
+    ref = condensed(r.trial)
     monkeypatch.setattr(tangent, "ITERATIVE_MAX_IT", 1)
-    C = condensed_tangent(r.trial, solver="iterative", tol=1e-8, columns=PLANE)
+    C = condensed(r.trial, solver="iterative", tol=1e-8, columns=PLANE)
     assert np.array_equal(C, ref)
 
 
 def test_unknown_solver_is_refused(bonded_rev):
     with pytest.raises(ValueError, match="solver"):
-        condensed_tangent(bonded_rev, solver="cholesky")
+        condensed(bonded_rev, solver="cholesky")
 
 
 def test_rev_call_with_the_iterative_solver(damaging_state):
@@ -419,15 +427,22 @@ def test_tangent_and_affine_norm_from_one_pass_are_the_two_calls(damaging_state,
     damaging = a.bond_chi > committed.bond_chi
     kw = dict(damaging=damaging, sliding=a.sliding.astype(bool), cone_band=0.1,
               coulomb_coupling=True, solver=solver, columns=PLANE)
-    c6, anorm = condensed_tangent_and_affine_norm(a, norm_columns=norm_columns, **kw)
-    assert np.array_equal(c6, condensed_tangent(a, **kw))
+    masks = {"damaging": kw.pop("damaging"), "sliding": kw.pop("sliding")}
+    options = TangentOptions(**kw)
+    c6, anorm = condensed_tangent_and_affine_norm(a, options, norm_columns=norm_columns,
+                                                  **masks)
+    assert np.array_equal(c6, condensed_tangent(a, options, **masks))
     assert anorm == affine_norm(a, columns=norm_columns)
 
 
 def test_tangent_and_affine_norm_refuses_unknown_keywords(bonded_rev):
     from rev.tangent import condensed_tangent_and_affine_norm
-    with pytest.raises(TypeError, match="unknown keyword"):
+    with pytest.raises(TypeError, match="unexpected keyword"):
         condensed_tangent_and_affine_norm(bonded_rev, colums=PLANE)
+    with pytest.raises(TypeError, match="unexpected keyword"):
+        TangentOptions(colums=PLANE)
+    with pytest.raises(TypeError, match="TangentOptions or None"):
+        condensed_tangent_and_affine_norm(bonded_rev, {"columns": PLANE})
 
 
 def test_no_affine_network_to_check_against_fails_the_tangent(damaging_state, monkeypatch):
