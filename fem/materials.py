@@ -234,24 +234,30 @@ class DeviatoricDamage(_KappaHistory):
     """Strain-driven deviatoric damage with softening and its exact consistent tangent.
 
     State: the committed history variable ``kappa`` (n_points,) [-]. ``evaluate`` computes a
-    trial state from it; ``commit`` adopts the trial.
+    trial state from it; ``commit`` adopts the trial. ``kappa0``: an optional (n_points,)
+    threshold per point in place of ``params.kappa0`` (an imperfection, e.g. a weak zone).
     """
 
     def __init__(self, params: DamageParams, n_points: int, initial_stress=None,
-                 initial_sigma_zz: float = 0.0):
+                 initial_sigma_zz: float = 0.0, kappa0=None):
         self.params = params
         self.n_points = int(n_points)
         self.stiffness = plane_strain_stiffness(params.young_modulus, params.poisson_ratio)
         self._stress0 = _initial_stress_array(self.n_points, initial_stress)
         self._sigma_zz0 = float(initial_sigma_zz)
-        self._kappa_committed = np.full(self.n_points, params.kappa0)
+        self.kappa0 = np.full(self.n_points, params.kappa0) if kappa0 is None else \
+            np.array(kappa0, dtype=np.float64)
+        if self.kappa0.shape != (self.n_points,) or not np.all(np.isfinite(self.kappa0)) \
+                or not np.all(self.kappa0 > 0):
+            raise ValueError(f"kappa0 must be ({self.n_points},) finite values > 0")
+        self._kappa_committed = self.kappa0.copy()
         self._kappa_trial = self._kappa_committed.copy()
         self.suggested_step_factor = 1.0
 
     def damage(self, kappa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """D(κ_h) and dD/dκ_h, both (n,) [-]."""
         p = self.params
-        x = np.maximum(kappa - p.kappa0, 0.0) / p.kappa_f
+        x = np.maximum(kappa - self.kappa0, 0.0) / p.kappa_f
         intact = np.exp(-x * x)
         d_intact = -2.0 * x / p.kappa_f * intact
         floored = intact <= p.residual_stiffness
@@ -277,7 +283,7 @@ class DeviatoricDamage(_KappaHistory):
         dev = strain @ _DEVIATOR  # (e_xx, e_yy, e_xy); _DEVIATOR is symmetric
         e_zz = -volumetric / 3.0
         kappa = np.sqrt(dev[:, 0] ** 2 + dev[:, 1] ** 2 + e_zz ** 2 + 2.0 * dev[:, 2] ** 2)
-        loading = (kappa >= self._kappa_committed) & (kappa > p.kappa0)
+        loading = (kappa >= self._kappa_committed) & (kappa > self.kappa0)
         kappa_h = np.where(loading, kappa, self._kappa_committed)
         damage, d_damage = self.damage(kappa_h)
         intact = 1.0 - damage
