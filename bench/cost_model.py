@@ -4,7 +4,7 @@
 
 Runs in a few seconds (no DEM, no FE). Inputs are the MEASURED figures in this directory
 (fe2_scaling.csv: REV call cost vs N; fe2_cost.csv: serial/Python/communication parts at
-32 GPs; fe2_imbalance.csv: post-peak DEM-step imbalance) and the fem.bench figures; every
+32 GPs; fe2_imbalance.csv: post-peak DEM-step imbalance) and the bench.fem_assembly figures; every
 assumption is a named constant below and is repeated in bench/cost_model.md.
 
 Model of one Newton iteration on P ranks (coupling/farm.py protocol):
@@ -45,7 +45,7 @@ BYTES_RESULT = 3 * 8 + 9 * 8 + 8 + 10 * 8   # per GP, gather: stress, tangent, s
 BYTES_PICKLE_FIXED = 810                   # per part (measured: 994 B for 2 GPs, 6514 for 32)
 T_LOOP = 1.0e-3 / 32    # s per GP, RevCells Python loop (fe2_cost: farm_loop 0.9-1.0 ms / 32 GP)
 OTHER_FIXED = 3.0e-3    # s, Newton/stepping Python, residual, CSV+XDMF at 32 GPs (2.2-4.1 ms)
-# fem.bench figures (ms per Newton iteration, Q1): (ngp, low, high)
+# bench.fem_assembly figures (ms per Newton iteration, Q1): (ngp, low, high)
 FE_BENCH = [(512, 2.0, 2.0), (2048, 5.0, 8.0), (8192, 19.0, 28.0), (32768, 150.0, 190.0)]
 STEPS_PRE = 460         # DEM steps per REV call pre-peak (fe2_imbalance steps 2-4: 460-492)
 STEPS_POST = 100        # post-peak (steps 5-11: 52-206, mean 108); independent of N (fe2_scaling)
@@ -55,7 +55,7 @@ PERSIST_SHARE = 0.5     # share of that variance that is persistent per GP (real
                         #   count) and so learnable; the rest is per-call jitter (unlearnable)
 N_PREV = 4              # Newton iterations of the previous step averaged by the rebalancer
 REBAL_MARGIN = 0.01     # rebalance only if the estimate predicts > 1 % lower max block
-WIDTH, HEIGHT = 0.05, 0.1   # m, specimen (fem.bench / cases)
+WIDTH, HEIGHT = 0.05, 0.1   # m, specimen (bench.fem_assembly / cases)
 
 VARIANTS = {
     # name: (band DEM-step factor k, band width in elements, noise CV, other ∝ ngp?)
@@ -100,7 +100,7 @@ def _fit_costs(n, steps, dem, tan):
 
 
 def fit_call_costs(path, tangent_solver=None):
-    """The same fits from a per-call table of ``python -m rev.bench_call --csv`` (columns n,
+    """The same fits from a per-call table of ``python -m bench.rev_call --csv`` (columns n,
     load_steps, relax_steps, dem_ms, tangent_ms; one row per N and seed, all of one REV
     setting — one inertial number, relaxation tolerance and tangent solver, else a
     ValueError; ``tangent_solver`` keeps the rows of that solver only):
@@ -119,7 +119,7 @@ def fit_call_costs(path, tangent_solver=None):
         raise ValueError(f"--calls {path}: {len(settings)} REV settings (inertial_number, "
                          f"relax_tol, tangent_solver, tangent_tol) {settings}; valid is a "
                          "table of one setting (one --inertial, one --relax-tol and one "
-                         "--tangent-solver value of rev.bench_call)")
+                         "--tangent-solver value of bench.rev_call)")
     n = np.array([float(r["n"]) for r in rows])
     steps = np.array([float(r["load_steps"]) + float(r["relax_steps"]) for r in rows])
     dem = np.array([float(r["dem_ms"]) for r in rows]) * 1e-3
@@ -130,7 +130,7 @@ def fit_call_costs(path, tangent_solver=None):
 
 
 def fe_time(ngp):
-    """Rank 0 FE assembly + solve [s]: log-log interpolation of fem.bench (mid of range),
+    """Rank 0 FE assembly + solve [s]: log-log interpolation of bench.fem_assembly (mid of range),
     power-law extrapolation with the last segment's exponent beyond 32768 GPs."""
     g = np.array([r[0] for r in FE_BENCH], float)
     t = np.array([(r[1] + r[2]) / 2 for r in FE_BENCH]) * 1e-3
@@ -303,13 +303,13 @@ def main(argv=None):
                     help="folder of cost_model.csv/png (default bench/, or with --calls "
                          "bench/cost_model_<its name>/)")
     ap.add_argument("--calls", default=None, metavar="CSV",
-                    help="re-feed the REV costs from a table of python -m rev.bench_call "
+                    help="re-feed the REV costs from a table of python -m bench.rev_call "
                          "--csv (DEM and tangent per call, DEM steps per call as the pre-peak "
                          "steps) instead of fe2_scaling.csv; adds the 8x16 band specimen at "
                          "N = 100 and 300")
     ap.add_argument("--tangent-solver", default=None, choices=("direct", "iterative"),
                     help="with --calls: fit the rows of this tangent solver only (a table of "
-                         "rev.bench_call --tangent-solver direct iterative holds both)")
+                         "bench.rev_call --tangent-solver direct iterative holds both)")
     args = ap.parse_args(argv)
     if args.tangent_solver and not args.calls:
         ap.error("--tangent-solver needs --calls")

@@ -7,7 +7,7 @@ then, each in a fresh process so that neither code's compiled kernels meet the o
 
 * **bits**: runs the same trajectories with both codes and compares the SHA-1 of the final
   state (positions, velocities, spins, tangential histories, cell, Verlet list, bond δt,
-  χ, D, modes): the kit's scene (``rev.bench``: ``shared/anchors/dem-bench``) frictional
+  χ, D, modes): the kit's scene (``bench.dem_throughput``: ``shared/anchors/dem-bench``) frictional
   and bonded at N = 1000 and 8000, 100 steps of the kit's shear then a faster mixed one,
   and three 150-sphere bonded REVs loaded until bonds damage and break (χ* = 1, 2, 50).
 * **speed**: the time per call of ``step_forces`` on the kit's scene (frictional and
@@ -24,6 +24,7 @@ import hashlib
 import importlib
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -32,6 +33,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+if __package__ in (None, ""):  # run as ``python bench/<name>.py``: the root, for ``import bench``
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = [("frictional", 1), ("frictional", 2), ("bonded", 1), ("bonded", 2)]
@@ -47,7 +51,24 @@ def extract(commit: str, where: Path) -> str:
                              capture_output=True).stdout
     subprocess.run(["tar", "-x", "-C", str(target), "--strip-components=1"], input=archive,
                    check=True)
+    scene = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:bench/dem_throughput.py"],
+                           capture_output=True, text=True)
+    if scene.returncode == 0:     # the scenes' module, its imports of rev made the package's
+        (target / "_dem_throughput.py").write_text(
+            re.sub(r"\b(from|import) rev\b", rf"\1 {name}", scene.stdout))
     return name
+
+
+def scenes(package: str):
+    """The kit's scenes (``tiled_scene``, ``RATE``) as the code ``package`` builds them:
+    bench.dem_throughput for this checkout, the extracted commit's own module for another
+    (``bench/dem_throughput.py`` before the benchmarks moved to ``bench/``)."""
+    if package == "rev":
+        return importlib.import_module("bench.dem_throughput")
+    try:
+        return importlib.import_module(package + "._dem_throughput")
+    except ModuleNotFoundError:
+        return importlib.import_module(package + ".bench")
 
 
 def _digest(a) -> str:
@@ -61,7 +82,7 @@ def _digest(a) -> str:
 def child(package: str, what: str, calls: int, kit: str) -> dict:
     """One process's work with the package ``package`` (rev or an extracted one) on the
     kit's packing ``kit``."""
-    bench = importlib.import_module(package + ".bench")
+    bench = scenes(package)
     engine = importlib.import_module(package + ".engine")
     forces = importlib.import_module(package + ".forces")
     shear = np.diag([bench.RATE, -bench.RATE, 0.0])
@@ -107,7 +128,7 @@ def child(package: str, what: str, calls: int, kit: str) -> dict:
 
 
 def run_child(where: Path, package: str, what: str, calls: int) -> dict:
-    from rev.bench import KIT
+    from bench.dem_throughput import KIT
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(where), str(ROOT)]))
     res = subprocess.run([sys.executable, __file__, "--child", package, what, str(calls), KIT],
                          env=env, capture_output=True, text=True, cwd=ROOT)

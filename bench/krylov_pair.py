@@ -3,7 +3,7 @@
     python bench/krylov_pair.py --n 300 1000 --against 0ebdd30
 
 Captures the systems K_uu X = K_uE[:, plane columns] that ``tangent_solver = "iterative"``
-solves along rev.bench_call's plane-strain path (20 calls to 2 %, χ* = 3, σ3 = 20 MPa,
+solves along bench.rev_call's plane-strain path (20 calls to 2 %, χ* = 3, σ3 = 20 MPa,
 one seed), then solves each with this checkout's ``rev.krylov.gmres`` and with the one of
 ``rev/krylov.py`` at the commit ``--against`` (read with ``git show``), interleaved, the
 best of ``--reps`` each. Prints per call and in all: iterations, milliseconds, the
@@ -23,10 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-import rev.tangent as tangent
-from rev import blocks, krylov, multifrontal
-from rev.bench_call import PLANE_ROWS, strain_path
-from rev.point import RevParams, prepare_realization, respond
+if __package__ in (None, ""):  # run as ``python bench/<name>.py``: the root, for ``import bench``
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import rev.tangent as tangent  # noqa: E402
+from bench.rev_call import PLANE_ROWS, strain_path  # noqa: E402
+from rev import blocks, krylov, multifrontal  # noqa: E402
+from rev.point import RevParams, prepare_realization, respond  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,5 +1,5 @@
-"""bench/dem_throughput.png from bench/dem_throughput.csv (written by ``python -m rev.bench
---csv``) and the kit's stored figures (rev.bench.REFERENCE).
+"""bench/dem_throughput.png from bench/dem_throughput.csv (written by ``python -m bench.dem_throughput
+--csv``) and the kit's stored figures (bench.dem_throughput.REFERENCE).
 
     /work/venv/bin/python bench/plot_throughput.py [CSV] [PNG]
 """
@@ -9,10 +9,13 @@ import sys
 
 import matplotlib
 
+if __package__ in (None, ""):  # run as ``python bench/<name>.py``: the root, for ``import bench``
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from rev.bench import REFERENCE  # noqa: E402
+from bench.dem_throughput import REFERENCE  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 

@@ -5,7 +5,7 @@ A factory is called as ``factory(params: dict, context: MaterialContext)`` (``pa
 ValueError naming them. The built-in kinds are fixed (:data:`MATERIAL_KINDS`); a caller
 with a kind of its own passes it explicitly, ``extra_materials={"name": factory}``, to
 :func:`coupling.case.resolve_case` and :func:`coupling.driver.run_case` (as
-:mod:`coupling.bench` does): there is no registry to mutate.
+:mod:`bench.fe2_cost` does): there is no registry to mutate.
 """
 from __future__ import annotations
 

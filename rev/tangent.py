@@ -61,7 +61,7 @@ ordering, supernodes, multifrontal block LU with E carried in every front, Super
 fallback) in :mod:`rev.multifrontal`, the iterative one (D-ILU-preconditioned block
 GMRES) in :mod:`rev.krylov`; this module holds the operators and their options.
 
-Cost (bench/tangent.md, ``python -m rev.bench_tangent``): the condensation is most of an
+Cost (bench/tangent.md, ``python -m bench.tangent``): the condensation is most of an
 REV call, and the last front of the multifrontal LU (the dense clique the ordering ends
 on: ≈ 94 particles at N = 300, 280 at N = 1000) most of the condensation.
 """

@@ -1,4 +1,4 @@
-"""bench/cost_model.py --calls: the REV cost fits from a rev.bench_call table."""
+"""bench/cost_model.py --calls: the REV cost fits from a bench.rev_call table."""
 import csv
 import importlib.util
 from pathlib import Path

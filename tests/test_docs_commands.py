@@ -298,7 +298,7 @@ def test_the_docs_print_commands():
     found = [c for doc in DOCS for c in commands(doc)]
     assert len(found) > 50
     printed = {cmd for _, _, cmd, _ in found}
-    for expected in ("fe2dem run --resume DIR", "python -m coupling.bench",
+    for expected in ("fe2dem run --resume DIR", "python -m bench.fe2_cost",
                      "python cases/tradeoff.py --out DIR --jobs 2"):
         assert expected in printed
     assert any(c.startswith("fe2dem compare") for c in printed)
@@ -325,10 +325,10 @@ def test_the_check_catches_broken_commands():
         "python -m cases.no_such_study --out DIR": "no module cases.no_such_study",
         "python -m no_such_module_anywhere": "no module no_such_module_anywhere",
         "python cases/tradeoff.py --out DIR --jobz 2": "has no flag --jobz",
-        "python -m rev.bench --n 1000 --bonde": "has no flag --bonde",
+        "python -m bench.dem_throughput --n 1000 --bonde": "has no flag --bonde",
         "python bench/plot_throughput.py --csv x.csv": "reads no flags",
         "mpiexec -n 2 fe2dem run CASE.toml --ot DIR": "has no flag --ot",
-        ".venv/bin/python -m fem.bench": "names .venv/bin/python",
+        ".venv/bin/python -m bench.fem_assembly": "names .venv/bin/python",
         "python -m studies.<study>": "nothing in the repository fits",
         "cd bench": "run from the repository root",
     }
@@ -338,7 +338,7 @@ def test_the_check_catches_broken_commands():
     for command in ("fe2dem run CASE.toml --out DIR --checkpoint-every 3",
                     "mpiexec -n K fe2dem run CASE.toml --out DIR",
                     "python cases/tradeoff.py --out DIR --jobs 2",
-                    "OMP_NUM_THREADS=1 python -m rev.bench --n 1000 --bonded"):
+                    "OMP_NUM_THREADS=1 python -m bench.dem_throughput --n 1000 --bonded"):
         assert check(command) == [], command
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     assert doc_problems("README.md", readme) == []

@@ -1,4 +1,4 @@
-"""The FD-vs-tangent check of coupling.bench_tangent_fd on a sticking REV (a few seconds).
+"""The FD-vs-tangent check of bench.tangent_fd on a sticking REV (a few seconds).
 
 A 50-sphere bonded REV (χ* = 3, production RevParams: relax_tol 1e-2), committed as
 prepared, probed at a small step ε = 1e-5·(−1, 0.3, 0) from it; forward FD at h = 1e-6
@@ -12,7 +12,7 @@ condensed error plus the FD's own noise and spread, below every affine column �
 import numpy as np
 import pytest
 
-from coupling.bench_tangent_fd import H_GRID, choose_h, relative_errors, validate
+from bench.tangent_fd import H_GRID, choose_h, relative_errors, validate
 from rev.point import RevParams, prepare_realization, pressure_of
 
 TOL_COLUMN = 0.05

@@ -1,4 +1,4 @@
-from fem.bench import bench, main
+from bench.fem_assembly import bench, main
 
 
 def test_bench_runs_and_counts_gauss_points(capsys):

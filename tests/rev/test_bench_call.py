@@ -1,10 +1,10 @@
-"""rev.bench_call: the split of an REV call's DEM steps and the rate comparison."""
+"""bench.rev_call: the split of an REV call's DEM steps and the rate comparison."""
 import csv
 
 import numpy as np
 import pytest
 
-from rev import bench_call
+from bench import rev_call as bench_call
 
 
 def test_strain_path_is_the_plane_strain_compression_it_says():
@@ -78,7 +78,7 @@ def test_bad_arguments_are_refused_by_name(argv, words, capsys):
 
 
 def test_bench_memory_counts_every_state_array(capsys):
-    from rev import bench_memory
+    from bench import memory as bench_memory
     m = bench_memory.measure(40, 2, 5)  # packing 5 of 40 spheres: the tiny cases' (cached)
     params_state = bench_memory.prepare_realization(bench_memory.RevParams(particles=40,
                                                                            chi_star=3.0),

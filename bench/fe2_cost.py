@@ -2,14 +2,14 @@
 
 Usage::
 
-    python -m coupling.bench [--case cases/biaxial_rev.toml] [--steps 3] [--ranks 1 2]
+    python -m bench.fe2_cost [--case cases/biaxial_rev.toml] [--steps 3] [--ranks 1 2]
         [--repeat 3] [--scaling] [--out bench]
 
 For each rank count R the reduced case (the first ``--steps`` load steps of ``--case`` at
 its ``initial_increment``: ``axial_strain = [-steps·initial_increment]``,
 ``max_increment = initial_increment``, no figures) is run through
 :func:`coupling.driver.run_case` — in this process for R = 1, under
-``mpiexec -n R python -m coupling.bench --worker ...`` otherwise (the worker does what
+``mpiexec -n R python -m bench.fe2_cost --worker ...`` otherwise (the worker does what
 ``fe2dem run`` does on every rank, with the material wrapped by a timer). Per material
 evaluation (= per Newton iterate: one REV call at every Gauss point) the wrapper records
 
@@ -63,6 +63,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+ROOT = Path(__file__).resolve().parents[1]
 KIND = "rev_bench"
 PARTS = ("dem", "tangent", "farm_loop", "wait", "transfer", "fe", "other")
 
@@ -142,7 +143,7 @@ def reduced_case(case_path, steps: int, extra_materials: dict) -> dict:
     from coupling.case import resolve_case
     raw = tomllib.loads(Path(case_path).read_text())
     if raw["material"]["kind"] != "rev":
-        raise ValueError("coupling.bench needs a case with [material] kind = 'rev'")
+        raise ValueError("bench.fe2_cost needs a case with [material] kind = 'rev'")
     raw["material"]["kind"] = KIND
     inc = float(raw["steps"]["initial_increment"])
     raw["loading"]["axial_strain"] = [-steps * inc]
@@ -179,7 +180,7 @@ def worker(case_path, steps: int, out_dir, result_json) -> int:
     except BaseException as exc:
         if comm is None:
             raise
-        print(f"coupling.bench: error: {exc}", file=sys.stderr, flush=True)
+        print(f"bench.fe2_cost: error: {exc}", file=sys.stderr, flush=True)
         comm.Abort(2)
     t_total = time.perf_counter() - t0
     points = made[-1]
@@ -237,10 +238,13 @@ def run_ranks(case_path, steps, ranks, workdir, launcher="inprocess") -> dict:
         mpiexec = str(Path(sys.executable).parent / "mpiexec")
         if not Path(mpiexec).exists():
             mpiexec = shutil.which("mpiexec")
-        cmd = [mpiexec, "-n", str(ranks), sys.executable, "-m", "coupling.bench", "--worker",
+        cmd = [mpiexec, "-n", str(ranks), sys.executable, "-m", "bench.fe2_cost", "--worker",
                "--case", str(case_path), "--steps", str(steps), "--run-dir", str(out_dir),
                "--result", str(result_json)]
-        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        # the workers import this module as bench.fe2_cost: the repository root on their path
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+            [str(ROOT)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])))
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
     return json.loads(result_json.read_text())
 
 
@@ -329,7 +333,7 @@ def _write(path, rows):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m coupling.bench", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m bench.fe2_cost", description=__doc__.split("\n")[0])
     p.add_argument("--case", default="cases/biaxial_rev.toml")
     p.add_argument("--steps", type=int, default=3)
     p.add_argument("--ranks", type=int, nargs="+", default=[1, 2])

@@ -11,7 +11,7 @@ numpy allocations, the tangent included (``tracemalloc``, after a warm-up call; 
 allocated inside numba kernels — the multifrontal fronts — are not traced, so this is a
 lower bound)::
 
-    python -m rev.bench_memory [--n 100 300 1000] [--calls 10] [--seed 0]
+    python -m bench.memory [--n 100 300 1000] [--calls 10] [--seed 0]
 """
 from __future__ import annotations
 
@@ -21,10 +21,10 @@ import tracemalloc
 
 import numpy as np
 
-from .bench_call import SIGMA3, strain_path
-from .diagnostics import stress
-from .point import RevParams, prepare_realization, pressure_from_stress, respond
-from .state import _ARRAYS
+from bench.rev_call import SIGMA3, strain_path
+from rev.diagnostics import stress
+from rev.point import RevParams, prepare_realization, pressure_from_stress, respond
+from rev.state import _ARRAYS
 
 
 def state_bytes(assembly) -> int:

@@ -1,6 +1,6 @@
 """The REV tangent against finite differences of the REV call itself, where FE² uses it.
 
-    python -m coupling.bench_tangent_fd --out DIR [--particles 100] [--seeds 0 1 2]
+    python -m bench.tangent_fd --out DIR [--particles 100] [--seeds 0 1 2]
         [--regimes sticking sliding damage2 damage3 peak] [--increment 1e-4]
 
 Every REV runs at the production settings (:class:`rev.point.RevParams` defaults:
@@ -47,7 +47,7 @@ from fem.floor import noise_level
 from rev.point import RevParams, prepare_realization, respond
 from rev.tangent import TangentOptions, affine_tangent, condensed_tangent
 
-from .voigt import PLANE_ROWS, strain_to_tensor, tangent6_to_plane, tensor_to_stress
+from coupling.voigt import PLANE_ROWS, strain_to_tensor, tangent6_to_plane, tensor_to_stress
 
 __all__ = ["REGIMES", "H_GRID", "COLUMNS", "OPERATORS", "plane_call", "biaxial_path",
            "committed_state", "noise_per_column", "choose_h", "fd_columns", "operators",

@@ -16,7 +16,7 @@ The path is plane strain (εzz = 0) with εyy = −k·Δ and εxx = +``lateral``
 compression with lateral expansion that a Gauss point of the biaxial specimen follows;
 it carries the REV through its peak.
 
-    python -m rev.bench_call [--n 100 300 1000] [--seeds 0 1 2] [--chi-star 3]
+    python -m bench.rev_call [--n 100 300 1000] [--seeds 0 1 2] [--chi-star 3]
                              [--inertial 2.5e-4 1e-3 2e-3 5e-3] [--relax-tol 1e-2]
                              [--increment 1e-3] [--strain 0.02] [--lateral 0.3]
                              [--tangent-solver direct iterative] [--tangent-tol 1e-4]
@@ -41,10 +41,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from .diagnostics import stress
-from .point import (TANGENT_SOLVERS, RevParams, form_tangent, load_steps,
+from rev.diagnostics import stress
+from rev.point import (TANGENT_SOLVERS, RevParams, form_tangent, load_steps,
                     prepare_realization, pressure_from_stress, respond)
-from .status import RevStatus
+from rev.status import RevStatus
 
 SIGMA3 = 20e6
 # the Voigt columns a plane-strain caller asks for (coupling.voigt.PLANE_ROWS; rev does not
@@ -130,7 +130,7 @@ def compare(run: dict, ref: dict, increment: float) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m rev.bench_call", description=__doc__.split(
+    ap = argparse.ArgumentParser(prog="python -m bench.rev_call", description=__doc__.split(
         "\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, nargs="+", default=[100, 300, 1000])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])

@@ -9,7 +9,7 @@ bonds every contact of the initial packing (strengths so large that none breaks)
 Particles are renumbered along a space-filling curve first (LAMMPS and LIGGGHTS sort
 their atoms too; the kit's files are in random order).
 
-    python -m rev.bench [--n 1000 8000] [--steps 20000] [--bonded] [--reps R]
+    python -m bench.dem_throughput [--n 1000 8000] [--steps 20000] [--bonded] [--reps R]
                         [--side-by-side [lammps liggghts]] [--csv FILE] [--packing FILE]
 
 Prints particle-steps/s and contact-steps/s (CPU time of the timed steps only; the median
@@ -33,11 +33,11 @@ import time
 
 import numpy as np
 
-from .engine import CellControl, run
-from .diagnostics import measure
-from .params import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
-from .prepare import create_bonds
-from .state import Assembly
+from rev.engine import CellControl, run
+from rev.diagnostics import measure
+from rev.params import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
+from rev.prepare import create_bonds
+from rev.state import Assembly
 
 KIT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..", "shared",
                    "anchors", "dem-bench", "packings", "packing_N1000.txt")
@@ -155,7 +155,7 @@ class SideBySide:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m rev.bench", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m bench.dem_throughput", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--n", type=int, nargs="+", default=[1000, 8000],
                    help="sizes (1000·k³)")

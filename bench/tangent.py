@@ -1,6 +1,6 @@
 """Benchmark of the condensed tangent inside an FE² REV call, one core.
 
-    python -m rev.bench_tangent [--n 100 300 1000] [--reps 3] [--preload 1e-2]
+    python -m bench.tangent [--n 100 300 1000] [--reps 3] [--preload 1e-2]
                                 [--increment 1e-4]
 
 Scene per N: :func:`rev.point.prepare_realization` of ``RevParams(particles=N,
@@ -28,8 +28,8 @@ import time
 
 import numpy as np
 
-from .point import RevParams, load_and_relax, prepare_realization, respond
-from .tangent import TangentOptions, condensed_tangent
+from rev.point import RevParams, load_and_relax, prepare_realization, respond
+from rev.tangent import TangentOptions, condensed_tangent
 
 ORACLE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests",
                       "rev", "test_tangent_fast.py")

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m coupling.bench_modified_newton [--case cases/biaxial_rev.toml]
+    python -m bench.modified_newton [--case cases/biaxial_rev.toml]
         [--targets -0.005] [--particles 100 300] [--every 1 3 0] [--nx NX --ny NY]
         [--work DIR] [--out bench/modified_newton.md]
 
@@ -125,7 +125,7 @@ def _curve_difference(ref, other) -> float:
 
 def main(argv=None) -> int:
     from coupling.case import load_case
-    parser = argparse.ArgumentParser(prog="python -m coupling.bench_modified_newton",
+    parser = argparse.ArgumentParser(prog="python -m bench.modified_newton",
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("--case", default="cases/biaxial_rev.toml")
     parser.add_argument("--targets", type=float, nargs="+", default=[-0.005])
@@ -193,7 +193,7 @@ def _write(out: Path, rows, args, load) -> None:
     lines = [
         "# Modified Newton: iterations against tangents (issue 13)", "",
         f"Case `{args.case}`{mesh}, serial, measured by "
-        f"`python -m coupling.bench_modified_newton {' '.join(sys.argv[1:])}` "
+        f"`python -m bench.modified_newton {' '.join(sys.argv[1:])}` "
         f"(load average {load:.2f} at the start; wall times on a shared 2-core machine).",
         "", "K = `[newton] tangent_every` (1 full Newton; 3: the tangent every 3 "
         "iterations; 0: once per solve). corrections: Newton corrections of every attempt; "

@@ -1,6 +1,6 @@
 """Benchmark: time per Newton iteration spent on the FE side (assembly + linear solve).
 
-    python -m fem.bench [--sizes 8x16 16x32 32x64 64x128] [--element Q1] [--repeat 5]
+    python -m bench.fem_assembly [--sizes 8x16 16x32 32x64 64x128] [--element Q1] [--repeat 5]
 
 For each mesh: the biaxial specimen (rough platens), a damaged-material tangent, and the
 median over ``repeat`` iterations of: strain (B u), internal force (∫Bᵀσ), tangent
@@ -52,7 +52,7 @@ def bench(nx: int, ny: int, element: str = "Q1", repeat: int = 5) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fem.bench", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m bench.fem_assembly", description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", nargs="+", default=["8x16", "16x32", "32x64", "64x128"])
     parser.add_argument("--element", default="Q1")
     parser.add_argument("--repeat", type=int, default=5)
