@@ -24,6 +24,10 @@ case whose estimated size (:func:`case_size`) exceeds the available memory::
                 anderson (m > 0: Anderson acceleration of the corrections, depth m; 0 off),
                 stress_tol [Pa], rate_window, rate_stop, secant (none|increment|iterate)
     [output]    xdmf (bool), figures (bool)
+    [regularization]  optional, absent = off: kind ("second_gradient"), modulus D [N],
+                penalty α [Pa] (default λ + 2μ of the material's young_modulus and
+                poisson_ratio; required for kind = "rev"); needs element Q2 or T6
+                (:mod:`fem.second_gradient`)
 
 The default case (``fe2dem run`` without CASE) is the one file ``cases/biaxial_rev.toml``,
 shipped as package data of ``cases`` (pyproject ``[tool.setuptools.package-data]``) and
@@ -304,7 +308,7 @@ def resolve_case(raw: dict, extra_materials=None) -> dict:
     """
     if not isinstance(raw, dict):
         raise ValueError("a case must be a TOML table")
-    known = set(SCHEMA) | {"name", "material"}
+    known = set(SCHEMA) | {"name", "material", "regularization"}
     for key in raw:
         if key not in known:
             raise ValueError(f"unknown key '{key}' (valid: {sorted(known)})")
@@ -332,8 +336,56 @@ def resolve_case(raw: dict, extra_materials=None) -> dict:
         raise ValueError("missing key 'material.kind'")
     material_factory(material["kind"], extra_materials)
     case["material"] = _resolve_material(material)
+    if "regularization" in raw:
+        case["regularization"] = _resolve_regularization(raw["regularization"], case)
     build_options(case)  # range checks of every dataclass now, not mid-run
     return case
+
+
+REGULARIZATION_KEYS = ("kind", "modulus", "penalty")
+REGULARIZATION_RANGES = {"modulus": (0.0, 1e15, True, False, "N"),
+                         "penalty": (0.0, 1e13, True, False, "Pa")}
+
+
+def _resolve_regularization(table, case: dict) -> dict:
+    """The ``[regularization]`` table checked key by key, ``penalty`` filled in from the
+    material's moduli (λ + 2μ) where it has them (:func:`fem.second_gradient.regularize`)."""
+    from fem.second_gradient import REGULARIZATION_KINDS
+    if not isinstance(table, dict):
+        raise ValueError("'regularization' must be a table")
+    for key in table:
+        if key not in REGULARIZATION_KEYS:
+            raise ValueError(f"unknown key 'regularization.{key}' (valid: "
+                             f"{sorted(REGULARIZATION_KEYS)})")
+    for key in ("kind", "modulus"):
+        if key not in table:
+            raise ValueError(f"missing key 'regularization.{key}'")
+    kind = table["kind"]
+    if kind not in REGULARIZATION_KINDS:
+        raise ValueError(f"'regularization.kind' = {kind!r} is not one of "
+                         f"{list(REGULARIZATION_KINDS)}")
+    out = {"kind": kind}
+    for key in ("modulus", "penalty"):
+        if key in table:
+            where = f"'regularization.{key}'"
+            value = _number(where, table[key], float, REGULARIZATION_RANGES[key])
+            check_range(where, value, REGULARIZATION_RANGES[key])
+            out[key] = value
+    element = case["mesh"]["element"]
+    if element not in ("Q2", "T6"):
+        raise ValueError(f"'regularization' (second gradient) needs a quadratic displacement: "
+                         f"'mesh.element' = {element!r}, valid is 'Q2' or 'T6'")
+    if "penalty" not in out:
+        m = case["material"]
+        E, nu = m.get("young_modulus"), m.get("poisson_ratio")
+        if m.get("kind") == "rev" or not isinstance(E, (int, float)) \
+                or not isinstance(nu, (int, float)) or not -1 < nu < 0.5:
+            raise ValueError(f"missing key 'regularization.penalty' [Pa]: material.kind = "
+                             f"{m.get('kind')!r} has no young_modulus/poisson_ratio to take "
+                             f"it from (valid: {_range_text(*REGULARIZATION_RANGES['penalty'])}"
+                             f", about the material's P-wave modulus λ + 2μ)")
+        out["penalty"] = float(E * (1 - nu) / ((1 + nu) * (1 - 2 * nu)))
+    return out
 
 
 def read_text(path, what: str = "case file") -> str:

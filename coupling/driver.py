@@ -464,6 +464,15 @@ def build(case: dict, extra_materials=None):
         raise ValueError(f"[material] the REVs cannot be prepared with 'material.particles' "
                          f"= {case['material'].get('particles')}: {exc} (use more "
                          f"spheres; 20 or more)") from None
+    reg = case.get("regularization")
+    if reg is not None:  # the second gradient on top of the classical problem
+        from fem.second_gradient import regularize
+        try:
+            problem, material = regularize(problem, material, reg["modulus"],
+                                           multiplier_scale=reg["penalty"],
+                                           penalty=reg["penalty"])
+        except ValueError as exc:
+            raise ValueError(f"[regularization] {exc}") from None
     opts = build_options(case)
     return problem, material, opts["loading"], opts["steps"], opts["newton"]
 

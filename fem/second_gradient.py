@@ -9,9 +9,12 @@ Lagrange multiplier field ``λ_ij`` [Pa]. The internal virtual work is
 
     ∫ σ(ε(u)) : ε(δu) dΩ  +  ∫ D ∇v ⋮ ∇δv dΩ  +  ∫ δλ : (∇u − v) + λ : (∇δu − δv) dΩ,
 
+    + ∫ α (∇u − v) : (∇δu − δv) dΩ,
+
 the first term the classical material (any :class:`fem.material.MaterialPoints`: elastic,
 softening, staircase, REV, untouched), the second an elastic second-gradient law with one
-modulus ``D`` [N] (double stress ``Σ_ijk = D ∂v_ij/∂x_k``), the third the constraint.
+modulus ``D`` [N] (double stress ``Σ_ijk = D ∂v_ij/∂x_k``), the third the constraint and
+the fourth its penalty (an augmented Lagrangian, α [Pa]).
 Where the constraint holds, ``v = ∇u`` and the second-gradient energy is
 ``½ D |∇∇u|²``: an internal length ``ℓ = sqrt(D / G)`` against a modulus ``G`` of the
 classical law. A homogeneous field (``∇u`` constant) has ``∇v = 0`` and ``λ = 0``: the
@@ -34,8 +37,9 @@ points*: a Gauss point of the second-gradient rule carries, per component k = (i
 
 - a gradient point with "strain" ``(∂v_k/∂x, ∂v_k/∂y, 0)``, "stress" ``D`` times it and
   tangent ``diag(D, D, 0)``;
-- a constraint point with "strain" ``(λ_k, ∂u_i/∂x_j − v_k, 0)``, "stress" its first two
-  entries swapped and tangent ``[[0, 1, 0], [1, 0, 0], [0, 0, 0]]`` (energy ``λ_k g_k``).
+- a constraint point with "strain" ``(λ_k, g_k = ∂u_i/∂x_j − v_k, 0)``, "stress"
+  ``(g_k, λ_k + α g_k, 0)`` and tangent ``[[0, 1, 0], [1, α, 0], [0, 0, 0]]`` (energy
+  ``λ_k g_k + ½ α g_k²``).
 
 :class:`SecondGradientAssembler` maps the extended unknowns to the classical points
 followed by these pseudo points (``strain``, ``internal_force = Σ w Bᵀ s``,
@@ -57,6 +61,20 @@ consistent and the saddle-point blocks are of the order of the elastic stiffness
 auxiliary rows are linear: after any full Newton correction they vanish to round-off, so
 the stress-equivalent residual (:meth:`SecondGradientProblem.stress_residual`) is the
 classical one of the displacement rows.
+
+Why the penalty: with ``λ`` constant per element the constraint ties only the element
+*mean* of ``∇u`` to ``v``; the zero-mean variation of ``∇u`` inside an element (linear for
+Q2 in the layer's direction) is then resisted by the classical tangent alone, which is
+negative where the law softens, so the band collapses into that mode: measured on the
+softening layer of ``cases/mesh_study.py`` without α, a loading zone of 1.74 h on meshes
+of 20, 40 and 80 rows (8.7, 4.4, 2.2 mm against the closed form's 30 mm). The penalty
+gives that mode the stiffness α + (classical tangent) and changes nothing else: its
+virtual work vanishes wherever ``v = ∇u`` pointwise, so a field of the continuum (``v =
+∇u``) solves the penalised equations as it solves the unpenalised ones, the patch test
+stays exact and ``λ`` keeps its meaning. α must exceed the softening modulus: measured on
+the same layer (H = 8 MPa), α = 12 MPa still gives 18.9/24.4/27.2 mm, α = 0.12, 1.2 and
+12 GPa give 30.8–29.8, 30.9–30.0 and 30.9–30.0 mm. :func:`regularize` takes α = the
+multiplier scale by default (the P-wave modulus λ + 2μ of an elastic or damage law).
 
 Boundary conditions: none on ``v`` or ``λ`` (zero double traction on the whole boundary,
 the natural condition).
@@ -414,7 +432,8 @@ def regularize(problem: Problem, material, modulus: float,
 
     ``multiplier_scale`` [Pa]: the E of ``λ̂ = (L/E) λ``; by default the mean of
     ``(C11 + C22)/2`` of ``material.initial_tangent()`` if it has one, else of the
-    tangent of its first evaluation at zero strain.
+    tangent of its first evaluation at zero strain (an MPI REV farm: give it, the
+    driver does). ``penalty`` α [Pa] (module docstring): by default ``multiplier_scale``.
     """
     if isinstance(modulus, bool) or not (np.isfinite(modulus) and modulus > 0):
         raise ValueError(f"modulus = {modulus!r} is outside the valid range (0, inf) N")

@@ -1,0 +1,106 @@
+"""The [regularization] table of a case (coupling.case) and its run (coupling.driver)."""
+import csv
+import json
+import subprocess
+import sys
+import tomllib
+
+import pytest
+
+from coupling import driver
+from coupling.case import dump_toml, load_case, resolve_case
+
+
+def raw_case(element="Q2", platens="smooth", regularization=None, kind="softening"):
+    raw = {"name": "sg", "mesh": {"element": element, "width": 0.05, "height": 0.1, "nx": 1,
+                                  "ny": 2},
+           "material": {"kind": kind, "young_modulus": 1e9, "poisson_ratio": 0.25,
+                        "kappa0": 1e-3, "kappa_f": 3e-3},
+           "loading": {"confining_pressure": 1e6, "platens": platens,
+                       "axial_strain": [-4e-3]},
+           "steps": {"initial_increment": 1e-3, "min_increment": 1e-6,
+                     "max_increment": 1e-3},
+           "newton": {"rtol": 1e-10}, "output": {"xdmf": True, "figures": False}}
+    if kind == "elastic":
+        raw["material"] = {"kind": "elastic", "young_modulus": 1e9, "poisson_ratio": 0.25}
+    if regularization is not None:
+        raw["regularization"] = regularization
+    return raw
+
+
+SG = {"kind": "second_gradient", "modulus": 50.0}
+
+
+@pytest.mark.parametrize("table, message", [
+    ({"kind": "second_gradient"}, "missing key 'regularization.modulus'"),
+    ({"modulus": 1.0}, "missing key 'regularization.kind'"),
+    ({**SG, "kind": "gradient"}, r"'regularization.kind' = 'gradient' is not one of "
+                                 r"\['second_gradient'\]"),
+    ({**SG, "modulus": 0.0}, r"'regularization.modulus' = 0.0 is out of range: valid is "
+                             r"\(0, 1e\+15\] N"),
+    ({**SG, "modulus": -3.0}, r"'regularization.modulus' = -3.0 is out of range"),
+    ({**SG, "modulus": float("inf")}, r"'regularization.modulus' = inf is out of range"),
+    ({**SG, "modulus": float("nan")}, r"'regularization.modulus' = nan is not a number"),
+    ({**SG, "modulus": True}, r"'regularization.modulus' must be a number"),
+    ({**SG, "modulus": "1"}, r"'regularization.modulus' must be a number"),
+    ({**SG, "penalty": 0.0}, r"'regularization.penalty' = 0.0 is out of range: valid is "
+                             r"\(0, 1e\+13\] Pa"),
+    ({**SG, "lenght": 1.0}, r"unknown key 'regularization.lenght'"),
+    ("second_gradient", r"'regularization' must be a table"),
+])
+def test_a_bad_regularization_table_is_one_error_naming_the_key(table, message):
+    with pytest.raises(ValueError, match=message):
+        resolve_case(raw_case(regularization=table))
+
+
+def test_the_regularization_needs_a_quadratic_element_and_a_penalty_for_revs():
+    with pytest.raises(ValueError, match=r"'mesh.element' = 'Q1', valid is 'Q2' or 'T6'"):
+        resolve_case(raw_case(element="Q1", regularization=SG))
+    raw = raw_case(regularization=SG)
+    raw["material"] = {"kind": "rev", "particles": 40}
+    with pytest.raises(ValueError, match=r"missing key 'regularization.penalty' \[Pa\]"):
+        resolve_case(raw)
+    raw["regularization"] = {**SG, "penalty": 2e9}
+    assert resolve_case(raw)["regularization"] == {**SG, "penalty": 2e9}
+
+
+def test_absent_is_off_and_the_penalty_is_written_out():
+    assert "regularization" not in resolve_case(raw_case())
+    case = resolve_case(raw_case(element="T6", regularization=SG))
+    assert case["regularization"] == {"kind": "second_gradient", "modulus": 50.0,
+                                      "penalty": pytest.approx(1.2e9)}  # λ + 2μ
+    assert resolve_case(tomllib.loads(dump_toml(case))) == case
+
+
+def _reactions(folder):
+    with open(folder / "steps.csv") as f:
+        return [float(r["top_reaction"]) for r in csv.DictReader(f)]
+
+
+def test_fe2dem_runs_a_regularized_case(tmp_path):
+    """Smooth platens keep the specimen homogeneous (through the peak of the softening law):
+    the regularised run (more DOFs: v and λ) has the classical reactions to round-off; on
+    rough platens the field is not homogeneous and the second gradient stiffens it."""
+    path = tmp_path / "sg.toml"
+    path.write_text(dump_toml(resolve_case(raw_case(regularization=SG))))
+    out = tmp_path / "run"
+    done = subprocess.run([sys.executable, "-m", "coupling.cli", "run", str(path), "--out",
+                           str(out)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] and summary["n_gauss_points"] == 18
+    assert summary["n_dofs"] == 2 * 3 * 5 + 4 * 2 * 3 + 4 * 2  # u (Q2), v (Q1), λ (P0)
+    assert load_case(out / "case.toml")["regularization"]["modulus"] == 50.0
+    assert (out / "fields.xdmf").exists()
+    driver.run_case(resolve_case(raw_case()), tmp_path / "classical")
+    classical = _reactions(tmp_path / "classical")
+    regular = _reactions(out)
+    assert min(classical) < 0 and len(regular) == len(classical)
+    for a, b in zip(regular, classical):
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-6)
+    rough = {}
+    for name, reg in (("rough", SG), ("rough_classical", None)):
+        driver.run_case(resolve_case(raw_case(platens="rough", regularization=reg,
+                                              kind="elastic")), tmp_path / name)
+        rough[name] = _reactions(tmp_path / name)[-1]
+    assert rough["rough"] < rough["rough_classical"] < 0  # stiffer in compression
