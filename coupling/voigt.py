@@ -19,28 +19,11 @@ def strain_to_tensor(strain) -> np.ndarray:
     return out
 
 
-def tensor_to_strain(eps) -> np.ndarray:
-    """(..., 3, 3) strain tensor → (..., 3) plane-strain Voigt (εxx, εyy, 2εxy)."""
-    eps = np.asarray(eps, dtype=np.float64)
-    return np.stack([eps[..., 0, 0], eps[..., 1, 1], eps[..., 0, 1] + eps[..., 1, 0]], axis=-1)
-
-
 def tensor_to_stress(sigma):
     """(..., 3, 3) stress tensor → ((..., 3) Voigt (σxx, σyy, σxy), σzz (...))."""
     s = np.asarray(sigma, dtype=np.float64)
     voigt = np.stack([s[..., 0, 0], s[..., 1, 1], 0.5 * (s[..., 0, 1] + s[..., 1, 0])], axis=-1)
     return voigt, s[..., 2, 2].copy()
-
-
-def stress_to_tensor(stress, sigma_zz=0.0) -> np.ndarray:
-    """(..., 3) Voigt stress and σzz → (..., 3, 3) tensor (σxz = σyz = 0)."""
-    s = np.asarray(stress, dtype=np.float64)
-    out = np.zeros(s.shape[:-1] + (3, 3))
-    out[..., 0, 0] = s[..., 0]
-    out[..., 1, 1] = s[..., 1]
-    out[..., 0, 1] = out[..., 1, 0] = s[..., 2]
-    out[..., 2, 2] = sigma_zz
-    return out
 
 
 # 3D Voigt order of the REV tangents: (xx, yy, zz, yz, xz, xy), engineering shear

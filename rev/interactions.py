@@ -15,7 +15,7 @@ from numba import njit
 from .contact import law_params, pair_stiffness, tangent_terms
 from .neighbors import cell_list_pairs, transfer_history
 
-__all__ = ["NoContactNetwork", "SURFACE_TOL", "interactions", "bond_stiffness"]
+__all__ = ["NoContactNetwork", "SURFACE_TOL", "interactions"]
 
 #: a bond is "on its damage surface" (damage grows under further loading) when
 #: G_D(δn, |δt|, χ) > −SURFACE_TOL. Relaxation after a damaging increment leaves the
@@ -196,20 +196,41 @@ _NO_NETWORK = ("REV tangent: the assembly has no contact and no intact bond (a d
                "every bond broken) — there is no contact network to give a tangent")
 
 
-def bond_stiffness(n, opening, disp, chi, damage, bonds, *, consistent=True,
-                   surface_tol=SURFACE_TOL, damaging=None):
-    """3×3 stiffnesses (B,3,3) of intact bonds, dF_i = k·Δ (Δ: relative displacement of
-    j's contact point w.r.t. i's; F_i the bond force on i).
+def _bond_constants(bonds):
+    """(kn, kt, δn0, δt0, α, χ*) of BondParams as floats, :func:`_bond_k`'s order."""
+    return (float(bonds.kn), float(bonds.kt), float(bonds.delta_n0), float(bonds.delta_t0),
+            float(bonds.alpha), float(bonds.chi_star))
+
+
+@njit(cache=True, inline="always")
+def _pow(x, alpha):
+    """x**α as numpy's ``array ** α`` gives it on this project's machine (α ≥ 1): numpy's
+    power loop squares for an exponent of 2.0 (pow can differ in the last bit) and
+    otherwise calls the C library's pow, as this does. (On a CPU with AVX512 numpy's loop
+    calls SVML's pow instead: there numpy's bits could differ from these in the last
+    place.)"""
+    if alpha == 2.0:
+        return x * x
+    return x ** alpha
+
+
+@njit(cache=True)
+def _bond_k(nx, ny, nz, opening, u0, u1, u2, chi, damage, damaging, use_mask, kn, kt, dn0,
+            dt0, alpha, chi_star, consistent, surface_tol, k, ks):
+    """One intact bond's 3×3 stiffness into k (3,3), dF_i = k·Δ (Δ: relative displacement
+    of j's contact point w.r.t. i's; F_i the bond force on i), and its secant (1 − D)·K
+    into ks (3,3); n its normal, ``opening`` δn, (u0, u1, u2) its tangential displacement
+    δt, kn, kt, dn0, dt0, alpha, chi_star the bond law's (:func:`_bond_constants`).
 
     Secant/unloading: (1 − D)·K, K = kn_coh n⊗n + kt_coh (I − n⊗n).
 
-    ``consistent``: for a bond whose damage is growing with χ* > 1 — the bonds of the
-    mask ``damaging`` when it is given (exact: :func:`rev.respond` passes the bonds whose
-    χ grew during the call), else those on their current damage surface,
-    G_D(δn, |δt|, χ) > −surface_tol (a heuristic in units of G, kept for a state without
-    a call history) — the consistent tangent of F = (1 − D(χ(δ)))·K·δ for a
-    loading increment (one that raises χ; an unloading increment sees the secant):
-    with a = δn/δn0, b = |δt|/δt0, G = a/χ + (b/χ)^α − 1 = 0 kept on the surface,
+    ``consistent``: for a bond whose damage is growing with χ* > 1 — ``damaging`` (this
+    bond's entry of the mask, with ``use_mask``: exact, :func:`rev.respond` passes the
+    bonds whose χ grew during the call), else when it is on its current damage surface,
+    G_D(δn, |δt|, χ) > −surface_tol (a heuristic in units of G, for a state without a
+    call history) — the consistent tangent of F = (1 − D(χ(δ)))·K·δ for a loading
+    increment (one that raises χ; an unloading increment sees the secant): with
+    a = δn/δn0, b = |δt|/δt0, G = a/χ + (b/χ)^α − 1 = 0 kept on the surface,
 
         ∂G/∂δn = 1/(χ δn0),  ∂G/∂|δt| = α (b/χ)^α / |δt|,
         ∂G/∂χ  = −(a/χ + α (b/χ)^α)/χ = −(1 + (α − 1)(b/χ)^α)/χ  (< 0 on the surface),
@@ -221,67 +242,9 @@ def bond_stiffness(n, opening, disp, chi, damage, bonds, *, consistent=True,
 
     Non-symmetric in general. The brittle law (χ* = 1) has no continuous tangent at the
     surface (the bond breaks on the next loading increment): the secant is returned.
-    Geometric terms (rotation of n) are not included.
-    """
-    n = np.ascontiguousarray(np.asarray(n, float).reshape(-1, 3))
-    B = n.shape[0]
-
-    def per_bond(x):                        # a scalar stands for every bond, as before
-        return np.ascontiguousarray(np.broadcast_to(np.asarray(x, float).reshape(-1), (B,)))
-
-    disp = np.ascontiguousarray(np.broadcast_to(np.asarray(disp, float).reshape(-1, 3),
-                                                (B, 3)))
-    opening, chi, damage = per_bond(opening), per_bond(chi), per_bond(damage)
-    use_mask = damaging is not None
-    if use_mask:
-        on = np.asarray(damaging, bool).reshape(-1)
-        if on.shape != chi.shape:
-            raise ValueError(f"damaging has {on.size} entries for {chi.size} bonds")
-    else:
-        on = np.zeros(B, np.bool_)
-    return _bond_ks(n, opening, disp, chi, damage, on, use_mask, *_bond_constants(bonds),
-                    bool(consistent), float(surface_tol))
-
-
-@njit(cache=True)
-def _bond_ks(n, opening, disp, chi, damage, on, use_mask, kn, kt, dn0, dt0, alpha, chi_star,
-             consistent, surface_tol):
-    """:func:`bond_stiffness`'s loop over the bonds (:func:`_bond_k`)."""
-    k = np.empty((n.shape[0], 3, 3))
-    ks = np.empty((3, 3))
-    for b in range(n.shape[0]):
-        _bond_k(n[b, 0], n[b, 1], n[b, 2], opening[b], disp[b, 0], disp[b, 1], disp[b, 2],
-                chi[b], damage[b], on[b], use_mask, kn, kt, dn0, dt0, alpha, chi_star,
-                consistent, surface_tol, k[b], ks)
-    return k
-
-
-def _bond_constants(bonds):
-    """(kn, kt, δn0, δt0, α, χ*) of BondParams as floats, :func:`_bond_k`'s order."""
-    return (float(bonds.kn), float(bonds.kt), float(bonds.delta_n0), float(bonds.delta_t0),
-            float(bonds.alpha), float(bonds.chi_star))
-
-
-@njit(cache=True, inline="always")
-def _pow(x, alpha):
-    """x**α as the replaced array code's ``array ** α`` gave it on this project's
-    machine (α ≥ 1): numpy's power loop squares for an exponent of 2.0 (pow can differ
-    in the last bit) and otherwise calls the C library's pow, as this does. (On a CPU
-    with AVX512 numpy's loop calls SVML's pow instead: there the replaced code's bits
-    could differ from these in the last place.)"""
-    if alpha == 2.0:
-        return x * x
-    return x ** alpha
-
-
-@njit(cache=True)
-def _bond_k(nx, ny, nz, opening, u0, u1, u2, chi, damage, damaging, use_mask, kn, kt, dn0,
-            dt0, alpha, chi_star, consistent, surface_tol, k, ks):
-    """One bond's :func:`bond_stiffness` into k (3,3), its secant (1 − D)·K into ks
-    (3,3): the operations, and their order, of the array expressions this replaced (the
-    same bits; |δt|² summed as numpy 2.4's einsum sums three terms, (u0² + u2²) + u1²).
-    ``damaging`` (with ``use_mask``): this bond's entry of the mask; without the mask the
-    damage-surface test G_D > −surface_tol decides."""
+    Geometric terms (rotation of n) are not included. Each entry is formed by the
+    operations, in the order, of the array expressions in tests/rev/test_tangent.py
+    (|δt|² summed as numpy 2.4's einsum sums three terms, (u0² + u2²) + u1²)."""
     nv = (nx, ny, nz)
     uv = (u0, u1, u2)
     keep = 1.0 - damage

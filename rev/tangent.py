@@ -6,8 +6,8 @@ the assembly is written, no history advanced).
 Voigt convention (3D): strain (εxx, εyy, εzz, γyz, γxz, γxy) with ENGINEERING shear
 γ = 2ε; stress (σxx, σyy, σzz, σyz, σxz, σxy) — the symmetric part of the Love–Weber
 stress, tension positive, SI [Pa]. ``C6[a, b] = ∂σ_a/∂e_b``. With engineering shear in the
-columns the minor-symmetric 4th-order tensor is simply ``C_ijkl = C6[v(ij), v(kl)]``
-(:func:`voigt6_to_tensor`). The plane-strain 3×3 of the FE side is rows/columns
+columns the minor-symmetric 4th-order tensor is simply ``C_ijkl = C6[v(ij), v(kl)]``, v
+the Voigt index of (ij). The plane-strain 3×3 of the FE side is rows/columns
 (xx, yy, xy) of C6 (:func:`coupling.voigt.tangent6_to_plane`, the one place of that
 convention). The switch between the operators is :attr:`rev.point.RevParams.tangent`.
 
@@ -41,7 +41,7 @@ constants Kn, Kt for the linear law):
 * intact bond (mode −1, bonds active): (1 − D)(kn_coh n⊗n + kt_coh (I − n⊗n)), in
   parallel with the contact of the same pair if they touch;
 * bond whose damage is growing (condensed with ``include_damage``): the consistent tangent
-  of the damage law along a loading direction, see :func:`rev.interactions.bond_stiffness`.
+  of the damage law along a loading direction, see :func:`rev.interactions._bond_k`.
 
 Geometric (initial-stress) terms — the rotation of n and of the carried tangential force
 with the branch vector, the change of d in Σ F ⊗ d, the change of volume — are omitted.
@@ -81,12 +81,9 @@ from .krylov import gmres
 from .multifrontal import regularised, schur_complement
 
 __all__ = ["NoContactNetwork", "TangentOptions", "SOLVERS", "affine_tangent", "affine_norm",
-           "condensed_tangent", "condensed_tangent_and_affine_norm",
-           "voigt6_to_tensor", "VOIGT_PAIRS"]
+           "condensed_tangent", "condensed_tangent_and_affine_norm"]
 
 
-#: (i, j) tensor indices of the six 3D Voigt components (xx, yy, zz, yz, xz, xy)
-VOIGT_PAIRS = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
 #: the solvers of K_uu X = K_uE (:attr:`TangentOptions.solver`)
 SOLVERS = ("direct", "iterative")
 #: the iterative solver (``condensed_tangent(solver="iterative")``): default relative
@@ -357,16 +354,3 @@ def _relaxation(k_eu, X):
                     s_ += k_eu[p, a_, b] * X[c, p, b]
                 S[a_, c] -= s_
     return S
-
-# ---------------------------------------------------------------------- conversions
-def voigt6_to_tensor(C6) -> np.ndarray:
-    """The minor-symmetric tensor C_ijkl (3,3,3,3) of a 6×6 Voigt tangent whose columns
-    are engineering strains: σ_ij = C_ijkl ε_kl with C_ijkl = C6[v(ij), v(kl)]
-    (the two shear terms ε_kl + ε_lk = γ make the factor 2 of γ cancel)."""
-    C6 = np.asarray(C6, float)
-    if C6.shape != (6, 6):
-        raise ValueError(f"C6 must be (6, 6), got {C6.shape}")
-    idx = np.empty((3, 3), int)
-    for a_, (p, q) in enumerate(VOIGT_PAIRS):
-        idx[p, q] = idx[q, p] = a_
-    return C6[idx[:, :, None, None], idx[None, None, :, :]]

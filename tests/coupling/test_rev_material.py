@@ -10,11 +10,29 @@ from coupling.farm import SerialFarm, block
 from coupling.material import RevPoints
 from coupling.rev_points import RevCells, RevParams
 from rev.point import load_steps
-from coupling.voigt import (strain_to_tensor, stress_to_tensor, tangent6_to_plane,
-                            tensor_to_strain, tensor_to_stress)
+from coupling.voigt import strain_to_tensor, tangent6_to_plane, tensor_to_stress
 
 PARAMS = RevParams(particles=40, realizations=2, seed=5, chi_star=2.0, tangent="perturbation")
 SIGMA0 = 20e6
+
+
+def tensor_to_strain(eps) -> np.ndarray:
+    """(..., 3, 3) strain tensor → (..., 3) plane-strain Voigt (εxx, εyy, 2εxy): the
+    inverse of strain_to_tensor, for the round trip."""
+    eps = np.asarray(eps, dtype=np.float64)
+    return np.stack([eps[..., 0, 0], eps[..., 1, 1], eps[..., 0, 1] + eps[..., 1, 0]], axis=-1)
+
+
+def stress_to_tensor(stress, sigma_zz=0.0) -> np.ndarray:
+    """(..., 3) Voigt stress and σzz → (..., 3, 3) tensor (σxz = σyz = 0): the inverse of
+    tensor_to_stress, for the round trip."""
+    s = np.asarray(stress, dtype=np.float64)
+    out = np.zeros(s.shape[:-1] + (3, 3))
+    out[..., 0, 0] = s[..., 0]
+    out[..., 1, 1] = s[..., 1]
+    out[..., 0, 1] = out[..., 1, 0] = s[..., 2]
+    out[..., 2, 2] = sigma_zz
+    return out
 
 
 def test_voigt_round_trips():

@@ -21,9 +21,25 @@ from rev import BondParams, ContactParams, DynamicsParams, ParticleParams, Servo
 from rev.contact import law_params
 from rev.damage import damage_update
 
-from rev.interactions import _branch, _contact_stiffness, bond_stiffness
+from bonds import bond_stiffness
+from rev.interactions import _branch, _contact_stiffness
 from rev.tangent import (NoContactNetwork, TangentOptions, affine_norm, affine_tangent,
-                         condensed_tangent, voigt6_to_tensor)
+                         condensed_tangent)
+
+#: (i, j) tensor indices of the six 3D Voigt components (xx, yy, zz, yz, xz, xy)
+VOIGT_PAIRS = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
+
+
+def voigt6_to_tensor(C6) -> np.ndarray:
+    """The minor-symmetric tensor C_ijkl (3,3,3,3) of a 6×6 Voigt tangent whose columns
+    are engineering strains: σ_ij = C_ijkl ε_kl with C_ijkl = C6[v(ij), v(kl)]
+    (the two shear terms ε_kl + ε_lk = γ make the factor 2 of γ cancel)."""
+    C6 = np.asarray(C6, float)
+    assert C6.shape == (6, 6), C6.shape
+    idx = np.empty((3, 3), int)
+    for a_, (p, q) in enumerate(VOIGT_PAIRS):
+        idx[p, q] = idx[q, p] = a_
+    return C6[idx[:, :, None, None], idx[None, None, :, :]]
 
 
 def condensed(a, *, damaging=None, sliding=None, coulomb_coupling=False, **options):

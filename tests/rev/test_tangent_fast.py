@@ -17,7 +17,8 @@ import rev
 from rev import BondParams, ContactParams, ParticleParams
 from rev.point import RevParams, respond
 from rev.blocks import strain_operator as _strain_operator
-from rev.interactions import SURFACE_TOL, _branch, _pairs, bond_stiffness
+from bonds import bond_stiffness
+from rev.interactions import SURFACE_TOL, _branch, _pairs
 from rev.multifrontal import REGULARISATION
 from rev.tangent import NoContactNetwork, TangentOptions, condensed_tangent
 
