@@ -104,3 +104,31 @@ def test_fe2dem_runs_a_regularized_case(tmp_path):
                                               kind="elastic")), tmp_path / name)
         rough[name] = _reactions(tmp_path / name)[-1]
     assert rough["rough"] < rough["rough_classical"] < 0  # stiffer in compression
+
+
+def _rows(folder):
+    with open(folder / "steps.csv") as f:
+        return [{k: v for k, v in r.items() if k != "wall_time"} for r in csv.DictReader(f)]
+
+
+def test_a_regularized_run_resumes_bit_for_bit(tmp_path, monkeypatch):
+    """Rough platens (v and λ nonzero): a run stopped after step 3 and resumed from its
+    step-2 checkpoint (the extended displacement (u, v̂, λ̂) and the classical material's
+    state) writes the uninterrupted run's step records."""
+    import fem
+
+    case = resolve_case(raw_case(platens="rough", regularization=SG))
+    ref, out = tmp_path / "ref", tmp_path / "run"
+    driver.run_case(case, ref)
+
+    class StopAt:
+        def on_commit(self, ctrl):
+            return "stop" if ctrl["step"] == 3 else None
+
+    real = fem.run_steps
+    monkeypatch.setattr(fem, "run_steps", lambda p, m, prog, st, nw, obs, **kw:
+                        real(p, m, prog, st, nw, list(obs) + [StopAt()], **kw))
+    assert driver.run_case(case, out, checkpoint_every=2).interrupted
+    monkeypatch.setattr(fem, "run_steps", real)
+    assert driver.run_case(case, out, resume=True).completed
+    assert _rows(out) == _rows(ref) and len(_rows(ref)) == 5
