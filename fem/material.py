@@ -5,7 +5,7 @@ the Newton solver: a batch of ``ngp`` Gauss points, ordered ``g = e * nqp + q`` 
 ``e``, quadrature point ``q``), that maps a trial total strain to a stress, a tangent and a
 status.
 
-Conventions (DESIGN.md): SI units, tension positive, plane-strain Voigt vectors
+Conventions: SI units, tension positive, plane-strain Voigt vectors
 
 - strain  ``(εxx, εyy, γxy)`` with engineering shear ``γxy = 2 εxy`` [-]
 - stress  ``(σxx, σyy, σxy)`` [Pa]

@@ -118,12 +118,11 @@ def assemble_blocks(i, j, d, n, ri, rj, k, pair_of, n_particles, n_pairs):
     summed into blocks: diag (N,6,6), K_ab, K_ba (P,6,6), K_uE (N,6,6) rows u cols E,
     K_Eu (N,6,6) rows E cols u, K_EE (6,6).
 
-    k·B and Bᵀ·(k·B) skip B's structural zeros (:func:`_btkb`): each
-    entry is the sum of the one or two nonzero terms in row order, which is what the sum
-    of all three terms rounds to (a zero product adds nothing) — the same bits as the
-    dense 3×18 products this replaced for a finite k (an inf or NaN in k no longer
-    spreads into every column through 0·inf), checked on the states of a 300- and a
-    1000-sphere path (``bench/tangent.md``)."""
+    k·B and Bᵀ·(k·B) skip B's structural zeros (:func:`_btkb`): each entry is the sum of
+    the one or two nonzero terms in row order, which is what the sum of all three terms
+    rounds to (a zero product adds nothing) — the same bits as the dense 3×18 products
+    for a finite k (tests/rev/test_tangent.py holds the dense form); an inf or NaN in k
+    stays in the columns where B is nonzero instead of spreading through 0·inf."""
     diag = np.zeros((n_particles, 6, 6))
     k_ab = np.zeros((n_pairs, 6, 6))
     k_ba = np.zeros((n_pairs, 6, 6))

@@ -1,7 +1,7 @@
 """The force kernels: the contact law of :mod:`rev.contact` summed over the Verlet list
 and the bond list (eq. 1).
 
-Conventions (``DESIGN.md``): for a pair (i, j) the branch vector d points from i to j,
+Conventions: for a pair (i, j) the branch vector d points from i to j,
 n = d/|d|; ``overlap`` = r_i + r_j − |d| > 0 in compression for contacts; ``opening``
 δn = |d| − d_ref > 0 in tension for bonds. Forces are those exerted *on i by j*; j gets
 the opposite. The homogenised (Love–Weber) stress is σ = (1/V) Σ F_i ⊗ d, tension

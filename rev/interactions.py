@@ -300,7 +300,8 @@ def _bond_stiffnesses(bi, bj, d, dist, ref, disp, chi, damage, damaging, use_mas
     """The intact bonds (bi, bj with their branch vectors d, |d|) and their stiffnesses in
     one pass, as :func:`interactions` lists them: (i, j, d, n, ri, rj, k) of the bonds
     whose k is not all zero, and (d, ks) of those whose secant ks is not (with
-    ``with_secant``, else empty) — each entry formed as by the array code this replaced."""
+    ``with_secant``, else empty) — each entry the bits of the array expressions of
+    tests/rev/test_tangent.py."""
     B = bi.shape[0]
     ii = np.empty(B, np.int64)
     jj = np.empty(B, np.int64)

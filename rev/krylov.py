@@ -15,8 +15,8 @@ the diagonal blocks only, particles in their own order), applied in Eisenstat's 
 form (:func:`_eisenstat`): because the preconditioner's off-diagonal blocks are K_uu's
 own, an iteration costs one sweep each way and no product by K_uu.
 
-Measured (``bench/tangent.md``, ``bench/krylov_pair.py``), against the block ILU(0) with
-right preconditioning that it replaced (fill kept on the off-diagonal pattern too), on
+Measured (``bench/tangent.md``, ``bench/krylov_pair.py``), against a block ILU(0) with
+right preconditioning (fill kept on the off-diagonal pattern too), on
 the 20 systems of a 300- and a 1000-sphere REV's path: 33.5 against 30.6 iterations (300
 spheres), 46.2 against 45.5 (1000), at a third less per iteration: 0.83× and 0.79× the
 time; 25–85 iterations to 1e-4,
@@ -30,7 +30,7 @@ What makes it safe and deterministic:
 - no state: X0 = 0 and the preconditioner are functions of the blocks alone, so the same
   state gives the same bits in serial, MPI and resumed runs on one machine (the
   Gram–Schmidt products are summed in vector lanes whose width is the CPU's, as BLAS
-  ``ddot`` summed them before);
+  ``ddot`` sums them);
 - a run that does not reach ``tol`` in ``max_it`` iterations (a near-singular K_uu of
   the non-associated sliding branch, a stagnating Krylov space) says so, and the caller
   (:func:`rev.tangent.condensed_tangent`) takes the direct path instead.
@@ -359,10 +359,10 @@ def _cycle(F, Dt, Dinv, Er, adj_ptr, adj_q, R, target, active, X, restart):
     exhausted). Returns the block iterations of the cycle (each applies the operator to
     the p columns at once).
 
-    Against the columns solved side by side, each in its own Krylov space (the solver
-    before 2026-12-21): 19–26 block iterations where those took 25–37 on the states of a
-    300-sphere REV's path, 39 against 63 where a second cycle was needed; the
-    Gram–Schmidt work per iteration is p times larger (``bench/tangent.md``)."""
+    Against the columns solved side by side, each in its own Krylov space: 19–26 block
+    iterations where those take 25–37 on the states of a 300-sphere REV's path, 39
+    against 63 where a second cycle is needed; the Gram–Schmidt work per iteration is p
+    times larger (``bench/tangent.md``)."""
     m = R.shape[0]
     n = R.shape[1]
     N = n // 6

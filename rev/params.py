@@ -4,8 +4,8 @@ Every field is range-checked in ``__post_init__``; a bad value raises a ``ValueE
 that names the parameter, its value and the valid range. Numba kernels never see these
 objects: :mod:`rev.engine` unpacks them into floats and arrays.
 
-Defaults are the paper's Table 1 with the unit correction of ``DESIGN.md``: the paper's
-"10 kN/m" cannot carry σ3 = 20 MPa with 250–350 µm spheres (the overlap would exceed a
+Defaults are the paper's Table 1 with one unit corrected (README.md, "Units of the default
+scene"): the paper's "10 kN/m" cannot carry σ3 = 20 MPa with 250–350 µm spheres (the overlap would exceed a
 diameter); 10 kN/mm = 1e7 N/m gives overlaps ~1e-3 of a diameter and a bond strength
 Kn·δn0 ≈ 3.5 σ3·d², the regime of the paper's curves.
 """

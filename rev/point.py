@@ -99,8 +99,8 @@ class RevParams:
     # rate finite: an REV that loses its confinement (inside a band, μ = 0) is then loaded
     # ~4500× slower than at 20 MPa and its call is refused (LOAD_STEP_CAP). A floor of
     # about 1 % of σ3 (2e5 Pa at 20 MPa) keeps such an REV ≤ 10× slower; it changes
-    # results only where the committed pressure is below it. Measured on the band case
-    # (cases/band_results/8x16_to4pc): at 2e5 Pa it carried the run from 2.91 % to 4 %.
+    # results only where the committed pressure is below it (cases/band_results/8x16_to4pc
+    # is the band case with 2e5 Pa).
     rate_pressure_floor: float = PRESSURE_FLOOR
     relax_tol: float = 1e-2          # unbalanced-force ratio ending the relaxation
     relax_max_steps: int = 20000     # relaxation cap (deterministic)
@@ -279,7 +279,7 @@ def _perturbation_tangent(committed, strain, sigma, params: RevParams, pressure:
 def _checked_block(params: RevParams, columns):
     """The part of a condensed tangent that the refined sliding branch's check compares
     with the same part of the affine one: all of it (None) for the direct solver, which
-    fills all six columns (the check as it always was); the asked rows and columns for
+    fills all six columns; the asked rows and columns for
     the iterative one (the block a plane-strain caller uses; a principal block, so the
     bound of a relaxed stiffness by the affine one holds for it too)."""
     return None if params.tangent_solver == "direct" else columns
@@ -323,10 +323,10 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
                 # 366 % off against FD: bench/tangent_fd.md). A condensed stiffness relaxes
                 # the particles, so it is not stiffer than the affine one; where it is, the
                 # standard branch. (The iterative solver fills the asked columns only:
-                # compared on their principal block, :func:`_norm`. At 1000 spheres it
-                # rejected a refined tangent whose C_xx was 11 % above the affine one,
-                # which the full-norm check let through.) The affine norm comes from the
-                # same geometry pass as the tangent.
+                # compared on their principal block, :func:`_norm`, which catches what a
+                # full norm lets through, e.g. a refined C_xx 11 % above the affine one at
+                # 1000 spheres.) The affine norm comes from the same geometry pass as the
+                # tangent.
                 c6, affine = tangents.condensed_tangent_and_affine_norm(
                     trial, chosen, norm_columns=_checked_block(params, columns), **masks)
                 finite = np.all(np.isfinite(c6))

@@ -14,9 +14,9 @@ eigensolver: 0.1–0.5 s at 100–300 spheres). :func:`rev.prepare` measures it 
 prepared, bonded packing and stores it (``Assembly.omega_ref``); the guard of every REV
 call (:meth:`Assembly.max_stable_time_step`) admits dt ≤ 2 / (``NETWORK_MARGIN`` · ω_ref),
 the margin covering the stiffening of the network under load (contacts that form; bonds
-only lose stiffness). A Gershgorin row-sum bound was tried for a per-call check: it is
-1.75× the exact ω on the default REV (it would refuse stable steps down to
-dt_fraction 0.27) and costs 10–60 ms in numpy, so it is not used.
+only lose stiffness). A Gershgorin row-sum bound is no per-call check: it is 1.75× the
+exact ω on the default REV (it would refuse stable steps down to dt_fraction 0.27) and
+costs 10–60 ms in numpy.
 
 Contacts that are not touching and bonds that broke carry no stiffness.
 """

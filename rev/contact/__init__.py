@@ -29,8 +29,8 @@ model and Coulomb friction, one choice per scene) is a module of this package, n
 The per-contact functions are plain Python on float64 scalars (numpy arrays work as well:
 :func:`pair_stiffnesses` calls ``stiffness`` on arrays). The kernels call them through the
 dispatchers of the same names below, which numba resolves at compile time from the type
-of ``law``: each kernel is compiled once per law, the law's functions inlined, so that the
-linear law's kernels are those it had before there was a choice. A new law is a module
+of ``law``: each kernel is compiled once per law, the law's functions inlined, so that a
+kernel is the one that would be written for its law alone. A new law is a module
 here plus its name in ``CONTACT_LAWS`` (with its parameters in ContactParams and
 RevParams).
 

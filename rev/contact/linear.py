@@ -7,9 +7,9 @@ spring of stiffness Kt (the force history incremented by Kt·v_t·dt,
 part. LAMMPS ``pair_style granular``: ``hooke`` with ``tangential linear_history``, no
 damping (the REV damps by Cundall's local rule).
 
-The functions follow the interface of :mod:`rev.contact` (see there); each is written
-with the operation order of the kernels it was taken from, so that the trajectories keep
-their bits.
+The functions follow the interface of :mod:`rev.contact` (see there); each fixes its
+floating-point operation order, on which the trajectories' bits depend
+(``bench/dem_pair.py`` compares them between commits).
 """
 from __future__ import annotations
 
