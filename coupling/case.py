@@ -22,7 +22,7 @@ case whose estimated size (:func:`case_size`) exceeds the available memory::
     [newton]    atol [N/m], rtol, stol, stol_rtol, max_iterations, stagnation_iterations,
                 line_search, tangent_every (1 full Newton, K > 1 modified, 0 once per solve),
                 anderson (m > 0: Anderson acceleration of the corrections, depth m; 0 off),
-                stress_tol [Pa], rate_window, rate_stop, secant (none|increment|iterate)
+                stress_tol [Pa], rate_window, rate_stop, divergence_factor, secant (none|increment|iterate)
     [output]    xdmf (bool), figures (bool)
     [regularization]  optional, absent = off: kind ("second_gradient"), modulus D [N],
                 penalty α [Pa] (default λ + 2μ of the material's young_modulus and
@@ -74,6 +74,8 @@ SCHEMA: dict[str, dict] = {
                # stop when the best residual contracts by ≥ rate_stop per iterate over
                # rate_window iterates; 0 off
                "rate_window": 0, "rate_stop": 0.98,
+               # stop when the residual exceeds divergence_factor × its first value; 0 off
+               "divergence_factor": 0.0,
                # per-point secant correction of the tangent: none | increment | iterate
                "secant": "none"},
     "output": {"xdmf": True, "figures": True},
@@ -116,6 +118,7 @@ RANGES = {
     "stress_tol": (0.0, 1e12, False, False, "Pa (0 = off)"),
     "rate_window": (0, 10_000, False, False, "(iterates; 0 = off)"),
     "rate_stop": (0.0, 1.0, True, False, "(contraction per iterate)"),
+    "divergence_factor": (0.0, 1e12, False, False, "(0 = off, else > 1)"),
     "certify_factor": (0.0, 1e6, True, False, ""),
     "accept_stress_cap": (0.0, math.inf, True, False, "Pa"),
 }

@@ -40,6 +40,11 @@ default: less than 15 % gained over 8 iterates) — a sequence that still contra
 however slowly (a tangent blind to the REV's softening converges linearly at 0.7–0.95
 per iterate), goes on to the budget; one that cycles or creeps stops.
 
+The divergence test (``divergence_factor = d > 0``, PETSc's ``divtol``): Newton stops with
+DIVERGED_DTOL as soon as ‖R_free‖ exceeds ``d`` × its first value with the prescribed
+displacements imposed — an attempt thrown off by a bond avalanche (a REV jumping to a
+branch far from the path) is cut at once instead of creeping back for a whole rate window.
+
 Secant corrections of the tangent (``secant``): ``"increment"`` corrects every Gauss
 point's tangent by the rank-1 (Broyden) update that makes it reproduce the secant from the
 committed state to the iterate, ``"iterate"`` the secant from the previous iterate
@@ -122,6 +127,7 @@ class Reason(IntEnum):
     DIVERGED_LINE_SEARCH = -6
     DIVERGED_STAGNATION = -7
     DIVERGED_RATE = -8  # the best residual's contraction over rate_window ≥ rate_stop
+    DIVERGED_DTOL = -9  # the residual rose above divergence_factor × the attempt's first
     DIVERGED_MATERIAL_FAILURE = -10
     DIVERGED_ABOVE_CAP = -11  # regularised solve converged, true residual above the cap
 
@@ -195,6 +201,8 @@ class NewtonOptions:
     # iterate over the last w iterates (it stopped converging); 0 = off
     rate_stop: float = 0.98  # the contraction factor per iterate that counts as stopped [-]
     secant: str = "none"  # per-point rank-1 secant correction of the tangent (module doc)
+    divergence_factor: float = 0.0  # d > 0: stop when the residual exceeds d × the first
+    # residual with u_D imposed (DIVERGED_DTOL); 0 = off
 
     def __post_init__(self):
         for name in ("atol", "rtol", "stol", "stol_rtol"):
@@ -212,6 +220,10 @@ class NewtonOptions:
                 or self.rate_window < 0:
             raise ValueError(f"rate_window = {self.rate_window!r} must be an integer >= 0 "
                              f"(0 = off)")
+        if not (self.divergence_factor == 0 or
+                (self.divergence_factor > 1 and np.isfinite(self.divergence_factor))):
+            raise ValueError(f"divergence_factor = {self.divergence_factor!r} is outside the "
+                             f"valid range: 0 (off) or (1, inf)")
         if not (0 < self.rate_stop <= 1):
             raise ValueError(f"rate_stop = {self.rate_stop!r} is outside the valid range (0, 1]")
         if self.secant not in SECANTS:
@@ -537,6 +549,8 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
                 reason = Reason.DIVERGED_STAGNATION
             elif rw and _stopped_converging(merits, rw, options.rate_stop):
                 reason = Reason.DIVERGED_RATE
+            elif options.divergence_factor and r_k > options.divergence_factor * merits[0]:
+                reason = Reason.DIVERGED_DTOL
         if reason == Reason.ITERATING and k == options.max_iterations:
             reason = Reason.DIVERGED_MAX_IT
         if reason != Reason.ITERATING:

@@ -608,8 +608,8 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
             eligible = steps.strategy == "certified" \
                 and dt <= steps.acceptance_increment * (1 + 1e-9) \
                 and (cuts > 0 or dt <= steps.min_increment * (1 + 1e-9))
-            options = replace(newton, rate_window=0, stagnation_iterations=0) \
-                if eligible else newton
+            options = replace(newton, rate_window=0, stagnation_iterations=0,
+                              divergence_factor=0.0) if eligible else newton
             result = newton_solve(problem, material, u, load, options, on_iteration, viscous,
                                   guess=guess)
             evaluations += result.evaluations
