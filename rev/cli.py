@@ -114,6 +114,20 @@ def add_parser(sub) -> None:
                    help="contact tangential stiffness [N/m]")
     p.add_argument("--friction", type=real("--friction", 0, 100), default=d["friction"],
                    help="Coulomb mu [-]")
+    from .params import CONTACT_LAWS, ContactParams
+    c = ContactParams()
+    p.add_argument("--contact-law", choices=CONTACT_LAWS, default=c.law,
+                   help="the contact law (rev.contact): linear (--kn, --kt) or hertz_mindlin "
+                        "(--young-modulus, --poisson-ratio, --dt-overlap)")
+    p.add_argument("--young-modulus", type=real("--young-modulus", 0, 1e15, lo_open=True,
+                                                unit="Pa"), default=c.young_modulus,
+                   help="grains' Young modulus E [Pa] (hertz_mindlin)")
+    p.add_argument("--poisson-ratio", type=real("--poisson-ratio", -1, 0.5, lo_open=True,
+                                                why=NEGATIVE), default=c.poisson_ratio,
+                   help="grains' Poisson ratio nu [-] (hertz_mindlin)")
+    p.add_argument("--dt-overlap", type=real("--dt-overlap", 0, 1, lo_open=True),
+                   default=c.dt_overlap,
+                   help="overlap/R* whose stiffness sets the time step [-] (hertz_mindlin)")
     p.add_argument("--no-bonds", action="store_true", help="frictional scene without bonds")
     p.add_argument("--chi-star", type=real("--chi-star", 1, 1e6), default=d["chi_star"],
                    help="damage threshold chi* >= 1")
@@ -166,7 +180,9 @@ def scene_from_args(args):
     try:
         particles = ParticleParams(n_particles=args.particles, radius_min=args.a_min,
                                    radius_max=args.a_max, density=args.density)
-        contact = ContactParams(kn=args.kn, kt=args.kt, friction=args.friction)
+        contact = ContactParams(kn=args.kn, kt=args.kt, friction=args.friction,
+                                law=args.contact_law, young_modulus=args.young_modulus,
+                                poisson_ratio=args.poisson_ratio, dt_overlap=args.dt_overlap)
     except ValueError as exc:
         raise ValueError(_flag_message(str(exc))) from None
     dn0 = args.delta0 if args.delta_n0 is None else args.delta_n0

@@ -53,6 +53,9 @@ def test_biaxial_cli_refuses_bad_input_and_keeps_existing_output(tmp_path, capsy
     (["--kn-coh", "nan"], ["--kn-coh = nan"]),
     (["--delta0", "-1e-6"], ["--delta0=-1e-6"]),
     (["--particles", "2"], ["--particles = 2", "[8,"]),
+    (["--contact-law", "hooke"], ["--contact-law", "hooke", "hertz_mindlin"]),
+    (["--poisson-ratio", "0.7"], ["--poisson-ratio = 0.7", "(-1, 0.5]"]),
+    (["--young-modulus", "0"], ["--young-modulus = 0", "(0,"]),
 ])
 def test_biaxial_cli_refusals_name_the_flag_and_leave_no_folder(args, words, tmp_path, capsys):
     out = tmp_path / "new" / "run"
@@ -70,3 +73,22 @@ def test_a_packing_that_cannot_be_prepared_names_particles_and_leaves_no_folder(
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("fe2dem: error: --particles 10: the REV cannot be prepared"), err
     assert not out.exists()
+
+
+def test_the_contact_law_flags_reach_the_scene():
+    """--contact-law and the Hertz–Mindlin flags give the scene's ContactParams (what
+    run_biaxial prepares the REV with and writes to run.json); the default is the linear
+    law of ContactParams()."""
+    from coupling.cli import build_parser
+    from rev.cli import scene_from_args
+    from rev.params import ContactParams
+    parse = build_parser().parse_args
+    _, contact, _ = scene_from_args(parse(["rev", "biaxial", "--out", "x"]))
+    assert contact == ContactParams()
+    _, contact, bonds = scene_from_args(parse([
+        "rev", "biaxial", "--out", "x", "--contact-law", "hertz_mindlin",
+        "--young-modulus", "3e10", "--poisson-ratio=-0.2", "--dt-overlap", "0.1",
+        "--friction", "0.3"]))
+    assert contact == ContactParams(law="hertz_mindlin", young_modulus=3e10,
+                                    poisson_ratio=-0.2, dt_overlap=0.1, friction=0.3)
+    assert bonds.kn == ContactParams().kn        # the bonds keep --kn (--kn-coh)
