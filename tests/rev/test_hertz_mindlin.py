@@ -3,7 +3,8 @@
 Two spheres through the force kernel (forces, tangential spring, Coulomb cap, the normal
 stiffness the servo sums), the condensed tangent's pair stiffness against finite
 differences of that kernel, the stiffness bound that sets the time step, the network's
-ω_max, a prepared REV, and the parameter checks. The reference formulas are written
+ω_max, a prepared REV, the condensed tangent of a bonded REV against finite differences
+of its strain response, and the parameter checks. The reference formulas are written
 here from LAMMPS ``pair_style granular`` (hertz/material, tangential mindlin with
 k_t = 8 G_eff, one material for both grains), not taken from the module.
 """
@@ -257,6 +258,49 @@ def test_a_prepared_hertz_mindlin_rev_runs_under_its_bound(hm_rev):
                                atol=1e-9 * 20e6)
     assert -np.trace(sigma) / 3 == pytest.approx(20e6, rel=0.02)
     assert law_params(a).e_star == pytest.approx(E_STAR, rel=1e-15)
+
+
+def _plane_fd(a, h):
+    """Central differences of the relaxed plane-strain stress (σxx, σyy, σxy) of
+    ``rev.deform`` per plane-strain strain column (εxx, εyy, γxy), (3,3)."""
+    import rev
+    cols = []
+    for c in range(3):
+        E = np.zeros((3, 3))
+        if c < 2:
+            E[c, c] = h
+        else:
+            E[0, 1] = E[1, 0] = h / 2
+        s = []
+        for sign in (1.0, -1.0):
+            out = rev.deform(a.copy(), sign * E, 200, relax_tol=1e-5, relax_max_steps=100000)
+            assert out["status"] == 0
+            assert out["broken_opening_call"] + out["broken_shear_call"] == 0
+            st = out["stress"]
+            s.append(np.array([st[0, 0], st[1, 1], st[0, 1]]))
+        cols.append((s[0] - s[1]) / (2 * h))
+    return np.array(cols).T
+
+
+def test_condensed_tangent_of_a_hertz_mindlin_rev_against_finite_differences():
+    """A bonded 40-sphere Hertz–Mindlin REV at 20 MPa in its elastic range: the condensed
+    tangent's plane-strain block (every contact's stiffness from the law at its overlap)
+    against central differences of rev.deform — measured when written: 0.12–0.17 % per
+    column, the affine one 20–29 %, the FD's spread between h = 3e-6 and 1e-5 ≤ 1.2e-5."""
+    from rev.tangent import affine_tangent, condensed_tangent
+    a = prepare(ParticleParams(n_particles=40), HM, BondParams(chi_star=2.0), sigma0=20e6,
+                seed=5)
+    assert a.contact.law == "hertz_mindlin" and a.n_bonds > 0
+    ix = np.ix_([0, 1, 5], [0, 1, 5])
+    C_con, C_aff = condensed_tangent(a)[ix], affine_tangent(a)[ix]
+    fds = [_plane_fd(a, h) for h in (3e-6, 1e-5)]
+    spread = np.linalg.norm(fds[0] - fds[1], axis=0) / np.linalg.norm(fds[1], axis=0)
+    assert spread.max() < 1e-3, spread
+    C_fd = 0.5 * (fds[0] + fds[1])
+    err_con = np.linalg.norm(C_con - C_fd, axis=0) / np.linalg.norm(C_fd, axis=0)
+    err_aff = np.linalg.norm(C_aff - C_fd, axis=0) / np.linalg.norm(C_fd, axis=0)
+    assert err_con.max() < 0.01, err_con
+    assert np.all(err_aff > 0.1), err_aff
 
 
 @pytest.mark.parametrize("key, value, valid", [
