@@ -86,7 +86,7 @@ __all__ = ["NoContactNetwork", "TangentOptions", "SOLVERS", "affine_tangent", "a
 
 #: the solvers of K_uu X = K_uE (:attr:`TangentOptions.solver`)
 SOLVERS = ("direct", "iterative")
-#: the iterative solver (``condensed_tangent(solver="iterative")``): default relative
+#: the iterative solver (``TangentOptions(solver="iterative")``): default relative
 #: residual, and the GMRES iterations after which the direct path answers instead
 ITERATIVE_TOL = 1e-4
 ITERATIVE_MAX_IT = 200

@@ -582,3 +582,26 @@ def test_a_damage_mask_of_the_wrong_length_is_refused(bonded):
         condensed(bonded, damaging=np.zeros(bonded.n_bonds + 1, bool))
     with pytest.raises(IndexError):
         affine_norm(bonded, columns=(0, 6))
+
+
+def test_tangent_options_default_to_rev_params_and_name_each_bad_field():
+    """One default for each option the REV call also has (RevParams), and a ValueError
+    naming the field and its valid range for a bad value; columns normalised to a tuple."""
+    from rev.point import RevParams
+    o, p = TangentOptions(), RevParams()
+    assert (o.coulomb_coupling, o.solver, o.tol) == (p.coulomb_coupling, p.tangent_solver,
+                                                     p.tangent_tol)
+    assert TangentOptions(columns=np.array([0, 1, 5])).columns == (0, 1, 5)
+    for field, value, valid in [("include_sliding", 1, "true or false"),
+                                ("coulomb_coupling", "yes", "true or false"),
+                                ("damage_surface_tol", -1e-3, ">= 0"),
+                                ("cone_band", 1.0, "[0, 1)"), ("cone_band", np.nan, "[0, 1)"),
+                                ("solver", "cholesky", "'direct', 'iterative'"),
+                                ("tol", 0.0, "(0, 1)"), ("tol", True, "(0, 1)"),
+                                ("columns", (0, 6), "0..5"), ("columns", (1, 1), "distinct"),
+                                ("columns", 3, "None or")]:
+        with pytest.raises(ValueError, match=f"TangentOptions.{field} = .* out of range") as e:
+            TangentOptions(**{field: value})
+        assert valid in str(e.value), (field, str(e.value))
+    with pytest.raises(TypeError, match="TangentOptions or None"):
+        condensed_tangent(None, {"solver": "direct"})
