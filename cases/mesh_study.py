@@ -32,9 +32,12 @@ is a fraction of an element, so its width scales with ``h`` and the slope steepe
     python -m cases.mesh_study --analytic --out DIR
 
 writes ``DIR/widths.csv`` (columns ``mesh, h, regularized, band_width_m, angle_deg,
-post_peak_slope``, then ``band_width_elements``, ``closed_form_m``,
-``closed_form_slope``, ``steps``, ``completed``) and prints the table (about a minute on
-one core).
+post_peak_slope``, then ``law``, ``modulus_N``, ``band_width_elements``, ``closed_form_m``,
+``closed_form_slope``, ``measured_past_peak`` (False: the run stopped before 0.9 × its
+peak and is measured at its last committed step), ``steps``, ``completed``) and prints the
+table (about two minutes on one core). Two laws: the linear one above (D = 200 N, the
+closed forms) and the Gaussian softening of :class:`fem.materials.DeviatoricDamage`
+(:data:`GAUSSIAN`, D = 2e4 N; no closed form).
 """
 from __future__ import annotations
 
@@ -47,11 +50,12 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["StripCase", "run_strip", "loading_zone_width", "band_angle", "post_peak_slope",
+__all__ = ["StripCase", "GAUSSIAN", "run_strip", "loading_zone_width", "band_angle", "post_peak_slope",
            "closed_form_slope", "analytic_study", "COLUMNS", "MEASURE_AT"]
 
 COLUMNS = ("mesh", "h", "regularized", "band_width_m", "angle_deg", "post_peak_slope",
-           "band_width_elements", "closed_form_m", "closed_form_slope", "steps", "completed")
+           "law", "modulus_N", "band_width_elements", "closed_form_m", "closed_form_slope",
+           "measured_past_peak", "steps", "completed")
 MEASURE_AT = 0.9  # the widths are measured at the first step with T ≤ this × T_peak
 
 
@@ -71,6 +75,10 @@ class StripCase:
     modulus: float = 200.0  # D [N] when regularised
     mean_strain: float = 0.004  # γ̄ reached [-]
     increment: float = 1.0e-4  # Δγ̄ per step (and the largest) [-]
+    # "linear" (fem.linear_softening, the closed form's) or "gaussian" (the
+    # DeviatoricDamage of fem.materials with κ_f = gaussian_kappa_f)
+    law: str = "linear"
+    gaussian_kappa_f: float = 3.0e-3  # [-]
 
     @property
     def shear_modulus(self) -> float:
@@ -79,6 +87,16 @@ class StripCase:
     @property
     def softening_modulus(self) -> float:
         return self.softening_ratio * self.shear_modulus
+
+
+#: the study's second law: the Gaussian softening of fem.materials.DeviatoricDamage (the
+#: case files' "softening" law, κ_f = 3e-3 as cases/biaxial_softening.toml), whose
+#: steepest softening is H ≈ 0.45 μ: under displacement control the layer only goes past
+#: the peak if the band is wider than about H/(G + H) ≈ 0.4 of it, hence D = 2e4 N (and
+#: no state at 0.9 × the peak without D: those runs stop at the minimum increment just
+#: past the peak, and are measured at their last committed step)
+GAUSSIAN = StripCase(law="gaussian", gaussian_kappa_f=3.0e-3, modulus=2.0e4,
+                     mean_strain=0.008, increment=1.0e-4)
 
 
 def closed_form_slope(case: StripCase, width: float) -> float:
@@ -144,7 +162,7 @@ def run_strip(case: StripCase, ny: int, regularized: bool) -> dict:
     """Run the strip on a 1 × ``ny`` Q2 mesh; the records and the measurements (module
     docstring)."""
     from fem.linear_softening import LinearSofteningDamage
-    from fem.materials import DamageParams
+    from fem.materials import DamageParams, DeviatoricDamage
     from fem.mesh import gauss_point_coordinates
     from fem.newton import NewtonOptions
     from fem.second_gradient import regularize
@@ -155,9 +173,16 @@ def run_strip(case: StripCase, ny: int, regularized: bool) -> dict:
     xy = gauss_point_coordinates(problem.assembler.basis)
     dip = np.exp(-((xy[:, 1] - 0.5 * case.height) / case.weak_length) ** 2)
     kappa0 = case.kappa0 * (1.0 - case.weakness * dip)
-    params = DamageParams(case.young_modulus, case.poisson_ratio, case.kappa0,
-                          case.kappa0 / case.softening_ratio, residual_stiffness=1e-3)
-    material = LinearSofteningDamage(params, problem.n_points, kappa0=kappa0)
+    if case.law == "linear":
+        params = DamageParams(case.young_modulus, case.poisson_ratio, case.kappa0,
+                              case.kappa0 / case.softening_ratio, residual_stiffness=1e-3)
+        material = LinearSofteningDamage(params, problem.n_points, kappa0=kappa0)
+    elif case.law == "gaussian":
+        params = DamageParams(case.young_modulus, case.poisson_ratio, case.kappa0,
+                              case.gaussian_kappa_f, residual_stiffness=1e-3)
+        material = DeviatoricDamage(params, problem.n_points, kappa0=kappa0)
+    else:
+        raise ValueError(f"law = {case.law!r} is not one of 'linear', 'gaussian'")
     n_cl = problem.n_points
     n_el = problem.assembler.n_elements
     if regularized:
@@ -188,37 +213,43 @@ def run_strip(case: StripCase, ny: int, regularized: bool) -> dict:
             "mean_strain": g, "stress": T, "seconds": time.perf_counter() - t0}
 
 
-def analytic_study(out: Path, meshes=(20, 40, 80), case: StripCase = StripCase(),
+def analytic_study(out: Path, meshes=(20, 40, 80), cases=(StripCase(), GAUSSIAN),
                    stream=sys.stdout) -> list[dict]:
-    """Run the six strips (three meshes, with and without D) and write
-    ``out/widths.csv``; returns its rows."""
+    """Run the strips (per law of ``cases``: three meshes, with and without D) and write
+    ``out/widths.csv``; returns its rows. The closed forms are given for the linear law
+    only (NaN for the Gaussian one and without D)."""
     from fem.second_gradient import band_width_closed_form
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    w_closed = band_width_closed_form(case.modulus, case.softening_modulus,
-                                      case.shear_modulus)
     rows = []
-    for regularized in (True, False):
-        for ny in meshes:
-            r = run_strip(case, ny, regularized)
-            row = {"mesh": f"strip_1x{ny}", "h": r["h"], "regularized": regularized,
-                   "band_width_m": r["band_width_m"], "angle_deg": r["angle_deg"],
-                   "post_peak_slope": r["post_peak_slope"],
-                   "band_width_elements": r["band_width_m"] / r["h"],
-                   "closed_form_m": w_closed if regularized else float("nan"),
-                   "closed_form_slope": closed_form_slope(case, w_closed)
-                   if regularized else float("nan"),
-                   "steps": r["steps"], "completed": r["completed"]}
-            rows.append(row)
-            if stream is not None:
-                print(f"{row['mesh']:>11} h = {1e3 * r['h']:.3g} mm D = "
-                      f"{case.modulus if regularized else 0:g} N: width "
-                      f"{1e3 * r['band_width_m']:.3g} mm ({row['band_width_elements']:.3g} h), "
-                      f"slope {r['post_peak_slope']:.3g}, angle {r['angle_deg']:.3g}° "
-                      f"[{r['steps']} steps, {r['seconds']:.1f} s; "
-                      f"{'measured' if r['reached_measure'] else 'NOT past 0.9 peak'}]",
-                      file=stream, flush=True)
+    for case in cases:
+        linear = case.law == "linear"
+        w_closed = band_width_closed_form(case.modulus, case.softening_modulus,
+                                          case.shear_modulus) if linear else float("nan")
+        for regularized in (True, False):
+            for ny in meshes:
+                r = run_strip(case, ny, regularized)
+                closed = linear and regularized
+                row = {"mesh": f"strip_1x{ny}", "h": r["h"], "regularized": regularized,
+                       "band_width_m": r["band_width_m"], "angle_deg": r["angle_deg"],
+                       "post_peak_slope": r["post_peak_slope"], "law": case.law,
+                       "modulus_N": case.modulus if regularized else 0.0,
+                       "band_width_elements": r["band_width_m"] / r["h"],
+                       "closed_form_m": w_closed if closed else float("nan"),
+                       "closed_form_slope": closed_form_slope(case, w_closed)
+                       if closed else float("nan"),
+                       "measured_past_peak": r["reached_measure"],
+                       "steps": r["steps"], "completed": r["completed"]}
+                rows.append(row)
+                if stream is not None:
+                    print(f"{case.law:>8} {row['mesh']:>11} h = {1e3 * r['h']:.3g} mm D = "
+                          f"{row['modulus_N']:g} N: width {1e3 * r['band_width_m']:.3g} mm "
+                          f"({row['band_width_elements']:.3g} h), slope "
+                          f"{r['post_peak_slope']:.3g}, angle {r['angle_deg']:.3g}° "
+                          f"[{r['steps']} steps, {r['seconds']:.1f} s; "
+                          f"{'measured' if r['reached_measure'] else 'at the last step: ' + r['message']}]",
+                          file=stream, flush=True)
     with open(out / "widths.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=COLUMNS)
         writer.writeheader()
@@ -226,9 +257,13 @@ def analytic_study(out: Path, meshes=(20, 40, 80), case: StripCase = StripCase()
             writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v)
                              for k, v in row.items()})
     if stream is not None:
-        print(f"closed form: w = {1e3 * w_closed:.4g} mm, slope "
-              f"{closed_form_slope(case, w_closed):.4g}; wrote {out / 'widths.csv'}",
-              file=stream)
+        for case in cases:
+            if case.law == "linear":
+                w = band_width_closed_form(case.modulus, case.softening_modulus,
+                                           case.shear_modulus)
+                print(f"closed form (linear law): w = {1e3 * w:.4g} mm, slope "
+                      f"{closed_form_slope(case, w):.4g}", file=stream)
+        print(f"wrote {out / 'widths.csv'}", file=stream)
     return rows
 
 
