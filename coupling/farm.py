@@ -252,7 +252,10 @@ class MpiFarm:
 
     def load_checkpoint(self, directory, description: dict) -> None:
         _check_description(description, self.n_points)
-        self._call("restore", (os.fspath(directory), description["blocks"]))
+        try:
+            self._call("restore", (os.fspath(directory), description["blocks"]))
+        except RuntimeError as exc:  # a rank's block is not this run's: the files' fault
+            raise ValueError(str(exc)) from None
 
     def close(self):
         if not self._closed and self.rank == 0:

@@ -277,23 +277,72 @@ class RevCells:
         return out
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore the committed REVs from :meth:`state_dict`'s arrays. ValueError naming
+        the Gauss point, before anything changes and before any kernel sees them, unless
+        each state is a state (:func:`rev.state.check_state_arrays`) of this point's
+        prepared packing (the same spheres, bond list and parameters) and each response
+        has the shapes of one."""
         from rev import Assembly
-        for i, g in enumerate(self.gauss_ids):
+        committed, responses = [], []
+        for g in self.gauss_ids:
             prefix = f"rev{int(g)}/"
             mine = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
-            self.committed[i] = Assembly.from_state_dict(
-                {k: v for k, v in mine.items() if not k.startswith("response/")})
-            if "response/strain" in mine:
-                self.committed_response[i] = (
-                    np.array(mine["response/strain"]), np.array(mine["response/stress"]),
-                    np.array(mine["response/tangent"]), int(mine["response/status"]),
-                    dict(zip(DIAGNOSTICS, np.asarray(mine["response/diagnostics"]).tolist())))
-            else:
-                self.committed_response[i] = None
+            try:
+                a = Assembly.from_state_dict(
+                    {k: v for k, v in mine.items() if not k.startswith("response/")})
+                _check_of_packing(a, self.pool[realization_of(g, self.params)])
+                response = _response_of(mine)
+            except (KeyError, ValueError, TypeError) as exc:
+                raise ValueError(f"checkpoint: the REV state of Gauss point {int(g)} is not "
+                                 f"one of this run ({type(exc).__name__}: {exc})") from None
+            committed.append(a)
+            responses.append(response)
+        self.committed = committed
+        self.committed_response = responses
         self.trial = [None] * len(self.committed)
         self.trial_response = [None] * len(self.committed)
         self.trial_pending = [None] * len(self.committed)
         self._measure_committed()
+
+
+_STATIC = ("radius", "mass", "inertia", "bond_i", "bond_j", "bond_ref")
+
+
+def _check_of_packing(a, prepared) -> None:
+    """ValueError unless state ``a`` grew from the packing ``prepared``: the same spheres
+    and bond list (arrays no loading changes), bit for bit, and the same parameters."""
+    for name in _STATIC:
+        mine, theirs = getattr(a, name), getattr(prepared, name)
+        if mine.shape != theirs.shape or mine.tobytes() != theirs.tobytes():
+            raise ValueError(f"'{name}' ({mine.shape[0]} entries) is not the prepared "
+                             f"packing's ({theirs.shape[0]} entries)")
+    for name in ("particles", "contact", "bonds", "dynamics", "servo"):
+        if getattr(a, name) != getattr(prepared, name):
+            raise ValueError(f"its {name} parameters are not this run's")
+    if a.time_step != prepared.time_step:
+        raise ValueError(f"its time step {a.time_step!r} s is not the prepared packing's "
+                         f"{prepared.time_step!r} s")
+
+
+def _response_of(mine: dict):
+    """The committed response held under ``response/`` (None if there is none), its
+    arrays checked for their shapes and dtypes."""
+    if not any(k.startswith("response/") for k in mine):
+        return None
+    shapes = {"strain": (3,), "stress": (3,), "tangent": (3, 3), "status": (),
+              "diagnostics": (len(DIAGNOSTICS),)}
+    out = {}
+    for name, shape in shapes.items():
+        value = np.asarray(mine[f"response/{name}"])
+        kind = "i" if name == "status" else "f"
+        if value.shape != shape or value.dtype.kind != kind:
+            raise ValueError(f"'response/{name}' is {value.dtype} {value.shape}, valid is "
+                             f"{'int' if kind == 'i' else 'float'} {shape}")
+        out[name] = value
+    if not np.all(np.isfinite(out["strain"])):
+        raise ValueError("'response/strain' holds non-finite values")
+    return (np.array(out["strain"]), np.array(out["stress"]), np.array(out["tangent"]),
+            int(out["status"]), dict(zip(DIAGNOSTICS, out["diagnostics"].tolist())))
 
 
 def cells_class():

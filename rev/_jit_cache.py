@@ -34,5 +34,8 @@ def use_source_keyed_cache() -> None:
     if os.environ.get("NUMBA_CACHE_DIR"):
         return  # the user's choice
     from numba.core import config
-    base = os.environ.get("FE2DEM_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "fe2dem"))
+    default = os.path.join(os.path.expanduser("~"), ".cache", "fe2dem")
+    base = os.environ.get("FE2DEM_CACHE") or default
+    if os.path.lexists(base) and not (os.path.isdir(base) and os.access(base, os.W_OK)):
+        base = default  # FE2DEM_CACHE unusable (rev.prepare says so): kernels go here
     config.CACHE_DIR = os.path.join(base, "numba", source_hash())

@@ -14,12 +14,25 @@ Protocol (deterministic by ``seed``):
 Prepared assemblies are cached on disk (``$FE2DEM_CACHE`` or ``~/.cache/fe2dem``) under a
 hash of every parameter that changes the packing (not the bond strengths δn0, δt0, α, χ*:
 :func:`preparing_bond_fields`), the seed, this protocol's version and the code.
+
+A cache entry proves its content: it holds its key and a SHA-256 digest of the key and of
+every array (:func:`content_digest`), and is read only if it is a regular file (never
+opened if it is a FIFO or a device), a complete .npz, of this key, of this digest, with
+the parameters asked for and arrays a kernel may see (:func:`rev.state.check_state_arrays`:
+indices in range, lengths consistent). Any other entry (truncated, bit-flipped, zeroed,
+another packing's, from older code) is prepared again, saying so in one line on stderr, and
+replaced. A cache that cannot be written (a read-only folder, ``FE2DEM_CACHE`` a file, a
+dangling link or empty) is said so once, and the run goes on without caching.
 """
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
+import stat
+import sys
+import tempfile
 from dataclasses import replace as dc_replace
 
 import numpy as np
@@ -210,8 +223,136 @@ def cache_key(particles, contact, bonds, dynamics, servo, sigma0, seed) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:24]
 
 
+CACHE_FORMAT = 1  # a cache entry: the state's arrays, "cache_key" and "cache_digest"
+_said: set = set()
+
+
+def _say(message: str) -> None:
+    """One line on stderr, once per process."""
+    if message not in _said:
+        _said.add(message)
+        print(message, file=sys.stderr, flush=True)
+
+
 def cache_dir() -> str:
+    """``$FE2DEM_CACHE`` as set (possibly empty), else ``~/.cache/fe2dem``."""
     return os.environ.get("FE2DEM_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "fe2dem"))
+
+
+def usable_cache_dir() -> str | None:
+    """The cache folder, or None (said on stderr) when it cannot hold a cache at all:
+    ``FE2DEM_CACHE`` empty, or naming something that is not a folder (a file, a dangling
+    link). A folder that cannot be written is still read (:func:`prepare` says so when
+    its write fails)."""
+    directory = cache_dir()
+    if not directory:
+        _say("fe2dem: FE2DEM_CACHE is empty: preparing without a packing cache")
+        return None
+    if os.path.lexists(directory) and not os.path.isdir(directory):
+        what = "a dangling symbolic link" if not os.path.exists(directory) \
+            else "not a folder"
+        _say(f"fe2dem: the packing cache {directory} is {what}: preparing without a "
+             f"packing cache")
+        return None
+    return directory
+
+
+def content_digest(key: str, arrays: dict) -> str:
+    """SHA-256 of a cache entry's key and of every array (name, dtype, shape, bytes)."""
+    h = hashlib.sha256(f"fe2dem packing cache {CACHE_FORMAT} {key}".encode())
+    for name in sorted(arrays):
+        value = np.ascontiguousarray(arrays[name])
+        h.update(f"\0{name}\0{value.dtype.str}\0{value.shape}\0".encode())
+        h.update(value.tobytes())
+    return h.hexdigest()
+
+
+class DamagedEntry(ValueError):
+    """A cache entry that is not the packing of its key (the reason in words)."""
+
+
+def _read_regular(path: str) -> bytes | None:
+    """The bytes of the regular file ``path``; None if there is none. A FIFO, a device or
+    a folder there is never opened for reading (DamagedEntry)."""
+    try:
+        st = os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        return None
+    except OSError as exc:
+        raise DamagedEntry(f"cannot be read ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a FIFO" if stat.S_ISFIFO(st.st_mode) else \
+            "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file"
+        raise DamagedEntry(f"is {kind}")
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as exc:
+        raise DamagedEntry(f"cannot be read ({exc.strerror or exc})") from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise DamagedEntry("changed while it was opened")
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            return fh.read()
+    except OSError as exc:
+        raise DamagedEntry(f"cannot be read ({exc.strerror or exc})") from None
+    finally:
+        os.close(fd)
+
+
+def load_entry(path: str, key: str) -> Assembly | None:
+    """The packing the cache holds under ``key`` at ``path``; None if there is none;
+    DamagedEntry if what is there is not the packing of this key."""
+    raw = _read_regular(path)
+    if raw is None:
+        return None
+    try:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except Exception as exc:  # truncated, bit-flipped, zeroed, pickled: not an .npz of arrays
+        words = str(exc).split(". ")[0]  # numpy's pickle refusal goes on with advice
+        raise DamagedEntry(f"is not a complete .npz file ({type(exc).__name__}: {words})") \
+            from None
+    stored_key = str(arrays.pop("cache_key", ""))
+    stored_digest = str(arrays.pop("cache_digest", ""))
+    if not stored_digest:
+        raise DamagedEntry("holds no digest of its content")
+    if stored_key != key:
+        raise DamagedEntry(f"holds the packing of another key ({stored_key[:24]!r})")
+    if content_digest(key, arrays) != stored_digest:
+        raise DamagedEntry("does not match the digest of its content")
+    try:
+        return Assembly.from_state_dict(arrays)  # checks the arrays (check_state_arrays)
+    except ValueError as exc:
+        raise DamagedEntry(f"does not hold a valid state ({exc})") from None
+
+
+def store_entry(a: Assembly, path: str, key: str) -> bool:
+    """Write ``a`` as the cache entry ``path`` of ``key`` atomically (a temporary file
+    renamed into place, so a reader sees the old entry or the new one). False (said on
+    stderr) when the cache cannot be written."""
+    directory = os.path.dirname(path)
+    arrays = a.state_dict()
+    arrays["cache_key"] = np.array(key)
+    arrays["cache_digest"] = np.array(content_digest(key, a.state_dict()))
+    tmp = None
+    try:
+        os.makedirs(directory, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=directory, prefix=".rev-", suffix=".tmp")
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, path)
+        tmp = None
+        return True
+    except OSError as exc:
+        _say(f"fe2dem: the packing cache {directory} cannot be written "
+             f"({exc.strerror or exc}): running without caching")
+        return False
+    finally:
+        if tmp is not None:
+            try:
+                os.remove(tmp)
+            except OSError:
+                pass
 
 
 def prepare(particles: ParticleParams | None = None, contact: ContactParams | None = None,
@@ -232,11 +373,19 @@ def prepare(particles: ParticleParams | None = None, contact: ContactParams | No
     if not (isinstance(seed, (int, np.integer)) and seed >= 0):
         raise ValueError(f"seed = {seed!r} is out of range: valid is an integer >= 0")
     path = None
-    if cache:
+    directory = usable_cache_dir() if cache else None
+    if directory is not None:
         key = cache_key(particles, contact, bonds, dynamics, servo, sigma0, seed)
-        path = os.path.join(cache_dir(), f"rev-{key}.npz")
-        if os.path.exists(path):
-            a = Assembly.load(path)
+        path = os.path.join(directory, f"rev-{key}.npz")
+        try:
+            a = load_entry(path, key)
+            if a is not None and not _same_scene(a, particles, contact, bonds, dynamics,
+                                                 servo):
+                raise DamagedEntry("holds the packing of other parameters")
+        except DamagedEntry as exc:
+            _say(f"fe2dem: packing cache entry {path} {exc}: preparing it again")
+            a = None
+        if a is not None:
             # the entry may come from a scene with other bond strengths (same packing)
             a.bonds = bonds
             return a
@@ -267,6 +416,13 @@ def prepare(particles: ParticleParams | None = None, contact: ContactParams | No
     a.h_ref = a.h.copy()
     a.counters[0] = 0
     if path is not None:
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        a.save(path)
+        store_entry(a, path, key)
     return a
+
+
+def _same_scene(a: Assembly, particles, contact, bonds, dynamics, servo) -> bool:
+    """True when the prepared ``a`` is of these parameters (its bond strengths aside)."""
+    return (a.particles == particles and a.contact == contact and a.dynamics == dynamics
+            and a.servo == servo
+            and preparing_bond_fields(a.bonds) == preparing_bond_fields(bonds)
+            and a.n_particles == particles.n_particles)

@@ -67,6 +67,75 @@ _FLOAT_STATE = ("pos", "vel", "spin", "h", "hdot", "h_ref", "servo_int", "tang",
                 "bond_disp", "bond_chi", "bond_damage")
 
 
+def _layout(n: int, m: int, b: int) -> dict:
+    """Shape and dtype of every state array of N particles, M pairs and B bonds."""
+    f8, i4, i1 = np.dtype(np.float64), np.dtype(np.int32), np.dtype(np.int8)
+    cell = ((3, 3), f8)
+    return {"radius": ((n,), f8), "mass": ((n,), f8), "inertia": ((n,), f8),
+            "pos": ((n, 3), f8), "vel": ((n, 3), f8), "spin": ((n, 3), f8),
+            "h": cell, "hdot": cell, "h_ref": cell, "servo_int": cell,
+            "pair_i": ((m,), i4), "pair_j": ((m,), i4), "tang": ((m, 3), f8),
+            "ref_pos": ((n, 3), f8), "ref_h": cell,
+            "bond_i": ((b,), i4), "bond_j": ((b,), i4), "bond_ref": ((b,), f8),
+            "bond_disp": ((b, 3), f8), "bond_chi": ((b,), f8), "bond_damage": ((b,), f8),
+            "bond_mode": ((b,), i1), "counters": ((2,), np.dtype(np.int64)),
+            "sliding": ((m,), i1), "bond_chi_grew": ((b,), i1)}
+
+
+def check_state_arrays(arrays: dict) -> None:
+    """Refuse state arrays no kernel may see: ValueError naming the first array whose
+    dtype, shape or values are not those of a state (the kernels index particles by
+    ``pair_i``/``pair_j``/``bond_i``/``bond_j`` without bounds checks, so an index out
+    of range would be a segmentation fault, not an error). ``arrays``: name -> array,
+    every name of the state (the optional ones may be absent)."""
+    optional = {name for name, _ in _OPTIONAL}
+    for name in _ARRAYS:
+        if name not in arrays and name not in optional:
+            raise ValueError(f"state array '{name}' is missing")
+    for name in ("radius", "pair_i", "bond_i"):
+        if np.ndim(arrays[name]) != 1:
+            raise ValueError(f"state array '{name}' has shape {np.shape(arrays[name])}, "
+                             f"valid is one dimension")
+    n, m, b = (len(arrays[name]) for name in ("radius", "pair_i", "bond_i"))
+    if n < 1:
+        raise ValueError("state array 'radius' is empty: valid is at least one particle")
+    for name, (shape, dtype) in _layout(n, m, b).items():
+        if name not in arrays:
+            continue
+        value = arrays[name]
+        if not isinstance(value, np.ndarray) or value.dtype != dtype or value.shape != shape:
+            got = f"{value.dtype} {value.shape}" if isinstance(value, np.ndarray) \
+                else type(value).__name__
+            raise ValueError(f"state array '{name}' is {got}, valid is {dtype} {shape} "
+                             f"({n} particles, {m} pairs, {b} bonds)")
+        if dtype.kind == "f" and not np.all(np.isfinite(value)):
+            raise ValueError(f"state array '{name}' holds non-finite values")
+    for name in ("pair_i", "pair_j", "bond_i", "bond_j"):
+        value = arrays[name]
+        if value.size and (value.min() < 0 or value.max() >= n):
+            bad = value[(value < 0) | (value >= n)][0]
+            raise ValueError(f"state array '{name}' holds particle index {int(bad)}: "
+                             f"valid is in [0, {n - 1}]")
+    for name in ("radius", "mass", "inertia"):
+        if not np.all(arrays[name] > 0):
+            raise ValueError(f"state array '{name}' holds values <= 0: valid is > 0")
+    for name in ("pos", "ref_pos"):
+        value = arrays[name]
+        if value.size and (value.min() < 0.0 or value.max() > 1.0):
+            raise ValueError(f"state array '{name}' holds reduced positions outside [0, 1]")
+    for name in ("h", "h_ref", "ref_h"):
+        if not np.linalg.det(arrays[name]) > 0:
+            raise ValueError(f"state array '{name}': the cell matrix must have a positive "
+                             f"determinant")
+    if not np.all(np.isin(arrays["bond_mode"], (-1, 0, 1))):
+        raise ValueError("state array 'bond_mode' holds values outside {-1, 0, 1}")
+    for name in ("sliding", "bond_chi_grew"):
+        if name in arrays and not np.all(np.isin(arrays[name], (0, 1))):
+            raise ValueError(f"state array '{name}' holds values outside {{0, 1}}")
+    if arrays["counters"].min() < 0:
+        raise ValueError("state array 'counters' holds negative counts")
+
+
 class Assembly:
     """A periodic assembly of spheres and its contact and bond histories.
 
@@ -296,19 +365,42 @@ class Assembly:
 
     @classmethod
     def from_state_dict(cls, data) -> "Assembly":
-        meta = json.loads(str(data["meta_json"]))
+        """The state of :meth:`state_dict`; ValueError, before any kernel sees it, if the
+        arrays or parameters are not those of a state (:func:`check_state_arrays`)."""
+        check_state_arrays({name: np.asarray(data[name]) for name in _ARRAYS if name in data})
+        if "meta_json" not in data:
+            raise ValueError("state 'meta_json' is missing")
+        try:
+            meta = json.loads(str(data["meta_json"]))
+            time_step = float(meta["time_step"])
+            omega_ref = float(meta.get("omega_ref", 0.0))  # absent before protocol 4
+            needs_list = meta["needs_list"]
+        except (ValueError, KeyError, TypeError, RecursionError) as exc:
+            raise ValueError(f"state 'meta_json' is not a state's parameters "
+                             f"({type(exc).__name__}: {exc})") from None
+        if not (np.isfinite(time_step) and time_step > 0):
+            raise ValueError(f"state time_step = {time_step!r}: valid is finite and > 0 s")
+        if not (np.isfinite(omega_ref) and omega_ref >= 0):
+            raise ValueError(f"state omega_ref = {omega_ref!r}: valid is finite and >= 0")
+        if not isinstance(needs_list, bool):
+            raise ValueError(f"state needs_list = {needs_list!r}: valid is true or false")
         new = object.__new__(cls)
         for key, kind in _PARAMS.items():
-            setattr(new, key, kind.from_dict(meta[key], where=key))
+            if not isinstance(meta.get(key), dict):
+                raise ValueError(f"state 'meta_json' lacks the parameters '{key}'")
+            try:
+                setattr(new, key, kind.from_dict(meta[key], where=key))
+            except TypeError as exc:
+                raise ValueError(f"state parameters '{key}': {exc}") from None
         optional = dict(_OPTIONAL)
         for name in _ARRAYS:
             if name in optional and name not in data:
                 setattr(new, name, np.zeros(len(data[optional[name]]), np.int8))
             else:
                 setattr(new, name, np.array(data[name]))
-        new.time_step = float(meta["time_step"])
-        new.omega_ref = float(meta.get("omega_ref", 0.0))  # absent before protocol 4
-        new.needs_list = bool(meta["needs_list"])
+        new.time_step = time_step
+        new.omega_ref = omega_ref
+        new.needs_list = needs_list
         return new
 
     def save(self, path) -> None:
