@@ -158,3 +158,51 @@ def test_the_band_width_is_the_materials_not_the_meshs(strips):
     assert raw_w[0] >= 1.5 * raw_w[1] and raw_w[0] >= 2.5 * raw_w[2]
     raw_s = [r["post_peak_slope"] for r in raw]
     assert raw_s[0] > raw_s[1] > raw_s[2] and raw_s[0] < 3 * slopes.min()
+
+
+@pytest.mark.parametrize("steps, newton", [
+    ({"strategy": "viscous", "viscosity": 1e-3}, {}),
+    ({"predictor": "extrapolate", "grow_after": 2}, {}),
+    ({}, {"tangent_every": 0, "anderson": 3, "secant": "increment", "max_iterations": 40}),
+])
+def test_the_step_strategies_run_unchanged_on_the_regularized_problem(steps, newton):
+    """Rough platens, softening past the peak: run_steps' viscous strategy, extrapolating
+    predictor and modified Newton with Anderson and secant corrections complete on the
+    mixed problem, and at every committed state the auxiliary rows (double-stress balance,
+    constraint) are balanced to round-off, the viscous force included."""
+    mesh = biaxial_mesh(0.05, 0.1, 2, 4, "Q2")
+    problem = biaxial_problem(mesh, "Q2", S3, "rough")
+    material = DeviatoricDamage(DamageParams(1e9, 0.25, 1e-3, 3e-3), problem.n_points,
+                                [-S3, -S3, 0.0])
+    sg, points = regularize(problem, material, 50.0)
+    n_u = problem.assembler.n_dofs
+    aux = []
+
+    class Obs:
+        def on_step(self, record, state):
+            f = state.internal_force
+            aux.append(np.linalg.norm(f[n_u:]) / np.linalg.norm(f[:n_u]) if record["step"]
+                       else 0.0)
+
+    result = run_steps(sg, points, LoadProgram((-6e-3,)),
+                       StepOptions(5e-4, 1e-6, 1e-3, **steps),
+                       NewtonOptions(rtol=1e-9, max_iterations=newton.pop("max_iterations", 15),
+                                     **newton), [Obs()])
+    assert result.completed, result.message
+    reactions = [r["top_reaction"] for r in result.steps]
+    assert reactions[-1] > 0.9 * min(reactions)  # past the peak (compression: negative)
+    assert max(aux) <= 1e-9
+
+
+def test_the_study_writes_widths_csv_with_its_columns(tmp_path):
+    import csv
+
+    from cases.mesh_study import analytic_study
+    rows = analytic_study(tmp_path, meshes=(10,), cases=(StripCase(),), stream=None)
+    with open(tmp_path / "widths.csv") as f:
+        table = list(csv.DictReader(f))
+    assert list(table[0])[:6] == ["mesh", "h", "regularized", "band_width_m", "angle_deg",
+                                  "post_peak_slope"]
+    assert [r["regularized"] for r in table] == ["True", "False"] and len(rows) == 2
+    assert float(table[0]["band_width_m"]) == pytest.approx(rows[0]["band_width_m"], rel=1e-5)
+    assert float(table[0]["band_width_m"]) > 2 * float(table[1]["band_width_m"])  # h = 10 mm
