@@ -79,6 +79,7 @@ class StripCase:
     # DeviatoricDamage of fem.materials with κ_f = gaussian_kappa_f)
     law: str = "linear"
     gaussian_kappa_f: float = 3.0e-3  # [-]
+    element: str = "Q2"  # or "T6" (two triangles per cell)
 
     @property
     def shear_modulus(self) -> float:
@@ -159,8 +160,8 @@ def post_peak_slope(mean_strain: np.ndarray, stress: np.ndarray, until: int) -> 
 
 
 def run_strip(case: StripCase, ny: int, regularized: bool) -> dict:
-    """Run the strip on a 1 × ``ny`` Q2 mesh; the records and the measurements (module
-    docstring)."""
+    """Run the strip on a 1 × ``ny`` mesh of ``case.element``; the records and the
+    measurements (module docstring)."""
     from fem.linear_softening import LinearSofteningDamage
     from fem.materials import DamageParams, DeviatoricDamage
     from fem.mesh import gauss_point_coordinates
@@ -169,7 +170,7 @@ def run_strip(case: StripCase, ny: int, regularized: bool) -> dict:
     from fem.shear_strip import shear_strip_problem
     from fem.stepping import LoadProgram, StepOptions, run_steps
 
-    problem = shear_strip_problem(case.width, case.height, 1, ny)
+    problem = shear_strip_problem(case.width, case.height, 1, ny, case.element)
     xy = gauss_point_coordinates(problem.assembler.basis)
     dip = np.exp(-((xy[:, 1] - 0.5 * case.height) / case.weak_length) ** 2)
     kappa0 = case.kappa0 * (1.0 - case.weakness * dip)

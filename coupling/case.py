@@ -543,6 +543,9 @@ def case_size(case: dict) -> dict:
     n_gauss = m["nx"] * m["ny"] * _ELEMENTS_PER_CELL[element] * _QUADRATURE_POINTS[element]
     k = _NODES_PER_CELL_SIDE[element]
     n_dofs = 2 * (k * m["nx"] + 1) * (k * m["ny"] + 1)
+    if case.get("regularization"):  # + v (4 per linear node) and λ (4 per element)
+        n_dofs += 4 * (m["nx"] + 1) * (m["ny"] + 1) + 4 * m["nx"] * m["ny"] * \
+            _ELEMENTS_PER_CELL[element]
     fe = FE_BYTES_PER_GAUSS_POINT * n_gauss + FE_BYTES_PER_DOF * n_dofs
     rev = 0
     material = case["material"]
