@@ -42,6 +42,12 @@ fe2dem (no digests). Under MPI every rank validates the input alike and rank 0 a
 reports a refusal, once; rank 0 checks the folder (or the checkpoint) before any rank
 builds a REV and tells the workers, so that a refusal needs no MPI_Abort; nothing runs
 past an MPI_Abort.
+
+One process per run folder: a run (rank 0 under MPI) holds an exclusive ``flock`` on
+``DIR`` itself (its directory descriptor; no file is written for it) from before it
+reads the folder's state until it returns, released by the kernel however the process
+ends; a second ``fe2dem run --out DIR`` or ``--resume DIR`` meanwhile is refused, naming
+the process that holds it, and changes nothing.
 """
 from __future__ import annotations
 
@@ -414,6 +420,63 @@ def _atomic_write(path: Path, text: str) -> None:
     _atomic_text(path, text)
 
 
+_FOLDER_LOCKS: dict = {}  # resolved folder -> descriptor holding its flock (this process)
+
+
+def _lock_holder(fd: int) -> str:
+    """' (process N)' for the process holding a flock on the file of ``fd``, from
+    /proc/locks where there is one; '' otherwise."""
+    st = os.fstat(fd)
+    want = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    try:
+        with open("/proc/locks") as fh:
+            for line in fh:
+                parts = line.split()
+                if len(parts) > 5 and parts[1] == "FLOCK" and parts[5] == want \
+                        and parts[4] != str(os.getpid()):
+                    return f" (process {parts[4]})"
+    except OSError:
+        pass
+    return ""
+
+
+def lock_run_folder(out, flag: str = "--out") -> bool:
+    """Take this process's exclusive lock on the run folder ``out`` (an existing folder),
+    held until :func:`unlock_run_folder` or the end of the process. True if taken now,
+    False if this process holds it already; ValueError naming the holder if another
+    process does (nothing is changed)."""
+    import fcntl
+
+    key = os.path.realpath(out)
+    if key in _FOLDER_LOCKS:
+        return False
+    try:
+        fd = os.open(key, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    except OSError as exc:
+        raise ValueError(f"{flag} {out}: cannot open the folder to lock it "
+                         f"({exc.strerror or exc})") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = _lock_holder(fd)
+        os.close(fd)
+        raise ValueError(f"{flag} {out}: another fe2dem run is writing into this folder"
+                         f"{holder}; one process per run folder: wait for it to end (then "
+                         f"--resume it if it was stopped), or use another folder; nothing "
+                         f"was changed") from None
+    except OSError:  # a file system without flock: nothing to hold
+        os.close(fd)
+        return False
+    _FOLDER_LOCKS[key] = fd
+    return True
+
+
+def unlock_run_folder(out) -> None:
+    fd = _FOLDER_LOCKS.pop(os.path.realpath(out), None)
+    if fd is not None:
+        os.close(fd)  # releases the flock
+
+
 def _write_figures(out: Path) -> None:
     """The figures of the run in ``out`` (from its records on disk, titled with its case:
     :mod:`coupling.figures`), each rendered to a temporary folder and renamed into place:
@@ -477,11 +540,26 @@ def build(case: dict, extra_materials=None):
     return problem, material, opts["loading"], opts["steps"], opts["newton"]
 
 
-def run_case(case: dict, out, force: bool = False, progress=None, *,
-             checkpoint_every: int = 0, checkpoint_seconds: float = 0.0,
-             resume: bool = False, signals: bool = False, extra_materials=None,
-             resumed_with: list[str] | None = None,
-             memory_share: float = 1.0):
+def run_case(case: dict, out, *args, **kwargs):
+    """Run a resolved case into directory ``out``; returns the :class:`fem.RunResult`.
+    The folder is locked for the whole call (:func:`lock_run_folder`); the rest is
+    :func:`_run_case`'s."""
+    out = real_out(out)
+    held = os.path.realpath(out) in _FOLDER_LOCKS  # by the caller: the caller releases it
+    if out.is_dir():  # before its state is read
+        lock_run_folder(out, "--resume" if kwargs.get("resume") else "--out")
+    try:
+        return _run_case(case, out, *args, **kwargs)
+    finally:
+        if not held:
+            unlock_run_folder(out)
+
+
+def _run_case(case: dict, out, force: bool = False, progress=None, *,
+              checkpoint_every: int = 0, checkpoint_seconds: float = 0.0,
+              resume: bool = False, signals: bool = False, extra_materials=None,
+              resumed_with: list[str] | None = None,
+              memory_share: float = 1.0):
     """Run a resolved case into directory ``out``; returns the :class:`fem.RunResult`.
 
     Checkpoints (:mod:`coupling.checkpoint`): with ``checkpoint_every`` K > 0 or
@@ -515,6 +593,8 @@ def run_case(case: dict, out, force: bool = False, progress=None, *,
     size = check_memory(case, memory_share)
     manifest = check_before_writing(case, out, force, resume, resumed_with)
     created = [] if resume else _make_out(out)
+    if lock_run_folder(out):  # a folder new at the check: locked once it exists, and
+        check_run_folder(out, force)  # checked again (another run may have been first)
     if case["material"]["kind"] == "rev":
         m = case["material"]
         say(progress, f"preparing {size['n_gauss_points']} REVs ({m['realizations']} "
@@ -982,6 +1062,8 @@ def run_command(args) -> int:
         # rank 0 alone writes the folder: it checks it before any rank builds a REV and
         # tells the workers, so that a refusal is one line and no MPI_Abort
         try:
+            if Path(out).is_dir():  # held until this process ends
+                lock_run_folder(out, "--resume" if args.resume is not None else "--out")
             check_before_writing(case, out, args.force or restart, resume, changed)
         except BaseException as exc:
             from .cli import _describe
