@@ -81,95 +81,10 @@ MPI_HINT = ("use the MPI launcher of this environment, the MPICH of the mpich wh
             f"'Reliability')")
 
 
-def _duration(seconds: float) -> str:
-    if not math.isfinite(seconds):
-        return "?"
-    seconds = int(round(seconds))
-    h, rest = divmod(seconds, 3600)
-    m, s = divmod(rest, 60)
-    return f"{h}h{m:02d}m" if h else f"{m}m{s:02d}s" if m else f"{s}s"
-
-
-class _Progress:
-    """One line per committed step: step, strain, reaction, Newton books, then the target
-    of the current leg, the percentage of the program done and an ETA from this process's
-    pace; a line per refused (cut) attempt as it happens. On a TTY the line is rewritten
-    in place and follows every Newton iteration (attempt, iteration, residual); elsewhere
-    (a log) plain lines, one per step and per cut.""" 
-
-    def __init__(self, stream, program=None):
-        self.stream = stream
-        self.program = program
-        self.tty = bool(stream is not None and getattr(stream, "isatty", lambda: False)())
-        self._t0 = time.perf_counter()
-        self._time0 = None  # program time at this process's first step
-        self._open = False
-
-    def _where(self, record) -> str:
-        if self.program is None:
-            return ""
-        t, end = float(record["time"]), self.program.duration
-        target = self.program.load(self.program.next_knot(t)) if t < end else \
-            self.program.targets[-1]
-        if self._time0 is None:
-            self._time0, self._t0 = t, time.perf_counter()
-            eta = float("nan")
-        else:
-            done = t - self._time0
-            eta = (time.perf_counter() - self._t0) * (end - t) / done if done > 0 \
-                else float("nan")
-        return f"  target {target:+.4g}  {100.0 * t / end if end else 100.0:5.1f}%  " \
-               f"ETA {_duration(eta)}"
-
-    def on_step(self, record, state):
-        if self.stream is None:
-            return
-        if record["step"] == 0:
-            self._where(record)  # the clock starts at the prepared state
-            return
-        floor = f" floor {record['floor']:.3g}" if record.get("floor") else ""
-        if record.get("jump_stress"):
-            floor += f" jump {record['jump_stress']:.3g} Pa"
-        line = (f"step {record['step']:4d}  axial strain {record['axial_strain']:+.4e}  "
-                f"reaction {record['top_reaction']:+.4e} N/m  it {record['iterations']:2d}  "
-                f"cuts {record['cuts']}  {record['reason']}  "
-                f"residual {record.get('stress_residual', float('nan')):.3g} Pa "
-                f"({record.get('relative_residual', float('nan')):.2e}){floor}"
-                f"{self._where(record)}")
-        if self.tty:
-            print(f"\r{line}\033[K", end="", file=self.stream, flush=True)
-            self._open = True
-        else:
-            print(line, file=self.stream, flush=True)
-
-    def on_iteration(self, row):
-        """On a TTY, the live line follows Newton: step, attempt, iteration, residual."""
-        if self.stream is None or not self.tty:
-            return
-        line = (f"step {row['step']:4d}  attempt {row['attempt']}  load {row['load']:+.4e}  "
-                f"Newton it {row['iteration']:2d}  residual "
-                f"{row.get('stress_residual', float('nan')):.3g} Pa")
-        print(f"\r{line}\033[K", end="", file=self.stream, flush=True)
-        self._open = True
-
-    def on_attempt(self, record):
-        """A refused (cut) attempt gets its own line as it happens, on a TTY and in logs."""
-        if self.stream is None or record["committed"]:
-            return
-        why = f" ({record['failure']})" if record.get("failure") else ""
-        line = (f"step {record['step']:4d}  attempt {record['attempt']} refused: "
-                f"{record['reason']}{why} after {record['iterations']} iterations at "
-                f"increment {record['increment']:.3g}; cutting")
-        if self.tty:
-            print(f"\r{line}\033[K", file=self.stream, flush=True)
-            self._open = False
-        else:
-            print(line, file=self.stream, flush=True)
-
-    def close(self):
-        if self._open:
-            print(file=self.stream, flush=True)
-            self._open = False
+# the progress lines of a run (one permanent line per committed step, a live line on
+# a terminal): coupling.progress
+from coupling.progress import Progress as _Progress  # noqa: E402
+from coupling.progress import duration as _duration  # noqa: E402,F401
 
 
 def say(stream, text: str) -> None:
@@ -678,7 +593,8 @@ def _run_case(case: dict, out, force: bool = False, progress=None, *,
                                              seconds=checkpoint_seconds,
                                              initial=periodic and manifest is None,
                                              increment=steps.initial_increment,
-                                             on_written=written, case=case)
+                                             on_written=written, case=case,
+                                             stream=reporter.side_stream(sys.stderr))
             if manifest is not None:
                 checkpointer.last_step = manifest["step"]
             observers.append(checkpointer)

@@ -357,7 +357,7 @@ def test_progress_shows_cut_attempts_as_they_happen_and_follows_newton_on_a_tty(
     attempts = list(csv.DictReader(open(tmp_path / "run" / "attempts.csv")))
     assert len(refused) == sum(a["committed"] == "False" for a in attempts) > 0
     assert all("cutting" in l and "iterations at increment" in l for l in refused)
-    assert "Newton it" not in out  # not a terminal: no live lines in the log
+    assert " in the step" not in out  # not a terminal: no live lines in the log
 
     class Tty(io.StringIO):
         def isatty(self):
@@ -370,5 +370,5 @@ def test_progress_shows_cut_attempts_as_they_happen_and_follows_newton_on_a_tty(
                          "iterations": 15, "increment": 5e-5})
     progress.close()
     shown = tty.getvalue()
-    assert "\rstep    3  attempt 2" in shown and "Newton it  4  residual 2.5e+04 Pa" in shown
+    assert "step 3 attempt 2 it 4: residual 2.5e+04 Pa" in shown  # the live line
     assert "attempt 2 refused: DIVERGED_MAX_IT after 15 iterations at increment 5e-05" in shown
