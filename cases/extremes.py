@@ -112,7 +112,7 @@ def outcome(out: Path, code: int, seconds: float, width: float) -> dict:
                             finite &= bool(np.all(np.isfinite(data[()])))
             last = f[f"step{len(steps) - 1}"]
             broken = float(np.mean(last["broken_fraction"][()]))
-    row.update(completed=bool(summary["completed"]), reason=summary["reason"],
+    row.update(completed=bool(summary["completed"]), reason=summary.get("last_step_reason", summary.get("reason")),
                message=summary["message"], committed_steps=len(steps) - 1,
                failed_attempts=sum(a["committed"] == "False" for a in attempts),
                reached_axial_strain=-float(steps[-1]["axial_strain"]),

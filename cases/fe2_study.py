@@ -207,7 +207,7 @@ def analyse_run(root: Path, run: dict, width: float) -> dict | None:
     dem_steps = dem_steps_of(out)
     return dict(
         name=run["name"], series=run["series"], chi_star=run["chi_star"], delta0=run["delta0"],
-        tangent=run["tangent"], completed=bool(summary["completed"]), reason=summary["reason"],
+        tangent=run["tangent"], completed=bool(summary["completed"]), reason=summary.get("last_step_reason", summary.get("reason")),
         max_axial_strain=float(strain.max()), committed_steps=committed,
         newton_iterations=int(iters.sum()), iterations_per_step=float(iters.mean()) if iters.size else math.nan,
         iterations_pre_peak=float(pre.mean()) if pre.size else math.nan,

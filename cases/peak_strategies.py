@@ -104,7 +104,7 @@ def analyse(out: Path, n_points: int) -> dict:
     after = reaction[k:]
     passes = bool(after.size > 1 and after.min() < 0.95 * reaction[k])
     evaluations = summary.get("material_evaluations", 0) + summary.get("failed_step_evaluations", 0)
-    row.update(completed=summary["completed"], reason=summary["reason"],
+    row.update(completed=summary["completed"], reason=summary.get("last_step_reason", summary.get("reason")),
                reached=float(eps[-1]), peak_strain=float(eps[k]), peak_reaction=float(reaction[k]),
                reach_over_peak=float(eps[-1] / eps[k]) if eps[k] > 0 else math.nan,
                passes_peak=passes,

@@ -9,6 +9,12 @@ figures and checkpoints, and holds the ``run`` sub-command (MPI worker ranks inc
 ``attempts.csv`` (:class:`fem.records.CsvRecorder`), ``fields.xdmf`` + ``fields.h5``,
 ``summary.json``, the figures ``reaction.png`` and ``iterations.png``
 (:mod:`coupling.figures`), and ``checkpoint/`` (see :mod:`coupling.checkpoint`).
+``summary.json`` opens with the run's ``verdict`` (:func:`run_verdict`: completed,
+stopped or interrupted, and the committed steps converged / certified / accepted), then
+``completed``, ``last_step_reason`` (the reason of the last step attempted: the last
+committed step's, or on a stopped run the refused step's; a run folder of an older
+fe2dem calls it ``reason``), ``message``, the run's sizes, its final strain and reaction
+[N/m], and the counts of :func:`fem.step_summary` (residuals in Pa and relative).
 
 Checkpoint/restart: a checkpoint of step 0 right after the REVs are prepared and
 evaluated, then one every ``--checkpoint-every K`` committed steps (default 10) and one
@@ -624,7 +630,8 @@ def _run_case(case: dict, out, force: bool = False, progress=None, *,
         _write_figures(out)
     marker = run_marker(out)
     summary = {"name": case["name"], "run_id": marker["run_id"] if marker else None,
-               "completed": result.completed, "reason": result.reason.name,
+               "verdict": run_verdict(result), "completed": result.completed,
+               "last_step_reason": result.reason.name,
                "message": result.message, "n_steps": len(result.steps) - 1,
                "n_gauss_points": problem.n_points, "n_dofs": int(problem.assembler.n_dofs),
                "final_axial_strain": result.steps[-1]["axial_strain"],
@@ -641,6 +648,24 @@ def _run_case(case: dict, out, force: bool = False, progress=None, *,
                **step_summary(result.steps)}
     _atomic_write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return result
+
+
+def run_verdict(result) -> dict:
+    """The run's own verdict, ``summary.json``'s ``verdict``: ``run`` is "completed" (the
+    whole load program traversed), "interrupted" (stopped by a signal at a committed
+    step: ``--resume`` continues it) or "stopped" (the step controller could not go on:
+    ``message`` says where and why; ``last_step_reason`` is then the refused step's); and
+    the committed ``steps`` (step 0 left out) by how they were committed: ``converged``
+    (CONVERGED_*), ``certified`` (ACCEPTED_CERTIFIED) and ``accepted`` (the other
+    ACCEPTED_* reasons: at a measured floor, carried, regularised), which add up to
+    ``steps``."""
+    from fem import step_summary
+    books = step_summary(result.steps)
+    certified = books["accepted_by_reason"].get("ACCEPTED_CERTIFIED", 0)
+    run = "completed" if result.completed else "interrupted" if result.interrupted \
+        else "stopped"
+    return {"run": run, "steps": books["steps"], "converged": books["converged_steps"],
+            "certified": certified, "accepted": books["accepted_steps"] - certified}
 
 
 def check_before_writing(case: dict, out, force: bool = False, resume: bool = False,

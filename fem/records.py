@@ -2,6 +2,39 @@
 
 :class:`CsvRecorder` is a step observer for :func:`fem.stepping.run_steps`; every row is
 flushed at once, so a run that stops (or is killed) leaves every row written so far intact.
+Floats are written as ``repr`` (read back bit for bit).
+
+Columns and units (plane strain: forces are per unit thickness, [N/m]; ``‖R‖`` is the
+Euclidean norm of the out-of-balance nodal forces on the free DOFs, see
+:mod:`fem.newton`):
+
+``steps.csv`` (:data:`STEP_COLUMNS`, one row per committed step, row 0 the initial state):
+  ``step`` (0, 1, ...); ``time`` [-] the load program's pseudo-time (cumulative |Δload|);
+  ``load`` [-] the prescribed load (the axial strain of the platen); ``axial_strain`` [-]
+  (mean top displacement ÷ height); ``top_reaction`` [N/m]; ``iterations`` (Newton
+  iterations of the committed attempt); ``cuts`` (refused attempts of the step);
+  ``reason`` (:class:`fem.newton.Reason` name: CONVERGED_* converged, ACCEPTED_*
+  committed without converging under the named criterion); ``residual_norm`` ‖R‖ [N/m];
+  ``relative_residual`` [-] ‖R‖ ÷ the reference norm (external and reaction forces);
+  ``stress_residual`` [Pa] the stress-equivalent residual
+  (:meth:`fem.problem.Problem.stress_residual`); ``floor`` [N/m] the measured residual
+  floor (in the unit of ``residual_norm``: its relative value is ``floor ×
+  relative_residual ÷ residual_norm``; 0.0 when none was measured); ``floor_method``
+  ("none" when not measured); ``floor_evaluations`` (count); ``certificate`` (the
+  certified strategy's verdict, "none" when not tried); ``jump_stress`` and
+  ``repeat_stress`` [Pa]; ``bracket_strain`` [-] (the largest strain segment of the
+  jump's bisection); ``certificate_evaluations``, ``material_evaluations`` (every
+  evaluation of all Gauss points in the step, all attempts), ``tangent_formations``
+  (counts); ``wall_time`` [s] of the step.
+``attempts.csv`` (:data:`ATTEMPT_COLUMNS`, one row per attempt, refused ones included):
+  as in steps.csv, and ``attempt`` (1, 2, ... within the step), ``increment`` [-] of the
+  load, ``material_step_factor`` [-] (< 1: the material asked for a smaller step),
+  ``committed`` (True/False), ``failure`` (the failed Gauss point and why, else empty).
+``newton.csv`` (:data:`NEWTON_COLUMNS`, one row per Newton iterate of every attempt):
+  ``step``, ``attempt``, ``iteration`` (0: the attempt's starting iterate); ``load`` [-];
+  ``residual_norm`` [N/m]; ``relative_residual`` [-]; ``stress_residual`` [Pa];
+  ``increment_norm`` [m] ‖δu‖ of the correction computed there (NaN in the last row);
+  ``t_material`` and ``t_assembly_solve`` [s]; ``tangent_formed`` (True/False).
 """
 from __future__ import annotations
 

@@ -358,6 +358,12 @@ def test_progress_shows_cut_attempts_as_they_happen_and_follows_newton_on_a_tty(
     assert len(refused) == sum(a["committed"] == "False" for a in attempts) > 0
     assert all("cutting" in l and "iterations at increment" in l for l in refused)
     assert " in the step" not in out  # not a terminal: no live lines in the log
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    steps = list(csv.DictReader(open(tmp_path / "run" / "steps.csv")))[1:]
+    assert summary["verdict"] == {"run": "stopped", "steps": len(steps),
+                                  "converged": len(steps), "certified": 0, "accepted": 0}
+    assert summary["last_step_reason"] == attempts[-1]["reason"] != steps[-1]["reason"]
+    assert "reason" not in summary  # the refused step's reason, named as such
 
     class Tty(io.StringIO):
         def isatty(self):
