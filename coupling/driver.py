@@ -7,8 +7,8 @@ figures and checkpoints, and holds the ``run`` sub-command (MPI worker ranks inc
 ``DIR`` receives ``case.toml`` (the resolved case with every default written out:
 ``fe2dem run DIR/case.toml`` runs it again), ``steps.csv``, ``newton.csv``,
 ``attempts.csv`` (:class:`fem.records.CsvRecorder`), ``fields.xdmf`` + ``fields.h5``,
-``summary.json``, the figures ``reaction.png`` and ``iterations.png``
-(:mod:`coupling.figures`), and ``checkpoint/`` (see :mod:`coupling.checkpoint`).
+``summary.json``, the figures ``reaction.png``, ``iterations.png`` and
+``residuals.png`` (:mod:`coupling.figures`), and ``checkpoint/`` (see :mod:`coupling.checkpoint`).
 ``summary.json`` opens with the run's ``verdict`` (:func:`run_verdict`: completed,
 stopped or interrupted, and the committed steps converged / certified / accepted), then
 ``completed``, ``last_step_reason`` (the reason of the last step attempted: the last
@@ -80,7 +80,7 @@ __all__ = ["RUN_CSV_FILES", "RUN_FILES", "build", "run_case", "run_command", "ad
 RUN_CSV_FILES = ("newton.csv", "steps.csv", "attempts.csv")
 # everything a run writes into its folder (what --force moves aside; nothing else is)
 RUN_FILES = ("case.toml", *RUN_CSV_FILES, "fields.xdmf", "fields.h5", "fields.h5.corrupt",
-             "summary.json", "reaction.png", "iterations.png", "checkpoint")
+             "summary.json", "reaction.png", "iterations.png", "residuals.png", "checkpoint")
 PREVIOUS = ".previous-"  # DIR/.previous-<n>: a run moved aside by --force
 MPI_HINT = ("use the MPI launcher of this environment, the MPICH of the mpich wheel: "
             f"{Path(sys.prefix) / 'bin' / 'mpiexec'} -n N fe2dem run ... (see README, "

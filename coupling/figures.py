@@ -6,18 +6,26 @@ Each figure is built by a function that returns the matplotlib ``Figure`` (nothi
 saved), so that what a reader sees — titles, axis labels, plotted data — can be checked:
 
 - :func:`reaction_figure`: −top reaction [MN/m] vs −axial strain [%], steps accepted
-  without converging marked;
-- :func:`iterations_figure`: Newton iterations per step, the committed attempt's and,
-  stacked on it and drawn distinctly, those spent by refused (cut) attempts, including the
-  attempts of a last step that was never committed;
+  without converging ringed, the peak (the largest −reaction that a later step falls
+  below, :func:`peak_index`) starred with its value;
+- :func:`iterations_figure`: Newton iterations per step (integer step ticks), the
+  committed attempt's and, stacked on it and drawn distinctly, those spent by refused
+  (cut) attempts, including the attempts of a last step that was never committed; steps
+  committed without converging drawn apart (orange for one run, hatched in the run's
+  colour for several); the caption (:func:`iterations_caption`) counts the steps by how
+  they were committed, each kind by its own words (converged; accepted at a measured
+  floor, carried, regularised, certified: never "below rtol", which they are not);
 - :func:`residuals_figure`: the relative residual of every Newton iterate along the run
-  (``newton.csv``), iterates of refused attempts marked.
+  (``newton.csv``), iterates of refused attempts marked ×, the committed iterate of a
+  step accepted without converging ringed, step boundaries drawn, and the case's
+  ``rtol`` and (for a strategy that accepts) ``accept_cap`` as horizontal lines.
 
 Every title names the run (the case's name, and the folder when it differs) and its key
 parameters (:func:`case_parameters`: material kind, χ* and spheres per REV for ``rev``,
-σ3, mesh, strategy). ``fe2dem run`` writes ``reaction.png`` and ``iterations.png`` of its
-own folder (:func:`write_figures`); ``fe2dem compare`` overlays runs
-(:func:`write_comparison`, :mod:`coupling.compare`).
+σ3, mesh, strategy). ``fe2dem run`` writes :data:`RUN_FIGURES` of its own folder
+(:func:`write_figures`); ``fe2dem compare`` overlays runs (:func:`write_comparison`,
+:mod:`coupling.compare`). Legends sit below the axes at a readable size (8 pt) and the
+figures are saved with them (``bbox_inches="tight"``).
 """
 from __future__ import annotations
 
@@ -29,12 +37,21 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["Run", "read_run", "case_parameters", "reaction_figure", "iterations_figure",
-           "residuals_figure", "write_figures", "write_comparison", "RUN_FIGURES",
-           "COMPARE_FIGURES"]
+           "iterations_caption", "peak_index", "residuals_figure", "write_figures",
+           "write_comparison", "RUN_FIGURES", "COMPARE_FIGURES", "COMMITTED_WORDS"]
 
-RUN_FIGURES = ("reaction.png", "iterations.png")
+RUN_FIGURES = ("reaction.png", "iterations.png", "residuals.png")
 COMPARE_FIGURES = ("reaction.png", "iterations.png", "residuals.png")
 REFUSED = "refused (cut) attempts"
+#: how a step committed without converging was committed, in the captions' words
+COMMITTED_WORDS = {
+    "ACCEPTED_AT_FLOOR": "accepted at a measured residual floor",
+    "ACCEPTED_CARRIED": "accepted under the cap, their out-of-balance carried on",
+    "ACCEPTED_REGULARIZED": "accepted on the viscous-regularised residual",
+    "ACCEPTED_CERTIFIED": "certified (a located jump of the response explains the residual)",
+}
+LEGEND_POINTS = 8  # font size of legends and captions
+ACCEPTED_LABEL = "accepted, not converged (the committed attempt or iterate)"
 
 
 def _number(text):
@@ -213,15 +230,32 @@ def _pyplot():
     return plt
 
 
-def _legend(ax):
-    """The legend below the axes, where it hides no data."""
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(0.0, -0.16), frameon=False)
+def _legend(ax, extra=()):
+    """The legend below the axes, where it hides no data; ``extra``: (handle, label)
+    pairs of proxy artists added to the plotted ones."""
+    handles, labels = ax.get_legend_handles_labels()
+    handles, labels = handles + [h for h, _ in extra], labels + [t for _, t in extra]
+    if handles:  # below the figure (saved with bbox_inches="tight"): never on a label
+        ax.figure.legend(handles, labels, fontsize=LEGEND_POINTS, loc="upper left",
+                         bbox_to_anchor=(0.02, 0.0), bbox_transform=ax.figure.transFigure,
+                         frameon=False)
+
+
+def peak_index(run: Run) -> int | None:
+    """The row of ``run.steps`` with the largest −top reaction, if a later step falls
+    below it (a peak that the run went past); None when the largest is the last step
+    (no peak reached yet)."""
+    reaction = np.array([-float(r["top_reaction"]) for r in run.steps])
+    if reaction.size < 2:
+        return None
+    k = int(np.argmax(reaction))
+    return k if k < reaction.size - 1 and reaction[k + 1:].min() < reaction[k] else None
 
 
 def reaction_figure(runs: list[Run]):
     """−top reaction [MN/m] vs −axial strain [%] of every run (one line each, labelled
-    with :attr:`Run.label` when several); steps accepted below rtol ringed."""
+    with :attr:`Run.label` when several); steps accepted without converging ringed; the
+    peak (:func:`peak_index`) starred, its value and strain in the legend."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 4) if len(runs) > 1 else (6, 4))
     for run in runs:
@@ -234,6 +268,12 @@ def reaction_figure(runs: list[Run]):
             ax.plot(strain[accepted], reaction[accepted], "o", ms=7, mfc="none",
                     color="tab:orange" if len(runs) == 1 else line.get_color(),
                     label="accepted without converging" if run is runs[0] else None)
+        k = peak_index(run)
+        if k is not None:
+            ax.plot(strain[k], reaction[k], "*", ms=12, color=line.get_color(), mec="black",
+                    mew=0.5, zorder=5,
+                    label=f"peak {reaction[k]:.4g} MN/m at {strain[k]:.3g} %"
+                    + (f" ({run.name})" if len(runs) > 1 else ""))
     ax.set_xlabel("−axial strain [%]")
     ax.set_ylabel("−top reaction [MN/m]")
     ax.set_title(_title(runs, "reaction vs axial strain"), fontsize=8)
@@ -274,16 +314,48 @@ def iteration_counts(run: Run) -> dict:
     return counts
 
 
+def iterations_caption(run: Run) -> str:
+    """The books of a run in words, from its records: refused attempts and their
+    iterations; the committed steps by how they were committed — converged, then each
+    ACCEPTED_* reason in its own words (:data:`COMMITTED_WORDS`) with the largest
+    relative and stress-equivalent residual [Pa] among those steps; and a last step
+    that was attempted but never committed (the run stopped there)."""
+    c = iteration_counts(run)
+    lines = [f"{int(c['refused_attempts'].sum())} refused attempts "
+             f"({int(c['refused_iterations'].sum())} iterations)"]
+    steps = run.steps[1:]
+    converged = sum(str(r.get("reason", "")).startswith("CONVERGED") for r in steps)
+    books = f"{converged} of {len(steps)} steps converged"
+    for reason in sorted({str(r.get("reason")) for r in steps if _accepted(r)}):
+        rows = [r for r in steps if r.get("reason") == reason]
+        words = COMMITTED_WORDS.get(reason, reason)
+        worst = max(float(r["relative_residual"]) for r in rows)
+        stress = [float(r["stress_residual"]) for r in rows
+                  if isinstance(r.get("stress_residual"), float)]
+        books += f"\n{len(rows)} {words}, not converged: largest relative residual " \
+                 f"{worst:.2e}" + (f", {max(stress):.3g} Pa" if stress else "")
+    lines.append(books)
+    never = [int(s) for s, done in zip(c["step"], c["committed"]) if not done]
+    if never:
+        lines.append(f"step {never[-1]} attempted, never committed (the run stopped there)")
+    return "\n".join(lines)
+
+
 def iterations_figure(runs: list[Run]):
-    """Newton iterations per step: the committed attempt's as a solid bar (orange when
-    the step was accepted without converging, for one run), the refused attempts'
-    stacked on it, hatched and red-edged, with the number of refused attempts above
-    (``×n``); nothing is drawn for a step without cuts."""
+    """Newton iterations per step (integer step ticks): the committed attempt's as a
+    solid bar — for one run orange when the step was committed without converging, for
+    several hatched (``..``) in the run's colour — the refused attempts' stacked on it,
+    hatched and red-edged, with the number of refused attempts above (``×n``); nothing is
+    drawn for a step without cuts. One run's title carries :func:`iterations_caption`."""
+    from matplotlib.patches import Patch
+    from matplotlib.ticker import MaxNLocator
+
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4) if len(runs) > 1 else (6, 4))
     width = 0.8 / len(runs)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     refused_labelled = False
+    any_accepted = False
     for k, run in enumerate(runs):
         c = iteration_counts(run)
         x = c["step"] + (k - (len(runs) - 1) / 2) * width
@@ -291,9 +363,14 @@ def iterations_figure(runs: list[Run]):
         if len(runs) == 1:
             face = ["tab:orange" if a else "tab:blue" for a in c["accepted"]]
             label = "committed attempt (orange: accepted, not converged)"
+            ax.bar(x, c["committed_iterations"], width, color=face, label=label)
         else:
-            face, label = color, run.label
-        ax.bar(x, c["committed_iterations"], width, color=face, label=label)
+            bars = ax.bar(x, c["committed_iterations"], width, color=color, label=run.label)
+            for bar, accepted in zip(bars, c["accepted"]):
+                if accepted:
+                    bar.set_hatch("..")
+                    bar.set_edgecolor("black")
+                    any_accepted = True
         cut = c["refused_attempts"] > 0
         if cut.any():
             ax.bar(x[cut], c["refused_iterations"][cut], width,
@@ -305,24 +382,15 @@ def iterations_figure(runs: list[Run]):
                                   c["refused_attempts"][cut]):
                 ax.annotate(f"×{n}", (xi, top), ha="center", va="bottom", fontsize=6,
                             color="tab:red")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("step")
     ax.set_ylabel("Newton iterations")
-    books = []
-    for run in runs:
-        c = iteration_counts(run)
-        n_acc = int(c["accepted"].sum())
-        text = f"{int(c['refused_attempts'].sum())} refused attempts " \
-               f"({int(c['refused_iterations'].sum())} iterations)"
-        if n_acc:
-            worst = max(float(r["relative_residual"]) for r in run.steps[1:] if _accepted(r))
-            text += f"\n{n_acc} of {int(c['committed'].sum())} steps accepted below rtol, " \
-                    f"largest relative residual {worst:.2e}"
-        books.append(text)
     title = _title(runs, "Newton iterations per step")
     if len(runs) == 1:
-        title += "\n" + books[0]
-    ax.set_title(title, fontsize=8)
-    _legend(ax)
+        title += "\n" + iterations_caption(runs[0])
+    ax.set_title(title, fontsize=LEGEND_POINTS)
+    _legend(ax, [(Patch(facecolor="white", edgecolor="black", hatch=".."),
+                  ACCEPTED_LABEL)] if any_accepted else ())
     fig.tight_layout()
     return fig
 
@@ -330,36 +398,85 @@ def iterations_figure(runs: list[Run]):
 def residual_history(run: Run) -> dict:
     """Every Newton iterate of ``newton.csv`` in order: ``iterate`` (0, 1, ...),
     ``relative_residual``, ``refused`` (the iterate belongs to an attempt that was not
-    committed, by ``attempts.csv``) and ``step``."""
+    committed, by ``attempts.csv``), ``step``, ``boundaries`` (the iterates where a step
+    begins) and ``accepted`` (per step committed without converging: the iterate index of
+    its committed attempt's last row and the relative residual of the state committed,
+    from ``steps.csv``)."""
     committed = {(int(a["step"]), int(a["attempt"])) for a in run.attempts
                  if str(a.get("committed")) == "True"}
     rows = [r for r in run.newton if isinstance(r.get("relative_residual"), float)]
     refused = np.array([bool(run.attempts) and (int(r["step"]), int(r["attempt"]))
                         not in committed for r in rows], bool)
+    step = np.array([int(r["step"]) for r in rows], int)
+    boundaries = [i for i in range(len(rows)) if i == 0 or step[i] != step[i - 1]]
+    last = {}  # step -> index of the last row of its committed attempt
+    for i, r in enumerate(rows):
+        if not refused[i]:
+            last[int(r["step"])] = i
+    accepted = [(last[int(r["step"])], float(r["relative_residual"])) for r in run.steps[1:]
+                if _accepted(r) and int(r["step"]) in last]
     return {"iterate": np.arange(len(rows)),
             "relative_residual": np.array([r["relative_residual"] for r in rows]),
-            "refused": refused, "step": np.array([int(r["step"]) for r in rows], int)}
+            "refused": refused, "step": step, "boundaries": np.array(boundaries, int),
+            "accepted": accepted}
+
+
+def tolerances(run: Run) -> dict:
+    """{label: value} of the relative tolerances of a run's case: ``rtol`` ([newton],
+    converged below it) and, for a strategy that commits unconverged steps (any but
+    strict), ``accept_cap`` ([steps], nothing is accepted above it); {} without a case."""
+    newton = run.case.get("newton") if isinstance(run.case.get("newton"), dict) else {}
+    steps = run.case.get("steps") if isinstance(run.case.get("steps"), dict) else {}
+    found = {}
+    if isinstance(newton.get("rtol"), (int, float)) and newton["rtol"] > 0:
+        found["rtol"] = float(newton["rtol"])
+    if steps.get("strategy", "strict") != "strict" and \
+            isinstance(steps.get("accept_cap"), (int, float)) and steps["accept_cap"] > 0:
+        found["accept_cap"] = float(steps["accept_cap"])
+    return found
 
 
 def residuals_figure(runs: list[Run]):
     """The relative residual ‖R‖/‖R_ref‖ of every Newton iterate along each run (log
-    scale), iterates of refused attempts marked ×."""
+    scale): iterates of refused attempts marked ×, the state committed by a step accepted
+    without converging ringed (at its attempt's last iterate), step boundaries as faint
+    vertical lines, ``rtol`` (dashed) and ``accept_cap`` (dotted) of each case
+    (:func:`tolerances`) as horizontal lines in the run's colour."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4) if len(runs) > 1 else (6, 4))
-    refused_labelled = False
+    refused_labelled = accepted_labelled = boundary_labelled = False
+    drawn = set()
     for run in runs:
         h = residual_history(run)
         y = np.where(h["relative_residual"] > 0, h["relative_residual"], np.nan)
         line, = ax.plot(h["iterate"], y, ".-", ms=2, lw=0.7, label=run.label)
+        color = line.get_color()
+        if h["boundaries"].size:  # a LineCollection: ax.lines holds the data only
+            ax.vlines(h["boundaries"], 0, 1, transform=ax.get_xaxis_transform(),
+                      color=color, lw=0.4, alpha=0.3,
+                      label=None if boundary_labelled else "step boundaries")
+            boundary_labelled = True
         if h["refused"].any():
-            ax.plot(h["iterate"][h["refused"]], y[h["refused"]], "x", ms=4,
-                    color=line.get_color(),
+            ax.plot(h["iterate"][h["refused"]], y[h["refused"]], "x", ms=4, color=color,
                     label=None if refused_labelled else f"iterates of {REFUSED}")
             refused_labelled = True
+        if h["accepted"]:
+            xs, ys = zip(*h["accepted"])
+            ax.plot(xs, ys, "o", ms=7, mfc="none", color="tab:orange",
+                    label=None if accepted_labelled else ACCEPTED_LABEL)
+            accepted_labelled = True
+        for name, value in tolerances(run).items():
+            if (name, value) in drawn:
+                continue
+            drawn.add((name, value))
+            ax.hlines(value, 0, 1, transform=ax.get_yaxis_transform(), color=color,
+                      lw=1.0, ls="--" if name == "rtol" else ":",
+                      label=f"{name} = {value:.3g}" + ("" if len(runs) == 1 else
+                                                          f" ({run.name})"))
     ax.set_yscale("log")
     ax.set_xlabel("Newton iterate along the run (every attempt)")
-    ax.set_ylabel("relative residual")
-    ax.set_title(_title(runs, "residual history"), fontsize=8)
+    ax.set_ylabel("relative residual ‖R‖ / reference [-]")
+    ax.set_title(_title(runs, "residual history"), fontsize=LEGEND_POINTS)
     ax.grid(alpha=0.3, which="both")
     _legend(ax)
     fig.tight_layout()
@@ -369,18 +486,20 @@ def residuals_figure(runs: list[Run]):
 def _save(fig, path: Path) -> None:
     import matplotlib.pyplot as plt
     try:
-        fig.savefig(path, dpi=120)
+        fig.savefig(path, dpi=120, bbox_inches="tight")  # the legend below the axes too
     finally:
         plt.close(fig)
 
 
 def write_figures(out, run_folder=None) -> None:
-    """Write ``reaction.png`` and ``iterations.png`` of the run in ``run_folder``
-    (default: ``out``) into directory ``out``."""
+    """Write :data:`RUN_FIGURES` (``reaction.png``, ``iterations.png``,
+    ``residuals.png``) of the run in ``run_folder`` (default: ``out``) into directory
+    ``out``."""
     run = read_run(out if run_folder is None else run_folder)
     out = Path(out)
-    _save(reaction_figure([run]), out / "reaction.png")
-    _save(iterations_figure([run]), out / "iterations.png")
+    for name, draw in zip(RUN_FIGURES, (reaction_figure, iterations_figure,
+                                        residuals_figure)):
+        _save(draw([run]), out / name)
 
 
 def write_comparison(out, runs: list[Run]) -> list[Path]:

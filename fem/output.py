@@ -2,7 +2,14 @@
 
 Point data: ``displacement`` (n_vertices, 3) [m] (z = 0; vertex DOFs only for quadratic
 elements). Cell data, averaged over each element's Gauss points (volume-weighted):
-``stress`` (nel, 3) [Pa] Voigt (σxx, σyy, σxy) and every material diagnostic. The XML is
+``stress`` [Pa], the symmetric 3D stress tensor as XDMF ``Tensor6`` (nel, 6), components
+in XDMF's order (σxx, σxy, σxz, σyy, σyz, σzz) (:data:`TENSOR6_ORDER`; ParaView shows them
+as a tensor, its eigenvalues and invariants meaningful), σxz = σyz = 0 (plane strain) and
+σzz the material's ``sigma_zz`` diagnostic (NaN for a material that reports none); and
+every material diagnostic, each a scalar named as the material names it (an REV's:
+``sigma_zz`` [Pa], ``mean_damage`` [-], ``broken_fraction`` [-], ``coordination`` [-],
+``unbalanced`` [-], ``inertial_number`` [-], ``dem_steps`` [count], ``rev_seconds`` and
+``tangent_seconds`` [s], ``n_sliding`` [count]: :data:`rev.point.DIAGNOSTICS`). The XML is
 rewritten and the HDF5 file flushed after every step, so whatever was written before a stop
 stays readable. (Written here rather than with ``meshio.xdmf.TimeSeriesWriter``, which puts
 the .h5 file in the current directory and writes the XML only on exit.)
@@ -22,7 +29,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-__all__ = ["XdmfSeries"]
+__all__ = ["XdmfSeries", "TENSOR6_ORDER", "stress_tensor6"]
+
+#: the components of ``stress`` in fields.h5, in XDMF's ``Tensor6`` order
+TENSOR6_ORDER = ("xx", "xy", "xz", "yy", "yz", "zz")
 
 _TOPOLOGY = {3: "Triangle", 4: "Quadrilateral"}
 
@@ -34,10 +44,22 @@ def _data_item(h5_name: str, path: str, array: np.ndarray) -> str:
             f'Precision="{array.dtype.itemsize}">{h5_name}:{path}</DataItem>')
 
 
-def _attribute_type(array: np.ndarray) -> str:
+def _attribute_type(array: np.ndarray, name: str = "") -> str:
     if array.ndim == 1:
         return "Scalar"
+    if name == "stress":
+        return "Tensor6"
     return "Vector" if array.shape[1] == 3 else "Matrix"
+
+
+def stress_tensor6(voigt: np.ndarray, sigma_zz=None) -> np.ndarray:
+    """(n, 6) in :data:`TENSOR6_ORDER` of in-plane Voigt stresses (n, 3) (σxx, σyy, σxy)
+    and σzz (n,) (NaN where None); σxz = σyz = 0."""
+    voigt = np.asarray(voigt, dtype=float)
+    out = np.zeros((voigt.shape[0], 6))
+    out[:, 0], out[:, 1], out[:, 3] = voigt[:, 0], voigt[:, 2], voigt[:, 1]
+    out[:, 5] = np.nan if sigma_zz is None else np.asarray(sigma_zz, dtype=float)
+    return out
 
 
 class XdmfSeries:
@@ -111,7 +133,10 @@ class XdmfSeries:
         asm = self.problem.assembler
         disp = np.zeros((self._vertex_dofs.shape[1], 3))
         disp[:, :2] = np.asarray(u)[self._vertex_dofs].T
-        fields = [("displacement", "Node", disp), ("stress", "Cell", asm.element_average(stress))]
+        zz = diagnostics.get("sigma_zz")
+        tensor = stress_tensor6(asm.element_average(stress),
+                                None if zz is None else asm.element_average(zz))
+        fields = [("displacement", "Node", disp), ("stress", "Cell", tensor)]
         for name, values in sorted(diagnostics.items()):
             fields.append((name, "Cell", asm.element_average(values)))
         parts = ['<Grid><xi:include xpointer="xpointer(//Grid[@Name=&quot;mesh&quot;]/*'
@@ -119,7 +144,8 @@ class XdmfSeries:
         for name, center, data in fields:
             path = f"/step{k}/{name}"
             self._h5[path] = data
-            parts.append(f'<Attribute Name="{name}" AttributeType="{_attribute_type(data)}" '
+            kind = _attribute_type(data, name)
+            parts.append(f'<Attribute Name="{name}" AttributeType="{kind}" '
                          f'Center="{center}">{_data_item(self._h5_name, path, data)}</Attribute>')
         parts.append("</Grid>")
         self._h5[f"/step{k}"].attrs["xdmf"] = "".join(parts)

@@ -363,7 +363,7 @@ def base_run(tmp_path_factory):
     assert main(["run", str(root / "case.toml"), "--out", str(root / "run"),
                  "--checkpoint-every", "1", "--quiet"]) == 0
     (root / "run" / "summary.json").unlink()
-    for name in ("reaction.png", "iterations.png"):
+    for name in ("reaction.png", "iterations.png", "residuals.png"):
         (root / "run" / name).unlink()
     return root / "run"
 

@@ -48,7 +48,7 @@ def test_the_figures_of_fe2dem_run_name_the_case_and_plot_strain_in_percent(tmp_
     out = tmp_path / "soft_run"
     assert driver.main(["run", str(CASES / "biaxial_softening.toml"), "--out", str(out),
                         "--quiet"]) == 0
-    assert set(saved) == {"reaction.png", "iterations.png"}
+    assert set(saved) == {"reaction.png", "iterations.png", "residuals.png"}
     assert (out / "reaction.png").is_file() and (out / "iterations.png").is_file()
     for fig in saved.values():
         t = title(fig)
@@ -124,7 +124,9 @@ def test_iterations_figure_draws_the_refused_attempts_apart_from_the_committed(t
     t = title(fig)
     assert "tiny_rev (books)" in t and "material rev" in t and "χ* = 2" in t
     assert "40 spheres/REV" in t and "strategy strict" in t
-    assert "3 refused attempts (21 iterations)" in t and "1 of 3 steps accepted" in t
+    assert "3 refused attempts (21 iterations)" in t and "2 of 3 steps converged" in t
+    assert "1 accepted at a measured residual floor, not converged: largest relative " \
+           "residual 1.00e-03" in t and "step 4 attempted, never committed" in t
     assert "[%]" in saved["reaction.png"].axes[0].get_xlabel()
     with open(folder / "steps.csv", "a") as fh:  # a row cut short by a kill
         fh.write("4,0.004,-0.004,-0.0")
@@ -156,7 +158,8 @@ def test_compare_overlays_the_runs_with_their_names_in_the_legend(two_runs, tmp_
         assert any(l.startswith("biaxial_softening: material softening") for l in labels), name
     reaction = saved["reaction.png"].axes[0]
     assert "[%]" in reaction.get_xlabel()
-    for line, folder in zip(reaction.lines, (a, b)):
+    curves = [line for line in reaction.lines if line.get_linestyle() == "-"]  # no markers
+    for line, folder in zip(curves, (a, b), strict=True):
         np.testing.assert_allclose(line.get_xdata(),
                                    [-100 * float(r["axial_strain"]) for r in steps_of(folder)])
     residuals = saved["residuals.png"].axes[0]

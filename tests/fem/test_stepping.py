@@ -115,7 +115,7 @@ def test_run_stops_cleanly_at_the_minimum_increment(tmp_path):
         t, point_data, cell_data = reader.read_data(reader.num_steps - 1)
     top = problem.assembler.basis.mesh.p[1] > 0.1 - 1e-12
     np.testing.assert_allclose(point_data["displacement"][top, 1], loads[-1] * 0.1, rtol=1e-12)
-    assert cell_data["stress"][0].shape == (problem.assembler.n_elements, 3)
+    assert cell_data["stress"][0].shape == (problem.assembler.n_elements, 6)  # Tensor6
     with open(tmp_path / "newton.csv") as f:
         newton_rows = list(csv.DictReader(f))
     assert {"residual_norm", "relative_residual", "increment_norm", "t_material",

@@ -1,0 +1,178 @@
+"""What a user reads in a run folder, checked against the run's own records: the figure
+captions and marks (iterations.png, reaction.png, residuals.png, compare's), summary.json's
+verdict, and the stress in fields.xdmf read back as a tensor (meshio)."""
+import csv
+import json
+import shutil
+import tomllib
+from pathlib import Path
+
+import meshio
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+
+from coupling import driver
+from coupling.figures import COMMITTED_WORDS, iterations_figure, read_run
+
+CASES = Path(__file__).resolve().parents[2] / "cases"
+
+
+@pytest.fixture(scope="module")
+def floor_run(tmp_path_factory):
+    """The staircase specimen under the floor strategy (steps accepted at a measured
+    floor between converged ones), with fields and figures: (folder, {figure: Figure})."""
+    root = tmp_path_factory.mktemp("floor")
+    text = (CASES / "biaxial_staircase.toml").read_text()
+    text = text.replace("xdmf = false", "xdmf = true").replace("figures = false",
+                                                                "figures = true")
+    case = root / "stair.toml"
+    case.write_text(text)
+    saved = {}
+    real = Figure.savefig
+
+    def spy(self, fname, *args, **kwargs):
+        saved[Path(fname).name] = self
+        return real(self, fname, *args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(Figure, "savefig", spy)
+        assert driver.main(["run", str(case), "--out", str(root / "run"), "--quiet"]) == 0
+    return root / "run", saved
+
+
+def rows(path):
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_iterations_caption_names_how_each_step_was_committed(floor_run, tmp_path):
+    folder, saved = floor_run
+    steps = rows(folder / "steps.csv")[1:]
+    floor = [r for r in steps if r["reason"] == "ACCEPTED_AT_FLOOR"]
+    converged = [r for r in steps if r["reason"].startswith("CONVERGED")]
+    assert floor and converged and len(floor) + len(converged) == len(steps)
+    ax = saved["iterations.png"].axes[0]
+    title = ax.get_title()
+    assert f"{len(converged)} of {len(steps)} steps converged" in title
+    worst = max(float(r["relative_residual"]) for r in floor)
+    stress = max(float(r["stress_residual"]) for r in floor)
+    assert f"{len(floor)} accepted at a measured residual floor, not converged: largest " \
+           f"relative residual {worst:.2e}, {stress:.3g} Pa" in title
+    assert "below rtol" not in title and "certified" not in title
+    # orange bars: exactly the steps accepted without converging
+    committed = ax.containers[0]
+    orange = [int(round(b.get_x() + b.get_width() / 2)) for b in committed
+              if b.get_facecolor()[:3] == (1.0, 0.4980392156862745, 0.054901960784313725)]
+    assert orange == [int(r["step"]) for r in floor]
+    assert all(float(t).is_integer() for t in ax.get_xticks())  # integer step ticks
+    # a step certified instead: counted and named apart, from the records alone
+    other = tmp_path / "certified"
+    shutil.copytree(folder, other)
+    text = (other / "steps.csv").read_text().replace("ACCEPTED_AT_FLOOR", "ACCEPTED_CERTIFIED", 1)
+    (other / "steps.csv").write_text(text)
+    title = iterations_figure([read_run(other)]).axes[0].get_title()
+    assert f"\n1 {COMMITTED_WORDS['ACCEPTED_CERTIFIED']}, not converged" in title
+    assert f"\n{len(floor) - 1} accepted at a measured residual floor" in title
+
+
+def test_reaction_marks_the_peak_and_residuals_draw_tolerance_cap_and_steps(floor_run):
+    folder, saved = floor_run
+    assert {"reaction.png", "iterations.png", "residuals.png"} <= set(saved)
+    steps = rows(folder / "steps.csv")
+    reaction = np.array([-1e-6 * float(r["top_reaction"]) for r in steps])
+    k = int(np.argmax(reaction))
+    assert k < len(steps) - 1 and reaction[k + 1:].max() < reaction[k]  # a peak, passed
+    ax = saved["reaction.png"].axes[0]
+    stars = [line for line in ax.lines if line.get_marker() == "*"]
+    assert len(stars) == 1
+    assert stars[0].get_xdata()[0] == -100 * float(steps[k]["axial_strain"])
+    assert stars[0].get_ydata()[0] == reaction[k]
+    assert f"peak {reaction[k]:.4g} MN/m at {-100 * float(steps[k]['axial_strain']):.3g} %" \
+        in ax.get_legend_handles_labels()[1]
+    assert saved["reaction.png"].legends[0].get_texts()[0].get_fontsize() >= 8
+    case = tomllib.loads((folder / "case.toml").read_text())
+    ax = saved["residuals.png"].axes[0]
+    labels = ax.get_legend_handles_labels()[1]
+    assert f"rtol = {case['newton']['rtol']:.3g}" in labels
+    assert f"accept_cap = {case['steps']['accept_cap']:.3g}" in labels
+    levels = sorted(float(seg[0][1]) for c in ax.collections if c.get_label().startswith(
+        ("rtol", "accept_cap")) for seg in c.get_segments())
+    assert levels == sorted([case["newton"]["rtol"], case["steps"]["accept_cap"]])
+    newton = rows(folder / "newton.csv")
+    starts = [i for i, r in enumerate(newton) if i == 0 or r["step"] != newton[i - 1]["step"]]
+    boundaries = [c for c in ax.collections if c.get_label() == "step boundaries"][0]
+    assert [seg[0][0] for seg in boundaries.get_segments()] == starts
+    assert len(starts) == len(steps) - 1
+    rings = [line for line in ax.lines if line.get_marker() == "o"][0]
+    accepted = [r for r in steps[1:] if r["reason"].startswith("ACCEPTED")]
+    assert list(rings.get_ydata()) == [float(r["relative_residual"]) for r in accepted]
+
+
+def test_compare_draws_integer_steps_and_accepted_apart(floor_run, tmp_path):
+    """compare's iterations figure (two runs): each run's committed bars hatched exactly
+    at its steps accepted without converging, named so in the legend."""
+    folder, _ = floor_run
+    twin = tmp_path / "twin"
+    shutil.copytree(folder, twin)
+    fig = iterations_figure([read_run(folder), read_run(twin)])
+    ax = fig.axes[0]
+    accepted = {int(r["step"]) for r in rows(folder / "steps.csv")[1:]
+                if r["reason"].startswith("ACCEPTED")}
+    for bars in ax.containers[:2]:  # one per run
+        assert {i + 1 for i, b in enumerate(bars) if b.get_hatch()} == accepted
+    assert all(float(t).is_integer() for t in ax.get_xticks())
+    texts = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert any(t.startswith("accepted, not converged") for t in texts)
+
+
+def test_summary_gives_the_verdict_and_the_last_steps_reason(floor_run):
+    folder, _ = floor_run
+    summary = json.loads((folder / "summary.json").read_text())
+    steps = rows(folder / "steps.csv")[1:]
+    reasons = [r["reason"] for r in steps]
+    assert list(summary)[:2] == ["name", "run_id"] and list(summary)[2] == "verdict"
+    assert summary["verdict"] == {
+        "run": "completed", "steps": len(steps),
+        "converged": sum(r.startswith("CONVERGED") for r in reasons),
+        "certified": reasons.count("ACCEPTED_CERTIFIED"),
+        "accepted": sum(r.startswith("ACCEPTED") and r != "ACCEPTED_CERTIFIED"
+                        for r in reasons)}
+    assert summary["last_step_reason"] == reasons[-1] and "reason" not in summary
+
+
+def test_the_stress_in_fields_xdmf_is_a_symmetric_tensor_that_balances_the_records(
+        floor_run):
+    """Read back with meshio: ``stress`` is a Tensor6 (xx, xy, xz, yy, yz, zz); at every
+    converged step its area mean gives σxx = −σ3 (the lateral pressure) and σyy = the top
+    reaction ÷ width (equilibrium: ∫σ dΩ = Σ x ⊗ f over the boundary), zz is the
+    ``sigma_zz`` field, and the out-of-plane shears are 0."""
+    folder, _ = floor_run
+    case = tomllib.loads((folder / "case.toml").read_text())
+    width, s3 = case["mesh"]["width"], case["loading"]["confining_pressure"]
+    assert 'Name="stress" AttributeType="Tensor6"' in (folder / "fields.xdmf").read_text()
+    steps = rows(folder / "steps.csv")
+    with meshio.xdmf.TimeSeriesReader(folder / "fields.xdmf") as reader:
+        points, cells = reader.read_points_cells()
+        quads = cells[0].data
+        x, y = points[quads, 0], points[quads, 1]
+        area = 0.5 * np.abs(np.sum(x * np.roll(y, -1, 1) - np.roll(x, -1, 1) * y, axis=1))
+        assert reader.num_steps == len(steps)
+        checked = 0
+        for k, record in enumerate(steps):
+            t, _, cell_data = reader.read_data(k)
+            assert t == float(record["time"])
+            stress = cell_data["stress"][0]
+            assert stress.shape == (len(quads), 6)
+            tensor = stress[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
+            assert np.array_equal(tensor, np.swapaxes(tensor, 1, 2))
+            assert np.all(tensor[:, 0, 2] == 0) and np.all(tensor[:, 1, 2] == 0)
+            np.testing.assert_array_equal(tensor[:, 2, 2], cell_data["sigma_zz"][0])
+            if not record["reason"].startswith(("CONVERGED", "INITIAL")):
+                continue
+            mean = np.einsum("e,eij->ij", area, tensor) / area.sum()
+            np.testing.assert_allclose(mean[0, 0], -s3, rtol=1e-9)
+            np.testing.assert_allclose(mean[1, 1], float(record["top_reaction"]) / width,
+                                       rtol=1e-9)
+            checked += 1
+    assert checked >= 10
