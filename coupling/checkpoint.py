@@ -87,6 +87,8 @@ def _atomic(path, write) -> None:
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        from rev.files import new_file_mode
+        os.fchmod(fd, new_file_mode())  # the user's umask, not mkstemp's 0o600
         with os.fdopen(fd, "wb") as fh:
             write(fh)
             fh.flush()

@@ -1,10 +1,12 @@
 """``fe2dem compare DIR1 DIR2 ... --out FIG_DIR``: overlay the records of several runs.
 
 Writes into ``FIG_DIR`` (:data:`coupling.figures.COMPARE_FIGURES`): ``reaction.png``
-(−top reaction vs −axial strain [%]), ``iterations.png`` (Newton iterations per step,
-refused (cut) attempts stacked and hatched) and ``residuals.png`` (the relative residual
-of every Newton iterate, from ``newton.csv``), one colour per run, each labelled with its
-case name, folder and key parameters.
+(−top reaction vs −axial strain [%], each run's peak starred), ``iterations.png``
+(Newton iterations per step on integer step ticks, refused (cut) attempts stacked and
+hatched, steps accepted without converging hatched ``..``) and ``residuals.png`` (the
+relative residual of every Newton iterate, from ``newton.csv``, with each case's
+``rtol`` and ``accept_cap`` and the step boundaries), one colour per run, each labelled
+with its case name, folder and key parameters (:mod:`coupling.figures`).
 
 Every ``DIR`` must be a run folder (a ``steps.csv`` of step records; each record file and
 ``case.toml`` a regular file, or absent where an early fe2dem wrote none: a FIFO, a
@@ -83,7 +85,7 @@ def add_parser(sub) -> None:
     :mod:`coupling.cli`)."""
     p = sub.add_parser("compare", help="overlay the records of several run folders",
                        description="Overlay runs written by fe2dem run: reaction vs axial "
-                                   "strain [%%], Newton iterations per step (refused (cut) "
+                                   "strain [%], Newton iterations per step (refused (cut) "
                                    "attempts hatched) and the residual history, one colour "
                                    "per run, labelled with its case name and folder.")
     p.add_argument("runs", nargs="+", metavar="DIR", help="run folders (each with steps.csv)")

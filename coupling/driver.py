@@ -461,6 +461,19 @@ def build(case: dict, extra_materials=None):
     return problem, material, opts["loading"], opts["steps"], opts["newton"]
 
 
+def check_rev_parameters(case: dict) -> None:
+    """For ``material.kind = "rev"``: the [material] keys and values as the REVs will
+    take them (:meth:`coupling.material.RevParams.from_dict`), checked before a REV is
+    prepared or a word about one printed; ValueError naming the key otherwise."""
+    if case["material"]["kind"] != "rev":
+        return
+    from coupling.material import RevParams
+    try:
+        RevParams.from_dict({k: v for k, v in case["material"].items() if k != "kind"})
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"[material] {exc}") from None
+
+
 def run_case(case: dict, out, *args, **kwargs):
     """Run a resolved case into directory ``out``; returns the :class:`fem.RunResult`.
     The folder is locked for the whole call (:func:`lock_run_folder`); the rest is
@@ -512,10 +525,15 @@ def _run_case(case: dict, out, force: bool = False, progress=None, *,
         raise ValueError(f"checkpoint_seconds = {checkpoint_seconds!r} is out of range: "
                          f"valid is a finite number >= 0 [s]")
     size = check_memory(case, memory_share)
+    check_rev_parameters(case)  # a typo in [material] before anything is said or made
     manifest = check_before_writing(case, out, force, resume, resumed_with)
     created = [] if resume else _make_out(out)
     if lock_run_folder(out):  # a folder new at the check: locked once it exists, and
         check_run_folder(out, force)  # checked again (another run may have been first)
+    if manifest is not None:
+        say(progress, f"resuming from step {manifest['step']} of {out} (its last "
+                      f"checkpoint)" + (": rebuilding the REVs, then loading their states"
+                                        if case["material"]["kind"] == "rev" else ""))
     if case["material"]["kind"] == "rev":
         m = case["material"]
         say(progress, f"preparing {size['n_gauss_points']} REVs ({m['realizations']} "

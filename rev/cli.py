@@ -84,13 +84,25 @@ STIFFNESS = 1e15  # N/m, far above any grain
 NEGATIVE = " (a negative value is written --flag=-1e-6)"
 
 
+class _DefaultsFormatter(argparse.HelpFormatter):
+    """Each option's help with ``(default: X)`` appended, unless the help states its
+    default already, the option is required, or it has none to state (None, a flag)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.required or not action.option_strings \
+                or action.default in (None, False, argparse.SUPPRESS):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 def add_parser(sub) -> None:
     rev = sub.add_parser("rev", help="standalone REV calls")
     rsub = rev.add_subparsers(dest="rev_command", metavar="REV_COMMAND",
                               parser_class=type(rev))
     rsub.required = True
     p = rsub.add_parser("biaxial", help="biaxial test of one REV (eps_yy = 0, sigma_zz = -sigma3)",
-                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                        formatter_class=_DefaultsFormatter,
                         description="Biaxial test of one REV. Negative values are written "
                                     "--flag=-1e-6.")
     d = DEFAULTS
@@ -234,6 +246,8 @@ def _replace(path: str, write) -> None:
     stem, ext = os.path.splitext(os.path.basename(path))  # the extension picks the format
     fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path) or ".", prefix=f".{stem}.",
                                suffix=f".tmp{ext}")
+    from .files import new_file_mode
+    os.fchmod(fd, new_file_mode())  # the user's umask, not mkstemp's 0o600
     os.close(fd)
     try:
         write(tmp)
@@ -281,7 +295,11 @@ def run_biaxial(args) -> int:
         bar.close()
     os.makedirs(out, exist_ok=True)  # only now: a refused or failed call leaves no folder
     write_csv(table, os.path.join(out, "curve.csv"))  # atomic itself
-    _replace(os.path.join(out, "curve.png"), lambda p: plot_curve(table, p, args.sigma3))
+    scene = (f"{particles.n_particles} spheres, "
+             + (f"χ* = {bonds.chi_star:g}, δ0 = {bonds.delta_n0:g} m" if bonds.active
+                else "no bonds") + f", seed {args.seed}")
+    _replace(os.path.join(out, "curve.png"),
+             lambda p: plot_curve(table, p, args.sigma3, scene))
     meta = {"particles": particles.to_dict(), "contact": contact.to_dict(),
             "bonds": bonds.to_dict(), "sigma3": args.sigma3, "axial_strain": args.axial_strain,
             "seed": args.seed, "inertial": args.inertial, "time_step": assembly.time_step,
@@ -308,7 +326,9 @@ def run_biaxial(args) -> int:
     return 0
 
 
-def plot_curve(table, path, sigma3) -> None:
+def plot_curve(table, path, sigma3, scene: str = "") -> None:
+    """curve.png: deviator and volumetric strain vs axial strain; the title names σ3 and
+    ``scene`` (spheres, χ*, δ0 or no bonds, seed: two runs' figures told apart)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -320,7 +340,8 @@ def plot_curve(table, path, sigma3) -> None:
     ax1.plot(eps1 * 100, q / 1e6)
     ax1.set_xlabel("axial strain −ε_xx [%]")
     ax1.set_ylabel("deviator σ_zz − σ_xx [MPa] (compression +)")
-    ax1.set_title(f"biaxial, σ3 = {sigma3 / 1e6:g} MPa")
+    fig.suptitle(f"REV biaxial, σ3 = {sigma3 / 1e6:g} MPa" + (f", {scene}" if scene else ""),
+                 fontsize=10)
     ax2.plot(eps1 * 100, ev * 100)
     ax2.set_xlabel("axial strain −ε_xx [%]")
     ax2.set_ylabel("volumetric strain ε_v [%] (dilation +)")

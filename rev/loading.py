@@ -209,6 +209,8 @@ def write_csv(table: dict, path, columns=CURVE_COLUMNS) -> None:
     """Write a curve table as CSV atomically (temporary file renamed into place)."""
     path = os.fspath(path)
     fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".csv.tmp")
+    from .files import new_file_mode
+    os.fchmod(fd, new_file_mode())  # the user's umask, not mkstemp's 0o600
     with os.fdopen(fd, "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(columns)

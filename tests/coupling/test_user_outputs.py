@@ -3,7 +3,9 @@ captions and marks (iterations.png, reaction.png, residuals.png, compare's), sum
 verdict, and the stress in fields.xdmf read back as a tensor (meshio)."""
 import csv
 import json
+import os
 import shutil
+import stat
 import tomllib
 from pathlib import Path
 
@@ -12,7 +14,7 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from coupling import driver
+from coupling import cli, driver
 from coupling.figures import COMMITTED_WORDS, iterations_figure, read_run
 
 CASES = Path(__file__).resolve().parents[2] / "cases"
@@ -176,3 +178,98 @@ def test_the_stress_in_fields_xdmf_is_a_symmetric_tensor_that_balances_the_recor
                                        rtol=1e-9)
             checked += 1
     assert checked >= 10
+
+
+# --- item 5 and 8: resume, help texts, early errors, file modes -------------------------
+
+ELASTIC = (CASES / "biaxial_elastic.toml").read_text() + "\n[output]\nxdmf = true\nfigures = false\n"
+
+
+@pytest.fixture
+def umask_027():
+    old = os.umask(0o027)
+    try:
+        yield 0o640  # the mode open() gives a new file under it
+    finally:
+        os.umask(old)
+
+
+def modes(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): stat.S_IMODE(p.stat().st_mode)
+            for p in folder.rglob("*") if p.is_file()}
+
+
+def test_run_files_follow_the_umask_and_a_resume_says_where_it_resumes(tmp_path, capsys,
+                                                                     umask_027):
+    """Every file of a run (case.toml, summary.json and the checkpoints included, which
+    are written under a temporary name) gets the mode open() gives under the user's
+    umask; a resume names the step and folder it continues from."""
+    case = tmp_path / "el.toml"
+    case.write_text(ELASTIC)
+    out = tmp_path / "run"
+    assert driver.main(["run", str(case), "--out", str(out), "--checkpoint-every", "1",
+                        "--quiet"]) == 0
+    found = modes(out)
+    assert {"case.toml", "summary.json", "steps.csv", "fields.h5"} <= set(found)
+    assert any(name.startswith("checkpoint/") for name in found)
+    assert set(found.values()) == {umask_027}, found
+    (out / "summary.json").unlink()  # as if killed after its last checkpoint
+    capsys.readouterr()
+    assert driver.main(["run", "--resume", str(out)]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    step = json.loads((out / "checkpoint" / "manifest.json").read_text())["step"]
+    assert first.startswith(f"resuming from step {step} of {out}")
+
+
+def test_rev_biaxial_outputs_follow_the_umask_and_curve_png_names_the_rev(
+        tmp_path, monkeypatch, umask_027):
+    """``fe2dem rev biaxial``'s three outputs (the DEM replaced by a stub: the files and
+    the figure's title are what is checked), and its help: one default per option, none
+    for the required --out."""
+    from types import SimpleNamespace
+
+    import sys
+
+    import rev.loading
+    import rev.prepare  # noqa: F401 - the module (rev.prepare is also its function)
+    from coupling.cli import build_parser
+    from rev.loading import CURVE_COLUMNS
+
+    n = 3
+    table = {c: np.linspace(0.0, -0.01, n) if c.startswith("eps") else np.full(n, -2e7)
+             for c in CURVE_COLUMNS}
+    table["sig_zz"] = np.array([-2e7, -3e7, -2.5e7])
+    table["step"], table["held_steps"] = np.arange(n), np.zeros(n, int)
+    table["wall_time"] = 1.0
+    monkeypatch.setattr(sys.modules["rev.prepare"], "prepare",
+                        lambda *a, **k: SimpleNamespace(time_step=1e-9, step=0))
+    monkeypatch.setattr(sys.modules["rev.loading"], "biaxial", lambda *a, **k: table)
+    titles = []
+    real = Figure.savefig
+    monkeypatch.setattr(Figure, "savefig", lambda self, *a, **k: (
+        titles.append(self._suptitle.get_text()), real(self, *a, **k))[1])
+    out = tmp_path / "rev"
+    assert cli.main(["rev", "biaxial", "--particles", "30", "--chi-star", "3", "--seed", "7",
+                     "--out", str(out)]) == 0
+    assert modes(out) == {name: umask_027 for name in ("curve.csv", "curve.png", "run.json")}
+    assert titles == ["REV biaxial, σ3 = 20 MPa, 30 spheres, χ* = 3, δ0 = 2.5e-06 m, seed 7"]
+    parser = build_parser()
+    text = parser._subparsers._group_actions[0].choices["rev"]._subparsers._group_actions[
+        0].choices["biaxial"].format_help()
+    assert "(default: None)" not in text and "default: False" not in text
+    flat = " ".join(text.split())
+    assert "--out OUT output directory --force" in flat  # required: no default shown
+    assert flat.count("default: 0.005") == 0 and flat.count("default 0.005") == 1
+    compare = parser._subparsers._group_actions[0].choices["compare"].format_help()
+    assert "strain [%]" in compare and "%%" not in compare
+
+
+def test_a_typo_in_material_is_an_error_before_any_rev_is_announced(tmp_path, capsys):
+    text = (CASES / "regression" / "tiny_chi3.toml").read_text()
+    case = tmp_path / "typo.toml"
+    case.write_text(text.replace("particles = 40", "particls = 40"))
+    assert cli.main(["run", str(case), "--out", str(tmp_path / "run")]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and not (tmp_path / "run").exists()
+    assert captured.err.startswith("fe2dem: error: [material] unknown key "
+                                   "'material.particls'") and captured.err.count("\n") == 1
