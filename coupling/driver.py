@@ -536,6 +536,9 @@ def _run_case(case: dict, out, force: bool = False, progress=None, *,
                                         if case["material"]["kind"] == "rev" else ""))
     if case["material"]["kind"] == "rev":
         m = case["material"]
+        from rev._jit_cache import COMPILING, kernels_cached
+        if not kernels_cached():  # the first REV run of a checkout: ~a minute of silence
+            say(progress, COMPILING)
         say(progress, f"preparing {size['n_gauss_points']} REVs ({m['realizations']} "
                       f"packing(s) of {m['particles']} spheres, cached on disk) ...")
     t_build = time.perf_counter()

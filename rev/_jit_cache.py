@@ -39,3 +39,24 @@ def use_source_keyed_cache() -> None:
     if os.path.lexists(base) and not (os.path.isdir(base) and os.access(base, os.W_OK)):
         base = default  # FE2DEM_CACHE unusable (rev.prepare says so): kernels go here
     config.CACHE_DIR = os.path.join(base, "numba", source_hash())
+
+
+def cache_dir() -> str:
+    """The folder numba caches the compiled kernels in (this version's, see above)."""
+    from numba.core import config
+    return os.environ.get("NUMBA_CACHE_DIR") or config.CACHE_DIR
+
+
+def kernels_cached() -> bool:
+    """Whether compiled kernels of this version are cached (a numba index file, ``.nbi``,
+    under :func:`cache_dir`): False on the first REV run of a checkout or version, which
+    compiles them first (about a minute; ``fe2dem run`` and ``rev biaxial`` say so)."""
+    for _, _, files in os.walk(cache_dir()):
+        if any(name.endswith(".nbi") for name in files):
+            return True
+    return False
+
+
+#: what a run prints before a REV is prepared when :func:`kernels_cached` is False
+COMPILING = ("compiling the DEM kernels (numba), once per checkout and version: about a "
+             "minute or two before the first REV is prepared ...")

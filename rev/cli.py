@@ -271,6 +271,9 @@ def run_biaxial(args) -> int:
     from .prepare import prepare
 
     t0 = time.perf_counter()
+    from ._jit_cache import COMPILING, kernels_cached
+    if not kernels_cached():
+        print(COMPILING, file=sys.stderr, flush=True)
     print(f"preparing {particles.n_particles} spheres at sigma3 = {args.sigma3:g} Pa "
           f"(seed {args.seed}, bonds {'on' if bonds.active else 'off'})", file=sys.stderr)
     try:

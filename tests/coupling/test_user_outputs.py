@@ -273,3 +273,28 @@ def test_a_typo_in_material_is_an_error_before_any_rev_is_announced(tmp_path, ca
     assert captured.out == "" and not (tmp_path / "run").exists()
     assert captured.err.startswith("fe2dem: error: [material] unknown key "
                                    "'material.particls'") and captured.err.count("\n") == 1
+
+
+def test_the_first_rev_run_of_a_checkout_says_the_kernels_compile(tmp_path, monkeypatch,
+                                                                  capsys):
+    """kernels_cached() is False in an empty numba cache and True once an index file is
+    there; without one, fe2dem run says that the kernels compile before it prepares
+    (build stubbed: nothing is prepared here)."""
+    import rev._jit_cache as jit
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    assert not jit.kernels_cached()
+    (tmp_path / "cache" / "rev").mkdir(parents=True)
+    (tmp_path / "cache" / "rev" / "engine._step-1.py311.nbi").write_bytes(b"")
+    assert jit.kernels_cached()
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "empty"))
+
+    def stop(*_):
+        raise RuntimeError("stubbed build")
+
+    monkeypatch.setattr(driver, "build", stop)
+    case = tmp_path / "tiny.toml"
+    case.write_text((CASES / "regression" / "tiny_chi3.toml").read_text())
+    assert cli.main(["run", str(case), "--out", str(tmp_path / "run")]) == 1
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == jit.COMPILING and out[1].startswith("preparing 8 REVs")
