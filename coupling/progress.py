@@ -16,7 +16,8 @@ printed is ever overwritten:
   attempt, iteration, residual, time in the step.
 
 The ETA is the remaining load (program time) × the material evaluations per unit load
-(REV calls) × this process's wall time per material evaluation. Evaluations per unit
+(REV calls) × this process's wall time per material evaluation (over its steps but the
+first, which pays for warming up: kernels compiled on first use). Evaluations per unit
 load are measured over the steps since the peak of |reaction| once a peak has been passed
 (post-peak steps cost more than pre-peak ones), else over every step of this process. It
 is printed ``ETA ~3m10s (guess: ...)`` while it is one: fewer than :data:`MEASURED` steps
@@ -137,10 +138,13 @@ class Progress:
         left = self.program.duration - float(self._last["time"])
         if left <= 0:
             return 0.0, None
-        spent = self._t_last - self._t0
-        if self._evaluations <= 0 or spent <= 0:
+        # wall time per evaluation: this process's steps but its first (which pays for
+        # warming up: numba compiling the kernels it meets first, caches filling)
+        pace = self._steps[1:] if len(self._steps) > 1 else self._steps
+        spent, done = sum(s[3] for s in pace), sum(s[1] for s in pace)
+        if done <= 0 or spent <= 0:
             return float("nan"), "no step yet"
-        per_evaluation = spent / self._evaluations
+        per_evaluation = spent / done
         reactions = [s[2] for s in self._steps]
         peak = max(range(len(reactions)), key=reactions.__getitem__)
         past_peak = reactions[-1] < reactions[peak]
@@ -190,11 +194,12 @@ class Progress:
             return
         if self.stream is None:
             return
+        wall = now - self._t_last
         self._last, self._t_last = record, now
         evaluations = int(record.get("material_evaluations") or 0)
         self._evaluations += evaluations
         self._steps.append((float(record["time"]), evaluations,
-                            abs(float(record["top_reaction"]))))
+                            abs(float(record["top_reaction"])), wall))
         self._permanent(self.step_line(record) + self._where(record))
         self._step_start = now
         if self.tty and self._share(float(record["time"])) < 1.0:

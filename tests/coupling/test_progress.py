@@ -164,7 +164,8 @@ def test_off_a_terminal_one_line_per_step_and_one_during_a_long_step():
 
 
 def test_the_eta_follows_the_evaluations_per_unit_load_past_the_peak():
-    """2 s per material evaluation; 1 evaluation per 0.1 of load up to the peak, 4 after:
+    """2 s per material evaluation (the first step 20 s: warming up, left out of the pace);
+    1 evaluation per 0.1 of load up to the peak, 4 after:
     once 3 steps past the peak are measured the ETA is 4 × 2 s per 0.1 of the load left,
     not called a guess; before, it is one and says why."""
     clock, log = Clock(), io.StringIO()
@@ -174,7 +175,7 @@ def test_the_eta_follows_the_evaluations_per_unit_load_past_the_peak():
     t, reaction = 0.0, 1e6
     for step in range(1, 4):  # rising: pre-peak pace
         t, reaction = t + 0.1, reaction + 1e6
-        clock.now += 2.0
+        clock.now += 20.0 if step == 1 else 2.0
         p.on_step(record(step, t, 1, reaction))
     seconds, why = p.eta()
     assert why == "pre-peak pace" and seconds == pytest.approx(0.7 / 0.1 * 2.0)
@@ -185,7 +186,7 @@ def test_the_eta_follows_the_evaluations_per_unit_load_past_the_peak():
         seconds, why = p.eta()
         if step < 6:
             assert why == f"{step - 3} step(s) past the peak measured"
-    per_evaluation = clock.now / (3 + 12)  # this process's wall time per evaluation
+    per_evaluation = 2.0  # wall time per evaluation of every step (but the first)
     assert why is None and seconds == pytest.approx(0.4 / 0.1 * 4 * per_evaluation)
     lines = log.getvalue().splitlines()
     assert "ETA ~" in lines[0] and "(guess: 1 step(s) measured)" in lines[0]
