@@ -230,7 +230,7 @@ def test_rev_biaxial_outputs_follow_the_umask_and_curve_png_names_the_rev(
 
     import sys
 
-    import rev.loading
+    import rev.loading  # noqa: F401 - the module, patched through sys.modules
     import rev.prepare  # noqa: F401 - the module (rev.prepare is also its function)
     from coupling.cli import build_parser
     from rev.loading import CURVE_COLUMNS
