@@ -25,7 +25,7 @@ parameters (:func:`case_parameters`: material kind, χ* and spheres per REV for 
 σ3, mesh, strategy). ``fe2dem run`` writes :data:`RUN_FIGURES` of its own folder
 (:func:`write_figures`); ``fe2dem compare`` overlays runs (:func:`write_comparison`,
 :mod:`coupling.compare`). Legends sit below the axes at a readable size (8 pt) and the
-figures are saved with them (``bbox_inches="tight"``).
+figure grows to hold them.
 """
 from __future__ import annotations
 
@@ -48,7 +48,7 @@ COMMITTED_WORDS = {
     "ACCEPTED_AT_FLOOR": "accepted at a measured residual floor",
     "ACCEPTED_CARRIED": "accepted under the cap, their out-of-balance carried on",
     "ACCEPTED_REGULARIZED": "accepted on the viscous-regularised residual",
-    "ACCEPTED_CERTIFIED": "certified (a located jump of the response explains the residual)",
+    "ACCEPTED_CERTIFIED": "certified (a located jump explains the residual)",
 }
 LEGEND_POINTS = 8  # font size of legends and captions
 ACCEPTED_LABEL = "accepted, not converged (the committed attempt or iterate)"
@@ -231,14 +231,26 @@ def _pyplot():
 
 
 def _legend(ax, extra=()):
-    """The legend below the axes, where it hides no data; ``extra``: (handle, label)
-    pairs of proxy artists added to the plotted ones."""
+    """Lay the figure out, its legend below the axes where it hides no data and no
+    label: the figure grows by the legend's height (:data:`LEGEND_POINTS` per entry) and
+    by the title's lines, the axes keep the rest. Fixed margins [in] (not
+    ``tight_layout``, nor ``bbox_inches="tight"``: each costs another rendering, and a run
+    draws its figures at every end). ``extra``: (handle, label) pairs of proxy artists
+    added to the plotted ones."""
+    fig = ax.figure
     handles, labels = ax.get_legend_handles_labels()
     handles, labels = handles + [h for h, _ in extra], labels + [t for _, t in extra]
-    if handles:  # below the figure (saved with bbox_inches="tight"): never on a label
-        ax.figure.legend(handles, labels, fontsize=LEGEND_POINTS, loc="upper left",
-                         bbox_to_anchor=(0.02, 0.0), bbox_transform=ax.figure.transFigure,
-                         frameon=False)
+    width, height = fig.get_size_inches()
+    title = (ax.get_title().count("\n") + 1) * 1.25 * LEGEND_POINTS / 72 + 0.15
+    legend = (len(handles) * 1.5 * LEGEND_POINTS + 6) / 72 if handles else 0.0
+    bottom = legend + 0.6  # the tick labels and the axis label
+    total = height + legend + title - 0.4
+    fig.set_figheight(total)
+    fig.subplots_adjust(left=0.95 / width, right=1 - 0.2 / width, bottom=bottom / total,
+                        top=1 - title / total)
+    if handles:
+        fig.legend(handles, labels, fontsize=LEGEND_POINTS, loc="lower left",
+                   bbox_to_anchor=(0.01, 0.0), frameon=False)
 
 
 def peak_index(run: Run) -> int | None:
@@ -279,7 +291,6 @@ def reaction_figure(runs: list[Run]):
     ax.set_title(_title(runs, "reaction vs axial strain"), fontsize=8)
     ax.grid(alpha=0.3)
     _legend(ax)
-    fig.tight_layout()
     return fig
 
 
@@ -332,7 +343,7 @@ def iterations_caption(run: Run) -> str:
         worst = max(float(r["relative_residual"]) for r in rows)
         stress = [float(r["stress_residual"]) for r in rows
                   if isinstance(r.get("stress_residual"), float)]
-        books += f"\n{len(rows)} {words}, not converged: largest relative residual " \
+        books += f"\n{len(rows)} {words}, not converged:\nlargest relative residual " \
                  f"{worst:.2e}" + (f", {max(stress):.3g} Pa" if stress else "")
     lines.append(books)
     never = [int(s) for s, done in zip(c["step"], c["committed"]) if not done]
@@ -383,6 +394,7 @@ def iterations_figure(runs: list[Run]):
                 ax.annotate(f"×{n}", (xi, top), ha="center", va="bottom", fontsize=6,
                             color="tab:red")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("step")
     ax.set_ylabel("Newton iterations")
     title = _title(runs, "Newton iterations per step")
@@ -391,7 +403,6 @@ def iterations_figure(runs: list[Run]):
     ax.set_title(title, fontsize=LEGEND_POINTS)
     _legend(ax, [(Patch(facecolor="white", edgecolor="black", hatch=".."),
                   ACCEPTED_LABEL)] if any_accepted else ())
-    fig.tight_layout()
     return fig
 
 
@@ -477,16 +488,15 @@ def residuals_figure(runs: list[Run]):
     ax.set_xlabel("Newton iterate along the run (every attempt)")
     ax.set_ylabel("relative residual ‖R‖ / reference [-]")
     ax.set_title(_title(runs, "residual history"), fontsize=LEGEND_POINTS)
-    ax.grid(alpha=0.3, which="both")
+    ax.grid(alpha=0.3)  # major decades only: the minor grid doubles the drawing time
     _legend(ax)
-    fig.tight_layout()
     return fig
 
 
 def _save(fig, path: Path) -> None:
     import matplotlib.pyplot as plt
     try:
-        fig.savefig(path, dpi=120, bbox_inches="tight")  # the legend below the axes too
+        fig.savefig(path, dpi=120)
     finally:
         plt.close(fig)
 

@@ -125,7 +125,7 @@ def test_iterations_figure_draws_the_refused_attempts_apart_from_the_committed(t
     assert "tiny_rev (books)" in t and "material rev" in t and "χ* = 2" in t
     assert "40 spheres/REV" in t and "strategy strict" in t
     assert "3 refused attempts (21 iterations)" in t and "2 of 3 steps converged" in t
-    assert "1 accepted at a measured residual floor, not converged: largest relative " \
+    assert "1 accepted at a measured residual floor, not converged:\nlargest relative " \
            "residual 1.00e-03" in t and "step 4 attempted, never committed" in t
     assert "[%]" in saved["reaction.png"].axes[0].get_xlabel()
     with open(folder / "steps.csv", "a") as fh:  # a row cut short by a kill

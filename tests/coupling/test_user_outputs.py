@@ -59,7 +59,7 @@ def test_iterations_caption_names_how_each_step_was_committed(floor_run, tmp_pat
     assert f"{len(converged)} of {len(steps)} steps converged" in title
     worst = max(float(r["relative_residual"]) for r in floor)
     stress = max(float(r["stress_residual"]) for r in floor)
-    assert f"{len(floor)} accepted at a measured residual floor, not converged: largest " \
+    assert f"{len(floor)} accepted at a measured residual floor, not converged:\nlargest " \
            f"relative residual {worst:.2e}, {stress:.3g} Pa" in title
     assert "below rtol" not in title and "certified" not in title
     # orange bars: exactly the steps accepted without converging
