@@ -30,6 +30,7 @@ figure grows to hold them.
 from __future__ import annotations
 
 import csv
+import textwrap
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -241,8 +242,12 @@ def _legend(ax, extra=()):
     handles, labels = ax.get_legend_handles_labels()
     handles, labels = handles + [h for h, _ in extra], labels + [t for _, t in extra]
     width, height = fig.get_size_inches()
+    chars = int(width * 72 / (0.62 * LEGEND_POINTS)) - 8  # what a line of the legend holds
+    labels = [textwrap.fill(t, chars, subsequent_indent="  ") for t in labels]
+    lines = sum(t.count("\n") + 1 for t in labels)
     title = (ax.get_title().count("\n") + 1) * 1.25 * LEGEND_POINTS / 72 + 0.15
-    legend = (len(handles) * 1.5 * LEGEND_POINTS + 6) / 72 if handles else 0.0
+    legend = (lines * 1.25 * LEGEND_POINTS + len(labels) * 0.5 * LEGEND_POINTS + 6) / 72 \
+        if handles else 0.0
     bottom = legend + 0.6  # the tick labels and the axis label
     total = height + legend + title - 0.4
     fig.set_figheight(total)
@@ -456,6 +461,10 @@ def residuals_figure(runs: list[Run]):
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4) if len(runs) > 1 else (6, 4))
     refused_labelled = accepted_labelled = boundary_labelled = False
+    sharing: dict = {}  # (tolerance, value) -> the runs whose case has it
+    for run in runs:
+        for key in tolerances(run).items():
+            sharing.setdefault(key, []).append(run.name)
     drawn = set()
     for run in runs:
         h = residual_history(run)
@@ -482,8 +491,9 @@ def residuals_figure(runs: list[Run]):
             drawn.add((name, value))
             ax.hlines(value, 0, 1, transform=ax.get_yaxis_transform(), color=color,
                       lw=1.0, ls="--" if name == "rtol" else ":",
-                      label=f"{name} = {value:.3g}" + ("" if len(runs) == 1 else
-                                                          f" ({run.name})"))
+                      label=f"{name} = {value:.3g}" + (
+                          "" if len(sharing[name, value]) == len(runs)
+                          else f" ({', '.join(sharing[name, value])})"))
     ax.set_yscale("log")
     ax.set_xlabel("Newton iterate along the run (every attempt)")
     ax.set_ylabel("relative residual ‖R‖ / reference [-]")
