@@ -3,8 +3,9 @@
 Point data: ``displacement`` (n_vertices, 3) [m] (z = 0; vertex DOFs only for quadratic
 elements). Cell data, averaged over each element's Gauss points (volume-weighted):
 ``stress`` [Pa], the symmetric 3D stress tensor as XDMF ``Tensor6`` (nel, 6), components
-in XDMF's order (σxx, σxy, σxz, σyy, σyz, σzz) (:data:`TENSOR6_ORDER`; ParaView shows them
-as a tensor, its eigenvalues and invariants meaningful), σxz = σyz = 0 (plane strain) and
+in XDMF's order (σxx, σxy, σxz, σyy, σyz, σzz) (:data:`TENSOR6_ORDER`: a reader of XDMF
+gets a symmetric tensor, not a vector with a meaningless magnitude; not checked here in
+ParaView itself), σxz = σyz = 0 (plane strain) and
 σzz the material's ``sigma_zz`` diagnostic (NaN for a material that reports none); and
 every material diagnostic, each a scalar named as the material names it (an REV's:
 ``sigma_zz`` [Pa], ``mean_damage`` [-], ``broken_fraction`` [-], ``coordination`` [-],
