@@ -122,6 +122,7 @@ RANGES = {
     "certify_factor": (0.0, 1e6, True, False, ""),
     "accept_stress_cap": (0.0, math.inf, True, False, "Pa"),
 }
+REV_CALL_STEPS = 10_000_000  # DEM steps of one phase (loading, relaxation) of an REV call
 # upper bounds of material parameters the material classes leave open (SI)
 MATERIAL_RANGES = {
     # a physical stiffness: 1 Pa (a gel is ~1 kPa); 5e-324 Pa was accepted and stopped
@@ -130,6 +131,14 @@ MATERIAL_RANGES = {
     "particles": (8, 10_000_000, False, False, "spheres per REV"),
     "realizations": (1, 100_000, False, False, ""),
     "seed": (0, 2**32 - 1, False, False, ""),
+    # the work of one REV call, bounded (each loop of it is a kernel call; at 100 spheres
+    # 1e7 DEM steps take minutes): 1e9 was accepted and ran for ever
+    "min_load_steps": (1, REV_CALL_STEPS, False, False, "DEM steps"),
+    "max_load_steps": (1, REV_CALL_STEPS, False, False, "DEM steps"),
+    "relax_max_steps": (1, REV_CALL_STEPS, False, False, "DEM steps"),
+    "check_every": (1, REV_CALL_STEPS, False, False, "DEM steps"),
+    # an unbalanced-force ratio below ~1e-10 is round-off: 1e-300 could never be reached
+    "relax_tol": (1e-10, 1.0, False, False, "(unbalanced-force ratio)"),
 }
 MAX_CASE_BYTES = 1 << 20  # a case file is a page of TOML, not a data set
 NAME_MAX = 100
@@ -461,6 +470,7 @@ def build_options(case: dict) -> dict:
             built[section] = cls(**kwargs)
         except ValueError as exc:
             raise ValueError(f"[{section}] {exc}") from None
+    _check_reachable(built["steps"], built["loading"])
     from fem.mesh import ELEMENTS
     from fem.problem import PLATENS
     if case["mesh"]["element"] not in ELEMENTS:
@@ -468,6 +478,25 @@ def build_options(case: dict) -> dict:
     if case["loading"]["platens"] not in PLATENS:
         raise ValueError(f"'loading.platens' = {case['loading']['platens']!r} is not one of {PLATENS}")
     return built
+
+
+def _check_reachable(steps, program) -> None:
+    """Refuse a step budget that cannot reach the end of the load program: every step
+    advances at most ``max_increment`` and ends at a target at the latest, so the run
+    needs at least max(targets, path / max_increment) steps; more than ``max_steps``
+    (min = max = initial increment = 1e-12 asked for 1e10 against 1e5) is refused."""
+    import numpy as np
+    path = float(program.duration)
+    needed = max(int(np.count_nonzero(np.diff(program.knots[0]) > 0)),
+                 path / steps.max_increment)
+    if needed > steps.max_steps:
+        more = RANGES["max_steps"][1]
+        other = f" (or max_steps >= {math.ceil(needed)})" if needed <= more else ""
+        raise ValueError(
+            f"[steps] max_increment = {steps.max_increment!r}: the load program's path of "
+            f"{path:g} needs at least {needed:.3g} steps, more than max_steps = "
+            f"{steps.max_steps}; valid is max_increment >= {path / steps.max_steps:.3g}"
+            f"{other}")
 
 
 _TOML_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n",

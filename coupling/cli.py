@@ -88,14 +88,29 @@ def _add_debug(p) -> None:
                 _add_debug(q)
 
 
+def interrupted(exc: BaseException | None) -> bool:
+    """Whether ``exc`` is a KeyboardInterrupt (a second SIGTERM/SIGINT) or was caused by
+    one (its ``__cause__`` / ``__context__`` chain holds one)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def _describe(exc: BaseException) -> tuple[str, int]:
     """(one-line message, exit code) of an exception that reached the top: 2 for bad
     input (ValueError, a file that cannot be read or written), 1 for a runtime failure,
-    130 for an interrupt."""
-    if isinstance(exc, KeyboardInterrupt):
+    130 for an interrupt (also one that reached a compiled kernel's caller as another
+    error: numba's 'returned a result with an exception set' SystemError)."""
+    if interrupted(exc):
         return "interrupted", 130
     if isinstance(exc, ValueError):
         return str(exc), 2
+    if getattr(exc, "fe2dem_plain", False):  # a runtime failure that says all itself
+        return str(exc), 1
     if isinstance(exc, MemoryError):
         return ("out of memory (the case is larger than this machine can hold: reduce "
                 "the mesh or the spheres per REV)"), 1
@@ -121,6 +136,19 @@ def worker_rank() -> bool:
         except ValueError:
             continue
     return False
+
+
+def _one_process(command: str) -> None:
+    """Refuse an MPI launch of a command that runs in one process (``rev biaxial``,
+    ``compare``): its N ranks would each do the whole work into the same folder. Every
+    rank refuses alike; rank 0 alone reports it (:func:`main`)."""
+    from coupling.driver import _launched_ranks
+    n, var = _launched_ranks()
+    if n > 1:
+        raise ValueError(f"fe2dem {command} runs in one process, launched here as {n} ranks "
+                         f"({var} = {n}): each would do the whole work into the same folder; "
+                         f"run it without mpiexec (only fe2dem run of kind = 'rev' uses MPI "
+                         f"ranks)")
 
 
 def report_error(exc: BaseException, debug: bool = False) -> int:
@@ -150,6 +178,9 @@ def main(argv: list[str] | None = None) -> int:
         Parser._argv = None
     debug = getattr(args, "debug", False)
     try:
+        if args.command != "run":
+            _one_process(" ".join(filter(None, (args.command,
+                                                getattr(args, "rev_command", None)))))
         return int(args.func(args) or 0)
     except SystemExit:
         raise

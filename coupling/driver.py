@@ -642,9 +642,9 @@ def _run_case(case: dict, out, force: bool = False, progress=None, *,
             c.close()
         close = getattr(material, "close", None)
         if close is not None:  # an MPI farm releases its worker ranks here
-            close()
-            if failure is not None:  # the workers are not waiting: no MPI_Abort needed
-                failure.fe2dem_ranks_released = True
+            released = close()  # False: a worker did not answer (MPI_Abort ends it)
+            if failure is not None and released is not False:
+                failure.fe2dem_ranks_released = True  # no MPI_Abort needed
     _discard(aside)
     result.signal = checkpointer.signal if checkpointer is not None else None
     if case["output"]["figures"]:
@@ -1000,6 +1000,9 @@ def run_command(args) -> int:
     share = _local_share()
     check_memory(case, share)
     comm = mpi_world()
+    if comm is not None:
+        from coupling.farm import rank_timeout
+        rank_timeout()  # FE2DEM_RANK_TIMEOUT checked alike on every rank
     if comm is not None and case["material"]["kind"] != "rev":
         # only REVs are farmed: N ranks would run N copies into the same directory
         raise ValueError(f"material.kind = {case['material']['kind']!r} runs in one process; "

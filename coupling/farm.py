@@ -15,11 +15,18 @@ whole run (each packing of the pool is prepared on one rank and broadcast to the
 whose Gauss points use it; seeds from the realisation number).
 Rank 0 runs the FE solver and is the only caller of the interface; the other ranks sit
 in :meth:`MpiFarm.serve`. Per evaluation only the strains and the tangent flag go out
-(one broadcast) and stress/tangent/status/diagnostics come back (one gather); a tangent
-formed afterwards is one more broadcast (the strains, checked) and gather; concatenated in rank
-order = Gauss-point order, so results are bitwise those of a serial run. An exception
-on any rank travels back in the gather and is raised on rank 0 with its Gauss-point id;
-rank 0 then stops every rank, so nothing hangs.
+(one message to each worker) and stress/tangent/status/diagnostics come back (one
+message from each); a tangent formed afterwards is one more round (the strains,
+checked); concatenated in rank order = Gauss-point order, so results are bitwise those
+of a serial run. An exception on any rank travels back in its answer and is raised on
+rank 0 with its Gauss-point id; rank 0 then stops every rank, so nothing hangs.
+
+A rank that does not answer (stopped, hung): rank 0 waits for the workers' answers
+:data:`RANK_TIMEOUT` seconds (``FE2DEM_RANK_TIMEOUT``, default 600) past the end of its
+own share of the same command (the blocks are of equal size, so a slow REV call or a
+kernel compilation slows rank 0's share alike; a worker more than that behind it is
+stopped or hung), then raises :class:`RankTimeout` naming the ranks; the run ends
+(MPI_Abort) and can be resumed from its last checkpoint.
 
 ``mpi4py`` is imported only when the process was started by an MPI launcher (PMI / PMIx
 / Open MPI environment variables) with more than one rank; otherwise runs are serial.
@@ -34,6 +41,31 @@ import numpy as np
 from .rev_points import DIAGNOSTICS, RevError, RevParams, cells_class, shared_pool
 
 _LAUNCHER_SIZE_VARS = ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS")
+TAG_COMMAND, TAG_ANSWER = 0x7E50, 0x7E51  # rank 0 -> workers, workers -> rank 0
+RANK_TIMEOUT = 600.0  # [s] default of FE2DEM_RANK_TIMEOUT
+POLL = 0.0005  # [s] between two looks for the workers' answers
+
+
+def rank_timeout() -> float:
+    """``FE2DEM_RANK_TIMEOUT`` [s] (default :data:`RANK_TIMEOUT`); ValueError naming the
+    variable and its range if it is not a number of seconds > 0."""
+    text = os.environ.get("FE2DEM_RANK_TIMEOUT")
+    if text is None:
+        return RANK_TIMEOUT
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value > 0 and value < 1e9):
+        raise ValueError(f"FE2DEM_RANK_TIMEOUT = {text!r} is out of range: valid is a number "
+                         f"of seconds in (0, 1e9) (default {RANK_TIMEOUT:g})")
+    return value
+
+
+class RankTimeout(RuntimeError):
+    """Worker ranks that did not answer a command in time (stopped or hung)."""
+
+    fe2dem_plain = True  # its message is the whole report (coupling.cli._describe)
 
 
 def world():
@@ -142,6 +174,8 @@ class MpiFarm:
             raise RuntimeError("; ".join(errors))
         self.timings = {"evaluate": 0.0, "communication": 0.0}
         self._closed = False
+        self.timeout = rank_timeout()
+        self.lost = []  # ranks that did not answer: they cannot be released
 
     # ---- the work each rank does on its own block
     def _local(self, command, payload):
@@ -183,13 +217,17 @@ class MpiFarm:
             return "error", f"rank {self.rank}: {type(exc).__name__}: {exc}"
 
     def _call(self, command, payload=None):
-        """Rank 0: broadcast a command, do its own share, gather everyone's."""
+        """Rank 0: send a command to every worker, do its own share, collect every
+        worker's answer (in rank order)."""
         t0 = time.perf_counter()
-        self.comm.bcast((command, payload), root=0)
+        sent = [self.comm.isend((command, payload), dest=r, tag=TAG_COMMAND)
+                for r in range(1, self.size)]
         t1 = time.perf_counter()
         mine = self._local(command, payload)
         t2 = time.perf_counter()
-        results = self.comm.gather(mine, root=0)
+        results = [mine] + self._answers(command, t2 + self.timeout)
+        for request in sent:
+            request.wait()  # every worker has answered, so it has received its command
         t3 = time.perf_counter()
         self.timings["evaluate"] += t2 - t1
         self.timings["communication"] += (t1 - t0) + (t3 - t2)
@@ -198,13 +236,36 @@ class MpiFarm:
             raise RuntimeError("; ".join(errors))
         return [r[1] for r in results]
 
+    def _answers(self, command, deadline: float) -> list:
+        """Every worker's answer to ``command``, in rank order; :class:`RankTimeout` for
+        the ranks that have none by ``deadline`` (perf_counter seconds)."""
+        answers = {}
+        waiting = list(range(1, self.size))
+        while waiting:
+            for r in list(waiting):
+                if self.comm.Iprobe(source=r, tag=TAG_ANSWER):
+                    answers[r] = self.comm.recv(source=r, tag=TAG_ANSWER)
+                    waiting.remove(r)
+            if waiting:
+                now = time.perf_counter()
+                if now > deadline:
+                    self.lost = waiting
+                    names = ", ".join(str(r) for r in waiting)
+                    raise RankTimeout(
+                        f"MPI rank(s) {names} did not answer the {command!r} command "
+                        f"within {self.timeout:g} s after rank 0 had done its own share "
+                        f"(FE2DEM_RANK_TIMEOUT = {self.timeout:g} s): stopped or hung; the "
+                        f"run ends here, its last checkpoint stands (fe2dem run --resume)")
+                time.sleep(POLL)
+        return [answers[r] for r in range(1, self.size)]
+
     def serve(self) -> None:
         """Ranks > 0: execute rank 0's commands until it says stop."""
         while True:
-            command, payload = self.comm.bcast(None, root=0)
+            command, payload = self.comm.recv(source=0, tag=TAG_COMMAND)
             if command == "stop":
                 return
-            self.comm.gather(self._local(command, payload), root=0)
+            self.comm.send(self._local(command, payload), dest=0, tag=TAG_ANSWER)
 
     # ---- the interface (rank 0)
     def evaluate(self, strain, tangent: bool = True):
@@ -258,6 +319,11 @@ class MpiFarm:
             raise ValueError(str(exc)) from None
 
     def close(self):
+        """Release the workers (rank 0); False if a worker did not answer (a stopped
+        rank cannot be released: the caller ends the run with MPI_Abort)."""
         if not self._closed and self.rank == 0:
-            self.comm.bcast(("stop", None), root=0)
+            for r in range(1, self.size):
+                if r not in self.lost:
+                    self.comm.send(("stop", None), dest=r, tag=TAG_COMMAND)
         self._closed = True
+        return not self.lost

@@ -83,7 +83,8 @@ class RevPoints:
         self.farm.load_checkpoint(directory, description)
 
     def close(self):
-        self.farm.close()
+        """Release the farm's workers; False if one could not be (it did not answer)."""
+        return self.farm.close()
 
 
 def _report_failures(status) -> None:

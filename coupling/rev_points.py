@@ -101,6 +101,15 @@ def shared_pool(comm, params: RevParams, sigma0: float, block) -> tuple[dict, st
     return mine, error or own_error
 
 
+def _reraise_interrupt(exc: Exception) -> None:
+    """A KeyboardInterrupt (a second SIGTERM/SIGINT) that reached a compiled kernel's
+    caller as another error (numba's 'returned a result with an exception set') is
+    raised as the interrupt it is, never as an REV failure."""
+    from .cli import interrupted
+    if interrupted(exc):
+        raise KeyboardInterrupt from exc
+
+
 class RevError(RuntimeError):
     """An exception inside one REV, with its Gauss-point id."""
 
@@ -194,6 +203,7 @@ class RevCells:
             try:
                 trial, s, c, st, d, p, pending = self._point(i, strain[i], tangent)
             except Exception as exc:  # an REV bug or bad state: name the Gauss point
+                _reraise_interrupt(exc)
                 raise RevError(int(self.gauss_ids[i]), f"{type(exc).__name__}: {exc}") from exc
             self.trial[i] = trial
             self.trial_pressure[i] = p
@@ -230,6 +240,7 @@ class RevCells:
                         self.committed[i], self.trial[i], strain_to_tensor(e), sigma,
                         self.params, pressure=self.pressure[i], columns=PLANE_ROWS)
                 except Exception as exc:
+                    _reraise_interrupt(exc)
                     raise RevError(int(self.gauss_ids[i]),
                                    f"{type(exc).__name__}: {exc}") from exc
                 self.tangents_formed += st == RevStatus.OK

@@ -8,7 +8,8 @@ so that the small strain ε = sym(h·h_ref⁻¹) − I evolves exactly linearly 
 prescribed rate. The velocity gradient seen by the contacts is L = ḣ·h⁻¹.
 
 The Verlet list is rebuilt inside the loop when :func:`rev.neighbors.needs_rebuild`
-says so; no Python runs per step.
+says so; no Python runs per step (only a call every :data:`POLL_EVERY` steps that
+lets due signal handlers run, so that a long call can be interrupted).
 
 The kernel :func:`_step_loop` takes typed packs: those of the force kernels
 (:func:`rev.forces.kernel_packs`: the law's constants, particles, contacts, bonds, and
@@ -27,7 +28,7 @@ from collections import namedtuple
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+from numba import njit, objmode
 
 from .contact import stiffness_bound
 from .forces import Contacts, kernel_packs, output_buffers, scratch_of, step_forces, \
@@ -38,6 +39,15 @@ from .state import Assembly
 from .status import RevStatus, describe
 
 STOP_STEPS, STOP_BALANCED = 0, 1
+#: DEM steps between two visits of the interpreter from :func:`_step_loop`, where the
+#: signal handlers that are due run (a KeyboardInterrupt from one, the second
+#: SIGTERM/SIGINT of a run, leaves the kernel there: :func:`run` raises it); nothing of
+#: the state is touched, so the results are those of an uninterrupted loop bit for bit
+POLL_EVERY = 256
+
+
+def _poll_signals() -> None:
+    """Nothing: being Python, a call of it lets the interpreter run due signal handlers."""
 # status codes of a run: the REV's one vocabulary (rev/status.py)
 OK, NOT_BALANCED, NON_FINITE, CELL_TOO_SMALL = (RevStatus.OK, RevStatus.NOT_BALANCED,
                                                 RevStatus.NON_FINITE, RevStatus.CELL_TOO_SMALL)
@@ -207,6 +217,9 @@ def _step_loop(law, particles, cell, contacts, bonds, dynamics, control, out, co
     for step in range(max_steps + control.max_hold):
         if progress >= max_steps:  # only after held steps
             break
+        if step % POLL_EVERY == POLL_EVERY - 1:  # a long call stays interruptible
+            with objmode():
+                _poll_signals()
         # ---- neighbour list
         if rebuild_due(dmax2, h, ref_h, rmax, skin):
             w = cell_widths(h)
@@ -454,9 +467,17 @@ def run(assembly: Assembly, control: CellControl, max_steps: int, *,
                           float(tol), float(stress_tol), int(check_every), float(hold_tol),
                           int(max_hold))
     report = np.zeros(8)
-    done, status, contacts = _step_loop(law, particles, cell, contacts, bonds, dynamics,
-                                        run_control, output_buffers(a.n_particles),
-                                        a.counters, report)
+    try:
+        done, status, contacts = _step_loop(law, particles, cell, contacts, bonds, dynamics,
+                                            run_control, output_buffers(a.n_particles),
+                                            a.counters, report)
+    except SystemError as exc:
+        # a signal handler raised KeyboardInterrupt at a poll: numba leaves the kernel
+        # then, but reports it as 'returned a result with an exception set' (the state is
+        # part-way through the call: the caller's copy, given up with the interrupt)
+        if isinstance(exc.__cause__, KeyboardInterrupt):
+            raise KeyboardInterrupt from None
+        raise
     a.pair_i, a.pair_j, a.tang, a.sliding = (contacts.pair_i, contacts.pair_j, contacts.tang,
                                              contacts.sliding)
     return RunResult(int(done), int(status), float(report[0]), float(report[1]),
