@@ -11,7 +11,8 @@ trial state (the next call's loading rate) and the diagnostics of :data:`DIAGNOS
 
 Failures are statuses, not exceptions: a state with NaN/Inf or an unstable time step is
 not run; an increment needing more than ``max_load_steps`` DEM steps is refused
-(``LOAD_STEP_CAP``); a relaxation that does not balance, a vanished contact network, a
+(``LOAD_STEP_CAP``), or with ``capped_load = "relax"`` loaded in ``max_load_steps`` steps
+and relaxed (the cost of a call bounded at any pressure); a relaxation that does not balance, a vanished contact network, a
 tangent that cannot be formed, a perturbation probe that fails — each has its own code.
 """
 from __future__ import annotations
@@ -41,6 +42,7 @@ VOIGT_ALL = (0, 1, 2, 3, 4, 5)
 _VOIGT_PAIRS = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
 
 
+CAPPED_LOADS = ("refuse", "relax")
 ASSIGNMENTS = ("cyclic", "random")  # realisation per Gauss point: g mod K, or seeded random
 
 
@@ -93,7 +95,13 @@ class RevParams:
     tangent_tol: float = 1e-4
     inertial_number: float = 1e-3    # sets the DEM steps of a strain increment
     min_load_steps: int = 20         # DEM steps of the loading phase, at least
-    max_load_steps: int = 200000     # more (a Gauss point losing its confinement) = refused
+    max_load_steps: int = 200000     # at most (a Gauss point losing its confinement needs more)
+    # a call whose increment needs more than max_load_steps DEM steps at the rate of
+    # inertial_number: "refuse" (status LOAD_STEP_CAP, the step is cut) or "relax" (loaded
+    # in max_load_steps steps, faster than the bound, the relaxation at fixed cell carrying
+    # the rest: a bounded cost at any pressure; such a call's inertial_number diagnostic,
+    # measured at the pressure it reached, shows by how much it exceeded the bound)
+    capped_load: str = "refuse"
     # the loading rate is that of inertial_number at the committed pressure, but at least
     # at this pressure [Pa]. The default (diagnostics.PRESSURE_FLOOR, 1 Pa) only keeps the
     # rate finite: an REV that loses its confinement (inside a band, μ = 0) is then loaded
@@ -119,6 +127,8 @@ class RevParams:
         _check("assignment", self.assignment, self.assignment in ASSIGNMENTS,
                f"one of {ASSIGNMENTS}")
         _check("bonds", self.bonds, isinstance(self.bonds, bool), "true or false")
+        _check("capped_load", self.capped_load, self.capped_load in CAPPED_LOADS,
+               f"one of {CAPPED_LOADS}")
         _check("coulomb_coupling", self.coulomb_coupling,
                isinstance(self.coulomb_coupling, bool), "true or false")
         _check("tangent_solver", self.tangent_solver, self.tangent_solver in TANGENT_SOLVERS,
@@ -227,9 +237,11 @@ def load_and_relax(trial, strain, params: RevParams, pressure: float) -> dict:
     :func:`respond`, without the tangent (for studies of the response itself)."""
     n = load_steps(trial, params, strain - trial.strain(), pressure)
     if n > params.max_load_steps:
-        # the rate set by the inertial number at this (low) pressure would take too long:
-        # a refused call (the step is cut), not an iteration that stalls for hours
-        return not_run(trial, RevStatus.LOAD_STEP_CAP)
+        if params.capped_load == "refuse":
+            # the rate set by the inertial number at this (low) pressure would take too
+            # long: a refused call (the step is cut), not an iteration that stalls for hours
+            return not_run(trial, RevStatus.LOAD_STEP_CAP)
+        n = params.max_load_steps  # "relax": faster than the bound, relaxed after
     out = deform(trial, strain, n, relax_tol=params.relax_tol,
                  relax_max_steps=params.relax_max_steps, check_every=params.check_every)
     if out["status"] in (RevStatus.OK, RevStatus.NOT_BALANCED) and out["n_contacts"] == 0 \
