@@ -38,16 +38,22 @@ the peak [N/m] and its strain; the fraction of post-peak steps converged
 attempts); REV evaluations per 0.1 % of post-peak strain (``calls_per_0p1pc``: every
 evaluation of the post-peak steps, cut attempts and certificates included; one evaluation
 = every Gauss point's REV once) and the same over the first 0.5 % past the peak
-(``calls_window``, a window common to every χ*); Newton iterations per 0.1 % (every
-attempt's); cut attempts per 0.1 %; the stress-equivalent residual [Pa] of every
+(``calls_window``, a window common to every χ*); the REVs' load passes
+(``load_passes`` = Σ evaluations × the attempt's increment ÷ the post-peak strain: how
+many times the REVs are driven over each bit of that strain; an evaluation loads every
+REV from the committed state over its attempt's increment, so its DEM steps, and the wall
+time, grow with the increment: on the committed quiet runs of the default specimen, 2
+ranks, 449 and 466 s per unit of Σ evaluations × increment at 0.69 and 0.20 s per
+evaluation — the machine-independent measure of the work, where evaluations count the
+calls); Newton iterations per 0.1 % (every attempt's); cut attempts per 0.1 %; the stress-equivalent residual [Pa] of every
 unconverged state (the last iterate of each cut attempt and each certified step: count,
 median, largest); wall time (of the last process; a resumed run's earlier part is not in
 it). All in units that do not depend on the mesh: strain, evaluations of the whole
 specimen, Pa.
 
 ``--tiny`` (CI, well under a minute once the kernels are compiled): a 1×1 Q1 specimen (4
-REVs of 20 spheres), χ* = 1 and 3 at one δ0, pools 0 and 1, to 1.2 %; ``--out`` is
-required with it.
+REVs of 40 spheres, one packing per pool) at σ3 = 5 MPa, where the bonds of both χ* carry
+the peak, χ* = 1 and 3 at one δ0, pools 0 and 1, to 1.2 %; ``--out`` is required with it.
 """
 from __future__ import annotations
 
@@ -94,14 +100,15 @@ TINY_DELTA0 = {1.0: 2.5e-6, 3.0: 2.5e-6}
 RUN_COLUMNS = ("name", "chi_star", "delta0", "seed", "status", "reached", "peak",
                "peak_strain", "end_ratio", "steps", "post_steps", "post_converged",
                "post_certified", "converged_fraction", "iterations_per_step",
-               "calls_per_0p1pc", "calls_window", "newton_per_0p1pc", "cuts_per_0p1pc",
+               "calls_per_0p1pc", "calls_window", "load_passes", "newton_per_0p1pc",
+               "cuts_per_0p1pc",
                "post_cut_attempts", "post_evaluations", "evaluations", "unconverged_states",
                "unconverged_stress_median", "unconverged_stress_max", "wall_time")
 #: the measures summarised per χ* and compared (name, kind: "cost" on a log scale, or
 #: "level" on a linear one)
 MEASURES = (("peak", "level"), ("converged_fraction", "level"),
             ("iterations_per_step", "cost"), ("calls_per_0p1pc", "cost"),
-            ("calls_window", "cost"), ("newton_per_0p1pc", "cost"),
+            ("calls_window", "cost"), ("load_passes", "cost"), ("newton_per_0p1pc", "cost"),
             ("cuts_per_0p1pc", "level"))
 
 
@@ -115,12 +122,12 @@ def run_name(chi: float, delta0: float, seed: int) -> str:
     return f"chi{chi:g}_d{delta0 * 1e6:g}um_s{seed}"
 
 
-def base_case(tiny: bool = False) -> dict:
-    case = tomllib.loads(BASE_CASE.read_text())
-    if tiny:  # the smallest specimen with free DOFs and a peak, and a short run
+def base_case(tiny: bool = False, path: Path = BASE_CASE) -> dict:
+    case = tomllib.loads(Path(path).read_text())
+    if tiny:  # the smallest specimen with free DOFs and a bonded peak, a short run
         case["mesh"].update(nx=1, ny=1)
-        case["material"].update(particles=20, realizations=1)
-        case["loading"]["axial_strain"] = [-0.012]
+        case["material"].update(particles=40, realizations=1)
+        case["loading"].update(confining_pressure=5.0e6, axial_strain=[-0.012])
     return case
 
 
@@ -217,6 +224,7 @@ def execute(runs: list[dict], jobs: int, ranks: int, log=print) -> list[dict]:
     for r in runs:
         if r["state"] == "finished":
             log(f"chi_stats: {r['name']}: finished, not run again")
+            shutil.rmtree(r["folder"] / "checkpoint", ignore_errors=True)
     outcomes, active = [], []
     with tempfile.TemporaryDirectory(prefix="chi_stats_") as tmp:
         while todo or active:
@@ -266,14 +274,19 @@ def _float(text) -> float:
         return math.nan
 
 
-def run_measures(folder: Path) -> dict:
-    """The figures of one run folder (module docstring)."""
+def run_measures(folder: Path, partial: bool = False) -> dict:
+    """The figures of one run folder (module docstring); ``partial``: of a run still
+    going or killed (status ``partial``, attempts of steps not committed left out)."""
     steps = _rows(folder / "steps.csv")
-    attempts = _rows(folder / "attempts.csv")
     if len(steps) < 2:
         raise StudyError(f"{folder}: steps.csv holds no committed step")
+    last = int(steps[-1]["step"])
+    attempts = [a for a in _rows(folder / "attempts.csv") if int(a["step"]) <= last]
     case = tomllib.loads((folder / "case.toml").read_text())
-    summary = json.loads((folder / "summary.json").read_text())
+    summary = ({"verdict": {"run": "partial"}} if partial
+               else json.loads((folder / "summary.json").read_text()))
+    if partial:
+        summary["wall_time"] = sum(float(s.get("wall_time") or 0.0) for s in steps)
     m = case["material"]
     eps = [-float(s["axial_strain"]) for s in steps]
     reaction = [-float(s["top_reaction"]) for s in steps]
@@ -300,6 +313,13 @@ def run_measures(folder: Path) -> dict:
     calls_window = (calls / ((window[-1] - eps[k]) / 1e-3)
                     if window and window[-1] - eps[k] >= WINDOW - 1e-12 else math.nan)
     post_evaluations = sum(int(s["material_evaluations"]) for s in post)
+    # the REVs' load path: each evaluation drives every REV from the committed state over
+    # its attempt's increment (attempts.csv counts evaluations cumulatively in a step)
+    travel, before = 0.0, {}
+    for a in post_attempts:
+        n = int(a["material_evaluations"]) - before.get(a["step"], 0)
+        before[a["step"]] = int(a["material_evaluations"])
+        travel += n * abs(float(a["increment"]))
     return dict(
         name=folder.name, chi_star=float(m["chi_star"]), delta0=float(m["delta_n0"]),
         seed=int(m["seed"]), status=summary.get("verdict", {}).get("run", ""),
@@ -311,6 +331,7 @@ def run_measures(folder: Path) -> dict:
         iterations_per_step=(sum(int(s["iterations"]) for s in post) / len(post)
                              if post else math.nan),
         calls_per_0p1pc=per(post_evaluations), calls_window=calls_window,
+        load_passes=travel / span if span > 0 else math.nan,
         newton_per_0p1pc=per(sum(int(a["iterations"]) for a in post_attempts)),
         cuts_per_0p1pc=per(sum(a["committed"] == "False" for a in post_attempts)),
         post_cut_attempts=sum(a["committed"] == "False" for a in post_attempts),
@@ -462,7 +483,8 @@ def report(rows, summary, tests) -> str:
     lines = ["| χ* | δ0 [µm] | pools | peak [MN/m] (95 % CI) | ÷ χ* = 1 | post-peak steps "
              "converged | converged fraction (CI) | Newton it. per post-peak step (CI) | "
              "REV evaluations per 0.1 % past the peak (CI) | … over the first 0.5 % (CI) | "
-             "Newton it. per 0.1 % (CI) | cut attempts per 0.1 % (CI) |", "|" + "---|" * 12]
+             "REV load passes (CI) | Newton it. per 0.1 % (CI) | cut attempts per 0.1 % "
+             "(CI) |", "|" + "---|" * 13]
 
     def ci(s, m, scale=1.0, fmt=".3g"):
         return (f"{_g(s[m] * scale, fmt)} [{_g(s[m + '_ci_low'] * scale, fmt)}, "
@@ -475,18 +497,21 @@ def report(rows, summary, tests) -> str:
             f"{_g(s['converged_fraction'], '.3f')} [{_g(s['converged_ci_low'], '.3f')}, "
             f"{_g(s['converged_ci_high'], '.3f')}] | {ci(s, 'iterations_per_step')} | "
             f"{ci(s, 'calls_per_0p1pc')} | {ci(s, 'calls_window')} | "
-            f"{ci(s, 'newton_per_0p1pc')} | {ci(s, 'cuts_per_0p1pc')} |")
+            f"{ci(s, 'load_passes')} | {ci(s, 'newton_per_0p1pc')} | "
+            f"{ci(s, 'cuts_per_0p1pc')} |")
     lines += ["", "| run | status | reached [%] | peak [MN/m] at [%] | post-peak steps | "
               "converged | certified | it. per step | evaluations per 0.1 % | first 0.5 % | "
-              "Newton it. per 0.1 % | cut attempts | unconverged states: median / max "
-              "stress residual [kPa] | evaluations | wall [s] |", "|" + "---|" * 15]
+              "load passes | Newton it. per 0.1 % | cut attempts | unconverged states: "
+              "median / max stress residual [kPa] | evaluations | wall [s] |",
+              "|" + "---|" * 16]
     for r in rows:
         lines.append(
             f"| {r['name']} | {r['status']} | {100 * r['reached']:.2f} | "
             f"{r['peak'] / 1e6:.2f} at {100 * r['peak_strain']:.2f} | {r['post_steps']} | "
             f"{r['post_converged']} | {r['post_certified']} | "
             f"{_g(r['iterations_per_step'])} | {_g(r['calls_per_0p1pc'])} | "
-            f"{_g(r['calls_window'])} | {_g(r['newton_per_0p1pc'])} | "
+            f"{_g(r['calls_window'])} | {_g(r['load_passes'])} | "
+            f"{_g(r['newton_per_0p1pc'])} | "
             f"{r['post_cut_attempts']} | {r['unconverged_states']}: "
             f"{_g(r['unconverged_stress_median'] / 1e3)} / "
             f"{_g(r['unconverged_stress_max'] / 1e3)} | {r['evaluations']} | "
@@ -518,12 +543,13 @@ PANELS = (("peak", "peak −top reaction [MN/m]", 1e-6),
           ("iterations_per_step", "Newton iterations per post-peak step", 1.0),
           ("calls_per_0p1pc", "REV evaluations per 0.1 % past the peak", 1.0),
           ("calls_window", "… over the first 0.5 % past the peak", 1.0),
+          ("load_passes", "REV load passes past the peak (work, ∝ DEM steps)", 1.0),
           ("cuts_per_0p1pc", "cut attempts per 0.1 % past the peak", 1.0))
 
 
 def figures(rows, summary, out: Path) -> list[str]:
     plt = _pyplot()
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5))
+    fig, axes = plt.subplots(2, 4, figsize=(17, 7.5))
     chis = [s["chi_star"] for s in summary]
     for ax, (m, title, scale) in zip(axes.flat, PANELS):
         for s in summary:
@@ -548,7 +574,7 @@ def figures(rows, summary, out: Path) -> list[str]:
         ax.grid(alpha=0.3)
     fig.suptitle("χ* study: each pool (open circles); mean over pools with its 95 % "
                  "t-interval (squares)", fontsize=10)
-    fig.subplots_adjust(left=0.06, right=0.98, top=0.9, bottom=0.08, hspace=0.35, wspace=0.25)
+    fig.subplots_adjust(left=0.05, right=0.98, top=0.9, bottom=0.08, hspace=0.35, wspace=0.28)
     fig.savefig(out / "by_chi.png", dpi=110)
     plt.close(fig)
 
@@ -573,8 +599,21 @@ def figures(rows, summary, out: Path) -> list[str]:
     return ["by_chi.png", "reaction.png"]
 
 
-def write_outputs(out: Path, runs: list[dict], argv: list[str]) -> dict:
-    rows = [run_measures(r["folder"]) for r in runs if r["state"] == "finished"]
+def write_outputs(out: Path, runs: list[dict], argv: list[str], partial: bool = False) -> dict:
+    """The tables, figures and commands of the finished runs (with ``partial``, also of
+    the unfinished ones that have committed a step past their peak, as status
+    ``partial``: their figures are over the part they have run)."""
+    rows = []
+    for r in runs:
+        if r["state"] == "finished":
+            rows.append(run_measures(r["folder"]))
+        elif partial and (r["folder"] / "steps.csv").is_file():
+            try:
+                m = run_measures(r["folder"], partial=True)
+            except StudyError:
+                continue
+            if m["post_steps"] > 0:
+                rows.append(m)
     if not rows:
         raise StudyError(f"{out}: no finished run to summarise")
     summary = summarize(rows)
@@ -620,6 +659,11 @@ def main(argv=None) -> int:
                    "required with --tiny)")
     p.add_argument("--no-run", action="store_true", help="only summarise the finished runs")
     p.add_argument("--tiny", action="store_true", help="the CI-sized study (module doc)")
+    p.add_argument("--base", type=Path, default=BASE_CASE,
+                   help=f"the case every run is made from (default {BASE_CASE.name}); "
+                   "with another, give every χ*'s δ0 with --delta0")
+    p.add_argument("--partial", action="store_true",
+                   help="also summarise unfinished runs past their peak (status partial)")
     args = p.parse_args(argv)
     try:
         if args.jobs < 1 or args.jobs > 64:
@@ -635,7 +679,10 @@ def main(argv=None) -> int:
             raise StudyError(f"--pools {pools}: seeds must be ≥ 0")
         if any(not c >= 1.0 or math.isinf(c) for c in chis):
             raise StudyError(f"--chi {chis}: χ* must be a finite number ≥ 1")
-        delta0 = dict(TINY_DELTA0 if args.tiny else DELTA0)
+        if not args.base.is_file():
+            raise StudyError(f"--base {args.base}: no such case file")
+        own_base = args.base.resolve() != BASE_CASE.resolve()
+        delta0 = {} if own_base else dict(TINY_DELTA0 if args.tiny else DELTA0)
         for chi, value in args.delta0:
             if not 0 < value < 1e-3:
                 raise StudyError(f"--delta0 {chi:g}={value!r}: δ0 must be in (0, 1e-3) m")
@@ -645,13 +692,13 @@ def main(argv=None) -> int:
             raise StudyError(f"χ* = {', '.join(f'{c:g}' for c in missing)}: no calibrated "
                              f"δ0 (give one with --delta0 CHI=VALUE)")
         design = [(c, delta0[c], s) for c in chis for s in pools]
-        base = base_case(args.tiny)
+        base = base_case(args.tiny, args.base)
         out.mkdir(parents=True, exist_ok=True)
         runs = plan(out, design, base)
         if not args.no_run:
             execute(runs, args.jobs, args.ranks)
             runs = plan(out, design, base)
-        result = write_outputs(out, runs, argv)
+        result = write_outputs(out, runs, argv, args.partial)
     except StudyError as exc:
         print(f"chi_stats: error: {exc}", file=sys.stderr)
         return 2

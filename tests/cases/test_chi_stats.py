@@ -16,8 +16,8 @@ T975_DF2 = 4.302652729911275  # Student t, 97.5 % quantile, 2 degrees of freedom
 
 STEP_FIELDS = ("step", "axial_strain", "top_reaction", "iterations", "reason",
                "stress_residual", "material_evaluations")
-ATTEMPT_FIELDS = ("step", "attempt", "iterations", "committed", "stress_residual",
-                  "material_evaluations")
+ATTEMPT_FIELDS = ("step", "attempt", "increment", "iterations", "committed",
+                  "stress_residual", "material_evaluations")
 
 
 def write_run(folder, chi, delta0, seed, curve, status="completed", base=None):
@@ -28,16 +28,22 @@ def write_run(folder, chi, delta0, seed, curve, status="completed", base=None):
     (folder / "case.toml").write_text(dump_toml(case))
     steps = [dict(step=0, axial_strain=0.0, top_reaction=-1e6, iterations=0,
                   reason="INITIAL", stress_residual=1e5, material_evaluations=1)]
-    attempts = []
+    attempts, previous = [], 0.0
     for i, (eps, f, it, reason, ev, cuts) in enumerate(curve, start=1):
-        for j, (cut_it, res) in enumerate(cuts, start=1):
-            attempts.append(dict(step=i, attempt=j, iterations=cut_it, committed="False",
-                                 stress_residual=res, material_evaluations=0))
+        total = 0  # attempts.csv counts a step's evaluations cumulatively
+        for j, (cut_it, res, cut_ev) in enumerate(cuts, start=1):
+            total += cut_ev
+            attempts.append(dict(step=i, attempt=j, increment=2 * (eps - previous),
+                                 iterations=cut_it, committed="False", stress_residual=res,
+                                 material_evaluations=total))
         res = 3e4 if reason.startswith("CONVERGED") else 2e5
-        attempts.append(dict(step=i, attempt=len(cuts) + 1, iterations=it, committed="True",
-                             stress_residual=res, material_evaluations=ev))
+        total += ev
+        attempts.append(dict(step=i, attempt=len(cuts) + 1, increment=eps - previous,
+                             iterations=it, committed="True", stress_residual=res,
+                             material_evaluations=total))
         steps.append(dict(step=i, axial_strain=-eps, top_reaction=-f, iterations=it,
-                          reason=reason, stress_residual=res, material_evaluations=ev))
+                          reason=reason, stress_residual=res, material_evaluations=total))
+        previous = eps
     for name, fields, rows in (("steps.csv", STEP_FIELDS, steps),
                                ("attempts.csv", ATTEMPT_FIELDS, attempts)):
         with open(folder / name, "w", newline="") as fh:
@@ -51,11 +57,12 @@ def write_run(folder, chi, delta0, seed, curve, status="completed", base=None):
 
 def curve_of(scale, peak=9e6):
     """A run through a peak at 0.6 %, to 1.6 %: post-peak evaluations = 10 × scale per
-    step, one cut attempt in the post-peak steps, one certified step."""
+    step, one cut attempt (21 evaluations at twice the increment) in the post-peak steps,
+    one certified step."""
     c = "CONVERGED_STRESS"
     return [(0.002, 0.5 * peak, 2, c, 3, []), (0.004, 0.9 * peak, 3, c, 4, []),
             (0.006, peak, 4, c, 5, []),
-            (0.008, 0.95 * peak, 6, c, 10 * scale, [(20, 4e5)]),
+            (0.008, 0.95 * peak, 6, c, 10 * scale, [(20, 4e5, 21)]),
             (0.011, 0.9 * peak, 8, "ACCEPTED_CERTIFIED", 10 * scale, []),
             (0.016, 0.8 * peak, 5, c, 10 * scale, [])]
 
@@ -69,16 +76,19 @@ def test_run_measures_of_a_folder(tmp_path):
     assert m["converged_fraction"] == pytest.approx(2 / 3)
     assert m["iterations_per_step"] == pytest.approx((6 + 8 + 5) / 3)
     span = (0.016 - 0.006) / 1e-3
-    assert m["calls_per_0p1pc"] == pytest.approx(60 / span)
+    assert m["calls_per_0p1pc"] == pytest.approx((60 + 21) / span)
+    # load passes: Σ evaluations × increment over the post-peak strain
+    travel = 21 * 0.004 + 20 * 0.002 + 20 * 0.003 + 20 * 0.005
+    assert m["load_passes"] == pytest.approx(travel / 0.010)
     assert m["newton_per_0p1pc"] == pytest.approx((20 + 6 + 8 + 5) / span)
     assert m["cuts_per_0p1pc"] == pytest.approx(1 / span)
     # the first 0.5 % past the peak ends at the first step reaching 1.1 %
-    assert m["calls_window"] == pytest.approx(40 / ((0.011 - 0.006) / 1e-3))
+    assert m["calls_window"] == pytest.approx((40 + 21) / ((0.011 - 0.006) / 1e-3))
     # unconverged: the cut attempt's last iterate and the certified step
     assert m["unconverged_states"] == 2
     assert m["unconverged_stress_max"] == 4e5
     assert m["unconverged_stress_median"] == pytest.approx(3e5)
-    assert m["evaluations"] == 3 + 4 + 5 + 60
+    assert m["evaluations"] == 3 + 4 + 5 + 60 + 21
 
 
 def make_study(root, chis=(1.0, 3.0), scales=None):
@@ -101,7 +111,7 @@ def test_summary_rows_and_t_intervals(tmp_path):
     span = 10.0
     for chi, scales in ((1.0, (4, 5, 6)), (3.0, (2, 3, 3))):
         s = summary[chi]
-        x = np.array([30 * k / span for k in scales])
+        x = np.array([(30 * k + 21) / span for k in scales])
         half = T975_DF2 * x.std(ddof=1) / math.sqrt(3)
         assert s["pools"] == 3 and s["calls_per_0p1pc"] == pytest.approx(x.mean())
         assert s["calls_per_0p1pc_ci_low"] == pytest.approx(x.mean() - half)
@@ -117,7 +127,7 @@ def test_summary_rows_and_t_intervals(tmp_path):
 
     tests = {(t["chi_star"], t["measure"]): t for t in chi_stats.compare(rows)}
     t = tests[(3.0, "calls_per_0p1pc")]
-    d = np.log(np.array([2, 3, 3]) / np.array([4, 5, 6]))
+    d = np.log((30 * np.array([2, 3, 3]) + 21) / (30 * np.array([4, 5, 6]) + 21))
     tstat = d.mean() / (d.std(ddof=1) / math.sqrt(3))
     assert t["pairs"] == 3 and t["ratio"] == pytest.approx(math.exp(d.mean()))
     half = T975_DF2 * d.std(ddof=1) / math.sqrt(3)
