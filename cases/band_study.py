@@ -776,8 +776,8 @@ BAND_CASE = Path(__file__).with_name("biaxial_band.toml")
 def tiny_rev_case(nx: int = 2, ny: int = 4, particles: int = 40,
                   axial_strain: float = -0.016) -> dict:
     """The ``--tiny-rev`` case: ``cases/biaxial_band.toml`` itself — its REV material
-    (χ* = 3, the packing pool drawn at random per Gauss point, ``rate_pressure_floor``),
-    rough platens, σ3, the floor strategy with its cap and ``grow_after`` — read from the
+    (χ* = 3, the packing pool drawn at random per Gauss point, ``capped_load``), rough
+    platens, σ3, the certified solver with its tolerances and budgets — read from the
     file and shrunk to the size of a test: an ``nx``×``ny`` mesh, REVs of ``particles``
     spheres from 2 packings (seed 5, the packings of the regression cases), loaded to
     ``axial_strain``: past the peak of 40-sphere REVs at 20 MPa (about −1 %), no figures

@@ -258,8 +258,9 @@ def test_tiny_run_end_to_end(tmp_path):
 def test_the_band_case_itself_shrunk_runs_through_its_peak(tmp_path):
     """``--tiny-rev``: cases/biaxial_band.toml read from the file and shrunk (2×4 mesh,
     32 REVs of 40 spheres, to 1.6 %), run and analysed. Its options are in effect (the
-    random pool, rate_pressure_floor), it passes its peak with honest
-    books, and band_study reads the REV diagnostics of a real FE² run."""
+    random pool, capped_load, the certified solver), it passes its peak with every step
+    converged at stress_tol or certified below accept_stress_cap, and band_study reads
+    the REV diagnostics of a real FE² run."""
     import tomllib
     out = tmp_path / "tiny_rev"
     assert bs.main(["--tiny-rev", "--out", str(out)]) == 0
@@ -270,8 +271,9 @@ def test_the_band_case_itself_shrunk_runs_through_its_peak(tmp_path):
         for key, value in band[table].items():
             if key != "axial_strain":
                 assert case[table][key] == value, (table, key)
-    assert case["material"]["assignment"] == "random"
-    assert case["material"]["rate_pressure_floor"] == band["material"]["rate_pressure_floor"]
+    assert case["steps"]["strategy"] == "certified"
+    for key in ("assignment", "capped_load", "max_load_steps"):
+        assert case["material"][key] == band["material"][key], key
     summary = json.loads((run / "summary.json").read_text())
     assert summary["completed"] and summary["final_axial_strain"] == pytest.approx(-0.016)
     assert 0 < summary["tangent_formations"] <= summary["material_evaluations"]
@@ -279,13 +281,13 @@ def test_the_band_case_itself_shrunk_runs_through_its_peak(tmp_path):
     reaction = np.array([-float(r["top_reaction"]) for r in rows])
     k = int(np.argmax(reaction))
     assert 0 < k < len(rows) - 2 and reaction[-1] < 0.9 * reaction[k]  # softened after it
-    cap, rtol = band["steps"]["accept_cap"], band["newton"]["rtol"]
+    tol, cap = band["newton"]["stress_tol"], band["steps"]["accept_stress_cap"]
     for r in rows:                                  # honest books
-        rel = float(r["relative_residual"])
-        if r["reason"].startswith("ACCEPTED"):
-            assert rtol < rel <= cap, r
+        stress = float(r["stress_residual"])
+        if r["reason"] == "ACCEPTED_CERTIFIED":
+            assert tol < stress <= cap, r
         else:
-            assert r["reason"].startswith("CONVERGED"), r
+            assert r["reason"] == "CONVERGED_STRESS" and stress <= tol, r
     r = json.loads((out / "band.json").read_text())
     steps = r["steps"]
     assert steps["peak"]["step"] == k + 1 and steps["peak"]["step"] < steps["end"]["step"]
