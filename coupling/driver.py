@@ -860,8 +860,8 @@ def finished_run(out: Path) -> dict | None:
 
 def _launched_ranks() -> tuple[int, str | None]:
     """(ranks, variable) the launcher's environment announces (1, None without one)."""
-    from coupling.farm import _LAUNCHER_SIZE_VARS
-    for var in _LAUNCHER_SIZE_VARS:
+    from coupling.farm import LAUNCHER_SIZE_VARS
+    for var in LAUNCHER_SIZE_VARS:
         try:
             n = int(os.environ.get(var, ""))
         except ValueError:

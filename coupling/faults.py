@@ -1,41 +1,50 @@
-"""Fault injection for tests (never used by a production run).
+"""Fault injection for tests: a block of REVs whose one Gauss point misbehaves.
 
-``FE2DEM_INJECT_FAULT = "<gauss id>:raise"`` makes that Gauss point's REV raise inside
-its call (as a bug in an REV would); ``"<gauss id>:status"`` makes it report
-``NOT_BALANCED`` (a failed relaxation). The variable is read once, when a farm builds its blocks
-(:func:`coupling.rev_points.cells_class`), so a subprocess (``mpiexec fe2dem run``) can be
-given a fault through its environment.
+Nothing in fe2dem imports this module; a test hands the double to the farm it builds::
+
+    SerialFarm(params, n, sigma0, cells=faulty(3, "raise"))
+    rev_factory(params, ctx, cells=faulty(5, "status"))  # what the driver calls for kind = "rev"
+
+``"raise"`` makes that Gauss point's REV raise inside its call (as a bug in an REV would);
+``"status"`` makes it report ``NOT_BALANCED`` (a failed relaxation). A run under
+``mpiexec`` gets it the same way, from a script every rank runs before
+:func:`coupling.cli.main` (tests/coupling/test_fe2.py).
 """
 from __future__ import annotations
 
-import os
+import dataclasses
+import functools
 
 from rev.status import RevStatus
 
 from .rev_points import RevCells
 
+__all__ = ["FAULTS", "FaultyCells", "faulty"]
 
-def parse(spec: str) -> tuple[int, str]:
-    gid, _, kind = spec.partition(":")
-    kind = kind or "status"
-    if kind not in ("raise", "status"):
-        raise ValueError(f"FE2DEM_INJECT_FAULT = {spec!r}: valid is '<gauss id>:raise' or "
-                         f"'<gauss id>:status'")
-    return int(gid), kind
+FAULTS = ("raise", "status")
 
 
 class FaultyCells(RevCells):
-    """:class:`RevCells` whose one Gauss point misbehaves as ``FE2DEM_INJECT_FAULT`` says."""
+    """:class:`RevCells` whose Gauss point ``fault[0]`` fails as ``fault[1]`` says."""
 
-    def __init__(self, *args, **kwargs):
+    def __init__(self, *args, fault: tuple[int, str], **kwargs):
+        gauss_id, kind = fault
+        if kind not in FAULTS:
+            raise ValueError(f"fault {kind!r}: valid is one of {FAULTS}")
         super().__init__(*args, **kwargs)
-        self.fault = parse(os.environ["FE2DEM_INJECT_FAULT"])
+        self.fault = (int(gauss_id), kind)
 
-    def _point(self, i, strain, tangent=True):
-        gid, kind = self.fault
-        if self.gauss_ids[i] == gid and kind == "raise":
-            raise RuntimeError("injected fault (FE2DEM_INJECT_FAULT)")
-        out = super()._point(i, strain, tangent)
-        if self.gauss_ids[i] == gid:
-            out = out[:3] + (int(RevStatus.NOT_BALANCED),) + out[4:]
-        return out
+    def trial_of(self, point, strain, tangent=True):
+        gauss_id, kind = self.fault
+        if point.gauss_id == gauss_id and kind == "raise":
+            raise RuntimeError("injected fault (coupling.faults)")
+        stage = super().trial_of(point, strain, tangent)
+        if point.gauss_id == gauss_id:
+            stage.response = dataclasses.replace(stage.response,
+                                                 status=int(RevStatus.NOT_BALANCED))
+        return stage
+
+
+def faulty(gauss_id: int, kind: str = "status"):
+    """The ``cells`` factory of a farm whose Gauss point ``gauss_id`` fails as ``kind``."""
+    return functools.partial(FaultyCells, fault=(gauss_id, kind))

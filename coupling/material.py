@@ -1,6 +1,13 @@
-"""``[material] kind = "rev"``: the MaterialPoints protocol over a farm of REVs."""
+"""``[material] kind = "rev"``: the MaterialPoints protocol over a farm of REVs.
+
+:class:`RevPoints` is the one interface the FE side sees (:mod:`fem.material`); it says
+what each command means for all Gauss points together and joins the blocks' answers in
+Gauss-point order. Where the REVs live is the farm's (:mod:`coupling.farm`), what one
+block of REVs does is :class:`coupling.rev_points.RevCells`'.
+"""
 from __future__ import annotations
 
+import os
 import sys
 
 import numpy as np
@@ -8,7 +15,21 @@ import numpy as np
 from rev.status import RevStatus, describe
 
 from .farm import MpiFarm, SerialFarm, world
-from .rev_points import DIAGNOSTICS, RevParams
+from .rev_points import DIAGNOSTICS, RevCells, RevParams
+
+__all__ = ["RevPoints", "RevParams", "make_farm", "rev_factory", "DIAGNOSTICS"]
+
+
+def _joined(parts: list) -> tuple:
+    """The blocks' answers (tuples of arrays and {name: array} diagnostics), each field
+    concatenated in block order = Gauss-point order."""
+    out = []
+    for field in zip(*parts):
+        if isinstance(field[0], dict):
+            out.append({k: np.concatenate([f[k] for f in field]) for k in DIAGNOSTICS})
+        else:
+            out.append(np.concatenate(field))
+    return tuple(out)
 
 
 class RevPoints:
@@ -29,10 +50,11 @@ class RevPoints:
     def evaluate(self, strain, tangent: bool = True):
         """``tangent=False``: residual only — no REV forms its tangent (the returned one is
         NaN); :meth:`form_tangent` forms them afterwards if they are needed."""
-        strain = np.asarray(strain, dtype=np.float64)
+        strain = np.ascontiguousarray(strain, dtype=np.float64)
         if strain.shape != (self.n_points, 3):
             raise ValueError(f"strain has shape {strain.shape}, expected ({self.n_points}, 3)")
-        stress, tangent, status, diag = self.farm.evaluate(strain, tangent=tangent)
+        stress, tangent, status, diag = _joined(
+            self.farm.call("evaluate", bool(tangent), per_point=strain))
         self.last_diagnostics = diag
         self._last_strain = strain.copy()
         _report_failures(status)
@@ -41,9 +63,10 @@ class RevPoints:
     def form_tangent(self):
         """(tangent (ngp,3,3), status (ngp,), diagnostics) of the last :meth:`evaluate`,
         the tangents it skipped formed now (see :mod:`fem.material`)."""
-        if getattr(self, "_last_strain", None) is None:
+        if self._last_strain is None:
             raise RuntimeError("form_tangent() before evaluate()")
-        tangent, status, diag = self.farm.form_tangent(self._last_strain)
+        tangent, status, diag = _joined(self.farm.call("form_tangent",
+                                                       per_point=self._last_strain))
         self.last_diagnostics = diag
         _report_failures(status)
         return tangent, status, diag
@@ -51,36 +74,48 @@ class RevPoints:
     @property
     def tangents_formed(self) -> int:
         """REV tangents formed so far (all Gauss points, all ranks): a cost counter."""
-        return self.farm.tangents_formed
+        return int(sum(self.farm.call("tangents_formed")))
 
     @staticmethod
     def describe_status(code: int) -> str:
         """The REV reason of a Gauss-point status (fem records it with the point)."""
-        return RevStatus(int(code)).name if int(code) in RevStatus._value2member_map_ \
-            else f"UNKNOWN_{int(code)}"
+        try:
+            return RevStatus(int(code)).name
+        except ValueError:
+            return f"UNKNOWN_{int(code)}"
 
     def commit(self):
-        self.farm.commit()
+        self.farm.call("commit")
 
     def initial_stress(self):
-        return self.farm.initial_stress()
+        return np.concatenate(self.farm.call("initial_stress"))
 
     def initial_tangent(self):
         """K0 of the viscous strategy: the prepared REVs' condensed tangents (ngp, 3, 3)."""
-        return self.farm.initial_tangent()
+        return np.concatenate(self.farm.call("initial_tangent"))
 
     def state_dict(self):
-        return self.farm.state_dict()
+        out = {}
+        for part in self.farm.call("state_dict"):
+            out.update(part)
+        return out
 
     def load_state_dict(self, state):
-        self.farm.load_state_dict(state)
+        self.farm.call("load_state_dict", state)
 
     def save_checkpoint(self, directory, tag: int) -> dict:
-        """Every rank writes its own REVs (see :mod:`coupling.checkpoint`)."""
-        return self.farm.save_checkpoint(directory, tag)
+        """Every block writes its own REVs (see :mod:`coupling.checkpoint`)."""
+        blocks = [b for b in self.farm.call("save_block", os.fspath(directory), int(tag)) if b]
+        return {"kind": "rev_blocks", "n_points": self.n_points, "blocks": blocks}
 
     def load_checkpoint(self, directory, description: dict) -> None:
-        self.farm.load_checkpoint(directory, description)
+        """ValueError if the files are not this run's (a rank's block included)."""
+        if description.get("kind") != "rev_blocks" or \
+                description.get("n_points") != self.n_points:
+            raise ValueError(f"checkpoint: REV blocks of {description.get('n_points')} Gauss "
+                             f"points, this run has {self.n_points}")
+        self.farm.call("load_blocks", os.fspath(directory), description["blocks"],
+                       error=ValueError)
 
     def close(self):
         """Release the farm's workers; False if one could not be (it did not answer)."""
@@ -96,23 +131,22 @@ def _report_failures(status) -> None:
               flush=True)
 
 
-def make_farm(params: RevParams, n_points: int, sigma0: float, comm=None):
-    """A SerialFarm, or an MpiFarm when ``comm`` (or the launcher's world) has > 1 rank."""
+def make_farm(params: RevParams, n_points: int, sigma0: float, comm=None, cells=RevCells):
+    """A SerialFarm, or an MpiFarm when ``comm`` (or the launcher's world) has > 1 rank;
+    ``cells``: the class (or factory) of its blocks (a test's fault double)."""
     comm = comm if comm is not None else world()
     if comm is None or comm.Get_size() == 1:
-        return SerialFarm(params, n_points, sigma0)
-    return MpiFarm(comm, params, n_points, sigma0)
+        return SerialFarm(params, n_points, sigma0, cells=cells)
+    return MpiFarm(comm, params, n_points, sigma0, cells=cells)
 
 
-def rev_factory(params: dict, ctx):
-    """Material factory of the driver registry (``coupling.material_kinds.MATERIAL_KINDS["rev"]``)."""
+def rev_factory(params: dict, ctx, cells=RevCells):
+    """Material factory of the driver registry (``coupling.material_kinds.MATERIAL_KINDS["rev"]``);
+    ``cells``: as :func:`make_farm`'s."""
     rev_params = RevParams.from_dict(params)
     sigma0 = -float(ctx.initial_sigma_zz)
     if not sigma0 > 0:
         raise ValueError("kind = 'rev' needs a confining pressure > 0 (the REVs are "
                          "prepared under it)")
-    farm = make_farm(rev_params, ctx.n_points, sigma0)
+    farm = make_farm(rev_params, ctx.n_points, sigma0, cells=cells)
     return RevPoints(farm, ctx.n_points)
-
-
-__all__ = ["RevPoints", "RevParams", "make_farm", "rev_factory", "DIAGNOSTICS"]

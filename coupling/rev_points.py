@@ -1,18 +1,27 @@
-"""REV material points: a 3D periodic REV at every Gauss point, trial/commit state.
+"""REV material points: a 3D periodic REV at every Gauss point, its committed and trial state.
 
-Each Gauss point g owns a committed :class:`rev.Assembly`. ``evaluate`` maps the trial
-plane-strain Voigt strain to the REV's 3×3 tensor, makes the one REV call
-(:func:`rev.respond`: restore, deform, relax, tangent), and maps stress and tangent back
-to plane-strain Voigt; ``commit`` makes the trial states the committed ones. The farm
-(:mod:`coupling.farm`) decides where the REVs live (one process or MPI ranks); this
-module is what runs on each block of REVs. The status of a Gauss point is its REV's
-:class:`rev.RevStatus` code (0 ok; the nonzero codes name the reason).
+Each Gauss point is one :class:`PointState` record (MOOSE's stateful material: old and
+current): its committed :class:`Stage` (an :class:`rev.Assembly`, its mean pressure and the
+:class:`Response` that brought it there) and, between an evaluation and the next commit, its
+trial stage. ``evaluate`` maps the trial plane-strain Voigt strain to the REV's 3×3 tensor,
+makes the one REV call (:func:`rev.respond`: restore, deform, relax, tangent) from the
+committed stage, and keeps the answer, mapped back to plane-strain Voigt, as the trial
+stage; ``commit`` makes every trial stage the committed one. This module is what a block
+of REVs does in one process; where the blocks live (one process or MPI ranks) is
+:mod:`coupling.farm`'s job, and :class:`coupling.material.RevPoints` is what the FE side
+sees. The status of a Gauss point is its REV's :class:`rev.RevStatus` code (0 ok; the
+nonzero codes name the reason).
 
 Residual only: ``evaluate(strain, tangent=False)`` makes no tangent (``rev.respond`` with
 ``columns=()``) and returns a NaN tangent; ``form_tangent(strain)`` forms the tangents of
 that last evaluation afterwards (the same bits as ``tangent=True`` would have given, its
 status TANGENT_FAILED or NON_FINITE where it fails), so a caller pays for a tangent only
 where it uses one (:mod:`fem.newton`).
+
+The committed response is the answer to the committed strain: evaluating that strain again
+(Newton's predictor) returns it as it is, without an REV call: relaxing an REV a second
+time from its committed state would not give the committed stress back (an avalanche may
+be under way), and the residual of a converged step must stay what it was.
 
 REVs per Gauss point: ``realizations = K`` prepared packings with seeds ``seed + k``;
 Gauss point g gets realisation ``g mod K`` (``assignment = "cyclic"``, the default; on a
@@ -23,6 +32,9 @@ cloned everywhere.
 """
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+
 import numpy as np
 
 from rev.point import DIAGNOSTICS, TANGENTS, RevParams, form_tangent, prepare_realization, \
@@ -31,24 +43,73 @@ from rev.status import RevStatus
 
 from .voigt import PLANE_ROWS, strain_to_tensor, tangent6_to_plane, tensor_to_stress
 
-__all__ = ["DIAGNOSTICS", "TANGENTS", "RevParams", "RevCells", "RevError", "evaluate_rev",
-           "prepare_realization", "realization_of", "shared_pool"]
+__all__ = ["BLOCK_COMMANDS", "DIAGNOSTICS", "TANGENTS", "PointState", "Response", "RevCells",
+           "RevError", "RevParams", "Stage", "evaluate_rev", "prepare_realization",
+           "realization_of"]
+
+#: what a block of REVs answers (:class:`RevCells`' methods and its cost counter): the
+#: commands a farm passes on to each block
+BLOCK_COMMANDS = ("evaluate", "form_tangent", "commit", "initial_stress", "initial_tangent",
+                  "state_dict", "load_state_dict", "tangents_formed")
 
 
-def _plane(r):
-    """A :class:`rev.Response` in plane-strain Voigt: (trial, stress (3,), tangent (3,3),
-    status, diagnostics, pressure of the trial state)."""
+@dataclass
+class Response:
+    """One REV call's answer at one Gauss point, in plane-strain Voigt."""
+
+    strain: np.ndarray  # (3,) the total strain it answers
+    stress: np.ndarray  # (3,) [Pa]
+    tangent: np.ndarray  # (3, 3) [Pa]; NaN while it is to be formed
+    status: int  # the RevStatus code (0 ok)
+    diagnostics: dict  # name -> float, the names of DIAGNOSTICS
+    # the REV's (3, 3) stress of a call made without its tangent, kept to form it
+    # (form_tangent); None when the tangent is formed or cannot be (a failed call)
+    sigma: np.ndarray | None = None
+
+
+@dataclass
+class Stage:
+    """An REV state of one Gauss point and what is known of it."""
+
+    assembly: object  # the rev.Assembly
+    pressure: float  # its mean pressure [Pa] (sets the loading rate of the next call)
+    response: Response | None  # the call that made it; None: prepared or restored without
+
+
+@dataclass
+class PointState:
+    """One Gauss point: its committed stage (old) and its trial stage (current; None from
+    a commit to the next evaluation)."""
+
+    gauss_id: int
+    realization: int  # its packing, 0 .. K-1
+    committed: Stage
+    # (3,) [Pa] the committed state's stress as measured at set-up or restore
+    # (RevCells.initial_stress)
+    measured_stress: np.ndarray
+    trial: Stage | None = None
+
+    def commit(self) -> None:
+        self.committed, self.trial = self.trial, None
+
+
+def _stage(r, strain, tangent: bool) -> Stage:
+    """The trial stage of :func:`rev.respond`'s answer ``r`` at plane-strain ``strain``."""
     stress, _ = tensor_to_stress(r.stress)
-    return r.trial, stress, tangent6_to_plane(r.tangent), int(r.status), r.diagnostics, \
-        r.pressure
+    sigma = r.stress if not tangent and r.status == RevStatus.OK else None
+    return Stage(r.trial, r.pressure,
+                 Response(np.array(strain, dtype=np.float64), stress,
+                          tangent6_to_plane(r.tangent), int(r.status), r.diagnostics, sigma))
 
 
 def evaluate_rev(committed, strain, params: RevParams, pressure: float | None = None):
     """One Gauss point in plane-strain Voigt: (trial Assembly, stress (3,), tangent (3,3),
     status, diagnostics). ``committed`` is never touched; ``pressure`` is the committed
     state's mean pressure (computed from the state when not given)."""
-    return _plane(respond(committed, strain_to_tensor(strain), params, pressure=pressure,
-                          columns=PLANE_ROWS))[:5]
+    stage = _stage(respond(committed, strain_to_tensor(strain), params, pressure=pressure,
+                           columns=PLANE_ROWS), strain, tangent=True)
+    r = stage.response
+    return stage.assembly, r.stress, r.tangent, r.status, r.diagnostics
 
 
 def realization_of(g: int, params: RevParams) -> int:
@@ -61,53 +122,17 @@ def realization_of(g: int, params: RevParams) -> int:
     return int(g) % K
 
 
-def shared_pool(comm, params: RevParams, sigma0: float, block) -> tuple[dict, str | None]:
-    """The packings this rank's Gauss points need, each prepared once on one rank of
-    ``comm`` and broadcast (the preparation is deterministic by seed: the same bits on
-    any rank). ``block``: this rank's [lo, hi). The realisations some rank needs, in
-    ascending order, are dealt to the ranks in turn; every rank first prepares all of its
-    share (the ranks work at once), then each packing is broadcast from its owner.
-    Returns (this rank's packings by realisation, the first preparation error of any rank,
-    or one of this rank's own, or None). Every rank takes part in every broadcast until an
-    error that all of them have received, so none waits forever."""
-    import pickle
-
-    rank, size = comm.Get_rank(), comm.Get_size()
-    local = {realization_of(g, params) for g in range(*block)}
-    needed = sorted(set().union(*comm.allgather(local)))
-    owner = {k: i % size for i, k in enumerate(needed)}
-    made = {}
-    for k in needed:  # phase 1: my share, all ranks at once
-        if owner[k] != rank:
-            continue
-        try:
-            made[k] = ("ok", pickle.dumps(prepare_realization(params, k, sigma0),
-                                          protocol=pickle.HIGHEST_PROTOCOL))
-        except Exception as exc:  # travels to every rank below
-            made[k] = ("error", f"rank {rank}: preparing packing {k}: {exc}")
-            break  # the rest of my share is not needed: the run stops
-    mine, error, own_error = {}, None, None
-    for k in needed:  # phase 2: one broadcast per packing, in the same order everywhere
-        got = made.get(k, ("skipped", None)) if owner[k] == rank else None
-        got = comm.bcast(got, root=owner[k])
-        if got[0] == "error":
-            error = got[1]
-            break  # every rank received this one: all stop here
-        if got[0] == "ok" and k in local:
-            try:
-                mine[k] = pickle.loads(got[1])
-            except Exception as exc:  # mine alone: keep taking part in the broadcasts
-                own_error = own_error or f"rank {rank}: receiving packing {k}: {exc}"
-    return mine, error or own_error
-
-
 def _reraise_interrupt(exc: Exception) -> None:
     """A KeyboardInterrupt (a second SIGTERM/SIGINT) that reached a compiled kernel's
-    caller as another error (numba's 'returned a result with an exception set') is
-    raised as the interrupt it is, never as an REV failure."""
-    from .cli import interrupted
-    if interrupted(exc):
-        raise KeyboardInterrupt from exc
+    caller as another error (numba's 'returned a result with an exception set': the
+    interrupt is its cause or context) is raised as the interrupt it is, never as an REV
+    failure."""
+    seen, cause = set(), exc
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt):
+            raise KeyboardInterrupt from exc
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
 
 
 class RevError(RuntimeError):
@@ -119,44 +144,33 @@ class RevError(RuntimeError):
 
 
 class RevCells:
-    """The REVs of a contiguous block of Gauss points [lo, hi), resident in one process."""
+    """The REVs of a contiguous block of Gauss points [lo, hi), resident in one process:
+    one :class:`PointState` each (:attr:`points`, in Gauss-point order)."""
 
     def __init__(self, params: RevParams, gauss_ids, sigma0: float, pool=None):
         """``pool``: prepared packings by realisation number, already at hand (the MPI
-        farm prepares each once across its ranks, :func:`shared_pool`); the others are
-        prepared here."""
+        farm prepares each once across its ranks); the others are prepared here."""
         self.params = params
         self.sigma0 = float(sigma0)
         self.gauss_ids = np.asarray(gauss_ids, dtype=np.int64)
         pool = dict(pool or {})
-        self.committed = []
+        assemblies, realizations = [], []
         for g in self.gauss_ids:
             k = realization_of(g, params)
             if k not in pool:
                 pool[k] = prepare_realization(params, k, sigma0)
-            self.committed.append(pool[k].copy())
+            assemblies.append(pool[k].copy())
+            realizations.append(k)
         self.pool = pool  # the prepared packings (never modified): initial_tangent's
-        self.trial = [None] * len(self.committed)
-        # the response at the committed strain, returned as is when Newton evaluates the
-        # committed state again (its predictor): relaxing an REV a second time from its
-        # committed state would not give the committed stress back (an avalanche may be
-        # under way), and the residual of a converged step must stay what it was
-        self.committed_response = [None] * len(self.committed)
-        self.trial_response = [None] * len(self.committed)
-        # the 3×3 stress of a trial evaluated without its tangent (None: none pending)
-        self.trial_pending = [None] * len(self.committed)
+        self.points = _measured(self.gauss_ids, realizations, assemblies,
+                                [None] * len(assemblies))
         self.tangents_formed = 0  # REV tangents formed (successfully) by this block: a cost counter
-        self._measure_committed()
 
-    def _measure_committed(self) -> None:
-        """Stress and mean pressure of every committed state: one force evaluation each,
-        at set-up and restart only (later pressures come with each response)."""
-        from rev import stress
-        sigma = [stress(a) for a in self.committed]
-        self.pressure = [pressure_from_stress(s) for s in sigma]
-        self.trial_pressure = [None] * len(self.committed)
-        self.stress0 = np.array([tensor_to_stress(s)[0] for s in sigma]) \
-            if self.committed else np.zeros((0, 3))
+    def initial_stress(self) -> np.ndarray:
+        """(n_local, 3) [Pa]: the committed stress of every Gauss point as measured at
+        set-up (the prepared packing) or at the last restore."""
+        return np.array([p.measured_stress for p in self.points]) if self.points \
+            else np.zeros((0, 3))
 
     def initial_tangent(self) -> np.ndarray:
         """(n_local, 3, 3) plane-strain tangent of every Gauss point's *prepared* REV — the
@@ -165,54 +179,58 @@ class RevCells:
         since set-up, so a resumed run gets the same bits."""
         from rev.tangent import condensed_tangent
         by_realization = {}
-        out = np.zeros((len(self.gauss_ids), 3, 3))
-        for i, g in enumerate(self.gauss_ids):
-            k = realization_of(g, self.params)
+        out = np.zeros((len(self.points), 3, 3))
+        for i, p in enumerate(self.points):
+            k = p.realization
             if k not in by_realization:
                 by_realization[k] = tangent6_to_plane(condensed_tangent(self.pool[k]))
             out[i] = by_realization[k]
         return out
 
-    def _point(self, i: int, strain: np.ndarray, tangent: bool = True):
-        """(trial, stress, tangent, status, diagnostics, pressure, 3×3 stress or None) of
-        local point i; without ``tangent`` the tangent is NaN and the 3×3 stress is what
-        :meth:`form_tangent` needs (None when nothing is pending: a cached response)."""
-        cached = self.committed_response[i]
-        if cached is not None and np.array_equal(cached[0], strain):
-            d = dict(cached[4])
+    def trial_of(self, point: PointState, strain: np.ndarray, tangent: bool = True) -> Stage:
+        """The trial stage of ``point`` at plane-strain ``strain`` (3,): the committed
+        response again at the committed strain (no REV call: its DEM steps and seconds
+        read 0), else one REV call from the committed stage; without ``tangent`` its
+        tangent is NaN until :meth:`form_tangent`."""
+        committed = point.committed
+        cached = committed.response
+        if cached is not None and np.array_equal(cached.strain, strain):
+            d = dict(cached.diagnostics)
             d["dem_steps"] = 0.0
             d["rev_seconds"] = d["tangent_seconds"] = 0.0
-            return self.committed[i], cached[1], cached[2], cached[3], d, self.pressure[i], \
-                None
-        r = respond(self.committed[i], strain_to_tensor(strain), self.params,
-                    pressure=self.pressure[i], columns=PLANE_ROWS if tangent else ())
+            return Stage(committed.assembly, committed.pressure,
+                         dataclasses.replace(cached, strain=np.array(strain, dtype=np.float64),
+                                             diagnostics=d, sigma=None))
+        r = respond(committed.assembly, strain_to_tensor(strain), self.params,
+                    pressure=committed.pressure, columns=PLANE_ROWS if tangent else ())
         if tangent and r.status == RevStatus.OK:
             self.tangents_formed += 1
-        pending = r.stress if not tangent and r.status == RevStatus.OK else None
-        return _plane(r) + (pending,)
+        return _stage(r, strain, tangent)
+
+    def _failed(self, point: PointState, exc: Exception) -> RevError:
+        """An exception inside ``point``'s REV call, named by its Gauss point (an
+        interrupt stays one)."""
+        _reraise_interrupt(exc)
+        return RevError(point.gauss_id, f"{type(exc).__name__}: {exc}")
 
     def evaluate(self, strain: np.ndarray, tangent: bool = True):
         """strain (n_local, 3) → stress (n,3), tangent (n,3,3), status (n,), diag {name: (n,)};
         ``tangent=False``: the tangent is NaN (see :meth:`form_tangent`)."""
-        n = len(self.committed)
+        n = len(self.points)
         stress = np.zeros((n, 3))
         tangents = np.zeros((n, 3, 3))
         status = np.zeros(n, np.int64)
         diag = {k: np.zeros(n) for k in DIAGNOSTICS}
-        for i in range(n):
+        for i, point in enumerate(self.points):
             try:
-                trial, s, c, st, d, p, pending = self._point(i, strain[i], tangent)
+                point.trial = self.trial_of(point, strain[i], tangent)
             except Exception as exc:  # an REV bug or bad state: name the Gauss point
-                _reraise_interrupt(exc)
-                raise RevError(int(self.gauss_ids[i]), f"{type(exc).__name__}: {exc}") from exc
-            self.trial[i] = trial
-            self.trial_pressure[i] = p
-            self.trial_response[i] = (np.array(strain[i], dtype=np.float64), s, c, st, d)
-            self.trial_pending[i] = pending
-            stress[i], status[i] = s, st
-            tangents[i] = c if tangent else np.nan
+                raise self._failed(point, exc) from exc
+            r = point.trial.response
+            stress[i], status[i] = r.stress, r.status
+            tangents[i] = r.tangent if tangent else np.nan
             for k in DIAGNOSTICS:
-                diag[k][i] = d[k]
+                diag[k][i] = r.diagnostics[k]
         return stress, tangents, status, diag
 
     def form_tangent(self, strain: np.ndarray):
@@ -223,68 +241,62 @@ class RevCells:
         ``strain`` (n_local, 3) must be that evaluation's (checked: a tangent of another
         state must never be formed by mistake). A Gauss point whose tangent fails gets
         TANGENT_FAILED (or NON_FINITE, or a perturbation probe's status)."""
-        n = len(self.committed)
+        n = len(self.points)
         tangents = np.zeros((n, 3, 3))
         status = np.zeros(n, np.int64)
         diag = {k: np.zeros(n) for k in DIAGNOSTICS}
-        for i in range(n):
-            response = self.trial_response[i]
-            if response is None or not np.array_equal(response[0], strain[i]):
-                raise RuntimeError(f"form_tangent() at Gauss point {int(self.gauss_ids[i])}: "
+        for i, point in enumerate(self.points):
+            trial = point.trial
+            if trial is None or not np.array_equal(trial.response.strain, strain[i]):
+                raise RuntimeError(f"form_tangent() at Gauss point {point.gauss_id}: "
                                    f"not the strain of the last evaluate()")
-            e, s, c, st, d = response
-            sigma = self.trial_pending[i]
-            if sigma is not None:
+            r = trial.response
+            if r.sigma is not None:
                 try:
                     c6, extra, st, seconds = form_tangent(
-                        self.committed[i], self.trial[i], strain_to_tensor(e), sigma,
-                        self.params, pressure=self.pressure[i], columns=PLANE_ROWS)
+                        point.committed.assembly, trial.assembly, strain_to_tensor(r.strain),
+                        r.sigma, self.params, pressure=point.committed.pressure,
+                        columns=PLANE_ROWS)
                 except Exception as exc:
-                    _reraise_interrupt(exc)
-                    raise RevError(int(self.gauss_ids[i]),
-                                   f"{type(exc).__name__}: {exc}") from exc
+                    raise self._failed(point, exc) from exc
                 self.tangents_formed += st == RevStatus.OK
-                c = tangent6_to_plane(c6)
-                st = int(st)
-                d = dict(d)
+                d = dict(r.diagnostics)
                 d["dem_steps"] += float(extra)
                 d["rev_seconds"] += seconds
                 d["tangent_seconds"] += seconds
-                self.trial_response[i] = (e, s, c, st, d)
-                self.trial_pending[i] = None
-            tangents[i], status[i] = c, st
+                r = trial.response = dataclasses.replace(
+                    r, tangent=tangent6_to_plane(c6), status=int(st), diagnostics=d, sigma=None)
+            tangents[i], status[i] = r.tangent, r.status
             for k in DIAGNOSTICS:
-                diag[k][i] = d[k]
+                diag[k][i] = r.diagnostics[k]
         return tangents, status, diag
 
     def commit(self) -> None:
-        if any(t is None for t in self.trial):
+        if any(p.trial is None for p in self.points):
             raise RuntimeError("commit() before evaluate(): no trial state to commit")
-        if any(p is not None for p in self.trial_pending):
+        if any(p.trial.response.sigma is not None for p in self.points):
             # the committed response is the next step's predictor: it must hold its tangent
             raise RuntimeError("commit() of a state whose tangent was not formed: call "
                                "form_tangent() first")
-        self.committed = self.trial
-        self.committed_response = self.trial_response
-        self.pressure = self.trial_pressure
-        self.trial = [None] * len(self.committed)
-        self.trial_response = [None] * len(self.committed)
-        self.trial_pressure = [None] * len(self.committed)
-        self.trial_pending = [None] * len(self.committed)
+        for p in self.points:
+            p.commit()
 
     def state_dict(self) -> dict:
+        """The committed stages as arrays: ``rev<g>/<array>`` of each REV state and, where
+        it has one, ``rev<g>/response/{strain,stress,tangent,status,diagnostics}``."""
         out = {}
-        for i, (g, a) in enumerate(zip(self.gauss_ids, self.committed)):
-            for key, value in a.state_dict().items():
-                out[f"rev{int(g)}/{key}"] = value
-            cached = self.committed_response[i]
-            if cached is not None:
-                strain, s, c, st, d = cached
-                out[f"rev{int(g)}/response/strain"] = strain
-                out[f"rev{int(g)}/response/stress"] = np.asarray(s)
-                out[f"rev{int(g)}/response/tangent"] = np.asarray(c)
-                out[f"rev{int(g)}/response/status"] = np.asarray(st)
-                out[f"rev{int(g)}/response/diagnostics"] = np.array([d[k] for k in DIAGNOSTICS])
+        for p in self.points:
+            prefix = f"rev{p.gauss_id}/"
+            for key, value in p.committed.assembly.state_dict().items():
+                out[prefix + key] = value
+            r = p.committed.response
+            if r is not None:
+                out[prefix + "response/strain"] = r.strain
+                out[prefix + "response/stress"] = np.asarray(r.stress)
+                out[prefix + "response/tangent"] = np.asarray(r.tangent)
+                out[prefix + "response/status"] = np.asarray(r.status)
+                out[prefix + "response/diagnostics"] = np.array([r.diagnostics[k]
+                                                                 for k in DIAGNOSTICS])
         return out
 
     def load_state_dict(self, state: dict) -> None:
@@ -294,26 +306,35 @@ class RevCells:
         prepared packing (the same spheres, bond list and parameters) and each response
         has the shapes of one."""
         from rev import Assembly
-        committed, responses = [], []
-        for g in self.gauss_ids:
-            prefix = f"rev{int(g)}/"
+        assemblies, responses = [], []
+        for p in self.points:
+            prefix = f"rev{p.gauss_id}/"
             mine = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
             try:
                 a = Assembly.from_state_dict(
                     {k: v for k, v in mine.items() if not k.startswith("response/")})
-                _check_of_packing(a, self.pool[realization_of(g, self.params)])
+                _check_of_packing(a, self.pool[p.realization])
                 response = _response_of(mine)
             except (KeyError, ValueError, TypeError) as exc:
-                raise ValueError(f"checkpoint: the REV state of Gauss point {int(g)} is not "
-                                 f"one of this run ({type(exc).__name__}: {exc})") from None
-            committed.append(a)
+                raise ValueError(f"checkpoint: the REV state of Gauss point {p.gauss_id} is "
+                                 f"not one of this run ({type(exc).__name__}: {exc})") from None
+            assemblies.append(a)
             responses.append(response)
-        self.committed = committed
-        self.committed_response = responses
-        self.trial = [None] * len(self.committed)
-        self.trial_response = [None] * len(self.committed)
-        self.trial_pending = [None] * len(self.committed)
-        self._measure_committed()
+        self.points = _measured(self.gauss_ids, [p.realization for p in self.points],
+                                assemblies, responses)
+
+
+def _measured(gauss_ids, realizations, assemblies, responses) -> list[PointState]:
+    """The committed point records of these states: their stress and mean pressure
+    measured (one force evaluation each, at set-up and restore only; later pressures come
+    with each response)."""
+    from rev import stress
+    points = []
+    for g, k, a, r in zip(gauss_ids, realizations, assemblies, responses):
+        sigma = stress(a)
+        points.append(PointState(int(g), k, Stage(a, pressure_from_stress(sigma), r),
+                                 tensor_to_stress(sigma)[0]))
+    return points
 
 
 _STATIC = ("radius", "mass", "inertia", "bond_i", "bond_j", "bond_ref")
@@ -335,7 +356,7 @@ def _check_of_packing(a, prepared) -> None:
                          f"{prepared.time_step!r} s")
 
 
-def _response_of(mine: dict):
+def _response_of(mine: dict) -> Response | None:
     """The committed response held under ``response/`` (None if there is none), its
     arrays checked for their shapes and dtypes."""
     if not any(k.startswith("response/") for k in mine):
@@ -352,16 +373,5 @@ def _response_of(mine: dict):
         out[name] = value
     if not np.all(np.isfinite(out["strain"])):
         raise ValueError("'response/strain' holds non-finite values")
-    return (np.array(out["strain"]), np.array(out["stress"]), np.array(out["tangent"]),
-            int(out["status"]), dict(zip(DIAGNOSTICS, out["diagnostics"].tolist())))
-
-
-def cells_class():
-    """The class a farm builds its blocks with: :class:`RevCells`, or the fault-injecting
-    test double of :mod:`coupling.faults` when ``FE2DEM_INJECT_FAULT`` is set (read once,
-    at set-up; nothing on the evaluate path looks at it)."""
-    import os
-    if os.environ.get("FE2DEM_INJECT_FAULT"):
-        from .faults import FaultyCells
-        return FaultyCells
-    return RevCells
+    return Response(np.array(out["strain"]), np.array(out["stress"]), np.array(out["tangent"]),
+                    int(out["status"]), dict(zip(DIAGNOSTICS, out["diagnostics"].tolist())))

@@ -68,8 +68,18 @@ def test_an_rev_failure_cuts_the_step_and_the_run_still_completes(tmp_path, monk
     assert int(steps[1]["cuts"]) == 1
 
 
+def with_fault(monkeypatch, gauss_id, kind):
+    """The driver's REV material built with the fault double (:mod:`coupling.faults`)."""
+    from functools import partial
+
+    from coupling import material
+    from coupling.faults import faulty
+    monkeypatch.setattr(material, "rev_factory",
+                        partial(material.rev_factory, cells=faulty(gauss_id, kind)))
+
+
 def test_a_persistent_rev_failure_stops_cleanly_at_the_minimum_increment(tmp_path, monkeypatch):
-    monkeypatch.setenv("FE2DEM_INJECT_FAULT", "5:status")
+    with_fault(monkeypatch, 5, "status")
     result, out = run_tiny(tmp_path, "broken")
     assert not result.completed
     assert result.reason.name == "DIVERGED_MATERIAL_FAILURE"
@@ -79,10 +89,26 @@ def test_a_persistent_rev_failure_stops_cleanly_at_the_minimum_increment(tmp_pat
     assert len(read_csv(out / "steps.csv")) == 1  # only the initial state: nothing committed
 
 
-def mpirun(n, args, env=None, timeout=300):
-    cmd = [mpiexec(), "-n", str(n), sys.executable, "-m", "coupling.cli"] + args
+def mpirun(n, args, env=None, timeout=300, script=None):
+    """``mpiexec -n N python -m coupling.cli ARGS``; ``script``: a file every rank runs
+    instead (it calls coupling.cli.main with ARGS itself)."""
+    start = [str(script)] if script else ["-m", "coupling.cli"]
+    cmd = [mpiexec(), "-n", str(n), sys.executable] + start + args
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
                           env={**os.environ, **(env or {})})
+
+
+#: fe2dem on every rank, its REV blocks the fault double: Gauss point argv[1] fails as
+#: argv[2] (the rest of argv is fe2dem's)
+FAULT_SCRIPT = """
+import functools, sys
+from coupling import material
+from coupling.cli import main
+from coupling.faults import faulty
+material.rev_factory = functools.partial(material.rev_factory,
+                                         cells=faulty(int(sys.argv[1]), sys.argv[2]))
+sys.exit(main(sys.argv[3:]))
+"""
 
 
 #: the columns of the records that hold wall times (the only non-deterministic ones)
@@ -159,10 +185,65 @@ def test_iterative_tangent_serial_and_mpi_runs_are_bitwise_identical(tmp_path):
 def test_an_error_on_a_worker_rank_ends_the_run_with_its_gauss_point(tmp_path):
     case = tmp_path / "case.toml"
     case.write_text(tiny_case())
-    proc = mpirun(2, ["run", str(case), "--out", str(tmp_path / "out"), "--quiet"],
-                  env={"FE2DEM_INJECT_FAULT": "7:raise"}, timeout=120)
+    script = tmp_path / "faulty.py"
+    script.write_text(FAULT_SCRIPT)
+    proc = mpirun(2, ["7", "raise", "run", str(case), "--out", str(tmp_path / "out"), "--quiet"],
+                  timeout=120, script=script)
     assert proc.returncode != 0
     assert "Gauss point 7" in proc.stderr and "injected fault" in proc.stderr
+
+
+#: fe2dem on every rank; rank 1 stops itself (SIGSTOP) when it starts preparing a packing,
+#: its pid written to argv[1] first (the rest of argv is fe2dem's)
+STOP_SCRIPT = """
+import os, signal, sys
+from coupling import farm
+from coupling.cli import main
+real = farm.prepare_realization
+def stopping(params, k, sigma0):
+    if farm.world().Get_rank() == 1:
+        with open(sys.argv[1] + ".part", "w") as fh:
+            fh.write(str(os.getpid()))
+        os.replace(sys.argv[1] + ".part", sys.argv[1])
+        os.kill(os.getpid(), signal.SIGSTOP)
+    return real(params, k, sigma0)
+farm.prepare_realization = stopping
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+@pytest.mark.mpi
+def test_a_worker_stopped_in_the_rev_preparation_is_one_error_line_not_a_hang(tmp_path):
+    """A rank stopped while the REV pool is prepared (rank 1 owns one of the 3 packings):
+    rank 0 waits FE2DEM_RANK_TIMEOUT (2 s) past its own share for that packing, then says
+    which rank did not answer, and the launch ends (MPI_Abort) instead of hanging in the
+    preparation; nothing of the run is left."""
+    import signal
+    import time
+    script = tmp_path / "stop.py"
+    script.write_text(STOP_SCRIPT)
+    case = tmp_path / "case.toml"
+    case.write_text(tiny_case())
+    pid_file, out = tmp_path / "rank1.pid", tmp_path / "out"
+    t0 = time.monotonic()
+    try:
+        proc = mpirun(2, [str(pid_file), "run", str(case), "--out", str(out), "--quiet"],
+                      env={"FE2DEM_RANK_TIMEOUT": "2"}, timeout=120, script=script)
+    finally:
+        if pid_file.exists():  # the stopped rank, should the launch not have ended it
+            try:
+                os.kill(int(pid_file.read_text()), signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    waited = time.monotonic() - t0
+    assert pid_file.exists(), proc.stderr  # rank 1 did stop in the preparation
+    assert proc.returncode != 0 and waited < 60, (waited, proc.stderr)
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("fe2dem:")]
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("fe2dem: error: MPI rank(s) 1 did not answer while the REV "
+                               "packings were shared out"), proc.stderr
+    assert "FE2DEM_RANK_TIMEOUT = 2 s" in lines[0] and "before its first step" in lines[0]
+    assert not out.exists() or not any(out.iterdir()), sorted(out.iterdir())
 
 
 @pytest.mark.mpi
@@ -178,10 +259,10 @@ def test_an_analytic_case_under_mpiexec_is_refused(tmp_path):
 POOL_SCRIPT = """
 import hashlib, json, sys, time
 import numpy as np
-from coupling import farm, rev_points
+from coupling import farm
 from coupling.rev_points import RevParams
 made = []
-real = rev_points.prepare_realization
+real = farm.prepare_realization
 spans = []
 def counting(params, k, sigma0):
     made.append(k)
@@ -192,7 +273,7 @@ def counting(params, k, sigma0):
     out = real(params, k, sigma0)
     spans.append((t0, time.time()))
     return out
-rev_points.prepare_realization = counting
+farm.prepare_realization = counting
 params = RevParams(particles=int(sys.argv[1]), realizations=3, seed=5, chi_star=2.0)
 comm = farm.world()
 try:

@@ -7,6 +7,7 @@ from rev import point
 from rev.status import RevStatus
 from coupling import rev_points
 from coupling.farm import SerialFarm, block
+from coupling.faults import faulty
 from coupling.material import RevPoints
 from coupling.rev_points import RevCells, RevParams
 from rev.point import load_steps
@@ -14,6 +15,11 @@ from coupling.voigt import strain_to_tensor, tangent6_to_plane, tensor_to_stress
 
 PARAMS = RevParams(particles=40, realizations=2, seed=5, chi_star=2.0, tangent="perturbation")
 SIGMA0 = 20e6
+
+
+def rev_material(n: int, params=PARAMS, **farm) -> RevPoints:
+    """The material of n Gauss points in one process (``farm``: SerialFarm's keywords)."""
+    return RevPoints(SerialFarm(params, n, SIGMA0, **farm), n)
 
 
 def tensor_to_strain(eps) -> np.ndarray:
@@ -71,7 +77,7 @@ def test_blocks_cover_every_gauss_point_once():
 
 @pytest.fixture(scope="module")
 def farm():
-    return SerialFarm(PARAMS, 4, SIGMA0)
+    return rev_material(4)
 
 
 def test_initial_stress_is_the_prepared_isotropic_state(farm):
@@ -123,15 +129,15 @@ def _with_affine(fn):
 def test_commit_then_restore_equals_a_fresh_run(tmp_path):
     e1 = np.array([[-3e-4, 0.0, 0.0]] * 2)
     e2 = np.array([[-6e-4, 1e-4, 0.0]] * 2)
-    a = SerialFarm(PARAMS, 2, SIGMA0)
+    a = rev_material(2)
     a.evaluate(e1)
     a.commit()
     state = a.state_dict()
     continued = a.evaluate(e2)
-    b = SerialFarm(PARAMS, 2, SIGMA0)  # a fresh farm, loaded from the committed state
+    b = rev_material(2)  # a fresh farm, loaded from the committed state
     b.load_state_dict(state)
     restored = b.evaluate(e2)
-    c = SerialFarm(PARAMS, 2, SIGMA0)  # a fresh run through the same path
+    c = rev_material(2)  # a fresh run through the same path
     c.evaluate(e1)
     c.commit()
     fresh = c.evaluate(e2)
@@ -200,33 +206,45 @@ def test_each_rev_block_holds_the_packing_its_points_are_assigned():
     pool = {k: prepare_realization(params, k, SIGMA0) for k in set(want)}
     for lo, hi in ((0, 6), (0, 2), (2, 6)):  # one block, or two ranks' blocks
         cells = RevCells(params, ids[lo:hi], SIGMA0)
-        for a, g in zip(cells.committed, ids[lo:hi]):
-            np.testing.assert_array_equal(a.positions(), pool[want[g]].positions())
+        for p, g in zip(cells.points, ids[lo:hi]):
+            assert p.gauss_id == g and p.realization == want[g]
+            np.testing.assert_array_equal(p.committed.assembly.positions(),
+                                          pool[want[g]].positions())
 
 
-def test_a_failing_rev_reports_its_status_not_an_exception(monkeypatch, capsys):
-    monkeypatch.setenv("FE2DEM_INJECT_FAULT", "2:status")  # read when the farm is built
+def test_a_failing_rev_reports_its_status_not_an_exception(capsys):
     strain = np.zeros((4, 3))
-    points = RevPoints(SerialFarm(PARAMS, 4, SIGMA0), 4)
+    points = rev_material(4, cells=faulty(2, "status"))
     _, _, status, _ = points.evaluate(strain)
     np.testing.assert_array_equal(status, [0, 0, RevStatus.NOT_BALANCED, 0])
     assert "Gauss point(s) 2 (NOT_BALANCED (not balanced" in capsys.readouterr().err
 
 
-def test_an_exception_inside_an_rev_names_its_gauss_point(monkeypatch):
-    monkeypatch.setenv("FE2DEM_INJECT_FAULT", "3:raise")
-    farm = SerialFarm(PARAMS, 4, SIGMA0)
+def test_an_exception_inside_an_rev_names_its_gauss_point():
+    points = rev_material(4, cells=faulty(3, "raise"))
     with pytest.raises(rev_points.RevError, match="Gauss point 3"):
-        farm.evaluate(np.zeros((4, 3)))
+        points.evaluate(np.zeros((4, 3)))
 
 
-def test_a_farm_built_without_the_fault_variable_has_no_fault_path(farm):
-    from coupling.faults import FaultyCells
-    assert type(farm.cells) is rev_points.RevCells and not isinstance(farm.cells, FaultyCells)
+def test_no_environment_variable_wires_the_fault_double_into_a_run(monkeypatch):
+    """The fault double reaches a farm only as its ``cells`` argument: the variable that
+    once chose it changes nothing, and no production module imports it."""
+    import subprocess
+    import sys
+    monkeypatch.setenv("FE2DEM_INJECT_FAULT", "0:raise")
+    points = rev_material(1)
+    assert type(points.farm.cells) is RevCells
+    assert np.all(points.evaluate(np.zeros((1, 3)))[2] == 0)
+    code = ("import sys, coupling.cli, coupling.driver, coupling.material, coupling.farm, "
+            "coupling.checkpoint, coupling.material_kinds; "
+            "print('coupling.faults' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False", out.stderr
 
 
 def test_committed_strain_returns_the_committed_response_without_running():
-    f = SerialFarm(PARAMS, 2, SIGMA0)
+    f = rev_material(2)
     e = np.array([[-4e-4, 1e-4, 0.0]] * 2)
     first = f.evaluate(e)
     f.commit()

@@ -245,7 +245,7 @@ def test_a_checkpointed_rev_state_is_checked_against_its_packing_before_use():
     response = {"strain": np.zeros(3), "stress": np.zeros(3), "tangent": np.eye(3),
                 "status": np.asarray(0), "diagnostics": np.zeros(len(DIAGNOSTICS))}
     state.update({f"rev1/response/{k}": v for k, v in response.items()})
-    before = [a.copy() for a in cells.committed]
+    before = [p.committed.assembly.copy() for p in cells.points]
     g1 = {k[len("rev1/"):]: v for k, v in state.items() if k.startswith("rev1/")}
     damages = {
         "bond_i": np.where(np.arange(g1["bond_i"].size) == 0, 2_000_000_000,
@@ -258,11 +258,12 @@ def test_a_checkpointed_rev_state_is_checked_against_its_packing_before_use():
         bad = dict(state, **{f"rev1/{name}": value})
         with pytest.raises(ValueError, match="Gauss point 1 is not one of this run"):
             cells.load_state_dict(bad)
-        assert all(a.bitwise_equal(b) for a, b in zip(cells.committed, before))
+        assert all(p.committed.assembly.bitwise_equal(b) for p, b in zip(cells.points, before))
     # Gauss point 1's state in point 0's place: another packing (realisation 1 of 2)
     swapped = dict(state, **{f"rev0/{k}": v for k, v in g1.items()})
     with pytest.raises(ValueError, match="Gauss point 0 .*'radius'"):
         cells.load_state_dict(swapped)
     cells.load_state_dict(state)
-    assert all(a.bitwise_equal(b) for a, b in zip(cells.committed, before))
-    assert cells.committed_response[0] is None and cells.committed_response[1][3] == 0
+    assert all(p.committed.assembly.bitwise_equal(b) for p, b in zip(cells.points, before))
+    assert cells.points[0].committed.response is None
+    assert cells.points[1].committed.response.status == 0
