@@ -354,8 +354,8 @@ def _check_npz(path: Path, keys=()) -> None:
 
 
 def _reason_names():
-    from fem.newton import Reason
-    return Reason
+    from fem.strategies import StepReason  # the solver's reasons and the controller's
+    return StepReason
 
 
 def validate_manifest(out, manifest, outputs=None) -> dict:

@@ -41,7 +41,7 @@ from math import factorial
 
 import numpy as np
 
-from fem.newton import evaluate_state
+from fem.state import evaluate_state
 
 __all__ = ["TRAIL", "Floor", "noise_level", "measure_floor"]
 

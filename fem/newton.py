@@ -22,8 +22,14 @@ DIVERGED_STAGNATION; the rate test below → DIVERGED_RATE; ``max_iterations`` c
 without convergence →
 DIVERGED_MAX_IT. Nothing here commits the material; the caller does that. Whatever the
 reason, the result carries the iterate with the lowest residual (``best``) and the trail
-of iterates, for a step controller that accepts a step at a measured floor
-(:mod:`fem.stepping`); the ACCEPTED_* reasons are given there, never here.
+of iterates, for a step controller that accepts a step unconverged
+(:mod:`fem.stepping`); the ACCEPTED_* verdicts are the step controller's
+(:class:`fem.strategies.StepReason`), never this solver's.
+
+The pieces (PETSc SNES style): :class:`NewtonSolver` iterates on a
+:class:`fem.problem.NonlinearProblem` (R and K), with a line search from
+:mod:`fem.linesearch` and the Anderson mixing and viscous term of :mod:`fem.acceleration`;
+it knows no step strategy. :func:`newton_solve` builds them from the options.
 
 Units (``stress_tol`` [Pa]): besides the Euclidean nodal norm ``‖R_free‖`` [N/m] and its
 ratio to the reference, every state carries its stress-equivalent residual
@@ -73,7 +79,7 @@ its tangent as always. The rows say where one was formed (``tangent_formed``).
 
 Anderson acceleration (``anderson = m > 0``): every correction after the one that imposes
 the prescribed displacements is mixed with the last m corrections and iterates
-(:class:`_Anderson`, type II: the least-squares combination of the past corrections that
+(:class:`fem.acceleration.Anderson`, type II: the least-squares combination of the past corrections that
 best cancels the current one), for a tangent that is systematically off — a damaged
 REV's, a reused one of modified Newton — where plain Newton converges only linearly. It
 costs no material evaluation (a small least-squares problem on the free DOFs); a mixed
@@ -101,39 +107,27 @@ import numpy as np
 import scipy.sparse.linalg as spla
 from skfem import condense
 
-from fem.material import check_response, forms_tangent_later
+from fem.acceleration import ANDERSON_MAX, Anderson, Viscous
+from fem.linesearch import Backtracking, FullStep
+from fem.problem import NonlinearProblem
+from fem.state import (State, assemble_stiffness, evaluate_state, form_tangent,
+                       material_response, secant_corrected)
 
-__all__ = ["Reason", "NewtonOptions", "NewtonResult", "newton_solve", "evaluate_state",
-           "form_tangent", "linear_solve"]
+__all__ = ["Reason", "ReasonCode", "NewtonOptions", "NewtonResult", "NewtonSolver",
+           "newton_solve", "stop_test", "evaluate_state", "form_tangent", "linear_solve",
+           "State", "material_response", "secant_corrected", "assemble_stiffness"]
 
 
-class Reason(IntEnum):
-    """PETSc-SNES-like reason: 0 still iterating, 2–4 converged at the stated tolerance,
-    10–12 committed without convergence under an explicit criterion (given by the step
-    controller, :mod:`fem.stepping`), negative diverged."""
-
-    ITERATING = 0
-    CONVERGED_ATOL = 2
-    CONVERGED_RTOL = 3
-    CONVERGED_STOL = 4
-    CONVERGED_STRESS = 5  # the stress-equivalent residual met stress_tol [Pa]
-    ACCEPTED_AT_FLOOR = 10  # best iterate at or below a measured residual floor, under a cap
-    ACCEPTED_CARRIED = 11  # best iterate under a cap, its out-of-balance carried on
-    ACCEPTED_REGULARIZED = 12  # converged on the viscous-regularised residual (η > 0)
-    ACCEPTED_CERTIFIED = 13  # stopped converging, repeatable, a bracketed jump explains it
-    DIVERGED_LINEAR_SOLVE = -3
-    DIVERGED_NAN = -4
-    DIVERGED_MAX_IT = -5
-    DIVERGED_LINE_SEARCH = -6
-    DIVERGED_STAGNATION = -7
-    DIVERGED_RATE = -8  # the best residual's contraction over rate_window ≥ rate_stop
-    DIVERGED_DTOL = -9  # the residual rose above divergence_factor × the attempt's first
-    DIVERGED_MATERIAL_FAILURE = -10
-    DIVERGED_ABOVE_CAP = -11  # regularised solve converged, true residual above the cap
+class ReasonCode(IntEnum):
+    """The meaning of a reason's integer code (no members: :class:`Reason` holds the
+    solver's, :class:`fem.strategies.StepReason` the step controller's): 0 still
+    iterating, 2–5 converged at the stated tolerance, 10–13 committed without convergence
+    under an explicit criterion, negative diverged or refused."""
 
     @property
     def converged(self) -> bool:
-        """Strictly converged: the residual met atol, rtol or (stol and stol_rtol)."""
+        """Strictly converged: the residual met atol, rtol, stress_tol or (stol and
+        stol_rtol)."""
         return 0 < self < 10
 
     @property
@@ -147,41 +141,27 @@ class Reason(IntEnum):
         return self > 0
 
 
+class Reason(ReasonCode):
+    """Why Newton stopped (PETSc-SNES-like)."""
+
+    ITERATING = 0
+    CONVERGED_ATOL = 2
+    CONVERGED_RTOL = 3
+    CONVERGED_STOL = 4
+    CONVERGED_STRESS = 5  # the stress-equivalent residual met stress_tol [Pa]
+    DIVERGED_LINEAR_SOLVE = -3
+    DIVERGED_NAN = -4
+    DIVERGED_MAX_IT = -5
+    DIVERGED_LINE_SEARCH = -6
+    DIVERGED_STAGNATION = -7
+    DIVERGED_RATE = -8  # the best residual's contraction over rate_window ≥ rate_stop
+    DIVERGED_DTOL = -9  # the residual rose above divergence_factor × the attempt's first
+    DIVERGED_MATERIAL_FAILURE = -10
+
+
 STAGNATION_DECREASE = 0.99  # a new best residual must be below this × the previous best
 SECANTS = ("none", "increment", "iterate")
-ANDERSON_MAX = 10  # the deepest Anderson history accepted
-ANDERSON_GROWTH = 10.0  # a mixed correction longer than this × the plain one is not used
-
-
-class _Anderson:
-    """Anderson acceleration (type II, mixing 1) of the fixed-point map u ↦ u + δu(u), δu
-    the Newton correction, on the free DOFs: with the last m pairs (u_i, f_i = δu_i),
-    γ = argmin ‖f_k − ΔF γ‖₂ and the correction used is f_k − (ΔU + ΔF) γ (Walker & Ni
-    2011). A tangent off by a factor (a damaged REV's, a reused one) leaves plain Newton
-    converging linearly; the mixing recovers the missing part from the corrections seen.
-    Safeguard: a mixed correction that is not finite or longer than ANDERSON_GROWTH × the
-    plain one is replaced by the plain one and the history restarts."""
-
-    def __init__(self, depth: int):
-        self.depth = int(depth)
-        self.u: list = []
-        self.f: list = []
-
-    def correction(self, u: np.ndarray, f: np.ndarray) -> np.ndarray:
-        mixed = f
-        if self.u:
-            dU = np.column_stack([b - a for a, b in zip(self.u, self.u[1:] + [u])])
-            dF = np.column_stack([b - a for a, b in zip(self.f, self.f[1:] + [f])])
-            gamma = np.linalg.lstsq(dF, f, rcond=1e-10)[0]
-            mixed = f - (dU + dF) @ gamma
-            if not (np.all(np.isfinite(mixed))
-                    and np.linalg.norm(mixed) <= ANDERSON_GROWTH * np.linalg.norm(f)):
-                mixed = f
-                self.u, self.f = [], []
-        # m differences need m + 1 pairs: the current one and the m before it
-        self.u = (self.u + [u.copy()])[-self.depth:]
-        self.f = (self.f + [f.copy()])[-self.depth:]
-        return mixed
+FULL_STEP = FullStep()
 
 
 @dataclass(frozen=True)
@@ -251,116 +231,6 @@ class NewtonOptions:
 
 
 @dataclass
-class State:
-    """A displacement with its material response and residual (not committed)."""
-
-    u: np.ndarray
-    strain: np.ndarray
-    stress: np.ndarray
-    tangent: np.ndarray
-    status: np.ndarray
-    diagnostics: dict
-    internal_force: np.ndarray
-    residual_norm: float
-    reference_norm: float
-    stress_residual: float  # sqrt(R_fᵀ M_ff⁻¹ R_f / Ω) [Pa], Problem.stress_residual
-    t_material: float
-    finite: bool
-    tangent_formed: bool = True  # False: ``tangent`` is NaN, see form_tangent
-
-
-def material_response(material, strain: np.ndarray, tangent: bool = True):
-    """The checked response of ``material`` at ``strain`` (ngp, 3), which need not be
-    compatible: ``(stress, tangent, status, diagnostics, later)``; ``tangent=False`` asks a
-    material with ``form_tangent`` for its stress only (``later`` True: its tangent is
-    whatever came back, never to be assembled)."""
-    later = not tangent and forms_tangent_later(material)
-    response = material.evaluate(strain, tangent=False) if later else material.evaluate(strain)
-    return (*check_response(response, strain.shape[0]), later)
-
-
-def evaluate_state(problem, material, u: np.ndarray, tangent: bool = True) -> State:
-    """Evaluate the material at ``u`` and the residual norms (no side effect on commits).
-
-    ``tangent=False``: residual only, for a material with ``form_tangent``
-    (:mod:`fem.material`); the state's tangent is then NaN until :func:`form_tangent`.
-    Any other material is evaluated with its tangent (the keyword is ignored).
-    """
-    asm = problem.assembler
-    strain = asm.strain(u)
-    t0 = time.perf_counter()
-    stress, tangent, status, diagnostics, later = material_response(material, strain, tangent)
-    t_material = time.perf_counter() - t0
-    finite = bool(np.all(np.isfinite(stress)) and (later or np.all(np.isfinite(tangent))))
-    f_int = asm.internal_force(np.where(np.isfinite(stress), stress, 0.0))
-    r = f_int - problem.external_force
-    r_norm = float(np.linalg.norm(r[problem.free_dofs]))
-    ref = float(np.sqrt(np.sum(problem.external_force[problem.free_dofs] ** 2)
-                        + np.sum(r[problem.dirichlet_dofs] ** 2)))
-    if later:
-        tangent = np.full_like(tangent, np.nan)  # whatever came back: never assembled
-    s_norm = problem.stress_residual(r) if np.isfinite(r_norm) else float("nan")
-    return State(u, strain, stress, tangent, status, diagnostics, f_int, r_norm, ref, s_norm,
-                 t_material, finite and np.isfinite(r_norm), tangent_formed=not later)
-
-
-def form_tangent(material, state: State) -> float:
-    """Form the tangent of ``state``, the material's *last* evaluation, in place (nothing
-    if it has one): ``tangent``, ``status`` (a Gauss point whose tangent failed gets its
-    nonzero code), ``finite`` and ``diagnostics`` (the tangent's cost added) are updated.
-    Returns the seconds it took."""
-    if state.tangent_formed:
-        return 0.0
-    t0 = time.perf_counter()
-    tangent, status, diagnostics = material.form_tangent()
-    seconds = time.perf_counter() - t0
-    n = state.stress.shape[0]
-    _, tangent, status, diagnostics = check_response(
-        (state.stress, tangent, status, diagnostics), n)
-    state.tangent = tangent
-    state.status = np.where(np.asarray(state.status) != 0, state.status, status)
-    state.diagnostics = {**state.diagnostics, **diagnostics}
-    state.finite = bool(state.finite and np.all(np.isfinite(tangent)))
-    state.t_material += seconds
-    state.tangent_formed = True
-    return seconds
-
-
-SECANT_MIN_STRAIN = 1e-12  # a point whose strain moved less than this keeps its tangent
-
-
-def secant_corrected(tangent: np.ndarray, strain: np.ndarray, stress: np.ndarray,
-                     strain_ref: np.ndarray, stress_ref: np.ndarray) -> np.ndarray:
-    """Per Gauss point, the rank-1 (Broyden) correction of ``tangent`` (ngp, 3, 3) that makes
-    it reproduce the secant from a reference: ``C' = C + (Δσ − C Δε) Δεᵀ / (ΔεᵀΔε)``, with
-    ``Δε = strain − strain_ref`` and ``Δσ = stress − stress_ref`` (Voigt, engineering
-    shear). ``C' Δε = Δσ`` exactly and ``C' v = C v`` for every ``v ⟂ Δε``: the tangent
-    keeps what it knows across the path and sees, along the path, what the material did
-    over it — a jump, or a softening the tangent is blind to. Points whose strain moved by
-    less than SECANT_MIN_STRAIN keep ``C``."""
-    d_eps = strain - strain_ref
-    d_sig = stress - stress_ref
-    norm2 = np.einsum("ga,ga->g", d_eps, d_eps)
-    miss = d_sig - np.einsum("gab,gb->ga", tangent, d_eps)
-    use = norm2 > SECANT_MIN_STRAIN ** 2
-    scale = np.where(use, 1.0 / np.where(use, norm2, 1.0), 0.0)
-    return tangent + np.einsum("ga,gb->gab", miss * scale[:, None], d_eps)
-
-
-def _stiffness(problem, state: State, reference: State | None = None):
-    """The FE stiffness of a state's tangent (secant-corrected towards ``reference`` when
-    given, :func:`secant_corrected`); refuses a tangent that was never formed."""
-    if not state.tangent_formed:
-        raise RuntimeError("Newton: assembling a stiffness from a tangent that was not "
-                           "formed (an evaluation with tangent=False)")
-    tangent = state.tangent
-    if reference is not None:
-        tangent = secant_corrected(tangent, state.strain, state.stress, reference.strain,
-                                   reference.stress)
-    return problem.assembler.stiffness(tangent)
-
-
-@dataclass
 class NewtonResult:
     reason: Reason
     state: State  # the last evaluated iterate (the solution if converged)
@@ -421,6 +291,205 @@ def linear_solve(K, rhs, x, dofs):
     return x_full if np.all(np.isfinite(x_full)) else None
 
 
+def stop_test(o: NewtonOptions, state: State, r_k: float, merits: list, k: int,
+              imposed: bool, previous_step: float, free) -> Reason:
+    """Why Newton stops at iterate k with merit ``r_k`` (``merits``: those of the iterates
+    with u_D imposed, this one's last when ``imposed``), or ITERATING (the module
+    docstring's tests, in its order)."""
+    w = o.stagnation_iterations
+    if np.any(state.status != 0):
+        return Reason.DIVERGED_MATERIAL_FAILURE
+    if not state.finite:
+        return Reason.DIVERGED_NAN
+    if imposed:
+        ref = state.reference_norm
+        if r_k <= o.atol:
+            return Reason.CONVERGED_ATOL
+        if r_k <= o.rtol * ref:
+            return Reason.CONVERGED_RTOL
+        if o.stress_tol > 0 and state.stress_residual <= o.stress_tol:
+            return Reason.CONVERGED_STRESS
+        if k >= 2 and previous_step <= o.stol * np.linalg.norm(state.u[free]) \
+                and r_k <= o.stol_rtol * ref:
+            return Reason.CONVERGED_STOL
+        if w and len(merits) > w and \
+                min(merits[-w:]) > STAGNATION_DECREASE * min(merits[:-w]):
+            return Reason.DIVERGED_STAGNATION
+        if o.rate_window and _stopped_converging(merits, o.rate_window, o.rate_stop):
+            return Reason.DIVERGED_RATE
+        if o.divergence_factor and r_k > o.divergence_factor * merits[0]:
+            return Reason.DIVERGED_DTOL
+    return Reason.DIVERGED_MAX_IT if k == o.max_iterations else Reason.ITERATING
+
+
+class _Solve:
+    """One call of :meth:`NewtonSolver.solve`: the iterates, their rows and candidates."""
+
+    def __init__(self, solver, nl, u_start, u_D, on_iteration):
+        self.options = solver.options
+        self.line_search = solver.line_search
+        self.nl = nl
+        self.problem = nl.problem
+        self.u_ref = np.array(u_start, dtype=np.float64)
+        self.u_D = u_D
+        self.on_iteration = on_iteration
+        self.e0, self.t0 = nl.evaluations, nl.tangents
+        self.history: list = []
+        self.merits: list = []
+        self.trail: list = []
+        self.best = None
+        self.anderson = Anderson(self.options.anderson) if self.options.anderson else None
+        self.stiffness = None  # the last assembled stiffness, reused between formings
+        self.state = self.start_state = self.previous_state = None
+        self.t_material = 0.0
+
+    def candidate(self, s):
+        """Every evaluated state with u_D imposed, a finite response and every status 0
+        is a candidate for ``best`` and ``trail``."""
+        if s.finite and np.all(s.status == 0):
+            self.trail.append((s.u, s.residual_norm))
+            if self.best is None or s.residual_norm < self.best.residual_norm:
+                self.best = s
+
+    def evaluate(self, u, candidate=True):
+        s = self.nl.evaluate(u)
+        if candidate:
+            self.candidate(s)
+        return s
+
+    def first_iterate(self, guess):
+        """The start (``u_start`` with the tangent predictor, or the guess); whether u_D
+        is already imposed."""
+        dofs = self.problem.dirichlet_dofs
+        if guess is None or self.options.secant == "increment":
+            self.start_state = self.evaluate(self.u_ref.copy(), candidate=False)
+        state = None
+        if guess is not None:
+            guess = np.array(guess, dtype=np.float64)
+            if guess.shape != self.u_ref.shape or not np.array_equal(guess[dofs], self.u_D):
+                raise ValueError("guess must be a (n_dofs,) displacement with u_D imposed")
+            state = self.evaluate(guess, candidate=False)
+            if not (state.finite and np.all(state.status == 0)):
+                # the extrapolation left the material's range: the tangent predictor instead,
+                # from u_start evaluated again (the material's last evaluation must be it)
+                state = None
+                self.start_state = self.evaluate(self.u_ref.copy(), candidate=False)
+        self.state = state if state is not None else self.start_state
+        self.t_material = self.state.t_material
+        self.du_D = self.u_D - self.state.u[dofs]
+        return not np.any(self.du_D)
+
+    def test(self, k, imposed, previous_step) -> Reason:
+        """The reason to stop at iterate k (ITERATING: go on)."""
+        r_k = self.nl.merit(self.state)
+        if imposed:
+            self.merits.append(r_k)
+        return stop_test(self.options, self.state, r_k, self.merits, k, imposed,
+                         previous_step, self.problem.free_dofs)
+
+    def row(self, k, inc, t_solve, formed=False):
+        state = self.state
+        rec = {"iteration": k, "residual_norm": state.residual_norm,
+               "relative_residual": state.residual_norm / state.reference_norm
+               if state.reference_norm > 0 else np.nan,
+               "stress_residual": state.stress_residual,
+               "increment_norm": inc, "t_material": self.t_material,
+               "t_assembly_solve": t_solve, "tangent_formed": bool(formed)}
+        if self.nl.regularization is not None:
+            rec["regularized_residual_norm"] = self.nl.merit(state)
+        self.history.append(rec)
+        if self.on_iteration is not None:
+            self.on_iteration(rec)
+
+    def correction(self, k, imposed):
+        """``(δu or a failure Reason, formed, seconds)`` at iterate k: the tangent formed
+        where due, the (reused) stiffness solved, Anderson-mixed once u_D is imposed."""
+        every, state = self.options.tangent_every, self.state
+        formed = self.stiffness is None or (every > 0 and k % every == 0)
+        if formed:
+            self.t_material += self.nl.form_tangent(state)
+            if np.any(state.status != 0):
+                return Reason.DIVERGED_MATERIAL_FAILURE, formed, 0.0
+            if not state.finite:
+                return Reason.DIVERGED_NAN, formed, 0.0
+        t0 = time.perf_counter()
+        if formed:
+            secant = self.options.secant
+            reference = self.start_state if secant == "increment" else \
+                self.previous_state if secant == "iterate" else None
+            self.stiffness = self.nl.jacobian(state, reference)
+        dofs = self.problem.dirichlet_dofs
+        x = np.zeros(self.problem.assembler.n_dofs)
+        x[dofs] = self.du_D if not imposed else 0.0
+        du = linear_solve(self.stiffness, -self.nl.residual(state), x, dofs)
+        if du is None:
+            return Reason.DIVERGED_LINEAR_SOLVE, formed, time.perf_counter() - t0
+        if self.anderson is not None and imposed:  # not the correction imposing u_D
+            free = self.problem.free_dofs
+            du[free] = self.anderson.correction(state.u[free], du[free])
+        return du, formed, time.perf_counter() - t0
+
+    def finish(self, reason, k):
+        return NewtonResult(reason, self.state, k, self.history, self.best, self.trail,
+                            self.nl.evaluations - self.e0, self.nl.tangents - self.t0,
+                            list(self.merits))
+
+    def run(self, guess) -> NewtonResult:
+        imposed = self.first_iterate(guess)
+        if imposed:
+            self.candidate(self.state)
+        previous_step = np.inf
+        for k in range(self.options.max_iterations + 1):
+            reason = self.test(k, imposed, previous_step)
+            if reason != Reason.ITERATING:
+                self.row(k, np.nan, 0.0)
+                return self.finish(reason, k)
+            du, formed, t_solve = self.correction(k, imposed)
+            if isinstance(du, Reason):
+                self.row(k, np.nan, t_solve, formed)
+                return self.finish(du, k)
+            step_norm = float(np.linalg.norm(du))
+            self.row(k, step_norm, t_solve, formed)
+            search = self.line_search if imposed else FULL_STEP
+            t_trials = [0.0]
+
+            def trial_at(u):
+                s = self.evaluate(u)
+                t_trials[0] += s.t_material
+                return s
+            trial, alpha, ok = search.search(trial_at, self.state, du, self.nl.merit,
+                                             self.nl.merit(self.state))
+            self.t_material = t_trials[0]
+            if not ok:
+                self.state = trial
+                self.row(k + 1, np.nan, 0.0)
+                return self.finish(Reason.DIVERGED_LINE_SEARCH, k + 1)
+            self.previous_state, self.state = self.state, trial
+            previous_step = step_norm * alpha
+            imposed = True
+        raise AssertionError("unreachable")  # pragma: no cover
+
+
+class NewtonSolver:
+    """Newton–Raphson for one load increment on a :class:`fem.problem.NonlinearProblem`
+    (the module docstring): ``options`` its tolerances and tests, ``line_search`` an
+    object of :mod:`fem.linesearch` (by default from ``options.line_search``), applied to
+    every correction after the one that imposes u_D."""
+
+    def __init__(self, options: NewtonOptions = NewtonOptions(), line_search=None):
+        self.options = options
+        if line_search is None:
+            line_search = Backtracking(options.line_search_max_halvings) \
+                if options.line_search else FULL_STEP
+        self.line_search = line_search
+
+    def solve(self, nl: NonlinearProblem, u_start: np.ndarray, load: float,
+              on_iteration: Callable[[dict], None] | None = None,
+              guess: np.ndarray | None = None) -> NewtonResult:
+        """Solve ``nl.residual = 0`` with ``u_D = dirichlet_values(load)`` from
+        ``u_start`` (see :func:`newton_solve`)."""
+        u_D = nl.problem.dirichlet_values(load)
+        return _Solve(self, nl, u_start, u_D, on_iteration).run(guess)
 
 
 def newton_solve(problem, material, u_start: np.ndarray, load: float,
@@ -441,9 +510,9 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
     row); with ``viscous``, also ``regularized_residual_norm`` [N/m].
 
     ``viscous``: None, or a sparse (n_dofs, n_dofs) matrix η K0 [N/m²] (see the module
-    docstring). Candidates for ``best`` and ``trail``: every evaluated state (line-search
-    trials included) whose prescribed displacements are imposed and whose response is
-    finite with every status 0.
+    docstring; :class:`fem.acceleration.Viscous` around ``u_start``). Candidates for
+    ``best`` and ``trail``: every evaluated state (line-search trials included) whose
+    prescribed displacements are imposed and whose response is finite with every status 0.
 
     ``guess``: None, or a first iterate (n_dofs,) with the prescribed displacements
     ``u_D`` already imposed (the step controller's extrapolation of the path,
@@ -451,167 +520,7 @@ def newton_solve(problem, material, u_start: np.ndarray, load: float,
     of at ``u_start`` with the tangent predictor. A guess whose response is not finite, or
     has a failed Gauss point, is dropped for the tangent predictor (one more evaluation).
     """
-    dofs = problem.dirichlet_dofs
-    free = problem.free_dofs
-    u_D = problem.dirichlet_values(load)
-    u_ref = np.array(u_start, dtype=np.float64)
-    evaluations = 0
-    start_state = state = None
-    if guess is None or options.secant == "increment":
-        start_state = evaluate_state(problem, material, u_ref.copy(), tangent=False)
-        evaluations += 1
-    if guess is not None:
-        guess = np.array(guess, dtype=np.float64)
-        if guess.shape != u_ref.shape or not np.array_equal(guess[dofs], u_D):
-            raise ValueError("guess must be a (n_dofs,) displacement with u_D imposed")
-        state = evaluate_state(problem, material, guess, tangent=False)
-        evaluations += 1
-        if not (state.finite and np.all(state.status == 0)):
-            # the extrapolation left the material's range: the tangent predictor instead,
-            # from u_start evaluated again (the material's last evaluation must be it)
-            state = None
-            start_state = evaluate_state(problem, material, u_ref.copy(), tangent=False)
-            evaluations += 1
-    if state is None:
-        state = start_state
-    previous_state = None  # the references of options.secant: start_state, previous_state
-    tangents = 0
-    stiffness = None  # the last assembled (regularised) stiffness, reused between formings
-    every = options.tangent_every
-    anderson = _Anderson(options.anderson) if options.anderson else None
-    history: list[dict] = []
-    du_D = u_D - state.u[dofs]
-    prescribed_done = not np.any(du_D)
-    t_material = state.t_material
-    previous_step = np.inf
-    best: list = [None]
-    trail: list = []
-    merits: list = []
-
-    def solved_residual(s):
-        """The residual Newton drives to zero (n_dofs,): R, plus the viscous force."""
-        r = s.internal_force - problem.external_force
-        return r if viscous is None else r + viscous @ (s.u - u_ref)
-
-    def merit(s) -> float:
-        if viscous is None:
-            return s.residual_norm
-        return float(np.linalg.norm(solved_residual(s)[free]))
-
-    def candidate(s):
-        if s.finite and np.all(s.status == 0):
-            trail.append((s.u, s.residual_norm))
-            if best[0] is None or s.residual_norm < best[0].residual_norm:
-                best[0] = s
-
-    def finish(reason, k):
-        return NewtonResult(reason, state, k, history, best[0], trail, evaluations, tangents,
-                            list(merits))
-
-    def row(k, inc, t_solve, formed=False):
-        rec = {"iteration": k, "residual_norm": state.residual_norm,
-               "relative_residual": state.residual_norm / state.reference_norm
-               if state.reference_norm > 0 else np.nan,
-               "stress_residual": state.stress_residual,
-               "increment_norm": inc, "t_material": t_material, "t_assembly_solve": t_solve,
-               "tangent_formed": bool(formed)}
-        if viscous is not None:
-            rec["regularized_residual_norm"] = merit(state)
-        history.append(rec)
-        if on_iteration is not None:
-            on_iteration(rec)
-
-    if prescribed_done:
-        candidate(state)
-    for k in range(options.max_iterations + 1):
-        reason = Reason.ITERATING
-        r_k = merit(state)
-        if prescribed_done:
-            merits.append(r_k)
-        w = options.stagnation_iterations
-        rw = options.rate_window
-        if np.any(state.status != 0):
-            reason = Reason.DIVERGED_MATERIAL_FAILURE
-        elif not state.finite:
-            reason = Reason.DIVERGED_NAN
-        elif prescribed_done:
-            if r_k <= options.atol:
-                reason = Reason.CONVERGED_ATOL
-            elif r_k <= options.rtol * state.reference_norm:
-                reason = Reason.CONVERGED_RTOL
-            elif options.stress_tol > 0 and state.stress_residual <= options.stress_tol:
-                reason = Reason.CONVERGED_STRESS
-            elif k >= 2 and previous_step <= options.stol * np.linalg.norm(state.u[free]) \
-                    and r_k <= options.stol_rtol * state.reference_norm:
-                reason = Reason.CONVERGED_STOL
-            elif w and len(merits) > w and \
-                    min(merits[-w:]) > STAGNATION_DECREASE * min(merits[:-w]):
-                reason = Reason.DIVERGED_STAGNATION
-            elif rw and _stopped_converging(merits, rw, options.rate_stop):
-                reason = Reason.DIVERGED_RATE
-            elif options.divergence_factor and r_k > options.divergence_factor * merits[0]:
-                reason = Reason.DIVERGED_DTOL
-        if reason == Reason.ITERATING and k == options.max_iterations:
-            reason = Reason.DIVERGED_MAX_IT
-        if reason != Reason.ITERATING:
-            row(k, np.nan, 0.0)
-            return finish(reason, k)
-
-        formed = stiffness is None or (every > 0 and k % every == 0)
-        if formed:
-            t_material += form_tangent(material, state)  # `state` is the last evaluation
-            tangents += 1
-            reason = Reason.DIVERGED_MATERIAL_FAILURE if np.any(state.status != 0) else \
-                Reason.DIVERGED_NAN if not state.finite else Reason.ITERATING
-            if reason != Reason.ITERATING:
-                row(k, np.nan, 0.0, formed)
-                return finish(reason, k)
-        t0 = time.perf_counter()
-        rhs = -(state.internal_force - problem.external_force)
-        if formed:
-            reference = start_state if options.secant == "increment" else \
-                previous_state if options.secant == "iterate" else None
-            stiffness = _stiffness(problem, state, reference)
-            if viscous is not None:
-                stiffness = stiffness + viscous
-        if viscous is not None:
-            rhs = -solved_residual(state)
-        x = np.zeros(problem.assembler.n_dofs)
-        x[dofs] = du_D if not prescribed_done else 0.0
-        du = linear_solve(stiffness, rhs, x, dofs)
-        t_solve = time.perf_counter() - t0
-        if du is None:
-            row(k, np.nan, t_solve, formed)
-            return finish(Reason.DIVERGED_LINEAR_SOLVE, k)
-        if anderson is not None and prescribed_done:  # not the correction imposing u_D
-            du[free] = anderson.correction(state.u[free], du[free])
-        step_norm = float(np.linalg.norm(du))
-        row(k, step_norm, t_solve, formed)
-
-        trial = evaluate_state(problem, material, state.u + du, tangent=False)
-        evaluations += 1
-        candidate(trial)
-        t_material = trial.t_material
-        if options.line_search and prescribed_done:
-            alpha, accepted = 1.0, False
-            for halving in range(options.line_search_max_halvings + 1):
-                if trial.finite and np.all(trial.status == 0) and \
-                        merit(trial) < (1.0 - 1e-4 * alpha) * r_k:
-                    accepted = True
-                    break
-                if halving == options.line_search_max_halvings:
-                    break
-                alpha *= 0.5
-                trial = evaluate_state(problem, material, state.u + alpha * du, tangent=False)
-                evaluations += 1
-                candidate(trial)
-                t_material += trial.t_material
-            if not accepted:
-                state = trial
-                row(k + 1, np.nan, 0.0)
-                return finish(Reason.DIVERGED_LINE_SEARCH, k + 1)
-            step_norm *= alpha
-        previous_state, state = state, trial
-        previous_step = step_norm
-        prescribed_done = True
-    raise AssertionError("unreachable")  # pragma: no cover
+    regularization = None if viscous is None else \
+        Viscous(viscous, np.array(u_start, dtype=np.float64))
+    nl = NonlinearProblem(problem, material, regularization)
+    return NewtonSolver(options).solve(nl, u_start, load, on_iteration, guess)

@@ -4,6 +4,10 @@ A :class:`Problem` is data: the assembler, the constrained DOFs with their presc
 values ``u_D = load · dirichlet_rate`` (plus ``dirichlet_base``), a dead external force
 vector and the DOFs whose reaction is reported. ``load`` is the scalar the step controller
 advances; for the biaxial specimen it is the axial strain (top displacement / height).
+
+A :class:`NonlinearProblem` is a problem with its material points: the residual ``R(u)``
+and its stiffness ``K(u)`` that Newton (:mod:`fem.newton`) solves, DOLFINx
+``NonlinearProblem`` style.
 """
 from __future__ import annotations
 
@@ -15,8 +19,9 @@ from skfem.helpers import dot
 
 from fem.assembly import Assembler
 from fem.mesh import make_basis
+from fem.state import State, assemble_stiffness, evaluate_state, form_tangent
 
-__all__ = ["Problem", "biaxial_problem", "PLATENS"]
+__all__ = ["Problem", "NonlinearProblem", "biaxial_problem", "PLATENS"]
 
 PLATENS = ("smooth", "rough")
 
@@ -82,6 +87,49 @@ class Problem:
     def reaction(self, internal_force: np.ndarray) -> float:
         """Σ (f_int − f_ext) over ``reaction_dofs`` [N/m]: the force the support exerts."""
         return float(np.sum((internal_force - self.external_force)[self.reaction_dofs]))
+
+
+class NonlinearProblem:
+    """``R(u)`` and ``K(u)`` of ``problem`` with ``material`` (DOLFINx ``NonlinearProblem``
+    style). :meth:`evaluate` is F: the material at ``u``, residual only for a material that
+    forms its tangent later (:mod:`fem.material`), as a :class:`fem.state.State`;
+    :meth:`residual` the vector Newton drives to zero (n_dofs,) [N/m] and :meth:`merit` its
+    norm on the free DOFs; :meth:`jacobian` the stiffness of a state whose tangent
+    :meth:`form_tangent` formed. ``regularization``: None, or a term with ``force(u)``
+    [N/m] and ``matrix`` added to R and K (:class:`fem.acceleration.Viscous`); the states
+    keep the true out-of-balance force. ``evaluations`` and ``tangents`` count the
+    material evaluations and tangent formings asked of it."""
+
+    def __init__(self, problem: Problem, material, regularization=None):
+        self.problem = problem
+        self.material = material
+        self.regularization = regularization
+        self.evaluations = 0
+        self.tangents = 0
+
+    def evaluate(self, u: np.ndarray) -> State:
+        self.evaluations += 1
+        return evaluate_state(self.problem, self.material, u, tangent=False)
+
+    def residual(self, state: State) -> np.ndarray:
+        r = state.internal_force - self.problem.external_force
+        return r if self.regularization is None else r + self.regularization.force(state.u)
+
+    def merit(self, state: State) -> float:
+        if self.regularization is None:
+            return state.residual_norm
+        return float(np.linalg.norm(self.residual(state)[self.problem.free_dofs]))
+
+    def form_tangent(self, state: State) -> float:
+        """Form the tangent of ``state`` (the material's last evaluation); seconds."""
+        self.tangents += 1
+        return form_tangent(self.material, state)
+
+    def jacobian(self, state: State, reference: State | None = None):
+        """The stiffness of ``state``'s formed tangent (secant-corrected towards
+        ``reference`` when given), plus the regularization's matrix."""
+        K = assemble_stiffness(self.problem, state, reference)
+        return K if self.regularization is None else K + self.regularization.matrix
 
 
 def _pressure_force(basis, mesh, boundaries, pressure: float) -> np.ndarray:

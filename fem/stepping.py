@@ -34,38 +34,11 @@ refused up front; a converged solve whose displacement is not finite is treated 
 ``DIVERGED_NAN`` and cut, so a NaN never reaches a committed state.
 
 Strategies (``StepOptions.strategy``) for a response that makes convergence impossible
-(DEM REVs near their peak; :class:`fem.materials.StaircaseSoftening`). None of them hides
-anything: a step committed without convergence gets its own reason, and every record
+(DEM REVs near their peak): classes of :mod:`fem.strategies` chosen by name, whose rules
+that module states ("strict", the default, commits converged attempts only). None of them
+hides anything: a step committed without convergence gets its own reason, and every record
 carries the true out-of-balance force of its committed state against the *total* external
 and reaction forces (``residual_norm``, ``relative_residual``).
-
-- ``"strict"`` (default): only converged attempts are committed (the behaviour above).
-- ``"certified"``: as strict, except that a step may be committed unconverged, as
-  ACCEPTED_CERTIFIED, when all of these hold: it was cut at least once (or is at the
-  minimum increment) and its increment is ≤ :attr:`StepOptions.acceptance_increment`
-  (a quarter of ``max_increment`` unless ``accept_max_increment`` is smaller); that
-  attempt ran its whole Newton budget (the rate test does not stop it) and the rate
-  test says its residual had stopped falling at the end; its best iterate is repeatable
-  (evaluated twice more, the same out-of-balance force); and a jump located by per-point
-  bisection of the region Newton explored explains its residual (:func:`_certify`). The
-  certificate's figures (``certificate``, ``jump_stress`` and ``repeat_stress`` [Pa],
-  ``bracket_strain``, ``certificate_evaluations``) are in steps.csv and attempts.csv.
-- ``"floor"``: when Newton stops on DIVERGED_MAX_IT, DIVERGED_STAGNATION or
-  DIVERGED_LINE_SEARCH, its best iterate (lowest ‖R_free‖) is committed as
-  ACCEPTED_AT_FLOOR iff its relative residual ≤ ``accept_cap`` and its residual ≤ a floor
-  measured at that step by probes (:func:`fem.floor.measure_floor`, ``floor_probes``
-  evaluations, ``floor_factor``); otherwise the attempt is cut as in strict mode.
-  With ``accept_max_increment`` < inf, a stalled attempt at a larger increment is cut
-  first (as in strict mode) and acceptance is considered only once the increment is at
-  most that value.
-- ``"carry"``: as ``"floor"`` with the cap only, no floor (ACCEPTED_CARRIED): the
-  out-of-balance force of the committed state is carried into the next step, whose
-  residual is again computed against total forces, so it is corrected there.
-- ``"viscous"``: every solve adds ``η K0 (u − u_n)`` to the residual and ``η K0`` to the
-  tangent (η = ``viscosity``, K0 assembled from ``material.initial_tangent()``, u_n the
-  committed displacement); a converged attempt is committed as ACCEPTED_REGULARIZED if its
-  true relative residual (the viscous force left out of balance) is ≤ ``accept_cap``, and
-  is otherwise refused as DIVERGED_ABOVE_CAP and cut.
 
 Predictor (``StepOptions.predictor``): ``"tangent"`` (default) starts every attempt at the
 committed state and imposes the prescribed increment through its tangent;
@@ -94,26 +67,20 @@ committed state's). :func:`step_summary` counts them.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from fem.floor import measure_floor
-from fem.newton import (NewtonOptions, Reason, _stopped_converging, evaluate_state,
-                        form_tangent, material_response, newton_solve)
+from fem.newton import NewtonOptions, Reason
+from fem.state import evaluate_state, form_tangent
+from fem.strategies import (NO_CERTIFICATE, STRATEGY_CLASSES, Attempt, StepReason, Verdict,
+                            make_strategy)
 
 __all__ = ["LoadProgram", "StepOptions", "RunResult", "run_steps", "controller_state",
-           "step_summary", "material_failure", "STRATEGIES"]
+           "step_summary", "material_failure", "STRATEGIES", "StepReason"]
 
-STRATEGIES = ("strict", "certified", "floor", "carry", "viscous")
+STRATEGIES = tuple(STRATEGY_CLASSES)
 PREDICTORS = ("tangent", "extrapolate")
-# Newton stops after which "certified", "floor" and "carry" may accept the best iterate
-ACCEPTABLE = (Reason.DIVERGED_MAX_IT, Reason.DIVERGED_STAGNATION, Reason.DIVERGED_LINE_SEARCH,
-              Reason.DIVERGED_RATE)
-REPEAT_TOL = 1e-9  # certified: re-evaluating the best iterate moves its residual by ≤ this × it
-CERTIFICATE_TRAIL = 8  # certified: the bracket goes to the farthest of this many last iterates
-BISECTIONS = 10  # certified: at most this many halvings of each point's bracket ...
-JUMP_PERSISTS = 0.8  # ... ended once the located change falls by less than this factor
 
 
 @dataclass(frozen=True)
@@ -240,7 +207,7 @@ class StepOptions:
 @dataclass
 class RunResult:
     completed: bool  # the whole program was traversed
-    reason: Reason  # the reason of the last Newton solve
+    reason: StepReason  # the reason of the last attempt (or of the last committed step)
     message: str
     u: np.ndarray  # committed displacement [m]
     steps: list = field(default_factory=list)  # committed step records (step 0 = initial)
@@ -303,13 +270,9 @@ def _floor_columns(floor, floor_evaluations: int, material_evaluations: int,
             "tangent_formations": int(tangent_formations)}
 
 
-NO_CERTIFICATE = {"certificate": "none", "jump_stress": 0.0, "repeat_stress": 0.0,
-                  "bracket_strain": 0.0, "certificate_evaluations": 0}
-
-
 def _certificate_columns(cert: dict | None, evaluations: int) -> dict:
     """The certificate of the committed (or refused) attempt, and the step's evaluations
-    spent on certificates (:func:`_certify`); finite numbers everywhere."""
+    spent on certificates (:func:`fem.strategies.certify`); finite numbers everywhere."""
     out = dict(NO_CERTIFICATE if cert is None else cert)
     out["certificate_evaluations"] = int(evaluations)
     return out
@@ -321,12 +284,12 @@ def step_summary(records) -> dict:
     ``max_accepted_relative_residual`` (0.0 when none), ``material_evaluations`` and
     ``floor_evaluations`` and ``tangent_formations`` (totals)."""
     steps = [r for r in records if r["step"] > 0]
-    accepted = [r for r in steps if Reason[r["reason"]].accepted]
+    accepted = [r for r in steps if StepReason[r["reason"]].accepted]
     by_reason: dict = {}
     for r in accepted:
         by_reason[r["reason"]] = by_reason.get(r["reason"], 0) + 1
     return {"steps": len(steps),
-            "converged_steps": sum(Reason[r["reason"]].converged for r in steps),
+            "converged_steps": sum(StepReason[r["reason"]].converged for r in steps),
             "accepted_steps": len(accepted), "accepted_by_reason": by_reason,
             "max_accepted_relative_residual":
                 max((float(r["relative_residual"]) for r in accepted), default=0.0),
@@ -339,137 +302,6 @@ def step_summary(records) -> dict:
             "material_evaluations": sum(int(r.get("material_evaluations", 0)) for r in steps),
             "floor_evaluations": sum(int(r.get("floor_evaluations", 0)) for r in steps),
             "tangent_formations": sum(int(r.get("tangent_formations", 0)) for r in steps)}
-
-
-def _accept(problem, material, result, steps: StepOptions):
-    """Decide on the best iterate of a stalled solve (strategies "floor" and "carry").
-
-    Returns ``(reason or None, state to commit, floor or None, probe evaluations, all
-    evaluations)``; on acceptance the material's trial state is that state.
-    """
-    best = result.best
-    if best is None or result.reason not in ACCEPTABLE:
-        return None, None, None, 0, 0
-    relative = best.residual_norm / best.reference_norm if best.reference_norm > 0 else np.inf
-    if not relative <= steps.accept_cap:
-        return None, None, None, 0, 0  # above the cap: no probe can make it acceptable
-    floor, probe_evaluations = None, 0
-    if steps.strategy == "floor":
-        floor = measure_floor(problem, material, best, result.trail, steps.floor_probes,
-                              steps.floor_factor)
-        probe_evaluations = floor.evaluations
-        if not best.residual_norm <= floor.value:
-            return None, None, floor, probe_evaluations, probe_evaluations
-    state, evaluations = best, probe_evaluations
-    if probe_evaluations or best is not result.state:
-        # the trial state to commit (its tangent is formed before the commit)
-        state = evaluate_state(problem, material, best.u, tangent=False)
-        evaluations += 1
-    relative = state.residual_norm / state.reference_norm if state.reference_norm > 0 else np.inf
-    ok = state.finite and np.all(state.status == 0) and relative <= steps.accept_cap and \
-        (floor is None or state.residual_norm <= floor.value)
-    if not ok:
-        return None, None, floor, probe_evaluations, evaluations
-    reason = Reason.ACCEPTED_AT_FLOOR if floor is not None else Reason.ACCEPTED_CARRIED
-    return reason, state, floor, probe_evaluations, evaluations
-
-
-def _evaluate_strain(material, strain: np.ndarray):
-    """The material's stress at a strain field (ngp, 3) that need not be compatible (a
-    bracket per point), residual only; ``(stress, ok)``."""
-    stress, _, status, _, _ = material_response(material, strain, tangent=False)
-    return stress, bool(np.all(np.isfinite(stress)) and np.all(np.asarray(status) == 0))
-
-
-def _certify(problem, material, result, steps: StepOptions, newton: NewtonOptions):
-    """Strategy "certified": decide on the best iterate of a solve that stopped converging.
-
-    Returns ``(reason or None, state to commit, certificate columns, evaluations)``. Only
-    an attempt after a cut, at an increment ≤ ``acceptance_increment``, gets here, and it
-    has run its whole Newton budget (no rate stop); it is refused at once if the rate test
-    (``rate_window``, ``rate_stop``) says its residual was still falling at the end. The
-    evaluations are new ones, none of them one of Newton's residuals:
-
-    - *repeatable*: ``u*`` (the best iterate) is evaluated again, twice in a row and
-      last (it is then the material's trial state, to be committed); both out-of-balance
-      forces must equal the best iterate's to REPEAT_TOL — a response that depends on
-      how often it was called (at least one that alternates with it) is refused;
-    - *a located jump explains the residual*: per Gauss point, the strain segment from
-      ``ε*`` to the strain of the farthest of Newton's last CERTIFICATE_TRAIL iterates
-      (the region Newton explored; a jump it cycles across lies in it) is bisected, up
-      to BISECTIONS times, every point its own segment in one evaluation of the field
-      per bisection, keeping the half over which that point's stress changes more. The
-      located changes ``Δσ_g``, mapped through Bᵀ to nodal forces, have a stress-equivalent norm ``j_k`` [Pa] at bisection k: a
-      smooth or kinked response halves it at every bisection, a jump keeps its whole
-      size, so the bisections stop once ``j_k ≥ JUMP_PERSISTS · j_{k−1}`` (k ≥ 2: what
-      is left is jumps), and ``j = j_k`` is the jump that the response makes within
-      the region; a change that still halves after BISECTIONS is no jump (refused).
-      The step is accepted iff the residual
-      ``s`` [Pa] ≤ ``certify_factor · j``, ``s ≤ accept_stress_cap`` and the relative
-      residual ≤ ``accept_cap``.
-
-    A response that Newton merely approaches slowly, or whose kinks (loading/unloading)
-    it cycles across, has ``j ≪ s`` and is refused (then cut, as in strict mode).
-    """
-    def refused(why, **figures):
-        return None, None, {**NO_CERTIFICATE, "certificate": f"refused-{why}", **figures}
-
-    best = result.best
-    if best is None or result.reason not in ACCEPTABLE:
-        return (*refused("no-best"), 0)
-    if newton.rate_window and not _stopped_converging(result.merits, newton.rate_window,
-                                                      newton.rate_stop):
-        return (*refused("still-converging"), 0)  # the budget ran out, not the progress
-    relative = best.residual_norm / best.reference_norm if best.reference_norm > 0 else np.inf
-    if not (relative <= steps.accept_cap and best.stress_residual <= steps.accept_stress_cap):
-        return (*refused("above-cap"), 0)
-    recent = [u for u, _ in result.trail[-CERTIFICATE_TRAIL:]]
-    gaps = [float(np.linalg.norm(u - best.u)) for u in recent]
-    if not gaps or max(gaps) == 0.0:
-        return (*refused("no-spread"), 0)
-    asm = problem.assembler
-    lo = best.strain.copy()
-    hi = asm.strain(recent[int(np.argmax(gaps))])
-    bracket = float(np.max(np.abs(hi - lo)))
-    s_lo = best.stress.copy()
-    s_hi, ok = _evaluate_strain(material, hi)
-    n = 1
-    located = [problem.stress_residual(asm.internal_force(s_hi - s_lo))]
-    persists = False
-    for level in range(1, BISECTIONS + 1):
-        if not ok:
-            break
-        mid = 0.5 * (lo + hi)
-        s_mid, ok = _evaluate_strain(material, mid)
-        n += 1
-        left = np.sum((s_mid - s_lo) ** 2, axis=1) >= np.sum((s_hi - s_mid) ** 2, axis=1)
-        hi, s_hi = np.where(left[:, None], mid, hi), np.where(left[:, None], s_mid, s_hi)
-        lo, s_lo = np.where(left[:, None], lo, mid), np.where(left[:, None], s_lo, s_mid)
-        located.append(problem.stress_residual(asm.internal_force(s_hi - s_lo)))
-        if level >= 2 and located[-1] >= JUMP_PERSISTS * located[-2]:
-            persists = True  # the change no longer halves with the segment: a jump
-            break
-    figures = {"bracket_strain": bracket}
-    if not ok:
-        return (*refused("bracket-failed", **figures), n)
-    # twice in a row: a response that alternates with the call count differs in one of them
-    twice = [evaluate_state(problem, material, best.u, tangent=False) for _ in range(2)]
-    again = twice[-1]
-    n += 2
-    if not all(a.finite and np.all(a.status == 0) for a in twice):
-        return (*refused("bracket-failed", **figures), n)
-    free = problem.free_dofs
-    drift = max(float(np.linalg.norm((a.internal_force - best.internal_force)[free]))
-                for a in twice)
-    figures["repeat_stress"] = again.stress_residual
-    if not drift <= REPEAT_TOL * max(best.residual_norm, 1e-300):
-        return (*refused("not-repeatable", **figures), n)
-    jump = located[-1]
-    figures["jump_stress"] = jump
-    if not (persists and again.stress_residual <= steps.certify_factor * jump):
-        return (*refused("no-jump", **figures), n)
-    cert = {**NO_CERTIFICATE, "certificate": "located-jump", **figures}
-    return Reason.ACCEPTED_CERTIFIED, again, cert, n
 
 
 def calm_steps(records, increment: float, limit: int) -> int:
@@ -488,13 +320,13 @@ def calm_steps(records, increment: float, limit: int) -> int:
     return n
 
 
-def controller_state(step: int, t: float, increment: float, reason: Reason, u, records,
+def controller_state(step: int, t: float, increment: float, reason, u, records,
                      u_previous=None) -> dict:
     """The step controller between two steps: all :func:`run_steps` needs to continue
     (``u_previous``: the committed displacement of the step before, which the
     extrapolating predictor needs; None before step 2)."""
     return {"step": int(step), "time": float(t), "increment": float(increment),
-            "reason": Reason(reason).name, "u": np.array(u, dtype=np.float64),
+            "reason": StepReason(int(reason)).name, "u": np.array(u, dtype=np.float64),
             "records": [dict(r) for r in records],
             "u_previous": None if u_previous is None else np.array(u_previous,
                                                                    dtype=np.float64)}
@@ -515,6 +347,198 @@ def _extrapolated(problem, program: LoadProgram, u, u_previous, t: float, t_prev
     return guess if np.all(np.isfinite(guess)) else None
 
 
+@dataclass
+class _Run:
+    """The step controller between two steps (what :func:`controller_state` saves)."""
+    u: np.ndarray
+    records: list
+    t: float
+    increment: float
+    step: int
+    reason: StepReason
+    u_previous: np.ndarray | None
+
+
+@dataclass
+class _Step:
+    """The attempts of one step so far, and the one taken."""
+    cuts: int = 0
+    attempt: int = 0
+    evaluations: int = 0
+    probe_evaluations: int = 0
+    tangents: int = 0
+    certificate_evaluations: int = 0
+    verdict: Verdict | None = None
+    result: object = None
+    dt: float = 0.0
+    try_inc: float = 0.0
+    wall: float = 0.0
+
+    def columns(self) -> dict:
+        v = self.verdict
+        return {**_floor_columns(v.floor, self.probe_evaluations, self.evaluations,
+                                 self.tangents),
+                **_certificate_columns(v.certificate, self.certificate_evaluations)}
+
+
+def _time(run: _Run, taken: _Step) -> float:
+    """The pseudo-time of the state an attempt would commit."""
+    time_ = taken.verdict.time
+    return run.t + taken.dt if time_ is None else time_
+
+
+def _begin(problem, material, program, observers, start, initial_increment) -> _Run:
+    """Step 0 evaluated and reported, or the controller state ``start`` checked."""
+    if start is None:
+        u = np.zeros(problem.assembler.n_dofs)
+        u[problem.dirichlet_dofs] = problem.dirichlet_values(program.start)
+        t0 = time.perf_counter()
+        state0 = evaluate_state(problem, material, u, tangent=False)  # never committed
+        rec0 = _step_record(problem, 0, 0.0, program.start, state0, 0, 0, "INITIAL",
+                            time.perf_counter() - t0)
+        rec0["relative_residual"] = _relative(state0)
+        rec0.update(_floor_columns(None, 0, 1))
+        rec0.update(_certificate_columns(None, 0))
+        _notify(observers, "on_step", rec0, state0)
+        return _Run(u, [rec0], 0.0, initial_increment, 0, StepReason.CONVERGED_ATOL, None)
+    u = np.array(start["u"], dtype=np.float64)
+    if u.shape != (problem.assembler.n_dofs,) or not np.all(np.isfinite(u)):
+        raise ValueError(f"start: u must be finite with shape ({problem.assembler.n_dofs},)")
+    records = [dict(r) for r in start["records"]]
+    run = _Run(u, records, float(start["time"]), float(start["increment"]),
+               int(start["step"]), StepReason[start["reason"]], None)
+    if len(records) != run.step + 1:
+        raise ValueError(f"start: {len(records)} records for step {run.step}")
+    u_previous = start.get("u_previous")
+    if u_previous is not None:
+        u_previous = np.array(u_previous, dtype=np.float64)
+        if u_previous.shape != u.shape or not np.all(np.isfinite(u_previous)):
+            raise ValueError(f"start: u_previous must be finite with shape {u.shape}")
+    run.u_previous = u_previous
+    return run
+
+
+def _attempt(problem, material, program, steps, strategy, observers, run: _Run,
+             taken: _Step, try_inc: float, tiny: float):
+    """One attempt of step ``run.step`` at ``try_inc``: solved and judged by the strategy,
+    the committed state's tangent formed, reported to ``on_attempt``. Returns whether it
+    commits and the material's step factor."""
+    taken.attempt += 1
+    knot = program.next_knot(run.t)
+    dt = knot - run.t if try_inc >= knot - run.t - tiny else try_inc
+    load = program.load(run.t + dt)
+    step, number = run.step, taken.attempt
+
+    def on_iteration(row, _t=run.t + dt, _l=load):
+        _notify(observers, "on_iteration",
+                {"step": step, "attempt": number, "time": _t, "load": _l, **row})
+
+    guess = None
+    if steps.predictor == "extrapolate" and step >= 2:
+        guess = _extrapolated(problem, program, run.u, run.u_previous, run.t,
+                              float(run.records[-2]["time"]), dt, load)
+    attempt = Attempt(step, number, run.t, dt, load, try_inc, taken.cuts, run.u, run.records)
+    result = strategy.solve(problem, material, attempt, on_iteration, guess)
+    taken.evaluations += result.evaluations
+    taken.tangents += result.tangents
+    if result.converged and not np.all(np.isfinite(result.state.u)):
+        result.reason = Reason.DIVERGED_NAN  # never commit a non-finite state
+    verdict = strategy.judge(problem, material, result, attempt)
+    taken.probe_evaluations += verdict.probe_evaluations
+    taken.certificate_evaluations += verdict.certificate_evaluations
+    taken.evaluations += verdict.evaluations
+    taken.verdict, taken.result, taken.dt = verdict, result, dt
+    state = verdict.state
+    factor = float(getattr(material, "suggested_step_factor", 1.0))
+    retry_smaller = verdict.reason.committed and factor < 1.0 and \
+        dt > steps.min_increment * (1 + 1e-9)
+    if verdict.reason.committed and not retry_smaller and not state.tangent_formed:
+        form_tangent(material, state)  # the next step's first iterate needs it
+        taken.tangents += 1
+        if np.any(state.status != 0):
+            verdict.reason = StepReason.DIVERGED_MATERIAL_FAILURE
+        elif not state.finite:
+            verdict.reason = StepReason.DIVERGED_NAN
+    commits = bool(verdict.reason.committed and not retry_smaller)
+    failure = material_failure(material, state) \
+        if verdict.reason == StepReason.DIVERGED_MATERIAL_FAILURE else ""
+    _notify(observers, "on_attempt",
+            {"step": step, "attempt": number, "time": _time(run, taken), "load": verdict.load,
+             "increment": dt if verdict.time is None else abs(verdict.time - run.t), "iterations": result.iterations, "reason": verdict.reason.name,
+             "material_step_factor": factor, "committed": commits,
+             "relative_residual": _relative(state), "stress_residual": state.stress_residual,
+             "failure": failure, **taken.columns()})
+    return commits, retry_smaller, factor, failure
+
+
+def _take_step(problem, material, program, steps, strategy, observers, run: _Run,
+               tiny: float):
+    """The attempts of the next step until one commits (a :class:`_Step`), cutting on a
+    refusal; a :class:`RunResult` when it fails at the minimum increment."""
+    taken = _Step()
+    t_step = time.perf_counter()
+    try_inc = min(run.increment, steps.max_increment)
+    while True:
+        commits, retry_smaller, factor, failure = _attempt(
+            problem, material, program, steps, strategy, observers, run, taken, try_inc, tiny)
+        if commits:
+            break
+        taken.cuts += 1
+        dt = taken.dt
+        if retry_smaller:
+            try_inc = max(dt * max(factor, 1e-3), steps.min_increment)
+            continue
+        if dt <= steps.min_increment * (1 + 1e-9):
+            why = f" ({failure})" if failure else ""
+            reason = taken.verdict.reason
+            msg = (f"stopped: Newton {reason.name}{why} at the minimum increment "
+                   f"{steps.min_increment:.3g} (step {run.step}, from {_where(program, run.t)}, "
+                   f"towards {taken.verdict.load:.6g}); {len(run.records) - 1} steps committed")
+            return RunResult(False, reason, msg, run.u, run.records,
+                             failed_step_evaluations=taken.evaluations)
+        try_inc = max(dt * steps.cut_factor, steps.min_increment)
+    taken.try_inc = try_inc
+    taken.wall = time.perf_counter() - t_step
+    return taken
+
+
+def _commit(problem, material, steps, strategy, observers, run: _Run, taken: _Step,
+            span: float) -> None:
+    """Commit the step taken, record it, and set the next nominal increment."""
+    verdict = taken.verdict
+    material.commit()
+    run.u_previous, run.u = run.u, verdict.state.u.copy()
+    run.t = _time(run, taken)
+    run.reason = verdict.reason
+    rec = _step_record(problem, run.step, run.t, verdict.load, verdict.state,
+                       taken.result.iterations, taken.cuts, verdict.reason.name, taken.wall)
+    rec["relative_residual"] = _relative(verdict.state)
+    rec.update(taken.columns())
+    run.records.append(rec)
+    _notify(observers, "on_step", rec, verdict.state)
+    increment = taken.try_inc  # the nominal increment, not one clipped at a target
+    stalled = verdict.reason in strategy.stalls
+    easy = taken.result.iterations <= steps.easy_iterations and taken.cuts == 0 \
+        and not stalled
+    if easy or (steps.grow_after and increment < steps.max_increment and
+                calm_steps(run.records, increment, steps.grow_after) >= steps.grow_after):
+        increment = min(increment * steps.grow_factor, steps.max_increment, span)
+    run.increment = increment
+
+
+def _ask_to_stop(observers, run: _Run):
+    """The first non-empty answer of the observers' ``on_commit`` (None: go on)."""
+    stop = None
+    if any(getattr(obs, "on_commit", None) is not None for obs in observers):
+        ctrl = controller_state(run.step, run.t, run.increment, run.reason, run.u,
+                                run.records, run.u_previous)
+        for obs in observers:
+            fn = getattr(obs, "on_commit", None)
+            said = fn(ctrl) if fn is not None else None
+            stop = stop or said
+    return stop
+
+
 def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
               newton: NewtonOptions = NewtonOptions(), observers=(),
               start: dict | None = None) -> RunResult:
@@ -523,7 +547,7 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
     ``observers`` may define ``on_iteration(row: dict)`` (every Newton row, with ``step``,
     ``attempt``, ``time``, ``load`` added) and ``on_step(record: dict, state)`` (every
     committed step, and step 0 for the initial state; ``state`` is a
-    :class:`fem.newton.State`), ``on_attempt(record: dict)`` (every attempt: ``step``,
+    :class:`fem.state.State`), ``on_attempt(record: dict)`` (every attempt: ``step``,
     ``attempt``, ``time``, ``load``, ``increment``, ``iterations``, ``reason``,
     ``material_step_factor``, ``committed``, ``relative_residual`` of the state it would
     commit, ``failure`` (for DIVERGED_MATERIAL_FAILURE: the first failed Gauss point and
@@ -537,167 +561,28 @@ def run_steps(problem, material, program: LoadProgram, steps: StepOptions,
     if np.asarray(problem.dirichlet_dofs).size == 0:
         raise ValueError("the problem has no Dirichlet boundary (no prescribed DOF): its "
                          "stiffness is singular and no load can be applied")
-    viscous = None
-    if steps.strategy == "viscous":
-        if getattr(material, "initial_tangent", None) is None:
-            raise ValueError("strategy 'viscous' needs material.initial_tangent() (the "
-                             "(ngp, 3, 3) tangent of the prepared state) for K0")
-        viscous = steps.viscosity * problem.assembler.stiffness(material.initial_tangent())
-    if start is None:
-        u = np.zeros(problem.assembler.n_dofs)
-        u[problem.dirichlet_dofs] = problem.dirichlet_values(program.start)
-        t0 = time.perf_counter()
-        state0 = evaluate_state(problem, material, u, tangent=False)  # never committed
-        rec0 = _step_record(problem, 0, 0.0, program.start, state0, 0, 0, "INITIAL",
-                            time.perf_counter() - t0)
-        rec0["relative_residual"] = _relative(state0)
-        rec0.update(_floor_columns(None, 0, 1))
-        rec0.update(_certificate_columns(None, 0))
-        records = [rec0]
-        u_previous = None
-        _notify(observers, "on_step", rec0, state0)
-        t, increment, step = 0.0, steps.initial_increment, 0
-        reason = Reason.CONVERGED_ATOL
-    else:
-        u = np.array(start["u"], dtype=np.float64)
-        if u.shape != (problem.assembler.n_dofs,) or not np.all(np.isfinite(u)):
-            raise ValueError(f"start: u must be finite with shape ({problem.assembler.n_dofs},)")
-        records = [dict(r) for r in start["records"]]
-        t, increment, step = float(start["time"]), float(start["increment"]), int(start["step"])
-        reason = Reason[start["reason"]]
-        if len(records) != step + 1:
-            raise ValueError(f"start: {len(records)} records for step {step}")
-        u_previous = start.get("u_previous")
-        if u_previous is not None:
-            u_previous = np.array(u_previous, dtype=np.float64)
-            if u_previous.shape != u.shape or not np.all(np.isfinite(u_previous)):
-                raise ValueError(f"start: u_previous must be finite with shape {u.shape}")
-
+    strategy = make_strategy(steps, newton)
+    strategy.prepare(problem, material, program)
+    run = _begin(problem, material, program, observers, start, steps.initial_increment)
     end = program.duration
     tiny = 1e-12 * max(end, steps.min_increment)
     # the increment never grows past the program's largest span between two knots: every
     # attempt is clipped at the next knot already (knot - t <= span), so this changes no
     # step, only keeps the nominal increment finite (it grew to inf over many targets)
     span = max(float(np.max(np.diff(program.knots[0]))), steps.min_increment)
-    while t < end - tiny:
-        if step >= steps.max_steps:
-            return RunResult(False, reason, f"stopped: max_steps = {steps.max_steps} reached "
-                             f"at {_where(program, t)}", u, records)
-        step += 1
-        cuts, attempt = 0, 0
-        evaluations, probe_evaluations, tangents, certificate_evaluations = 0, 0, 0, 0
-        t_step = time.perf_counter()
-        try_inc = min(increment, steps.max_increment)
-        while True:
-            attempt += 1
-            knot = program.next_knot(t)
-            clipped = try_inc >= knot - t - tiny
-            dt = knot - t if clipped else try_inc
-            load = program.load(t + dt)
-
-            def on_iteration(row, _a=attempt, _t=t + dt, _l=load):
-                _notify(observers, "on_iteration",
-                        {"step": step, "attempt": _a, "time": _t, "load": _l, **row})
-
-            guess = None
-            if steps.predictor == "extrapolate" and step >= 2:
-                guess = _extrapolated(problem, program, u, u_previous, t,
-                                      float(records[-2]["time"]), dt, load)
-            # certified: an attempt that could be accepted spends its whole budget (the
-            # rate test decides at its end whether it had stopped converging)
-            eligible = steps.strategy == "certified" \
-                and dt <= steps.acceptance_increment * (1 + 1e-9) \
-                and (cuts > 0 or dt <= steps.min_increment * (1 + 1e-9))
-            options = replace(newton, rate_window=0, stagnation_iterations=0,
-                              divergence_factor=0.0) if eligible else newton
-            result = newton_solve(problem, material, u, load, options, on_iteration, viscous,
-                                  guess=guess)
-            evaluations += result.evaluations
-            tangents += result.tangents
-            if result.converged and not np.all(np.isfinite(result.state.u)):
-                result.reason = Reason.DIVERGED_NAN  # never commit a non-finite state
-            reason, state, floor, cert = result.reason, result.state, None, None
-            if result.converged and viscous is not None:
-                relative = state.residual_norm / state.reference_norm \
-                    if state.reference_norm > 0 else np.inf
-                reason = Reason.ACCEPTED_REGULARIZED if relative <= steps.accept_cap \
-                    else Reason.DIVERGED_ABOVE_CAP
-            elif not result.converged and eligible:
-                accepted, accepted_state, cert, n_eval = _certify(problem, material, result,
-                                                                   steps, newton)
-                certificate_evaluations += n_eval
-                evaluations += n_eval
-                if accepted is not None:
-                    reason, state = accepted, accepted_state
-            elif not result.converged and steps.strategy in ("floor", "carry") \
-                    and dt <= steps.accept_max_increment * (1 + 1e-9):
-                accepted, accepted_state, floor, n_probe, n_eval = _accept(
-                    problem, material, result, steps)
-                probe_evaluations += n_probe
-                evaluations += n_eval
-                if accepted is not None:
-                    reason, state = accepted, accepted_state
-            factor = float(getattr(material, "suggested_step_factor", 1.0))
-            retry_smaller = reason.committed and factor < 1.0 and dt > steps.min_increment * (1 + 1e-9)
-            if reason.committed and not retry_smaller and not state.tangent_formed:
-                form_tangent(material, state)  # the next step's first iterate needs it
-                tangents += 1
-                if np.any(state.status != 0):
-                    reason = Reason.DIVERGED_MATERIAL_FAILURE
-                elif not state.finite:
-                    reason = Reason.DIVERGED_NAN
-            failure = material_failure(material, state) \
-                if reason == Reason.DIVERGED_MATERIAL_FAILURE else ""
-            _notify(observers, "on_attempt",
-                    {"step": step, "attempt": attempt, "time": t + dt, "load": load,
-                     "increment": dt, "iterations": result.iterations, "reason": reason.name,
-                     "material_step_factor": factor,
-                     "committed": bool(reason.committed and not retry_smaller),
-                     "relative_residual": _relative(state),
-                     "stress_residual": state.stress_residual, "failure": failure,
-                     **_floor_columns(floor, probe_evaluations, evaluations, tangents),
-                     **_certificate_columns(cert, certificate_evaluations)})
-            if reason.committed and not retry_smaller:
-                break
-            cuts += 1
-            if retry_smaller:
-                try_inc = max(dt * max(factor, 1e-3), steps.min_increment)
-                continue
-            if dt <= steps.min_increment * (1 + 1e-9):
-                why = f" ({failure})" if failure else ""
-                msg = (f"stopped: Newton {reason.name}{why} at the minimum increment "
-                       f"{steps.min_increment:.3g} (step {step}, from {_where(program, t)}, "
-                       f"towards {load:.6g}); {len(records) - 1} steps committed")
-                return RunResult(False, reason, msg, u, records,
-                                 failed_step_evaluations=evaluations)
-            try_inc = max(dt * steps.cut_factor, steps.min_increment)
-
-        material.commit()
-        u_previous, u = u, state.u.copy()
-        t = t + dt
-        rec = _step_record(problem, step, t, load, state, result.iterations, cuts,
-                           reason.name, time.perf_counter() - t_step)
-        rec["relative_residual"] = _relative(state)
-        rec.update(_floor_columns(floor, probe_evaluations, evaluations, tangents))
-        rec.update(_certificate_columns(cert, certificate_evaluations))
-        records.append(rec)
-        _notify(observers, "on_step", rec, state)
-        increment = try_inc  # the nominal increment, not one clipped at a target
-        stalled = reason in (Reason.ACCEPTED_AT_FLOOR, Reason.ACCEPTED_CARRIED,
-                             Reason.ACCEPTED_CERTIFIED)
-        easy = result.iterations <= steps.easy_iterations and cuts == 0 and not stalled
-        if easy or (steps.grow_after and increment < steps.max_increment and
-                    calm_steps(records, increment, steps.grow_after) >= steps.grow_after):
-            increment = min(increment * steps.grow_factor, steps.max_increment, span)
-        stop = None
-        if any(getattr(obs, "on_commit", None) is not None for obs in observers):
-            ctrl = controller_state(step, t, increment, reason, u, records, u_previous)
-            for obs in observers:
-                fn = getattr(obs, "on_commit", None)
-                said = fn(ctrl) if fn is not None else None
-                stop = stop or said
+    while run.t < end - tiny:
+        if run.step >= steps.max_steps:
+            return RunResult(False, run.reason, f"stopped: max_steps = {steps.max_steps} "
+                             f"reached at {_where(program, run.t)}", run.u, run.records)
+        run.step += 1
+        taken = _take_step(problem, material, program, steps, strategy, observers, run, tiny)
+        if isinstance(taken, RunResult):
+            return taken
+        _commit(problem, material, steps, strategy, observers, run, taken, span)
+        stop = _ask_to_stop(observers, run)
         if stop:
-            return RunResult(False, reason, f"interrupted: {stop} after step {step} "
-                             f"({_where(program, t)})", u, records, interrupted=str(stop))
-    return RunResult(True, reason, f"completed: {len(records) - 1} steps to "
-                     f"{program.name} {program.load(t):.6g}", u, records)
+            return RunResult(False, run.reason, f"interrupted: {stop} after step {run.step} "
+                             f"({_where(program, run.t)})", run.u, run.records,
+                             interrupted=str(stop))
+    return RunResult(True, run.reason, f"completed: {len(run.records) - 1} steps to "
+                     f"{program.name} {program.load(run.t):.6g}", run.u, run.records)

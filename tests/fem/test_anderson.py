@@ -84,7 +84,7 @@ def test_anderson_off_never_touches_the_mixing(monkeypatch):
         def __init__(self, *args):
             raise AssertionError("an Anderson mixer was built with anderson = 0")
     plain = solve("damage", 3.0, 0)
-    monkeypatch.setattr(fem.newton, "_Anderson", Refuse)
+    monkeypatch.setattr(fem.newton, "Anderson", Refuse)
     again = solve("damage", 3.0, 0)
     np.testing.assert_array_equal(again.state.u, plain.state.u)
     assert [r["residual_norm"] for r in again.history] == \

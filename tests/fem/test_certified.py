@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from staircase_cases import S3, STAIRS, make_staircase
 
-from fem import (DamageParams, DeviatoricDamage, LoadProgram, NewtonOptions, Reason,
+from fem import (DamageParams, DeviatoricDamage, LoadProgram, NewtonOptions, Reason, StepReason,
                  StepOptions, biaxial_mesh, biaxial_problem, run_steps, step_summary)
 from fem.newton import _stopped_converging, secant_corrected
 
@@ -225,7 +225,7 @@ def test_certified_changes_nothing_where_newton_converges():
     a = staircase_run(target=-0.9e-3)[1]
     b = staircase_run(target=-0.9e-3, strategy="strict")[1]
     assert [r["top_reaction"] for r in a.steps] == [r["top_reaction"] for r in b.steps]
-    assert all(Reason[r["reason"]].converged for r in a.steps[1:])
+    assert all(StepReason[r["reason"]].converged for r in a.steps[1:])
 
 
 @pytest.mark.parametrize("kwargs, name", [

@@ -14,7 +14,7 @@ import pytest
 from fem import (DamageParams, DeviatoricDamage, ElasticParams, LinearElastic, LoadProgram,
                  NewtonOptions, StepOptions, biaxial_mesh, biaxial_problem, newton_solve,
                  run_steps)
-from fem.newton import _stiffness, evaluate_state, form_tangent
+from fem.newton import assemble_stiffness as _stiffness, evaluate_state, form_tangent
 
 S3 = 20e6
 

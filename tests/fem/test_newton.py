@@ -177,13 +177,21 @@ def test_stol_converges_where_the_residual_is_at_round_off():
 
 
 def test_reason_classes():
+    """The solver's reasons hold no step-controller verdict; StepReason holds both, with the
+    solver's names and codes unchanged and the verdicts' codes those the records carry."""
+    from fem import StepReason
     assert [r.name for r in Reason if r.converged] == ["CONVERGED_ATOL", "CONVERGED_RTOL",
                                                        "CONVERGED_STOL", "CONVERGED_STRESS"]
-    assert [r.name for r in Reason if r.accepted] == ["ACCEPTED_AT_FLOOR", "ACCEPTED_CARRIED",
-                                                      "ACCEPTED_REGULARIZED",
-                                                      "ACCEPTED_CERTIFIED"]
-    assert all(r.committed == (r.converged or r.accepted) for r in Reason)
-    assert not any(r.committed for r in Reason if r.name.startswith("DIVERGED"))
+    assert [r.name for r in Reason if r.accepted] == []
+    assert "DIVERGED_ABOVE_CAP" not in Reason.__members__
+    assert [(r.name, int(r)) for r in StepReason if r.accepted] == [
+        ("ACCEPTED_AT_FLOOR", 10), ("ACCEPTED_CARRIED", 11), ("ACCEPTED_REGULARIZED", 12),
+        ("ACCEPTED_CERTIFIED", 13)]
+    assert int(StepReason.DIVERGED_ABOVE_CAP) == -11
+    assert all(int(StepReason[r.name]) == int(r) for r in Reason)
+    for enum in (Reason, StepReason):
+        assert all(r.committed == (r.converged or r.accepted) for r in enum)
+        assert not any(r.committed for r in enum if r.name.startswith("DIVERGED"))
 
 
 def test_linear_solve_is_public():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from staircase_cases import S3, STAIRS, WINDOW_LOAD, jump_residual
 
-from fem import (LinearElastic, ElasticParams, LoadProgram, NewtonOptions, Reason, StepOptions,
+from fem import (LinearElastic, ElasticParams, LoadProgram, NewtonOptions, Reason, StepReason, StepOptions,
                  noise_level, run_steps, step_summary)
 from fem.stepping import controller_state
 
@@ -71,8 +71,8 @@ def test_floor_accepts_when_the_cap_allows_and_the_floor_relates_to_J(staircase)
     assert result.completed
     rec = result.steps[-1]
     r_jump = jump_residual(problem, material.params)
-    assert rec["reason"] == "ACCEPTED_AT_FLOOR" and Reason[rec["reason"]].accepted
-    assert not Reason[rec["reason"]].converged
+    assert rec["reason"] == "ACCEPTED_AT_FLOOR" and StepReason[rec["reason"]].accepted
+    assert not StepReason[rec["reason"]].converged
     assert rec["residual_norm"] == pytest.approx(r_jump, rel=1e-9)  # the best iterate
     assert rec["relative_residual"] == pytest.approx(rel_jump, rel=1e-9)
     assert rec["floor_method"] == f"ecnoise-k2-m{M}"
@@ -155,7 +155,7 @@ def test_accepted_out_of_balance_does_not_accumulate(staircase, strategy):
         assert all(math.isfinite(v) for r in recs for v in r.values() if isinstance(v, float))
         assert step_summary(recs)["max_accepted_relative_residual"] < 2e-2
         for prev, rec, jumps in zip(recs[1:-1], recs[2:], log.jumps[2:]):
-            if Reason[rec["reason"]].converged:
+            if StepReason[rec["reason"]].converged:
                 # small again after an accepted step; and an exact equilibrium of its jumps:
                 # nothing of the out-of-balance force carried before is left over
                 assert rec["relative_residual"] < 1e-12
@@ -167,7 +167,7 @@ def test_accepted_out_of_balance_does_not_accumulate(staircase, strategy):
     fine_at = {round(r["load"], 12): r for r in fine.steps}
     shared = [(r, fine_at[round(r["load"], 12)]) for r in coarse.steps[1:] if round(r["load"], 12) in fine_at]
     assert len(shared) == len(coarse.steps) - 1
-    both = [(a, b) for a, b in shared if Reason[a["reason"]].converged and Reason[b["reason"]].converged]
+    both = [(a, b) for a, b in shared if StepReason[a["reason"]].converged and StepReason[b["reason"]].converged]
     assert len(both) > 20
     for a, b in both:  # halving the increments does not make the curve drift
         assert a["top_reaction"] == pytest.approx(b["top_reaction"], rel=1e-12)
@@ -245,7 +245,7 @@ def test_restart_on_the_floor_path_is_bitwise(staircase):
     problem, material = staircase()
     material.load_state_dict(stop.state)
     ctrl = controller_state(stop.ctrl["step"], stop.ctrl["time"], stop.ctrl["increment"],
-                            Reason[stop.ctrl["reason"]], stop.ctrl["u"], stop.ctrl["records"])
+                            StepReason[stop.ctrl["reason"]], stop.ctrl["u"], stop.ctrl["records"])
     rest = run_steps(problem, material, program, steps, NEWTON, start=ctrl)
     assert rest.completed and step_summary(rest.steps)["accepted_steps"] >= 2
     same_records(rest.steps, full.steps)
