@@ -6,8 +6,8 @@ vector and the DOFs whose reaction is reported. ``load`` is the scalar the step 
 advances; for the biaxial specimen it is the axial strain (top displacement / height).
 
 A :class:`NonlinearProblem` is a problem with its material points: the residual ``R(u)``
-and its stiffness ``K(u)`` that Newton (:mod:`fem.newton`) solves, DOLFINx
-``NonlinearProblem`` style.
+and its stiffness ``K(u)`` that Newton (:mod:`fem.newton`) and the path-following strategy
+(:mod:`fem.pathfollowing`) solve, DOLFINx ``NonlinearProblem`` style.
 """
 from __future__ import annotations
 

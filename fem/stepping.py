@@ -71,6 +71,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+import fem.pathfollowing  # noqa: F401  (registers strategy "dissipation")
 from fem.newton import NewtonOptions, Reason
 from fem.state import evaluate_state, form_tangent
 from fem.strategies import (NO_CERTIFICATE, STRATEGY_CLASSES, Attempt, StepReason, Verdict,

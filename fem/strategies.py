@@ -12,7 +12,8 @@ cuts, grows and commits, and asks the strategy, per attempt, for
 
 :class:`StepReason` holds every reason a record may carry: the solver's
 (:class:`fem.newton.Reason`, the same names and codes) and the step controller's verdicts
-(10–13 ACCEPTED_*, −11 DIVERGED_ABOVE_CAP). The strategies:
+(10–13 ACCEPTED_*, −11 DIVERGED_ABOVE_CAP, −12 DIVERGED_JUMP of
+:mod:`fem.pathfollowing`). The strategies:
 
 - ``"strict"`` (default): only converged attempts are committed; a refused attempt is cut.
 - ``"certified"``: as strict, except that a step may be committed unconverged, as
@@ -43,6 +44,11 @@ cuts, grows and commits, and asks the strategy, per attempt, for
   committed displacement); a converged attempt is committed as ACCEPTED_REGULARIZED if its
   true relative residual (the viscous force left out of balance) is ≤ ``accept_cap``, and
   is otherwise refused as DIVERGED_ABOVE_CAP and cut.
+- ``"dissipation"`` (:class:`fem.pathfollowing.Dissipation`, registered by its module):
+  path following by the energy dissipated per step — load control until a step
+  dissipates, then the load is an unknown fixed by a constraint on the step's
+  dissipation (arc length, the bordered system of :mod:`fem.pathfollowing`), so a
+  snap-back is followed; only converged attempts are committed.
 """
 from __future__ import annotations
 
@@ -62,14 +68,16 @@ _CONTROLLER_CODES = {"ACCEPTED_AT_FLOOR": 10,  # best iterate at or below a meas
                      "ACCEPTED_CARRIED": 11,  # best iterate under a cap, carried on
                      "ACCEPTED_REGULARIZED": 12,  # converged on the viscous residual
                      "ACCEPTED_CERTIFIED": 13,  # stopped converging, repeatable, a jump
-                     "DIVERGED_ABOVE_CAP": -11}  # regularised, true residual above the cap
+                     "DIVERGED_ABOVE_CAP": -11,  # regularised, true residual above the cap
+                     "DIVERGED_JUMP": -12}  # dissipation: a load step jumped a snap-back
 StepReason = ReasonCode("StepReason", [(r.name, int(r)) for r in Reason if r >= 0]
                         + [(k, v) for k, v in _CONTROLLER_CODES.items() if v > 0]
                         + [(r.name, int(r)) for r in Reason if r < 0]
                         + [(k, v) for k, v in _CONTROLLER_CODES.items() if v < 0],
                         module=__name__)
 StepReason.__doc__ = ("A step's or attempt's reason: the solver's (fem.newton.Reason) and "
-                      "the step controller's verdicts (ACCEPTED_*, DIVERGED_ABOVE_CAP).")
+                      "the step controller's verdicts (ACCEPTED_*, DIVERGED_ABOVE_CAP, "
+                      "DIVERGED_JUMP).")
 
 # Newton stops after which "certified", "floor" and "carry" may accept the best iterate
 ACCEPTABLE = (Reason.DIVERGED_MAX_IT, Reason.DIVERGED_STAGNATION, Reason.DIVERGED_LINE_SEARCH,
