@@ -91,6 +91,7 @@ MPI_HINT = ("use the MPI launcher of this environment, the MPICH of the mpich wh
 # a terminal): coupling.progress
 from coupling.progress import Progress as _Progress  # noqa: E402
 from coupling.progress import duration as _duration  # noqa: E402,F401
+from coupling.progress import warm_up_kernels as _warm_up_kernels  # noqa: E402
 
 
 def say(stream, text: str) -> None:
@@ -415,6 +416,11 @@ def _write_figures(out: Path) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+#: where :func:`build` says that the DEM kernels compile: the progress stream of the run
+#: :func:`run_case` builds (None otherwise: a worker rank, a study)
+_build_stream = None
+
+
 def build(case: dict, extra_materials=None):
     """(problem, material, program, step options, newton options) of a resolved case;
     ``extra_materials``: {kind: factory} besides the built-in kinds."""
@@ -437,6 +443,8 @@ def build(case: dict, extra_materials=None):
                           gauss_point_coordinates(problem.assembler.basis),
                           np.array([-s3, -s3, 0.0]), -s3, case)
     params = {k: v for k, v in case["material"].items() if k != "kind"}
+    if case["material"]["kind"] == "rev":  # the kernels first: a compile is said and timed
+        _warm_up_kernels(case, _build_stream)
     try:
         material = material_factory(case["material"]["kind"], extra_materials)(params, ctx)
     except (ValueError, TypeError) as exc:
@@ -536,17 +544,18 @@ def _run_case(case: dict, out, force: bool = False, progress=None, *,
                                         if case["material"]["kind"] == "rev" else ""))
     if case["material"]["kind"] == "rev":
         m = case["material"]
-        from rev._jit_cache import COMPILING, kernels_cached
-        if not kernels_cached():  # the first REV run of a checkout: ~a minute of silence
-            say(progress, COMPILING)
         say(progress, f"preparing {size['n_gauss_points']} REVs ({m['realizations']} "
                       f"packing(s) of {m['particles']} spheres, cached on disk) ...")
     t_build = time.perf_counter()
+    global _build_stream
+    _build_stream = progress  # build() says there when the kernels compile
     try:
         problem, material, program, steps, newton = build(case, extra_materials)
     except BaseException:
         _remove_created(created)
         raise
+    finally:
+        _build_stream = None
     if case["material"]["kind"] == "rev":
         say(progress, f"prepared in {time.perf_counter() - t_build:.1f} s; "
                       f"{size['n_gauss_points']} Gauss points, {problem.assembler.n_dofs} DOFs")

@@ -27,6 +27,12 @@ comes, cost more).
 :meth:`Progress.side_stream` wraps another stream (stderr) for messages that arrive between
 two updates (a signal's, a warning): on a terminal the live line is erased first, so the
 message gets its own line.
+
+Before a REV run prepares its REVs, :func:`warm_up_kernels` compiles (or, cached, loads)
+the DEM kernels on a REV of 20 spheres under :class:`rev._jit_cache.CompileWatch`: a
+compile (the first run of a checkout or version, about a minute or two) is said as it
+happens, with the seconds elapsed on a terminal, and timed, instead of ~35 s of silence in
+"preparing N REVs" and ~2 min more inside step 1. ``fe2dem warmup [CASE]`` does it ahead.
 """
 from __future__ import annotations
 
@@ -35,9 +41,9 @@ import os
 import shutil
 import time
 
-__all__ = ["Progress", "duration", "HEARTBEAT", "MEASURED"]
+__all__ = ["Progress", "duration", "warm_up_kernels", "HEARTBEAT", "MEASURED"]
 
-HEARTBEAT = 30.0  # [s] at most between two lines during a long step, off a terminal
+HEARTBEAT = 10.0  # [s] at most between two lines during a long step, off a terminal
 MEASURED = 3  # steps in the ETA's window before it is no longer called a guess
 BAR = 16  # characters of the live line's progress bar
 CLEAR = "\r\033[K"  # carriage return, erase to the end of the line
@@ -275,3 +281,60 @@ def _num(value, spec: str = ".3g") -> str:
         return format(float(value), spec)
     except (TypeError, ValueError):
         return "nan"
+
+
+#: the REV settings this process has warmed the kernels up for (their kernels are in memory)
+_WARMED: set = set()
+
+
+def warm_up_kernels(case: dict, stream):
+    """The DEM kernels of the REV case ``case`` (resolved, ``material.kind = "rev"``)
+    compiled or loaded, a compile said on ``stream`` (None: silently); returns the
+    :class:`rev._jit_cache.CompileWatch` (``compiled``: the kernels numba compiled), or
+    None when this process did it already for the same REV settings (the pool's size and
+    seeds aside)."""
+    from rev._jit_cache import CompileWatch, warm_up
+    from rev.point import RevParams
+    params = RevParams.from_dict({k: v for k, v in case["material"].items() if k != "kind"})
+    sigma0 = case["loading"]["confining_pressure"]
+    key = (sigma0,) + tuple(sorted((k, v) for k, v in params.to_dict().items()
+                                   if k not in ("particles", "realizations", "seed",
+                                                "assignment")))
+    if key in _WARMED:
+        return None
+    with CompileWatch(stream) as watch:
+        warm_up(*params.scene(), sigma0=sigma0, rev_params=params)
+    _WARMED.add(key)
+    return watch
+
+
+def add_parser(sub) -> None:
+    """Register ``warmup`` on an argparse sub-parsers object (called by :mod:`coupling.cli`)."""
+    p = sub.add_parser("warmup", help="compile the DEM kernels ahead of a run",
+                       description="Compile the DEM kernels (numba) of a REV case into "
+                                   "numba's cache, once per checkout and version (about a "
+                                   "minute or two), so that the first fe2dem run does not; "
+                                   "fe2dem run does it by itself otherwise. Loads them when "
+                                   "they are cached already.")
+    p.add_argument("case", nargs="?", metavar="CASE.toml",
+                   help="a case with [material] kind = 'rev' (default: the main job's, "
+                        "cases/biaxial_rev.toml)")
+    p.set_defaults(func=warmup_command)
+
+
+def warmup_command(args) -> int:
+    import sys
+
+    from rev._jit_cache import cache_dir
+
+    from .case import default_case, load_case
+    case = default_case() if args.case is None else load_case(args.case)
+    if case["material"]["kind"] != "rev":
+        raise ValueError(f"{args.case}: material.kind = {case['material']['kind']!r} has no "
+                         f"DEM kernels to compile (only kind = 'rev')")
+    t0 = time.perf_counter()
+    watch = warm_up_kernels(case, sys.stdout)
+    if watch is None or not watch.announced:  # nothing (or under a second) to compile
+        print(f"the DEM kernels are compiled already (numba cache {cache_dir()}); loaded "
+              f"in {time.perf_counter() - t0:.1f} s")
+    return 0

@@ -270,10 +270,10 @@ def run_biaxial(args) -> int:
     from .loading import biaxial, write_csv
     from .prepare import prepare
 
+    from ._jit_cache import CompileWatch, warm_up
+    with CompileWatch(sys.stderr):  # a compile said and timed, not in prepare_seconds
+        warm_up(particles, contact, bonds, sigma0=args.sigma3)
     t0 = time.perf_counter()
-    from ._jit_cache import COMPILING, kernels_cached
-    if not kernels_cached():
-        print(COMPILING, file=sys.stderr, flush=True)
     print(f"preparing {particles.n_particles} spheres at sigma3 = {args.sigma3:g} Pa "
           f"(seed {args.seed}, bonds {'on' if bonds.active else 'off'})", file=sys.stderr)
     try:

@@ -213,3 +213,182 @@ def test_a_message_between_two_updates_gets_its_own_line_on_a_terminal():
     assert len(live) == 79  # cut to the terminal's width: a wrapped line cannot be erased
     p.close()
     assert out.getvalue().endswith(live + CLEAR)  # erased at the end
+
+
+def test_the_default_heartbeat_off_a_terminal_is_at_most_every_ten_seconds():
+    """Through a pipe a post-peak step of 20-45 s shows it is alive: a line at the first
+    Newton iterate 10 s or more after the last line, none in a short step."""
+    clock, log = Clock(), io.StringIO()
+    p = Progress(log, Program(), clock=clock)
+    p.on_step(record(0, 0.0, 1, 1e6))
+    row = {"step": 1, "attempt": 1, "load": -1e-3, "relative_residual": 1e-3,
+           "stress_residual": 2.5e4}
+    for it, now in enumerate((4.0, 8.0, 11.0, 15.0, 20.0, 22.0, 30.0)):  # a 30 s step
+        clock.now = now
+        p.on_iteration({**row, "iteration": it})
+    clock.now = 32.0
+    p.on_step(record(1, 0.1, 8, 2e6))
+    for it, now in enumerate((33.0, 35.0, 38.0)):  # a 7 s step: nothing during it
+        clock.now = now
+        p.on_iteration({**row, "step": 2, "iteration": it})
+    clock.now = 39.0
+    p.on_step(record(2, 0.2, 4, 3e6))
+    lines = log.getvalue().splitlines()
+    assert [l.split("Newton it")[1].split()[0] for l in lines if "Newton it" in l] == \
+        ["2", "5"]  # at 11 s and 22 s
+    assert [l.split()[1] for l in lines if l.startswith("step ")] == ["1", "2"]
+    assert len(lines) == 4
+
+
+def _compile_watch(stream, clock):
+    from rev._jit_cache import CompileWatch
+    return CompileWatch(stream, after=2.0, tick=3600.0, clock=clock)  # no tick in the test
+
+
+def test_a_compile_is_said_with_its_seconds_on_a_terminal_and_its_time_at_the_end():
+    """A compile of 4 s (numba's compile events stood in for, the clock given): on a
+    terminal the live line counts the seconds once 2 s have passed and the end line
+    replaces it; off a terminal one line when it is said and one at the end; a compile
+    shorter than 2 s is not said; a block left by an interrupt says it stopped."""
+    from rev._jit_cache import COMPILING
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+    clock, tty = Clock(), Tty()
+    with _compile_watch(tty, clock) as watch:
+        watch._on_start()  # a kernel, and one it calls
+        watch._on_start()
+        for clock.now in (1.0, 3.0, 4.0):
+            watch._update()
+        watch._on_end()
+        watch._on_end()
+    raw = tty.getvalue()
+    shown = raw.split(CLEAR)[1:]
+    assert shown[:2] == [f"{COMPILING} ... 3 s", f"{COMPILING} ... 4 s"]
+    assert shown[-1].startswith("compiled the DEM kernels in 4 s (1 kernel, cached in ")
+    assert screen(raw, 400) == [shown[-1].rstrip("\n"), ""]  # nothing else left on screen
+    clock, log = Clock(), io.StringIO()
+    with _compile_watch(log, clock) as watch:
+        watch._on_start()
+        for clock.now in (1.0, 3.0, 4.0, 65.0):
+            watch._update()
+        watch._on_end()
+        watch._on_start()  # a second kernel
+        watch._on_end()
+    assert log.getvalue().splitlines() == [
+        f"{COMPILING} ...", log.getvalue().splitlines()[1]]
+    assert log.getvalue().splitlines()[1].startswith("compiled the DEM kernels in 65 s "
+                                                     "(2 kernels, cached in ")
+    clock, log = Clock(), io.StringIO()
+    with _compile_watch(log, clock) as watch:  # 1.5 s: not said
+        watch._on_start()
+        clock.now = 1.5
+        watch._on_end()
+    assert log.getvalue() == "" and watch.compiled == 1 and not watch.announced
+    clock, tty = Clock(), Tty()
+    with pytest.raises(KeyboardInterrupt):
+        with _compile_watch(tty, clock) as watch:
+            watch._on_start()
+            clock.now = 12.0
+            raise KeyboardInterrupt
+    assert screen(tty.getvalue(), 400) == ["compiling the DEM kernels: stopped after 12 s", ""]
+
+
+def test_numba_compiling_is_said_and_a_kernel_loaded_from_its_cache_is_not(tmp_path):
+    """The detection is numba's own: a kernel compiled (an empty cache) is said, with the
+    time it took; the same kernel in a second process, loaded from the cache, says
+    nothing and counts no compile."""
+    import subprocess
+    import textwrap
+    script = tmp_path / "kernel.py"
+    script.write_text(textwrap.dedent("""
+        import sys
+        from numba import njit
+        from rev._jit_cache import CompileWatch
+        @njit(cache=True)
+        def twice(x):
+            return 2.0 * x
+        with CompileWatch(sys.stdout, after=0.0, tick=0.01) as watch:
+            assert twice(1.5) == 3.0
+        print("compiled", watch.compiled)
+    """))
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    runs = [subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                           env=env, cwd=CASES.parent, timeout=120) for _ in range(2)]
+    assert [r.returncode for r in runs] == [0, 0], runs[0].stderr + runs[1].stderr
+    from rev._jit_cache import COMPILING
+    first = runs[0].stdout.splitlines()
+    assert first[0] == f"{COMPILING} ..." and first[2] == "compiled 1"
+    assert first[1].startswith("compiled the DEM kernels in ") and \
+        f"(1 kernel, cached in {tmp_path / 'cache'}" in first[1]
+    assert runs[1].stdout.splitlines() == ["compiled 0"]
+
+
+SEND_SIGINT = """
+import os, signal, sys
+from coupling import cli, progress
+live = progress.Progress.on_iteration
+def on_iteration(self, row):
+    live(self, row)  # the live line is drawn, then Ctrl-C comes, in the middle of step 3
+    if row["step"] == 3 and not os.environ.get("SENT"):
+        os.environ["SENT"] = "1"
+        os.kill(os.getpid(), signal.SIGINT)
+progress.Progress.on_iteration = on_iteration
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+def test_ctrl_c_on_a_terminal_is_said_on_its_own_line_exits_130_and_resume_continues(
+        tmp_path):
+    """``fe2dem run`` on a pseudo-terminal gets SIGINT while the live line is drawn: the
+    message starts a line of its own (the live line erased first), the run checkpoints
+    and exits 130, and ``--resume`` completes it: the records of a run never interrupted,
+    timing columns aside."""
+    import subprocess
+    case = tmp_path / "soft.toml"
+    case.write_text((CASES / "biaxial_softening.toml").read_text()
+                    + "\n[output]\nxdmf = false\nfigures = false\n")
+    script = tmp_path / "send_sigint.py"
+    script.write_text(SEND_SIGINT)
+    columns = 120
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, columns, 0, 0))
+    env = {k: v for k, v in os.environ.items() if k != "COLUMNS"}
+    proc = subprocess.Popen([sys.executable, str(script), "run", str(case), "--out",
+                             str(tmp_path / "run")], stdin=slave, stdout=slave, stderr=slave,
+                            env=env, cwd=CASES.parent)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 65536)
+        except OSError:  # EIO: the child has closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    code = proc.wait(timeout=120)
+    os.close(master)
+    raw = b"".join(chunks).decode("utf-8")
+    assert code == 130, raw
+    said = [l for l in screen(raw, columns) if "SIGINT received" in l]
+    assert len(said) == 1 and said[0].startswith("fe2dem: SIGINT received: writing a "
+                                                 "checkpoint"), raw
+    before = raw[:raw.index("fe2dem: SIGINT")]
+    assert before.endswith(CLEAR) and " in the step" in before.split("\n")[-1]  # it erased
+    shown = screen(raw, columns)
+    assert any(l.startswith("fe2dem: continue with: fe2dem run --resume ") for l in shown)
+    assert not any(" in the step" in l for l in shown)
+    assert driver.main(["run", "--resume", str(tmp_path / "run"), "--quiet"]) == 0
+    assert driver.main(["run", str(case), "--out", str(tmp_path / "fresh"), "--quiet"]) == 0
+
+    def rows(folder, name):
+        with open(folder / name) as fh:
+            return [{k: v for k, v in r.items()
+                     if k not in ("wall_time", "t_material", "t_assembly_solve")}
+                    for r in csv.DictReader(fh)]
+    for name in ("steps.csv", "newton.csv", "attempts.csv"):
+        assert rows(tmp_path / "run", name) == rows(tmp_path / "fresh", name), name
+    interrupted = rows(tmp_path / "run", "steps.csv")
+    assert len(interrupted) == 8  # step 0 and 7 steps: it went on past step 3

@@ -275,26 +275,37 @@ def test_a_typo_in_material_is_an_error_before_any_rev_is_announced(tmp_path, ca
                                    "'material.particls'") and captured.err.count("\n") == 1
 
 
-def test_the_first_rev_run_of_a_checkout_says_the_kernels_compile(tmp_path, monkeypatch,
-                                                                  capsys):
-    """kernels_cached() is False in an empty numba cache and True once an index file is
-    there; without one, fe2dem run says that the kernels compile before it prepares
-    (build stubbed: nothing is prepared here)."""
-    import rev._jit_cache as jit
+def test_a_rev_run_compiles_its_kernels_first_and_says_so(tmp_path, monkeypatch, capsys):
+    """fe2dem run warms the kernels up before it builds the REVs, with the case's REV
+    parameters, and a numba compile there is said through a pipe in one line when it
+    starts and one with its time when it ends, after "preparing 8 REVs" and before the
+    REVs are made (a real numba compile of a fresh kernel stands in for the DEM kernels'
+    minute; the REV material stubbed: nothing is prepared)."""
+    import numba
 
-    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
-    assert not jit.kernels_cached()
-    (tmp_path / "cache" / "rev").mkdir(parents=True)
-    (tmp_path / "cache" / "rev" / "engine._step-1.py311.nbi").write_bytes(b"")
-    assert jit.kernels_cached()
-    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "empty"))
+    import rev._jit_cache as jit
+    from coupling import progress
+
+    seen = []
+
+    def warm_up(particles, contact, bonds, dynamics=None, *, sigma0, rev_params=None):
+        seen.append((particles.n_particles, sigma0, rev_params.chi_star, bonds.chi_star))
+        assert numba.njit(lambda x: x + 1.0)(1.0) == 2.0  # compiled here, not cached
 
     def stop(*_):
-        raise RuntimeError("stubbed build")
+        assert seen, "the REVs were made before the kernels"
+        raise RuntimeError("stubbed REVs")
 
-    monkeypatch.setattr(driver, "build", stop)
+    monkeypatch.setattr(jit, "warm_up", warm_up)
+    monkeypatch.setattr(jit, "ANNOUNCE_AFTER", 0.0)
+    monkeypatch.setattr(progress, "_WARMED", set())  # not warmed up in this process yet
+    monkeypatch.setattr(driver, "material_factory", lambda kind, extra=None: stop)
     case = tmp_path / "tiny.toml"
     case.write_text((CASES / "regression" / "tiny_chi3.toml").read_text())
     assert cli.main(["run", str(case), "--out", str(tmp_path / "run")]) == 1
-    out = capsys.readouterr().out.splitlines()
-    assert out[0] == jit.COMPILING and out[1].startswith("preparing 8 REVs")
+    captured = capsys.readouterr()
+    out = captured.out.splitlines()
+    assert seen == [(40, 20e6, 3.0, 3.0)] and "stubbed REVs" in captured.err
+    assert out[0].startswith("preparing 8 REVs") and len(out) == 3
+    assert out[1] == f"{jit.COMPILING} ..."
+    assert out[2].startswith("compiled the DEM kernels in ") and "(1 kernel, cached in " in out[2]
