@@ -14,7 +14,8 @@ case whose estimated size (:func:`case_size`) exceeds the available memory::
     [loading]   confining_pressure σ3 [Pa], platens ("smooth"|"rough"),
                 axial_strain = [targets...] (negative in compression), visited from 0
     [steps]     initial_increment, min_increment, max_increment, cut_factor, grow_factor,
-                strategy (strict|certified|floor|carry|viscous|dissipation), accept_cap,
+                strategy (strict|certified|floor|carry|viscous|dissipation|
+                dissipation_plastic), accept_cap,
                 certify_factor, accept_stress_cap [Pa], floor_factor, floor_probes,
                 viscosity, accept_max_increment, predictor (tangent|extrapolate),
                 easy_iterations, grow_after (K > 0: grow also after K uncut steps at
@@ -58,7 +59,7 @@ SCHEMA: dict[str, dict] = {
               "max_increment": math.inf, "cut_factor": 0.5, "grow_factor": 1.5,
               "easy_iterations": 4, "grow_after": 0, "max_steps": 100_000,
               # through the peak (fem.strategies): strict | certified | floor | carry |
-              # viscous | dissipation (fem.pathfollowing)
+              # viscous | dissipation | dissipation_plastic (fem.pathfollowing)
               "strategy": "strict", "accept_cap": 2e-2, "floor_factor": 8.0,
               "floor_probes": 6, "viscosity": 0.0, "accept_max_increment": math.inf,
               "certify_factor": 2.0, "accept_stress_cap": math.inf,
@@ -472,8 +473,9 @@ def build_options(case: dict) -> dict:
         except ValueError as exc:
             raise ValueError(f"[{section}] {exc}") from None
     _check_reachable(built["steps"], built["loading"])
-    if built["steps"].strategy == "dissipation" and len(built["loading"].targets) != 1:
-        raise ValueError(f"[steps] strategy = 'dissipation' follows one target: "
+    strategy = built["steps"].strategy
+    if strategy.startswith("dissipation") and len(built["loading"].targets) != 1:
+        raise ValueError(f"[steps] strategy = {strategy!r} follows one target: "
                          f"'loading.axial_strain' = {list(built['loading'].targets)!r} "
                          f"(valid: a list of one value)")
     from fem.mesh import ELEMENTS

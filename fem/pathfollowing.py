@@ -15,7 +15,17 @@ released in a step from the committed (λ_n, P_n) is the force-controlled
     ΔD(λ, P) = ½ [(P_n − P₀)(λ − λ_n) − (P − P_n)(λ_n − λ₀)]    [J/m]
 
 (zero on any elastic line through (λ₀, P₀); ½(P_n − P₀)Δλ at a force plateau; positive
-along a snap-back, where λ goes back while P falls faster).
+along a snap-back, where λ goes back while P falls faster). It assumes secant unloading:
+a response that unloads along a stiffer line (friction, plasticity: the REVs) "dissipates"
+by it when it merely unloads elastically. The plastic form (strategy
+``"dissipation_plastic"``, :class:`PlasticDissipation`) counts the work less the elastic
+energy at the specimen's initial stiffness ``S0 = dP/dλ`` of ``material.initial_tangent()``
+(:func:`initial_stiffness`):
+
+    ΔD(λ, P) = ½(P + P_n − 2P₀)(λ − λ_n) − [(P − P₀)² − (P_n − P₀)²] / (2 S0),
+
+zero on any line of slope S0, so an elastic unloading at the initial stiffness does not
+meet the constraint.
 
 The bordered system (unknowns u_free and λ; :func:`solve_dissipation`): ``R_f(u) = 0`` and
 ``g = ΔD(λ, P(u)) − τ = 0``. With the full stiffness K of the iterate, two solves with
@@ -24,9 +34,10 @@ to a unit load); then δu = a + δλ b, the reaction moves by ``δP = p_a + δλ
 ``p_a = ĝᵀ(K a)_D`` and ``S = ĝᵀ(K b)_D`` (the structural stiffness dP/dλ), and the
 linearised constraint gives
 
-    δλ = −(g + g_P p_a) / (g_λ + g_P S),   g_λ = ½(P_n − P₀),  g_P = −½(λ_n − λ₀).
+    δλ = −(g + g_P p_a) / (g_λ + g_P S),   g_λ = ½(P_n − P₀),  g_P = −½(λ_n − λ₀)
 
-The denominator is ½(λ_n − λ₀)(s_n − S), with s_n = (P_n − P₀)/(λ_n − λ₀) the secant:
+(the plastic form: g_λ = ½(P + P_n − 2P₀), g_P = ½(λ − λ_n) − (P − P₀)/S0 at the
+iterate, :func:`dissipation_gradient`). For the secant form the denominator is ½(λ_n − λ₀)(s_n − S), with s_n = (P_n − P₀)/(λ_n − λ₀) the secant:
 zero on an elastic path (S = s_n), where nothing dissipates and the constraint fixes no λ.
 So each run starts under load control (the plain Newton of :mod:`fem.newton`), and a step
 is dissipation-controlled when the step before it dissipated at least SWITCH_FRACTION of
@@ -61,7 +72,8 @@ from fem.newton import NewtonResult, Reason, linear_solve, newton_solve, stop_te
 from fem.problem import NonlinearProblem
 from fem.strategies import Strategy, StepReason, Verdict, register
 
-__all__ = ["Dissipation", "PathResult", "dissipation", "reaction_scale", "dissipating",
+__all__ = ["Dissipation", "PlasticDissipation", "PathResult", "dissipation",
+           "dissipation_gradient", "initial_stiffness", "reaction_scale", "dissipating",
            "solve_dissipation", "SWITCH_FRACTION", "JUMP_FRACTION", "CONSTRAINT_TOL"]
 
 SWITCH_FRACTION = 0.05  # a step dissipating this share of its work switches the run
@@ -90,16 +102,27 @@ def reaction_scale(problem) -> float:
     return float(values[0])
 
 
-def dissipation(lam0, P0, lam_n, P_n, lam, P) -> float:
-    """ΔD [J/m] from (λ_n, P_n) to (λ, P), measured from (λ₀, P₀) (module docstring)."""
-    return 0.5 * ((P_n - P0) * (lam - lam_n) - (P - P_n) * (lam_n - lam0))
+def dissipation(lam0, P0, lam_n, P_n, lam, P, S0=None) -> float:
+    """ΔD [J/m] from (λ_n, P_n) to (λ, P), measured from (λ₀, P₀): the secant (damage)
+    form, or with ``S0`` the plastic form (module docstring)."""
+    if S0 is None:
+        return 0.5 * ((P_n - P0) * (lam - lam_n) - (P - P_n) * (lam_n - lam0))
+    return 0.5 * (P + P_n - 2 * P0) * (lam - lam_n) - \
+        ((P - P0) ** 2 - (P_n - P0) ** 2) / (2 * S0)
+
+
+def dissipation_gradient(lam0, P0, lam_n, P_n, lam, P, S0=None) -> tuple[float, float]:
+    """(∂ΔD/∂λ, ∂ΔD/∂P) at (λ, P)."""
+    if S0 is None:
+        return 0.5 * (P_n - P0), -0.5 * (lam_n - lam0)
+    return 0.5 * (P + P_n - 2 * P0), 0.5 * (lam - lam_n) - (P - P0) / S0
 
 
 def _path(records, h):
     return [(float(r["load"]), h * float(r["top_reaction"])) for r in records]
 
 
-def dissipating(records, h) -> bool:
+def dissipating(records, h, S0=None) -> bool:
     """Whether the last committed step dissipated at least SWITCH_FRACTION of its work
     ``W = ½|(P + P_prev − 2P₀) Δλ|`` (then the next step is dissipation-controlled)."""
     if len(records) < 2:
@@ -108,17 +131,17 @@ def dissipating(records, h) -> bool:
     (lam0, P0), (lam_p, P_p), (lam, P) = path[0], path[-2], path[-1]
     work = 0.5 * abs((P + P_p - 2 * P0) * (lam - lam_p))
     return bool(work > 0 and
-                dissipation(lam0, P0, lam_p, P_p, lam, P) >= SWITCH_FRACTION * work)
+                dissipation(lam0, P0, lam_p, P_p, lam, P, S0) >= SWITCH_FRACTION * work)
 
 
 def solve_dissipation(nl: NonlinearProblem, u_n, lam_n, path0, P_n, tau, options,
-                      on_iteration, h) -> PathResult:
+                      on_iteration, h, S0=None) -> PathResult:
     """The bordered Newton of the module docstring from the committed ``u_n`` at ``lam_n``
-    (reaction P_n), ``path0 = (λ₀, P₀)``, for a dissipation ``tau`` [J/m]."""
+    (reaction P_n), ``path0 = (λ₀, P₀)``, for a dissipation ``tau`` [J/m] (``S0``: the
+    plastic form)."""
     problem = nl.problem
     dofs, free, rate = problem.dirichlet_dofs, problem.free_dofs, problem.dirichlet_rate
     lam0, P0 = path0
-    g_lam, g_P = 0.5 * (P_n - P0), -0.5 * (lam_n - lam0)
     e0, t0 = nl.evaluations, nl.tangents
     state, lam = nl.evaluate(np.array(u_n, dtype=np.float64)), float(lam_n)
     history, merits, trail, best = [], [], [], None
@@ -142,7 +165,7 @@ def solve_dissipation(nl: NonlinearProblem, u_n, lam_n, path0, P_n, tau, options
 
     for k in range(options.max_iterations + 1):
         P = h * problem.reaction(state.internal_force)
-        d = dissipation(lam0, P0, lam_n, P_n, lam, P)
+        d = dissipation(lam0, P0, lam_n, P_n, lam, P, S0)
         if k >= 1:
             merits.append(state.residual_norm)
             if state.finite and np.all(state.status == 0):
@@ -168,6 +191,7 @@ def solve_dissipation(nl: NonlinearProblem, u_n, lam_n, path0, P_n, tau, options
         denominator = np.nan
         if a is not None and b is not None:
             p_a, S = rate @ (K @ a)[dofs], rate @ (K @ b)[dofs]
+            g_lam, g_P = dissipation_gradient(lam0, P0, lam_n, P_n, lam, P, S0)
             denominator = g_lam + g_P * S
         if not (np.isfinite(denominator) and denominator != 0):
             row(k, np.nan)
@@ -189,6 +213,7 @@ class Dissipation(Strategy):
     on the dissipated energy (module docstring)."""
 
     name = "dissipation"
+    S0 = None  # the secant form
 
     def prepare(self, problem, material, program) -> None:
         self.h = reaction_scale(problem)
@@ -204,14 +229,14 @@ class Dissipation(Strategy):
         return PathResult(**vars(result), load=attempt.load)
 
     def solve(self, problem, material, attempt, on_iteration, guess):
-        if not dissipating(attempt.records, self.h):
+        if not dissipating(attempt.records, self.h, self.S0):
             return self._load_control(problem, material, attempt, on_iteration, guess)
         path = _path(attempt.records, self.h)
         lam_n, P_n = path[-1]
         tau = 0.5 * abs(P_n - path[0][1]) * attempt.increment
         nl = NonlinearProblem(problem, material)
         result = solve_dissipation(nl, attempt.u, lam_n, path[0], P_n, tau, self.newton,
-                                   on_iteration, self.h)
+                                   on_iteration, self.h, self.S0)
         ahead = self.direction * (result.load - lam_n)
         if not result.converged or self.direction * (result.load - self.target) > 0 or \
                 ahead > self.steps.max_increment * (1 + 1e-9):
@@ -228,12 +253,41 @@ class Dissipation(Strategy):
                           time=None if result.controlled == "load" else
                           float(abs(result.load - self.start)))
         if result.controlled == "load" and result.converged and \
-                not dissipating(attempt.records, self.h) and \
+                not dissipating(attempt.records, self.h, self.S0) and \
                 attempt.dt > self.steps.min_increment * (1 + 1e-9):
             path = _path(attempt.records, self.h)
             (lam0, P0), (lam_n, P_n) = path[0], path[-1]
             P = self.h * problem.reaction(result.state.internal_force)
             work = 0.5 * abs((P + P_n - 2 * P0) * (result.load - lam_n))
-            if dissipation(lam0, P0, lam_n, P_n, result.load, P) > JUMP_FRACTION * work:
+            if dissipation(lam0, P0, lam_n, P_n, result.load, P, self.S0) > \
+                    JUMP_FRACTION * work:
                 verdict.reason = StepReason.DIVERGED_JUMP
         return verdict
+
+
+@register
+class PlasticDissipation(Dissipation):
+    """Strategy ``"dissipation_plastic"``: as ``"dissipation"`` with the plastic form of
+    the dissipated energy (the work less the elastic energy at the specimen's initial
+    stiffness ``S0``, from ``material.initial_tangent()``; module docstring)."""
+
+    name = "dissipation_plastic"
+
+    def prepare(self, problem, material, program) -> None:
+        super().prepare(problem, material, program)
+        if getattr(material, "initial_tangent", None) is None:
+            raise ValueError("strategy 'dissipation_plastic' needs material.initial_tangent() "
+                             "(the (ngp, 3, 3) tangent of the prepared state) for S0")
+        self.S0 = initial_stiffness(problem, material.initial_tangent())
+
+
+def initial_stiffness(problem, tangent) -> float:
+    """S0 = dP/dλ [J/m] of the specimen with the Gauss-point tangents ``tangent``: the
+    reaction's response to a unit load, ``ĝᵀ(K b)_D`` (module docstring)."""
+    K = problem.assembler.stiffness(tangent)
+    x = np.zeros(problem.assembler.n_dofs)
+    x[problem.dirichlet_dofs] = problem.dirichlet_rate
+    b = linear_solve(K, np.zeros_like(x), x, problem.dirichlet_dofs)
+    if b is None:
+        raise ValueError("the initial tangent's stiffness is singular: no S0")
+    return float(problem.dirichlet_rate @ (K @ b)[problem.dirichlet_dofs])

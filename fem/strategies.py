@@ -48,7 +48,9 @@ cuts, grows and commits, and asks the strategy, per attempt, for
   path following by the energy dissipated per step — load control until a step
   dissipates, then the load is an unknown fixed by a constraint on the step's
   dissipation (arc length, the bordered system of :mod:`fem.pathfollowing`), so a
-  snap-back is followed; only converged attempts are committed.
+  snap-back is followed; only converged attempts are committed. ``"dissipation_plastic"``
+  (:class:`fem.pathfollowing.PlasticDissipation`): the same with the plastic form of the
+  dissipated energy (elastic unloading at the initial stiffness dissipates nothing).
 """
 from __future__ import annotations
 

@@ -15,7 +15,8 @@ import pytest
 from fem import (LoadProgram, NewtonOptions, StepOptions, StepReason, biaxial_mesh,
                  biaxial_problem, run_steps)
 from fem.mesh import make_basis, gauss_point_coordinates
-from fem.pathfollowing import dissipation, reaction_scale
+from fem.pathfollowing import (dissipation, dissipation_gradient, initial_stiffness,
+                                reaction_scale)
 
 E, K0_WEAK, K0_STRONG, KF, FLOOR = 1.0e9, 1.0e-3, 5.0e-3, 4.0e-4, 1e-2
 WIDTH, HEIGHT, ROWS = 0.01, 0.1, 10
@@ -58,6 +59,9 @@ class BarDamage:
     def initial_stress(self):
         return np.zeros((len(self.kappa0), 3))
 
+    def initial_tangent(self):
+        return np.broadcast_to(self.C, (len(self.kappa0), 3, 3)).copy()
+
     def stress_of(self, e):
         """σ_w(e) of the weak row [Pa] (compression positive)."""
         x = np.maximum(e - K0_WEAK, 0.0) / KF
@@ -90,8 +94,9 @@ def on_curve(record):
     return abs(BarDamage([K0_WEAK]).stress_of(e) - S) / max(S, 1.0)
 
 
-def test_the_path_follows_the_snap_back_of_the_closed_form():
-    result = run("dissipation")
+@pytest.mark.parametrize("strategy", ["dissipation", "dissipation_plastic"])
+def test_the_path_follows_the_snap_back_of_the_closed_form(strategy):
+    result = run(strategy)
     assert result.completed, result.message
     recs = result.steps[1:]
     assert all(StepReason[r["reason"]].converged for r in recs)
@@ -188,3 +193,23 @@ def test_a_restart_inside_the_snap_back_continues_bit_for_bit():
     assert [{k: v for k, v in r.items() if k not in skip} for r in rest.steps] == \
         [{k: v for k, v in r.items() if k not in skip} for r in full.steps]
     assert rest.u.tobytes() == full.u.tobytes()
+
+
+def test_the_plastic_form_is_blind_to_unloading_at_the_initial_stiffness():
+    """S0 of the elastic bar is E·W·H (P = H · reaction, reaction = E λ W); the plastic
+    ΔD vanishes along any line of slope S0 (the secant form does not, away from the
+    origin), and both gradients are the derivatives of their ΔD."""
+    problem, material = bar()
+    S0 = initial_stiffness(problem, material.initial_tangent())
+    assert S0 == pytest.approx(E * WIDTH * HEIGHT, rel=1e-10)
+    lam0, P0, lam_n, P_n = 0.0, 0.0, -1.2e-3, -0.9e-3 * S0  # a damaged, committed state
+    for dlam in (3e-4, -2e-4):  # unloading and reloading at the initial stiffness
+        lam, P = lam_n + dlam, P_n + S0 * dlam
+        assert abs(dissipation(lam0, P0, lam_n, P_n, lam, P, S0)) < 1e-12 * abs(P_n * lam_n)
+        assert abs(dissipation(lam0, P0, lam_n, P_n, lam, P)) > 1e-3 * abs(P_n * lam_n)
+    lam, P = -1.3e-3, -0.8e-3 * S0
+    for form in (None, S0):
+        g_lam, g_P = dissipation_gradient(lam0, P0, lam_n, P_n, lam, P, form)
+        f = lambda a, b: dissipation(lam0, P0, lam_n, P_n, a, b, form)  # noqa: E731
+        assert g_lam == pytest.approx((f(lam + 1e-9, P) - f(lam - 1e-9, P)) / 2e-9, rel=1e-6)
+        assert g_P == pytest.approx((f(lam, P + 1e-3) - f(lam, P - 1e-3)) / 2e-3, rel=1e-6)
