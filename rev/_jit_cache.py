@@ -59,9 +59,10 @@ def cache_dir() -> str:
     return os.environ.get("NUMBA_CACHE_DIR") or config.CACHE_DIR
 
 
+#: how often and how long numba compiles the DEM kernels
+ONCE = "once per checkout and version: about a minute or two, more on a busy machine"
 #: what a run prints once numba has compiled for :data:`ANNOUNCE_AFTER` seconds
-COMPILING = ("compiling the DEM kernels (numba), once per checkout and version: about a "
-             "minute or two, more on a busy machine")
+COMPILING = f"compiling the DEM kernels (numba), {ONCE}"
 ANNOUNCE_AFTER = 2.0  # [s] of compiling before it is announced (shorter compiles are not)
 TICK = 1.0  # [s] between two updates of the terminal's elapsed time
 WARM_UP_SPHERES = 20  # spheres of the REV :func:`warm_up` prepares and loads
@@ -84,16 +85,16 @@ class CompileWatch:
     or version, an edited or touched source, another numba, another checkout path, a cache
     left half-filled by an interrupted first run. Loading a cached kernel signals nothing.
     Once compiling has lasted :data:`ANNOUNCE_AFTER` seconds (a shorter compile stays
-    silent) :data:`COMPILING` is said: on a terminal as a live line followed by the
-    seconds elapsed, off a terminal as one line; when the block ends, one line with the
+    silent) it is said: on a terminal as a live line with the seconds elapsed (cut to
+    the terminal's width), off a terminal as one line, :data:`COMPILING`; when the block ends, one line with the
     time it took (from the first compile to the end of the block). ``stream`` None: nothing
     is said. The elapsed time is drawn by a thread (the compiler yields the GIL between
     Python bytecodes and in llvmlite's ctypes calls).
     """
 
     def __init__(self, stream, *, after: float | None = None, tick: float | None = None,
-                 clock=time.perf_counter):
-        self.stream, self.clock = stream, clock
+                 clock=time.perf_counter, columns: int | None = None):
+        self.stream, self.clock, self.columns = stream, clock, columns
         self.after = float(ANNOUNCE_AFTER if after is None else after)
         self.tick = float(TICK if tick is None else tick)
         self.tty = _is_tty(stream)
@@ -125,12 +126,26 @@ class CompileWatch:
             elapsed = self.clock() - self.started
             if elapsed < self.after:
                 return
-            if self.tty:
-                self.stream.write(f"{CLEAR}{COMPILING} ... {elapsed:.0f} s")
+            if self.tty:  # cut to the terminal's width: a wrapped line cannot be erased
+                live = f"compiling the DEM kernels (numba) ... {elapsed:.0f} s ({ONCE})"
+                self.stream.write(CLEAR + live[:max(self._width() - 1, 10)])
                 self.stream.flush()
             elif not self.announced:
                 print(f"{COMPILING} ...", file=self.stream, flush=True)
             self.announced = True
+
+    def _width(self) -> int:
+        """The terminal's columns (``COLUMNS`` first, 80 if unknown)."""
+        if self.columns:
+            return self.columns
+        try:
+            return int(os.environ["COLUMNS"])
+        except (KeyError, ValueError):
+            pass
+        try:
+            return os.get_terminal_size(self.stream.fileno()).columns
+        except (AttributeError, ValueError, OSError):
+            return 80
 
     def _ticker(self) -> None:
         while not self._stop.wait(self.tick):

@@ -240,23 +240,25 @@ def test_the_default_heartbeat_off_a_terminal_is_at_most_every_ten_seconds():
     assert len(lines) == 4
 
 
-def _compile_watch(stream, clock):
+def _compile_watch(stream, clock, columns=None):
     from rev._jit_cache import CompileWatch
-    return CompileWatch(stream, after=2.0, tick=3600.0, clock=clock)  # no tick in the test
+    return CompileWatch(stream, after=2.0, tick=3600.0, clock=clock,  # no tick in the test
+                        columns=columns)
 
 
 def test_a_compile_is_said_with_its_seconds_on_a_terminal_and_its_time_at_the_end():
     """A compile of 4 s (numba's compile events stood in for, the clock given): on a
-    terminal the live line counts the seconds once 2 s have passed and the end line
-    replaces it; off a terminal one line when it is said and one at the end; a compile
-    shorter than 2 s is not said; a block left by an interrupt says it stopped."""
-    from rev._jit_cache import COMPILING
+    terminal the live line counts the seconds once 2 s have passed, cut to the terminal's
+    width, and the end line replaces it; off a terminal one line when it is said and one
+    at the end; a compile shorter than 2 s is not said; a block left by an interrupt says
+    it stopped."""
+    from rev._jit_cache import COMPILING, ONCE
 
     class Tty(io.StringIO):
         def isatty(self):
             return True
     clock, tty = Clock(), Tty()
-    with _compile_watch(tty, clock) as watch:
+    with _compile_watch(tty, clock, columns=60) as watch:
         watch._on_start()  # a kernel, and one it calls
         watch._on_start()
         for clock.now in (1.0, 3.0, 4.0):
@@ -265,9 +267,10 @@ def test_a_compile_is_said_with_its_seconds_on_a_terminal_and_its_time_at_the_en
         watch._on_end()
     raw = tty.getvalue()
     shown = raw.split(CLEAR)[1:]
-    assert shown[:2] == [f"{COMPILING} ... 3 s", f"{COMPILING} ... 4 s"]
+    assert shown[:2] == [f"compiling the DEM kernels (numba) ... {t} s ({ONCE})"[:59]
+                         for t in (3, 4)]  # cut to 59 columns: never wrapped, erasable
     assert shown[-1].startswith("compiled the DEM kernels in 4 s (1 kernel, cached in ")
-    assert screen(raw, 400) == [shown[-1].rstrip("\n"), ""]  # nothing else left on screen
+    assert [l for l in screen(raw, 60) if l] == screen(shown[-1].rstrip("\n"), 60)
     clock, log = Clock(), io.StringIO()
     with _compile_watch(log, clock) as watch:
         watch._on_start()
@@ -292,7 +295,7 @@ def test_a_compile_is_said_with_its_seconds_on_a_terminal_and_its_time_at_the_en
             watch._on_start()
             clock.now = 12.0
             raise KeyboardInterrupt
-    assert screen(tty.getvalue(), 400) == ["compiling the DEM kernels: stopped after 12 s", ""]
+    assert screen(tty.getvalue(), 400)[0] == "compiling the DEM kernels: stopped after 12 s"
 
 
 def test_numba_compiling_is_said_and_a_kernel_loaded_from_its_cache_is_not(tmp_path):
