@@ -5,7 +5,7 @@
 Runs the unchanged ``fe2dem run`` (coupling.cli.main) after wrapping the one function
 through which a strain reaches an REV (``rev.point.respond``, as coupling.rev_points
 imports it) and the deferred tangent (``form_tangent``) so that each call appends a row
-to ``OUT.rev_calls.rank<R>.csv`` (beside OUT: fe2dem writes only into a folder of its own): its wall time [s], DEM steps (the response's
+to ``OUT.rev_calls.rank<R>.csv`` (beside OUT: fe2dem writes only into a folder of its own): its wall and CPU time [s], DEM steps (the response's
 ``dem_steps`` diagnostic) and the REV's spheres. Nothing else changes: the records
 (steps/newton/attempts.csv) are fe2dem's own.
 """
@@ -30,22 +30,22 @@ def instrument(out: Path):
 
     out.parent.mkdir(parents=True, exist_ok=True)
     log = open(f"{out}.rev_calls.rank{_rank()}.csv", "w")
-    log.write("kind,t_start,wall,dem_steps,particles,tangent\n")
+    log.write("kind,t_start,wall,cpu,dem_steps,particles,tangent\n")
     t0 = time.perf_counter()
     respond, form_tangent = rp.respond, rp.form_tangent
 
     def timed_respond(committed, strain, params, **kw):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         r = respond(committed, strain, params, **kw)
         tangent = int(len(kw.get("columns", (0,))) > 0)
-        log.write(f"respond,{t - t0:.5f},{time.perf_counter() - t:.6f},"
+        log.write(f"respond,{t - t0:.5f},{time.perf_counter() - t:.6f},{time.process_time() - c:.6f},"
                   f"{int(r.diagnostics['dem_steps'])},{committed.n_particles},{tangent}\n")
         return r
 
     def timed_tangent(committed, trial, *args, **kw):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out_ = form_tangent(committed, trial, *args, **kw)
-        log.write(f"tangent,{t - t0:.5f},{time.perf_counter() - t:.6f},{int(out_[1])},"
+        log.write(f"tangent,{t - t0:.5f},{time.perf_counter() - t:.6f},{time.process_time() - c:.6f},{int(out_[1])},"
                   f"{committed.n_particles},1\n")
         return out_
 
@@ -61,9 +61,11 @@ def main(argv=None) -> int:
     case, out = argv
     log = instrument(Path(out))
     from coupling.cli import main as fe2dem
+    t, c = time.perf_counter(), time.process_time()
     try:
         return fe2dem(["run", case, "--out", out, "--force"])
-    finally:
+    finally:  # the rank's whole run: wall and CPU seconds
+        log.write(f"total,0,{time.perf_counter() - t:.6f},{time.process_time() - c:.6f},0,0,0\n")
         log.close()
 
 

@@ -11,8 +11,9 @@
 # 2x2 Gauss points, smooth platens, bottom centre pinned, MultiScale(rtol=1e-2,
 # usePert=False)); what is added is only recorded: per step the Gauss-point stress and
 # strain (saveGauss2D), the Gauss-point and nodal coordinates, the displacement, YADE's
-# reaction as biaxialSmooth.py computes it; per DEM call (one per Newton iterate) its
-# wall time and DEM steps; every line msFEM2D prints, with its time.
+# reaction as biaxialSmooth.py computes it (result/biaxial_surf.dat: strain, force, top
+# length, the step's wall and CPU seconds); per DEM call (one per Newton iterate) its
+# wall time, CPU time (this process and the pool's workers) and DEM steps; every line msFEM2D prints, with its time.
 from __future__ import print_function
 
 import json
@@ -69,7 +70,22 @@ prob = MultiScale(domain=mydomain, ng=numg, np=nump, random=False, rtol=rtol, us
                   pert=-2.e-5, verbose=True)
 t_init = time.time() - t_init
 calls = open('result/dem_calls.csv', 'w')
-calls.write('step,call,t_start,wall,dem_steps_sum,dem_steps_max,particles\n')
+calls.write('step,call,t_start,wall,cpu,dem_steps_sum,dem_steps_max,particles\n')
+TICK = float(os.sysconf('SC_CLK_TCK'))
+
+
+def cpu_seconds():
+    """CPU seconds (user + system) of this process and of msFEM2D's pool workers."""
+    total = time.process_time()
+    for proc in prob._MultiScale__pool._pool:
+        try:
+            with open('/proc/%d/stat' % proc.pid) as f:
+                fields = f.read().rsplit(')', 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / TICK
+        except (IOError, OSError, IndexError):
+            pass
+    return total
+
 state = {'step': 0, 'call': 0}
 n_particles = 400
 _apply = prob.applyStrain_getStressTangentDEM
@@ -79,11 +95,12 @@ def timed_apply(st=Data()):
     """msFEM2D's DEM call (shear2D + getStressAndTangent2D on every Gauss point), timed."""
     strain = numpy.array(st.toListOfTuples()).reshape(-1, 4)
     ns = numpy.maximum(1e5 * numpy.max(numpy.abs(strain), axis=1), 2).astype(int)  # simDEM.shear2D
-    t = time.time()
+    t, c = time.time(), cpu_seconds()
     out = _apply(st=st)
     state['call'] += 1
-    calls.write('%d,%d,%.4f,%.4f,%d,%d,%d\n' % (state['step'], state['call'], t - T0,
-                                              time.time() - t, ns.sum(), ns.max(), n_particles))
+    calls.write('%d,%d,%.4f,%.4f,%.3f,%d,%d,%d\n' % (state['step'], state['call'], t - T0,
+                                                   time.time() - t, cpu_seconds() - c, ns.sum(),
+                                                   ns.max(), n_particles))
     calls.flush()
     return out
 
@@ -99,14 +116,14 @@ Nbc = whereZero(bx[0]) * [-confining, 0] + whereZero(bx[0] - lx) * [confining, 0
 surf = open('result/biaxial_surf.dat', 'w')
 
 
-def record(t, dom, wall):
+def record(t, dom, wall, cpu=0.0):
     """Step t's committed state: Gauss stress/strain, coordinates, YADE's top force."""
     stress = prob.getCurrentStress()
     sig = Projector(dom)(stress)
     traction = matrix_mult(interpolate(sig, FunctionOnBoundary(dom)), dom.getNormal())
     force = integrate(traction * topSurf, where=FunctionOnBoundary(dom))
     length = integrate(topSurf, where=FunctionOnBoundary(dom))
-    surf.write('%r %r %r %r\n' % (t * vel / ly, force[1], length, wall))
+    surf.write('%r %r %r %r %r\n' % (t * vel / ly, force[1], length, wall, cpu))
     surf.flush()
     saveGauss2D(name='result/gauss/time_%d.dat' % t, strain=prob.getCurrentStrain(), stress=stress)
     numpy.savez('result/gauss/state_%d.npz' % t,
@@ -127,10 +144,10 @@ while t < steps:
     t += 1
     state['step'] = t
     print('step %d start' % t)
-    t_step = time.time()
+    t_step, c_step = time.time(), cpu_seconds()
     du = prob.solve(iter_max=100)
     disp += du
-    record(t, prob.getDomain(), time.time() - t_step)
+    record(t, prob.getDomain(), time.time() - t_step, cpu_seconds() - c_step)
     if wall_limit and time.time() - T0 > wall_limit:
         print('stopped by YB_WALL after step %d' % t)
         break
