@@ -1,7 +1,9 @@
 """The figures of a run, and of several runs side by side, read from their run folders.
 
 A run folder (what ``fe2dem run`` writes) holds ``case.toml``, ``steps.csv``,
-``attempts.csv`` and ``newton.csv``; :func:`read_run` reads them into a :class:`Run`.
+``attempts.csv`` and ``newton.csv``; :func:`read_run` reads them into a :class:`Run`,
+only the columns the figures draw (:data:`COLUMNS`, by column: :class:`Records`, parsed by
+``np.loadtxt`` where the file allows it).
 Each figure is built by a function that returns the matplotlib ``Figure`` (nothing
 saved), so that what a reader sees — titles, axis labels, plotted data — can be checked:
 
@@ -25,7 +27,9 @@ parameters (:func:`case_parameters`: material kind, χ* and spheres per REV for 
 σ3, mesh, strategy). ``fe2dem run`` writes :data:`RUN_FIGURES` of its own folder
 (:func:`write_figures`); ``fe2dem compare`` overlays runs (:func:`write_comparison`,
 :mod:`coupling.compare`). Legends sit below the axes at a readable size (8 pt) and the
-figure grows to hold them.
+figure grows to hold them. A run of more than :data:`DENSE_STEPS` steps gets no patch, label
+or boundary line per step (each kind is one path), so that its figures take seconds, not
+minutes (``compare`` of 200 000 steps: 125 s before).
 """
 from __future__ import annotations
 
@@ -52,14 +56,10 @@ COMMITTED_WORDS = {
     "ACCEPTED_CERTIFIED": "certified (a located jump explains the residual)",
 }
 LEGEND_POINTS = 8  # font size of legends and captions
+#: above this many steps a run's iterations are drawn as step outlines, not as bars (a
+#: bar would be narrower than about two pixels), and its step boundaries are not drawn
+DENSE_STEPS = 300
 ACCEPTED_LABEL = "accepted, not converged (the committed attempt or iterate)"
-
-
-def _number(text):
-    try:
-        return float(text)
-    except (TypeError, ValueError):
-        return text
 
 
 def _open_record(path: Path, missing_ok: bool = True):
@@ -94,25 +94,232 @@ def _open_record(path: Path, missing_ok: bool = True):
     return open(fd, newline="", encoding="utf-8")
 
 
-def _read_csv(path: Path, missing_ok: bool = False) -> list[dict]:
-    """The rows of CSV file ``path`` (a regular file; [] if absent and ``missing_ok``)."""
+def _number(text):
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return text
+
+
+#: the columns the figures read from each record file: (numbers, words); no other column
+#: is parsed (:func:`read_records`)
+COLUMNS = {
+    "steps": (("step", "axial_strain", "top_reaction", "iterations", "cuts",
+               "relative_residual", "stress_residual"), ("reason",)),
+    "attempts": (("step", "attempt", "iterations"), ("committed",)),
+    "newton": (("step", "attempt", "relative_residual"), ()),
+}
+
+
+class Records:
+    """The rows of one record file, held by column (the columns of :data:`COLUMNS` that
+    the file has). ``numbers(name)``: a float array, NaN where a cell is not a number
+    (``is_number(name)`` says where); ``words(name)``: each cell's text. As a sequence,
+    the rows as dicts ``{column: float, or the cell's text where it is not a number (None
+    where a short row lacks it)}``, as ``csv.DictReader`` and a float() of each cell would
+    give them; a slice, or ``where(mask)``, is Records again."""
+
+    def __init__(self, order=(), columns=None, n: int = 0):
+        self.order = tuple(order)  # the columns held, in the file's order
+        # name -> (float array or None for a column of words, object array of the cells
+        # or None where every cell is a number)
+        self._columns = columns or {}
+        self._n = int(n)
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __bool__(self) -> bool:
+        return self._n > 0
+
+    def _take(self, index) -> "Records":
+        columns = {k: (None if v is None else v[index], None if c is None else c[index])
+                   for k, (v, c) in self._columns.items()}
+        n = len(range(self._n)[index]) if isinstance(index, slice) else int(np.sum(index))
+        return Records(self.order, columns, n)
+
+    def where(self, mask) -> "Records":
+        """The rows where ``mask`` (bool, one per row) is True."""
+        return self._take(np.asarray(mask, bool).reshape(self._n))
+
+    def __getitem__(self, key):
+        if isinstance(key, slice):
+            return self._take(key)
+        i = range(self._n)[key]  # IndexError past the end; negative counts from the end
+        return {k: float(v[i]) if c is None else c[i]
+                for k, (v, c) in ((k, self._columns[k]) for k in self.order)}
+
+    def __iter__(self):
+        lists = [(v if c is None else c).tolist()
+                 for v, c in (self._columns[k] for k in self.order)]
+        for row in zip(*lists):
+            yield dict(zip(self.order, row))
+
+    def __eq__(self, other):
+        if isinstance(other, (Records, list, tuple)):
+            return len(self) == len(other) and list(self) == list(other)
+        return NotImplemented
+
+    __hash__ = None
+
+    def __repr__(self) -> str:
+        return f"Records({self._n} rows of {', '.join(self.order) or 'no column'})"
+
+    def numbers(self, name) -> np.ndarray:
+        """Column ``name`` as floats, NaN where a cell is not a number (everywhere if the
+        file has no such column)."""
+        if name not in self._columns:
+            return np.full(self._n, np.nan)
+        values, cells = self._columns[name]
+        if values is None:
+            values = np.array([v if isinstance(v, float) else np.nan
+                               for v in map(_number, cells)], float)
+        return values
+
+    def is_number(self, name) -> np.ndarray:
+        """Where column ``name`` holds a number (nowhere if the file has no such column)."""
+        if name not in self._columns:
+            return np.zeros(self._n, bool)
+        values, cells = self._columns[name]
+        if values is not None and cells is None:
+            return np.ones(self._n, bool)
+        return np.array([isinstance(_number(v), float) for v in cells], bool)
+
+    def words(self, name) -> np.ndarray:
+        """Column ``name`` as text, ``str()`` of each cell's value (``"None"`` for each
+        row if the file has no such column)."""
+        if name not in self._columns:
+            return np.full(self._n, "None", object)
+        values, cells = self._columns[name]
+        if values is not None and cells is None:
+            cells = values.tolist()
+        return np.array([str(v) for v in cells], object)
+
+
+def _columns_of(header, numbers, words):
+    where = {name: i for i, name in enumerate(header)}  # a repeated name: the last one
+    numbers = [k for k in numbers if k in where]
+    words = [k for k in words if k in where]
+    return where, numbers, words, sorted(numbers + words, key=where.get)
+
+
+def _by_rows(reader, header, numbers, words) -> Records:
+    """What :func:`_parse_records` reads from ``csv.reader`` rows (the general path)."""
+    where, numbers, words, order = _columns_of(header, numbers, words)
+    cells = {k: [] for k in order}
+    for row in reader:
+        if not row:  # a blank line, skipped as csv.DictReader does
+            continue
+        width = len(row)
+        for k in order:
+            i = where[k]
+            cells[k].append(row[i] if i < width else None)
+    n = len(cells[order[0]]) if order else 0
+    columns = {}
+    for k in order:
+        if k in words:
+            columns[k] = (None, np.array(cells[k], object))
+            continue
+        read = [_number(c) for c in cells[k]]
+        numeric = all(isinstance(v, float) for v in read)
+        values = np.array([v if isinstance(v, float) else np.nan for v in read], float)
+        columns[k] = (values, None if numeric else np.array(read, object))
+    return Records(order, columns, n)
+
+
+def _by_loadtxt(body: bytes, header, numbers, words) -> Records:
+    """The same by ``np.loadtxt`` (C), of complete lines without quotes or carriage
+    returns; ValueError where a cell of ``numbers`` is not a number, a row is short (the
+    last column of the header is read as well, so that a short row is refused) or the
+    text is not UTF-8."""
+    import io
+    import warnings
+
+    where, numbers, words, order = _columns_of(header, numbers, words)
+    number_cols = [where[k] for k in numbers]
+    word_cols = [where[k] for k in words]
+    last = len(header) - 1
+    if last not in number_cols and last not in word_cols:
+        word_cols.append(last)
+    read = dict(delimiter=",", comments=None, ndmin=2, encoding="utf-8")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
+        text = np.loadtxt(io.BytesIO(body), dtype=str, usecols=word_cols, **read)
+        values = np.loadtxt(io.BytesIO(body), dtype=float, usecols=number_cols, **read) \
+            if number_cols else None
+    columns = {k: (np.ascontiguousarray(values[:, j]), None) for j, k in enumerate(numbers)}
+    columns.update({k: (None, text[:, j].astype(object)) for j, k in enumerate(words)})
+    return Records(order, columns, text.shape[0])
+
+
+def _joined(a: Records, b: Records) -> Records:
+    """The rows of ``a``, then those of ``b`` (the same columns)."""
+    if not len(b):
+        return a
+    columns = {}
+    for k in a.order:
+        (va, ca), (vb, cb) = a._columns[k], b._columns[k]
+        values = None if va is None else np.concatenate([va, vb])
+        if ca is None and cb is None:
+            columns[k] = (values, None)
+        else:
+            cells = [va.astype(object) if ca is None else ca,
+                     vb.astype(object) if cb is None else cb]
+            columns[k] = (values, np.concatenate(cells))
+    return Records(a.order, columns, len(a) + len(b))
+
+
+def _parse_records(fh, numbers, words) -> Records:
+    """The columns ``numbers`` (floats) and ``words`` (text) of the CSV file ``fh`` (a
+    text file object of :func:`_open_record`) that its header names; no other column is
+    converted. Its complete lines, when they hold no quote and no carriage return, go to
+    ``np.loadtxt`` (C) as bytes, a last line without a newline (a row cut short by a kill)
+    on its own; a body that loadtxt refuses (a cell that is not a number, a short row,
+    quoted text) is read row by row by ``csv.reader``, as ``csv.DictReader`` reads it."""
+    import io
+
+    raw = fh.buffer
+    header = next(csv.reader([raw.readline().decode("utf-8")]), None)
+    if not header:
+        return Records()
+    data = raw.read()
+    cut = data.rfind(b"\n") + 1
+    if data[:cut].strip() and b'"' not in data and b"\r" not in data:
+        try:
+            whole = _by_loadtxt(data[:cut], header, numbers, words)
+        except ValueError:  # a damaged row somewhere: the general path reads it
+            pass
+        else:
+            tail = data[cut:].decode("utf-8")
+            return _joined(whole, _by_rows(csv.reader([tail] if tail else []), header,
+                                           numbers, words))
+    return _by_rows(csv.reader(io.StringIO(data.decode("utf-8"), newline="")), header,
+                    numbers, words)
+
+
+def read_records(path: Path, which: str, missing_ok: bool = False) -> Records:
+    """The :data:`COLUMNS` of ``which`` ("steps", "attempts", "newton") from the CSV
+    file ``path`` (a regular file: :func:`_open_record`; empty Records if it is absent and
+    ``missing_ok``)."""
     fh = _open_record(path, missing_ok)
     if fh is None:
-        return []
+        return Records()
     with fh:
-        return [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+        return _parse_records(fh, *COLUMNS[which])
 
 
 @dataclass
 class Run:
-    """One run folder's records. ``steps``: rows of ``steps.csv`` (row 0: the initial
-    state); ``attempts``/``newton``: rows of ``attempts.csv``/``newton.csv`` ([] when
-    absent); ``case``: the parsed ``case.toml`` ({} when absent or unreadable)."""
+    """One run folder's records, the columns the figures draw (:data:`COLUMNS`, as
+    :class:`Records`). ``steps``: ``steps.csv`` (row 0: the initial state);
+    ``attempts``/``newton``: ``attempts.csv``/``newton.csv`` (empty when absent, and
+    without the rows whose step, attempt or iterations are not numbers); ``case``: the
+    parsed ``case.toml`` ({} when absent or unreadable)."""
 
     folder: Path
-    steps: list[dict]
-    attempts: list[dict] = field(default_factory=list)
-    newton: list[dict] = field(default_factory=list)
+    steps: Records
+    attempts: Records = field(default_factory=Records)
+    newton: Records = field(default_factory=Records)
     case: dict = field(default_factory=dict)
 
     @property
@@ -134,6 +341,10 @@ class Run:
         return f"{self.name}: {p}" if p else self.name
 
 
+#: the columns of a step record that every row must hold as a number (and ``reason``)
+STEP_COLUMNS = ("step", "axial_strain", "top_reaction", "iterations", "cuts")
+
+
 def read_run(folder) -> Run:
     """The records of run folder ``folder``; ValueError if it is not one (no
     ``steps.csv``, or one that cannot be read as a run's), or if one of its files is not
@@ -145,30 +356,36 @@ def read_run(folder) -> Run:
     if not path.exists() and not path.is_symlink():
         raise ValueError(f"{folder} is not a run folder (no steps.csv)")
     try:
-        steps = _read_csv(path)
+        steps = read_records(path, "steps")
     except ValueError as exc:  # a FIFO, a folder, a device: named, never opened
         raise ValueError(f"{folder} is not a run folder: {exc}") from None
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise ValueError(f"{folder} is not a run folder ({path} cannot be read: {exc})") from None
-    needed = ("step", "axial_strain", "top_reaction", "iterations", "cuts", "reason")
-    complete = lambda r: all(isinstance(r.get(k), float) for k in needed if k != "reason")
-    if steps and not complete(steps[-1]):
-        steps = steps[:-1]  # a row cut short by a kill
-    if not steps or any(k not in steps[0] for k in needed) or not all(map(complete, steps)):
+    has = all(k in steps.order for k in (*STEP_COLUMNS, "reason"))
+    complete = np.logical_and.reduce([steps.is_number(k) for k in STEP_COLUMNS]) \
+        if has else np.zeros(len(steps), bool)
+    if len(steps) and not complete[-1]:
+        steps, complete = steps[:-1], complete[:-1]  # a row cut short by a kill
+    if not len(steps) or not has or not complete.all():
         raise ValueError(f"{folder} is not a run folder ({path} holds no step records with "
-                         f"the columns {', '.join(needed)})")
-    for i, row in enumerate(steps):  # a committed state is always finite
-        bad = [k for k in needed if k != "reason" and not np.isfinite(row[k])]
-        if bad:
-            raise ValueError(f"{path}, record {i + 1} (step {row['step']:g}): {bad[0]} = "
-                             f"{row[bad[0]]} is not a committed step's value (a run records "
-                             f"finite states only): the file is damaged; leave that run out")
+                         f"the columns {', '.join((*STEP_COLUMNS, 'reason'))})")
+    finite = np.array([np.isfinite(steps.numbers(k)) for k in STEP_COLUMNS])
+    if not finite.all():  # a committed state is always finite
+        i = int(np.flatnonzero(~finite.all(axis=0))[0])
+        k = STEP_COLUMNS[int(np.flatnonzero(~finite[:, i])[0])]
+        row = steps[i]
+        raise ValueError(f"{path}, record {i + 1} (step {row['step']:g}): {k} = {row[k]} "
+                         f"is not a committed step's value (a run records finite states "
+                         f"only): the file is damaged; leave that run out")
     tables = {}
-    for name in ("attempts", "newton"):  # absent in a run of an early fe2dem: []
+    for name, key in (("attempts", ("step", "attempt", "iterations")),
+                      ("newton", ("step", "attempt"))):  # absent in an early fe2dem's run
         try:
-            tables[name] = _read_csv(folder / f"{name}.csv", missing_ok=True)
+            table = read_records(folder / f"{name}.csv", name, missing_ok=True)
         except (OSError, UnicodeDecodeError, csv.Error):
-            tables[name] = []
+            table = Records()
+        usable = np.logical_and.reduce([np.isfinite(table.numbers(k)) for k in key])
+        tables[name] = table if usable.all() else table.where(usable)
     case = {}
     fh = _open_record(folder / "case.toml")  # a FIFO is an error, never a hang
     if fh is not None:
@@ -219,8 +436,9 @@ def _title(runs: list[Run], what: str) -> str:
     return f"{len(runs)} runs — {what}"
 
 
-def _accepted(row) -> bool:
-    return str(row.get("reason", "")).startswith("ACCEPTED")
+def _accepted(steps: Records) -> np.ndarray:
+    """Per step record: committed without converging (an ``ACCEPTED_*`` reason)."""
+    return np.array([w.startswith("ACCEPTED") for w in steps.words("reason")], bool)
 
 
 def _pyplot():
@@ -262,7 +480,7 @@ def peak_index(run: Run) -> int | None:
     """The row of ``run.steps`` with the largest −top reaction, if a later step falls
     below it (a peak that the run went past); None when the largest is the last step
     (no peak reached yet)."""
-    reaction = np.array([-float(r["top_reaction"]) for r in run.steps])
+    reaction = -run.steps.numbers("top_reaction")
     if reaction.size < 2:
         return None
     k = int(np.argmax(reaction))
@@ -276,11 +494,11 @@ def reaction_figure(runs: list[Run]):
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 4) if len(runs) > 1 else (6, 4))
     for run in runs:
-        strain = np.array([-100.0 * r["axial_strain"] for r in run.steps])
-        reaction = np.array([-1e-6 * r["top_reaction"] for r in run.steps])
+        strain = -100.0 * run.steps.numbers("axial_strain")
+        reaction = -1e-6 * run.steps.numbers("top_reaction")
         line, = ax.plot(strain, reaction, "o-", ms=3,
                         label=run.label if len(runs) > 1 else None)
-        accepted = np.array([_accepted(r) for r in run.steps])
+        accepted = _accepted(run.steps)
         if accepted.any():
             ax.plot(strain[accepted], reaction[accepted], "o", ms=7, mfc="none",
                     color="tab:orange" if len(runs) == 1 else line.get_color(),
@@ -305,28 +523,27 @@ def iteration_counts(run: Run) -> dict:
     it, from ``steps.csv``, which does not count the refused attempts' iterations). A
     step that was attempted but never committed (the run stopped there) has 0 committed
     iterations and ``committed`` False."""
-    committed_steps = run.steps[1:]
-    n = len(committed_steps)
-    if run.attempts:
-        n = max(n, max(int(a["step"]) for a in run.attempts))
+    steps = run.steps[1:]
+    n = len(steps)
+    attempts = run.attempts
+    if len(attempts):
+        n = max(n, int(attempts.numbers("step").max()))
     counts = {"step": np.arange(1, n + 1), "committed_iterations": np.zeros(n),
               "refused_iterations": np.zeros(n), "refused_attempts": np.zeros(n, int),
               "accepted": np.zeros(n, bool), "committed": np.zeros(n, bool)}
-    for r in committed_steps:
-        i = int(r["step"]) - 1
-        counts["committed"][i] = True
-        counts["accepted"][i] = _accepted(r)
-        counts["committed_iterations"][i] = r["iterations"]
-        counts["refused_attempts"][i] = int(r["cuts"])
-    if run.attempts:
+    i = steps.numbers("step").astype(int) - 1
+    counts["committed"][i] = True
+    counts["accepted"][i] = _accepted(steps)
+    counts["committed_iterations"][i] = steps.numbers("iterations")
+    counts["refused_attempts"][i] = steps.numbers("cuts").astype(int)
+    if len(attempts):
+        i = attempts.numbers("step").astype(int) - 1
+        iterations = attempts.numbers("iterations")
+        committed = attempts.words("committed") == "True"
         counts["refused_attempts"][:] = 0
-        for a in run.attempts:
-            i = int(a["step"]) - 1
-            if str(a.get("committed")) == "True":
-                counts["committed_iterations"][i] = a["iterations"]
-            else:
-                counts["refused_iterations"][i] += a["iterations"]
-                counts["refused_attempts"][i] += 1
+        counts["committed_iterations"][i[committed]] = iterations[committed]
+        np.add.at(counts["refused_iterations"], i[~committed], iterations[~committed])
+        np.add.at(counts["refused_attempts"], i[~committed], 1)
     return counts
 
 
@@ -340,19 +557,20 @@ def iterations_caption(run: Run) -> str:
     lines = [f"{int(c['refused_attempts'].sum())} refused attempts "
              f"({int(c['refused_iterations'].sum())} iterations)"]
     steps = run.steps[1:]
-    converged = sum(str(r.get("reason", "")).startswith("CONVERGED") for r in steps)
+    reasons = steps.words("reason")
+    converged = sum(w.startswith("CONVERGED") for w in reasons)
     books = f"{converged} of {len(steps)} steps converged"
-    for reason in sorted({str(r.get("reason")) for r in steps if _accepted(r)}):
-        rows = [r for r in steps if r.get("reason") == reason]
+    relative, stress = steps.numbers("relative_residual"), steps.numbers("stress_residual")
+    for reason in sorted(set(reasons[_accepted(steps)])):
+        rows = reasons == reason
         words = COMMITTED_WORDS.get(reason, reason)
-        worst = max(float(r["relative_residual"]) for r in rows)
-        stress = [float(r["stress_residual"]) for r in rows
-                  if isinstance(r.get("stress_residual"), float)]
-        books += f"\n{len(rows)} {words}, not converged:\nlargest relative residual " \
-                 f"{worst:.2e}" + (f", {max(stress):.3g} Pa" if stress else "")
+        worst = relative[rows].max()
+        known = stress[rows & steps.is_number("stress_residual")]
+        books += f"\n{rows.sum()} {words}, not converged:\nlargest relative residual " \
+                 f"{worst:.2e}" + (f", {known.max():.3g} Pa" if known.size else "")
     lines.append(books)
-    never = [int(s) for s, done in zip(c["step"], c["committed"]) if not done]
-    if never:
+    never = c["step"][~c["committed"]]
+    if never.size:
         lines.append(f"step {never[-1]} attempted, never committed (the run stopped there)")
     return "\n".join(lines)
 
@@ -362,7 +580,12 @@ def iterations_figure(runs: list[Run]):
     solid bar — for one run orange when the step was committed without converging, for
     several hatched (``..``) in the run's colour — the refused attempts' stacked on it,
     hatched and red-edged, with the number of refused attempts above (``×n``); nothing is
-    drawn for a step without cuts. One run's title carries :func:`iterations_caption`."""
+    drawn for a step without cuts. One run's title carries :func:`iterations_caption`.
+    Where a run has more than :data:`DENSE_STEPS` steps (a bar would be narrower than
+    about two pixels) the bars are vertical lines that colour what the bars would, at the
+    figure's resolution (:func:`_iterations_lines`), without the ``×n`` labels (the
+    caption counts them)."""
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
     from matplotlib.ticker import MaxNLocator
 
@@ -370,12 +593,21 @@ def iterations_figure(runs: list[Run]):
     fig, ax = plt.subplots(figsize=(6.5, 4) if len(runs) > 1 else (6, 4))
     width = 0.8 / len(runs)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    counts = [iteration_counts(run) for run in runs]
+    most = max(c["step"].size for c in counts)
+    dense = most > DENSE_STEPS
+    per_column = -(-most // DENSE_COLUMNS)  # steps per column of a dense figure
     refused_labelled = False
     any_accepted = False
-    for k, run in enumerate(runs):
-        c = iteration_counts(run)
-        x = c["step"] + (k - (len(runs) - 1) / 2) * width
+    for k, (run, c) in enumerate(zip(runs, counts)):
         color = colors[k % len(colors)]
+        if dense:
+            any_accepted |= _iterations_lines(ax, run, c, color, len(runs),
+                                              None if refused_labelled else REFUSED,
+                                              per_column)
+            refused_labelled |= bool((c["refused_attempts"] > 0).any())
+            continue
+        x = c["step"] + (k - (len(runs) - 1) / 2) * width
         if len(runs) == 1:
             face = ["tab:orange" if a else "tab:blue" for a in c["accepted"]]
             label = "committed attempt (orange: accepted, not converged)"
@@ -398,7 +630,7 @@ def iterations_figure(runs: list[Run]):
                                   c["refused_attempts"][cut]):
                 ax.annotate(f"×{n}", (xi, top), ha="center", va="bottom", fontsize=6,
                             color="tab:red")
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True, nbins=6 if dense else 10))
     ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("step")
     ax.set_ylabel("Newton iterations")
@@ -406,9 +638,67 @@ def iterations_figure(runs: list[Run]):
     if len(runs) == 1:
         title += "\n" + iterations_caption(runs[0])
     ax.set_title(title, fontsize=LEGEND_POINTS)
-    _legend(ax, [(Patch(facecolor="white", edgecolor="black", hatch=".."),
-                  ACCEPTED_LABEL)] if any_accepted else ())
+    proxy = Line2D([], [], marker="o", mfc="none", ls="none", color="black") if dense \
+        else Patch(facecolor="white", edgecolor="black", hatch="..")
+    _legend(ax, [(proxy, ACCEPTED_LABEL)] if any_accepted else ())
     return fig
+
+
+#: a dense run's steps are gathered into at most this many columns of the iterations
+#: figure (each under half a pixel wide), where a column draws the union of its steps' bars
+DENSE_COLUMNS = 2048
+
+
+def _uprights(step, low, high, per_column: int):
+    """(xs, ys) of one Line2D path (NaN between segments) that covers, per column of
+    ``per_column`` consecutive steps, exactly the union of the intervals low..high of its
+    steps, drawn at the column's middle: what the steps' own bars would colour, at the
+    resolution of the figure (a column is under half a pixel wide)."""
+    low, high = np.broadcast_to(np.asarray(low, float), np.shape(step)), np.asarray(high, float)
+    column = (np.asarray(step) - 1) // per_column
+    order = np.lexsort((low, column))
+    column, low, high = column[order], low[order], high[order]
+    new_column = np.r_[True, column[1:] != column[:-1]]
+    # the highest top so far within the column (columns apart by more than any top)
+    offset = column * (float(np.abs(high).max(initial=0) + np.abs(low).max(initial=0)) * 2 + 1)
+    reach = np.maximum.accumulate(high + offset) - offset
+    start = new_column | (low > np.r_[-np.inf, reach[:-1]])  # a gap: a new interval
+    first = np.flatnonzero(start)
+    tops = np.maximum.reduceat(high, first)
+    x = (column[first] + 0.5) * per_column + 0.5
+    xs = np.column_stack([x, x, np.full(x.size, np.nan)]).ravel()
+    ys = np.column_stack([low[first], tops, np.full(x.size, np.nan)]).ravel()
+    return xs, ys
+
+
+def _iterations_lines(ax, run: Run, c: dict, color, n_runs: int, refused_label,
+                      per_column: int) -> bool:
+    """:func:`iterations_figure` of a dense run: vertical lines of the committed attempt's
+    iterations, orange where a step was committed without converging (one run; for
+    several the run's colour, ringed at its top), and of the refused attempts' in red
+    stacked on them, each kind one Line2D path of :func:`_uprights` (what the bars would
+    colour: a patch per bar, or a segment per step, costs minutes at 10⁵ steps). True if
+    a step of several runs' was committed without converging (the legend then says what
+    the ring is)."""
+    step, committed = c["step"], c["committed_iterations"]
+    accepted = c["accepted"]
+    one = n_runs == 1
+    ax.plot(*_uprights(step, 0, committed, per_column), lw=0.5,
+            color="tab:blue" if one else color,
+            label="committed attempt (orange: accepted, not converged)" if one else run.label)
+    if accepted.any():
+        if one:
+            ax.plot(*_uprights(step[accepted], 0, committed[accepted], per_column),
+                    color="tab:orange", lw=0.5)
+        else:
+            ax.plot(step[accepted], committed[accepted], "o", ms=4, mfc="none", color=color,
+                    ls="none")
+    cut = c["refused_attempts"] > 0
+    if cut.any():
+        ax.plot(*_uprights(step[cut], committed[cut],
+                           committed[cut] + c["refused_iterations"][cut], per_column),
+                color="tab:red", lw=0.5, label=refused_label)
+    return not one and bool(accepted.any())
 
 
 def residual_history(run: Run) -> dict:
@@ -418,23 +708,30 @@ def residual_history(run: Run) -> dict:
     begins) and ``accepted`` (per step committed without converging: the iterate index of
     its committed attempt's last row and the relative residual of the state committed,
     from ``steps.csv``)."""
-    committed = {(int(a["step"]), int(a["attempt"])) for a in run.attempts
-                 if str(a.get("committed")) == "True"}
-    rows = [r for r in run.newton if isinstance(r.get("relative_residual"), float)]
-    refused = np.array([bool(run.attempts) and (int(r["step"]), int(r["attempt"]))
-                        not in committed for r in rows], bool)
-    step = np.array([int(r["step"]) for r in rows], int)
-    boundaries = [i for i in range(len(rows)) if i == 0 or step[i] != step[i - 1]]
-    last = {}  # step -> index of the last row of its committed attempt
-    for i, r in enumerate(rows):
-        if not refused[i]:
-            last[int(r["step"])] = i
-    accepted = [(last[int(r["step"])], float(r["relative_residual"])) for r in run.steps[1:]
-                if _accepted(r) and int(r["step"]) in last]
-    return {"iterate": np.arange(len(rows)),
-            "relative_residual": np.array([r["relative_residual"] for r in rows]),
-            "refused": refused, "step": step, "boundaries": np.array(boundaries, int),
-            "accepted": accepted}
+    rows = run.newton.where(run.newton.is_number("relative_residual"))
+    step = rows.numbers("step").astype(int)
+    attempt = rows.numbers("attempt").astype(int)
+    if len(run.attempts):
+        done = run.attempts.words("committed") == "True"
+        a_step = run.attempts.numbers("step").astype(int)[done]
+        a_attempt = run.attempts.numbers("attempt").astype(int)[done]
+        span = int(max(attempt.max(initial=0), a_attempt.max(initial=0))) + 1
+        refused = ~np.isin(step * span + attempt, a_step * span + a_attempt)
+    else:
+        refused = np.zeros(step.size, bool)
+    boundaries = np.flatnonzero(np.r_[True, step[1:] != step[:-1]]) if step.size \
+        else np.zeros(0, int)
+    steps = run.steps[1:]
+    mark = _accepted(steps)
+    accepted_steps = steps.numbers("step")[mark].astype(int)
+    ours = np.flatnonzero(~refused & np.isin(step, accepted_steps))
+    last = dict(zip(step[ours].tolist(), ours.tolist()))  # its committed attempt's last row
+    accepted = [(last[s], r) for s, r in zip(accepted_steps.tolist(),
+                                             steps.numbers("relative_residual")[mark].tolist())
+                if s in last]
+    return {"iterate": np.arange(step.size),
+            "relative_residual": rows.numbers("relative_residual"),
+            "refused": refused, "step": step, "boundaries": boundaries, "accepted": accepted}
 
 
 def tolerances(run: Run) -> dict:
@@ -456,7 +753,8 @@ def residuals_figure(runs: list[Run]):
     """The relative residual ‖R‖/‖R_ref‖ of every Newton iterate along each run (log
     scale): iterates of refused attempts marked ×, the state committed by a step accepted
     without converging ringed (at its attempt's last iterate), step boundaries as faint
-    vertical lines, ``rtol`` (dashed) and ``accept_cap`` (dotted) of each case
+    vertical lines (not for a run of more than :data:`DENSE_STEPS` steps, where they
+    would fill the axes), ``rtol`` (dashed) and ``accept_cap`` (dotted) of each case
     (:func:`tolerances`) as horizontal lines in the run's colour."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4) if len(runs) > 1 else (6, 4))
@@ -471,7 +769,7 @@ def residuals_figure(runs: list[Run]):
         y = np.where(h["relative_residual"] > 0, h["relative_residual"], np.nan)
         line, = ax.plot(h["iterate"], y, ".-", ms=2, lw=0.7, label=run.label)
         color = line.get_color()
-        if h["boundaries"].size:  # a LineCollection: ax.lines holds the data only
+        if 0 < h["boundaries"].size <= DENSE_STEPS:  # a LineCollection: not in ax.lines
             ax.vlines(h["boundaries"], 0, 1, transform=ax.get_xaxis_transform(),
                       color=color, lw=0.4, alpha=0.3,
                       label=None if boundary_labelled else "step boundaries")
