@@ -738,7 +738,7 @@ def _check_csv_headers(out: Path) -> None:
     import csv
     import io
 
-    from fem.records import ATTEMPT_COLUMNS, NEWTON_COLUMNS, STEP_COLUMNS
+    from fem.records import ADDED_COLUMNS, ATTEMPT_COLUMNS, NEWTON_COLUMNS, STEP_COLUMNS
     for name, columns in zip(RUN_CSV_FILES, (NEWTON_COLUMNS, STEP_COLUMNS, ATTEMPT_COLUMNS)):
         try:
             head = _read_regular(out / name, 1 << 16).split(b"\n", 1)[0].decode("utf-8")
@@ -746,7 +746,8 @@ def _check_csv_headers(out: Path) -> None:
         except (OSError, UnicodeDecodeError, csv.Error) as exc:
             raise ValueError(f"--resume {out}: cannot read the header of {name} ({exc})") \
                 from None
-        if tuple(header) != tuple(columns):
+        older = tuple(c for c in columns if c in header or c not in ADDED_COLUMNS.get(name, ()))
+        if tuple(header) not in (tuple(columns), older):  # an earlier version's file: older
             lacks = [c for c in columns if c not in header]
             how = f"it lacks {', '.join(lacks[:5])}" if lacks else "other or more columns"
             raise ValueError(f"--resume {out}: {name} was written with other columns than "

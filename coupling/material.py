@@ -40,9 +40,15 @@ class RevPoints:
     reports a nonzero status (Newton makes it a material failure and the step is cut).
     """
 
-    def __init__(self, farm, n_points: int):
+    #: a committed call that reached more than this many times ``inertial_number`` (at the
+    #: pressure it reached) was loaded in the dynamic regime: a lost pressure, or a capped
+    #: load (``capped_load = "relax"``); it was relaxed before use, and is counted
+    DYNAMIC_FACTOR = 10.0
+
+    def __init__(self, farm, n_points: int, inertial_number: float = RevParams.inertial_number):
         self.farm = farm
         self.n_points = n_points
+        self.inertial_number = float(inertial_number)
         self.suggested_step_factor = 1.0
         self.last_diagnostics = None
         self._last_strain = None  # of the last evaluate (form_tangent's)
@@ -75,6 +81,13 @@ class RevPoints:
     def tangents_formed(self) -> int:
         """REV tangents formed so far (all Gauss points, all ranks): a cost counter."""
         return int(sum(self.farm.call("tangents_formed")))
+
+    def flagged_points(self, diagnostics) -> int:
+        """Gauss points whose response was loaded in the dynamic regime: their REV call
+        reached an inertial number above ``DYNAMIC_FACTOR × inertial_number`` (steps.csv's
+        ``dynamic_points``; fields.h5 holds each point's ``inertial_number``)."""
+        reached = np.asarray(diagnostics.get("inertial_number", ()), dtype=float)
+        return int(np.count_nonzero(reached > self.DYNAMIC_FACTOR * self.inertial_number))
 
     @staticmethod
     def describe_status(code: int) -> str:
@@ -149,4 +162,4 @@ def rev_factory(params: dict, ctx, cells=RevCells):
         raise ValueError("kind = 'rev' needs a confining pressure > 0 (the REVs are "
                          "prepared under it)")
     farm = make_farm(rev_params, ctx.n_points, sigma0, cells=cells)
-    return RevPoints(farm, ctx.n_points)
+    return RevPoints(farm, ctx.n_points, rev_params.inertial_number)

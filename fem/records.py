@@ -25,7 +25,10 @@ Euclidean norm of the out-of-balance nodal forces on the free DOFs, see
   ``repeat_stress`` [Pa]; ``bracket_strain`` [-] (the largest strain segment of the
   jump's bisection); ``certificate_evaluations``, ``material_evaluations`` (every
   evaluation of all Gauss points in the step, all attempts), ``tangent_formations``
-  (counts); ``wall_time`` [s] of the step.
+  (counts); ``dynamic_points`` (count: the Gauss points whose committed response the
+  material flags as loaded in the dynamic regime, ``material.flagged_points``; for an REV
+  a call that reached 10× its ``inertial_number``; 0 for the analytic materials);
+  ``wall_time`` [s] of the step.
 ``attempts.csv`` (:data:`ATTEMPT_COLUMNS`, one row per attempt, refused ones included):
   as in steps.csv, and ``attempt`` (1, 2, ... within the step), ``increment`` [-] of the
   load, ``material_step_factor`` [-] (< 1: the material asked for a smaller step),
@@ -50,7 +53,10 @@ STEP_COLUMNS = ("step", "time", "load", "axial_strain", "top_reaction", "iterati
                 "reason", "residual_norm", "relative_residual", "stress_residual", "floor",
                 "floor_method", "floor_evaluations", "certificate", "jump_stress",
                 "repeat_stress", "bracket_strain", "certificate_evaluations",
-                "material_evaluations", "tangent_formations", "wall_time")
+                "material_evaluations", "tangent_formations", "dynamic_points", "wall_time")
+#: columns a run folder of an earlier fe2dem may lack: a resume appends its rows without
+#: them (the file keeps the columns it was started with)
+ADDED_COLUMNS = {"steps.csv": ("dynamic_points",)}
 ATTEMPT_COLUMNS = ("step", "attempt", "load", "increment", "iterations", "reason",
                    "material_step_factor", "committed", "relative_residual", "stress_residual",
                    "failure", "floor", "floor_method", "floor_evaluations", "certificate",
@@ -65,12 +71,25 @@ def _fmt(value):
     return value
 
 
+def _header(path, columns) -> tuple:
+    """The columns of an existing record file's header: ``columns`` less those of
+    :data:`ADDED_COLUMNS` it lacks (``coupling.driver`` refuses any other difference)."""
+    try:
+        with open(path, newline="") as fh:
+            header = next(csv.reader(fh), [])
+    except (OSError, csv.Error):
+        return tuple(columns)
+    return tuple(c for c in columns if c in header) if header else tuple(columns)
+
+
 class CsvRecorder:
     """Writes ``newton.csv`` (``on_iteration``), ``steps.csv`` (``on_step``) and, given
     ``attempts_path``, ``attempts.csv`` (``on_attempt``).
 
     ``append``: continue existing files (no header; after
-    :func:`coupling.checkpoint.truncate_outputs` on a resume) instead of starting them.
+    :func:`coupling.checkpoint.truncate_outputs` on a resume) instead of starting them,
+    with the columns of each file's own header (a file of an earlier version lacks the
+    :data:`ADDED_COLUMNS`).
     """
 
     def __init__(self, newton_path, steps_path, attempts_path=None, *, append: bool = False):
@@ -79,6 +98,8 @@ class CsvRecorder:
             tables.append(("attempts", attempts_path, ATTEMPT_COLUMNS))
         self._files, self._writers = {}, {}
         for name, path, columns in tables:
+            if append:
+                columns = _header(path, columns)
             self._files[name] = open(path, "a" if append else "w", newline="")
             self._writers[name] = csv.DictWriter(self._files[name], columns,
                                                  extrasaction="ignore")

@@ -258,6 +258,13 @@ def material_failure(material, state) -> str:
     return f"gauss point {g}: {name}{more}"
 
 
+def flagged_points(material, state) -> int:
+    """steps.csv's ``dynamic_points``: ``material.flagged_points(diagnostics)`` (optional;
+    0 for a material that flags nothing)."""
+    flag = getattr(material, "flagged_points", None)
+    return int(flag(state.diagnostics)) if flag is not None else 0
+
+
 def _relative(state) -> float:
     return state.residual_norm / max(state.reference_norm, 1e-300)  # as step 0's
 
@@ -398,6 +405,7 @@ def _begin(problem, material, program, observers, start, initial_increment) -> _
         rec0 = _step_record(problem, 0, 0.0, program.start, state0, 0, 0, "INITIAL",
                             time.perf_counter() - t0)
         rec0["relative_residual"] = _relative(state0)
+        rec0["dynamic_points"] = flagged_points(material, state0)
         rec0.update(_floor_columns(None, 0, 1))
         rec0.update(_certificate_columns(None, 0))
         _notify(observers, "on_step", rec0, state0)
@@ -514,6 +522,7 @@ def _commit(problem, material, steps, strategy, observers, run: _Run, taken: _St
     rec = _step_record(problem, run.step, run.t, verdict.load, verdict.state,
                        taken.result.iterations, taken.cuts, verdict.reason.name, taken.wall)
     rec["relative_residual"] = _relative(verdict.state)
+    rec["dynamic_points"] = flagged_points(material, verdict.state)
     rec.update(taken.columns())
     run.records.append(rec)
     _notify(observers, "on_step", rec, verdict.state)
