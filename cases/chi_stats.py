@@ -87,7 +87,7 @@ STUDY_POOLS = (0, 1, 2)
 #: study's own runs' mean peak checked against the target (within 3 %), δ0 corrected
 #: once if it is off. χ* without an entry have no calibrated δ0 yet: the tool refuses
 #: to run them unless one is given (``--delta0 CHI=VALUE``).
-DELTA0 = {1.0: 2.5e-6, 3.0: 1.63e-6}
+DELTA0 = {1.0: 2.5e-6, 3.0: 1.78e-6}
 #: the equal-strength tolerance of the design
 STRENGTH_RTOL = 0.03
 #: the common window past the peak for ``calls_window`` [axial strain]
@@ -572,6 +572,8 @@ def figures(rows, summary, out: Path) -> list[str]:
         ax.set_xlabel("χ*")
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(PANELS):]:
+        ax.set_visible(False)
     fig.suptitle("χ* study: each pool (open circles); mean over pools with its 95 % "
                  "t-interval (squares)", fontsize=10)
     fig.subplots_adjust(left=0.05, right=0.98, top=0.9, bottom=0.08, hspace=0.35, wspace=0.28)
@@ -599,6 +601,30 @@ def figures(rows, summary, out: Path) -> list[str]:
     return ["by_chi.png", "reaction.png"]
 
 
+def commands_text(out: Path, runs: list[dict], argv: list[str]) -> str:
+    """commands.md: every invocation that wrote into ``out`` (kept from the file as it
+    was, this one added), and one command per run."""
+    root = HERE.parent
+    shown = []
+    for a in argv:
+        try:
+            shown.append(str(Path(a).resolve().relative_to(root)) if os.sep in a else a)
+        except ValueError:
+            shown.append(a)
+    line = "    python -m cases.chi_stats " + " ".join(shown)
+    old = []
+    if (out / "commands.md").is_file():
+        old = [x for x in (out / "commands.md").read_text().splitlines()
+               if x.startswith("    python -m cases.chi_stats")]
+    lines = old + ([line] if line not in old else [])
+    return ("# The commands of this output\n\nInvocations that wrote into this folder, in "
+            "order (from the repository root; each run's first launch is in "
+            "`logs/<run>.log`):\n\n" + "\n".join(lines) + "\n\n"
+            "Each run alone (`runs/<name>/case.toml` holds its every parameter):\n\n"
+            + "".join(f"    fe2dem run runs/{r['name']}/case.toml --out DIR\n" for r in runs)
+            + "\n(the same bits on any number of ranks: prefix `mpiexec -n 2`).\n")
+
+
 def write_outputs(out: Path, runs: list[dict], argv: list[str], partial: bool = False) -> dict:
     """The tables, figures and commands of the finished runs (with ``partial``, also of
     the unfinished ones that have committed a step past their peak, as status
@@ -624,12 +650,7 @@ def write_outputs(out: Path, runs: list[dict], argv: list[str], partial: bool = 
     text = report(rows, summary, tests)
     (out / "summary.md").write_text(text)
     figs = figures(rows, summary, out)
-    (out / "commands.md").write_text(
-        "# The commands of this output\n\n"
-        f"    python -m cases.chi_stats {' '.join(argv)}\n\n"
-        "Each run (`runs/<name>/case.toml` holds its every parameter):\n\n"
-        + "".join(f"    fe2dem run runs/{r['name']}/case.toml --out DIR\n" for r in runs)
-        + "\n(records the same bits on any number of ranks: prefix `mpiexec -n 2`).\n")
+    (out / "commands.md").write_text(commands_text(out, runs, argv))
     return dict(rows=rows, summary=summary, tests=tests, figures=figs, text=text)
 
 
