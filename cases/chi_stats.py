@@ -51,9 +51,11 @@ median, largest); wall time (of the last process; a resumed run's earlier part i
 it). All in units that do not depend on the mesh: strain, evaluations of the whole
 specimen, Pa.
 
-``--tiny`` (CI, well under a minute once the kernels are compiled): a 1×1 Q1 specimen (4
-REVs of 40 spheres, one packing per pool) at σ3 = 5 MPa, where the bonds of both χ* carry
-the peak, χ* = 1 and 3 at one δ0, pools 0 and 1, to 1.2 %; ``--out`` is required with it.
+``--tiny`` (CI, about a minute on 2 cores once the kernels are compiled): the 1×2 Q1
+specimen of ``cases/regression/`` (8 REVs of 40 spheres, two packings per pool; 1×1 has no
+free DOF between rough platens) at σ3 = 5 MPa, where the bonds of both χ* carry the peak,
+χ* = 1 and 3 at one δ0, pools 0 and 1, to 1.2 % (just past both peaks); ``--out`` is
+required.
 """
 from __future__ import annotations
 
@@ -125,8 +127,8 @@ def run_name(chi: float, delta0: float, seed: int) -> str:
 def base_case(tiny: bool = False, path: Path = BASE_CASE) -> dict:
     case = tomllib.loads(Path(path).read_text())
     if tiny:  # the smallest specimen with free DOFs and a bonded peak, a short run
-        case["mesh"].update(nx=1, ny=1)
-        case["material"].update(particles=40, realizations=1)
+        case["mesh"].update(nx=1, ny=2)
+        case["material"].update(particles=40, realizations=2)
         case["loading"].update(confining_pressure=5.0e6, axial_strain=[-0.012])
     return case
 

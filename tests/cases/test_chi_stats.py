@@ -169,6 +169,15 @@ def test_outputs_and_resume_skip_finished_runs(tmp_path, capsys, monkeypatch):
     assert cmd[1:3] == ["-n", "2"] and cmd[cmd.index("--resume") + 1] == str(killed)
     cmd = chi_stats.command(runs[1]["folder"], tmp_path / "x.toml", "new", 1)
     assert "--resume" not in cmd and str(tmp_path / "x.toml") in cmd
+    # --no-run --partial summarises the killed run too, as partial; without it, not
+    for flags, want in (([], 2), (["--partial"], 3)):
+        code = chi_stats.main(["--chi", "3", "--delta0", "3=2.5e-6", "--no-run",
+                               "--out", str(tmp_path)] + flags)
+        with open(tmp_path / "runs.csv") as fh:
+            rows = list(csv.DictReader(fh))
+        assert code == 1 and len(rows) == want, (flags, rows)
+        assert [r["status"] for r in rows].count("partial") == want - 2
+    capsys.readouterr()
 
     # a finished run of another case is one error line, nothing written
     other = tmp_path / "runs" / chi_stats.run_name(1.0, 2.5e-6, 0)
