@@ -802,9 +802,14 @@ def residuals_figure(runs: list[Run]):
 
 
 def _save(fig, path: Path) -> None:
+    """Save ``fig`` as ``path``; an OSError names the figure (a full disk: PIL's own
+    error names no file)."""
     import matplotlib.pyplot as plt
     try:
         fig.savefig(path, dpi=120)
+    except OSError as exc:
+        raise OSError(exc.errno, f"{exc.strerror or exc}: cannot write the figure "
+                                 f"{path}") from exc
     finally:
         plt.close(fig)
 

@@ -235,3 +235,111 @@ def test_compare_of_a_long_run_draws_each_kind_once_and_what_the_bars_would(tmp_
     reaction = figures.reaction_figure([r]).axes[0].lines[0]
     np.testing.assert_array_equal(reaction.get_ydata(),
                                   [-1e-6 * s["top_reaction"] for s in steps])
+
+
+# --- item 9: a full disk or a file-size limit during the fields write -----------------------
+
+TIMING = {"wall_time", "t_material", "t_assembly_solve"}
+
+#: runs fe2dem with the room check of fem.output switched off: the write itself meets the
+#: limit (what a device filled by another process between the check and the write gives)
+UNCHECKED = ("import sys, fem.output as o; o._room_error = lambda *a: None; "
+             "from coupling.cli import main; sys.exit(main(sys.argv[1:]))")
+
+
+def limited_run(out: Path, kib: int, checked: bool = True):
+    """``fe2dem run`` of the softening case into ``out`` under ``ulimit -f kib``."""
+    import resource
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (kib * 1024, kib * 1024))
+    args = ["run", str(SOFTENING), "--out", str(out), "--checkpoint-every", "3", "--quiet"]
+    cmd = [sys.executable, "-m", "coupling.cli", *args] if checked else \
+        [sys.executable, "-c", UNCHECKED, *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300, preexec_fn=limit)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    from coupling import driver
+    out = tmp_path_factory.mktemp("round4") / "ref"
+    assert driver.main(["run", str(SOFTENING), "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+def records(folder: Path) -> dict:
+    import h5py
+    out = {}
+    for name in ("steps.csv", "newton.csv", "attempts.csv"):
+        with open(folder / name, newline="") as fh:
+            out[name] = [{k: v for k, v in r.items() if k not in TIMING}
+                         for r in csv.DictReader(fh)]
+    with h5py.File(folder / "fields.h5", "r") as f:
+        f.visititems(lambda n, o: out.__setitem__(n, o[()].tobytes())
+                     if isinstance(o, h5py.Dataset) else None)
+    out["fields.xdmf"] = (folder / "fields.xdmf").read_text()
+    return out
+
+
+def readable_steps(h5_path: Path) -> list[int]:
+    """The steps of fields.h5 whose every dataset can be read (raises if the file cannot be
+    opened at all)."""
+    import h5py
+    steps = []
+    with h5py.File(h5_path, "r") as f:
+        for name in f:
+            if name.startswith("step"):
+                try:
+                    [f[name][d][()] for d in f[name]]
+                    str(f[name].attrs["xdmf"])
+                except (OSError, RuntimeError, KeyError):
+                    continue
+                steps.append(int(name[4:]))
+    return sorted(steps)
+
+
+def one_line(proc, *words):
+    lines = [l for l in proc.stderr.splitlines() if l.strip()]
+    assert proc.returncode == 1, proc.stderr  # a runtime failure, not a crash (139)
+    assert len(lines) == 1 and lines[0].startswith("fe2dem: error: "), proc.stderr
+    for word in words:
+        assert word in lines[0], (word, lines[0])
+    return lines[0]
+
+
+def test_a_file_size_limit_stops_the_run_before_the_fields_file_is_touched(
+        tmp_path, uninterrupted, capsys):
+    """Was: h5py 'Exception ignored' tracebacks, 'File write failed (slist already
+    enabled?)', SIGSEGV. Under ulimit -f 56 KiB the step that would not fit is refused
+    before it is written: one line naming fields.h5 and the limit, every step before it
+    readable; a resume without the limit ends with the records of an uninterrupted run."""
+    from coupling import driver
+    out = tmp_path / "X"
+    line = one_line(limited_run(out, 56), f"{out / 'fields.h5'}",
+                    "file-size limit (ulimit -f)", "fe2dem run --resume")
+    k = int(line.split("the fields of step ")[1].split()[0])
+    assert 3 < k < 7  # past the checkpoint of step 3, before the end
+    assert readable_steps(out / "fields.h5") == list(range(k))
+    assert driver.main(["run", "--resume", str(out), "--quiet"]) == 0
+    assert "warning" not in capsys.readouterr().err  # nothing to rebuild
+    assert records(out) == records(uninterrupted)
+
+
+def test_a_write_that_fails_inside_hdf5_is_one_line_and_the_resume_rebuilds_the_file(
+        tmp_path, uninterrupted, capsys):
+    """The room check off: HDF5's own write meets ulimit -f 40 KiB. One error line (exit
+    1, no traceback, no SIGSEGV); the steps written before stay readable, the failed one
+    does not; a resume rebuilds fields.h5 from the readable steps before its checkpoint
+    (warning: the failed step named) and ends with the records of an uninterrupted run."""
+    from coupling import driver
+    out = tmp_path / "Y"
+    line = one_line(limited_run(out, 40, checked=False), f"{out / 'fields.h5'}",
+                    "file-size limit (ulimit -f)")
+    k = int(line.split("the fields of step ")[1].split()[0])
+    assert k > 3
+    assert readable_steps(out / "fields.h5") == list(range(k))
+    assert driver.main(["run", "--resume", str(out), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert f"rebuilt without step{k}" in err, err
+    assert records(out) == records(uninterrupted)
+    assert not list(out.glob("fields.h5.*"))  # no rebuild file left behind
