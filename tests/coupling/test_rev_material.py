@@ -228,19 +228,24 @@ def test_an_exception_inside_an_rev_names_its_gauss_point():
 
 def test_no_environment_variable_wires_the_fault_double_into_a_run(monkeypatch):
     """The fault double reaches a farm only as its ``cells`` argument: the variable that
-    once chose it changes nothing, and no production module imports it."""
-    import subprocess
-    import sys
+    once chose it changes nothing, and no production module imports it (at the top or
+    inside a function)."""
+    import ast
+    from pathlib import Path
     monkeypatch.setenv("FE2DEM_INJECT_FAULT", "0:raise")
     points = rev_material(1)
     assert type(points.farm.cells) is RevCells
     assert np.all(points.evaluate(np.zeros((1, 3)))[2] == 0)
-    code = ("import sys, coupling.cli, coupling.driver, coupling.material, coupling.farm, "
-            "coupling.checkpoint, coupling.material_kinds; "
-            "print('coupling.faults' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True)
-    assert out.stdout.strip() == "False", out.stderr
+    root = Path(rev_points.__file__).resolve().parents[1]
+    sources = [p for package in ("coupling", "fem", "rev", "cases")
+               for p in (root / package).rglob("*.py") if p.name != "faults.py"]
+    assert len(sources) > 20
+    for path in sources:
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [f"{node.module}.{a.name}" for a in node.names] \
+                if isinstance(node, ast.ImportFrom) else []
+            assert not any("faults" in n.split(".") for n in names), (path, names)
 
 
 def test_committed_strain_returns_the_committed_response_without_running():
