@@ -1,0 +1,46 @@
+"""Fast tests of fem/'s acceptance rules that a loosened rule fails (bench.mutation_fem).
+
+Oracle: the residual sequence of the same Newton solve run to a far tighter tolerance —
+the tolerance under test is placed inside it, so a rule loosened by a factor 3 stops at
+an earlier iterate than the rule itself."""
+import numpy as np
+
+from fem import (DamageParams, DeviatoricDamage, NewtonOptions, biaxial_mesh, biaxial_problem,
+                 newton_solve)
+
+S3 = 20e6
+
+
+def damaged_specimen():
+    """Rough platens, loaded into damage and committed at -1.5e-3 (tests/fem/test_newton)."""
+    problem = biaxial_problem(biaxial_mesh(0.05, 0.1, 4, 8), "Q1", S3, "rough")
+    material = DeviatoricDamage(DamageParams(1e9, 0.25, 1e-3, 3e-3, tangent="elastic"),
+                                problem.n_points, initial_stress=[-S3, -S3, 0.0])
+    first = newton_solve(problem, material, np.zeros(problem.assembler.n_dofs), -1.5e-3,
+                         NewtonOptions(max_iterations=100))
+    assert first.converged
+    material.commit()
+    return problem, material, first.state.u
+
+
+def test_rtol_stops_at_the_first_iterate_below_it_and_not_before():
+    """Newton with the elastic tangent contracts linearly (ratio ~0.46): rtol is put just
+    above the relative residual of iterate j + 1 of the tight solve, so that iterate j is
+    above rtol but below 3 rtol. The solve at rtol must stop at the first iterate
+    below rtol (j + 1 or later), with the same iterates as the tight one up to there."""
+    problem, material, u = damaged_specimen()
+    tight = newton_solve(problem, material, u, -2.0e-3,
+                         NewtonOptions(rtol=1e-13, max_iterations=200))
+    assert tight.converged
+    r = np.array([row["relative_residual"] for row in tight.history])
+    j = 6
+    rtol = r[j + 1] * (1 + 1e-9)  # iterate j + 1 is the first below it
+    assert rtol < r[j] <= 2.9 * rtol  # iterate j in (rtol, 3 rtol]
+    first_below = 1 + int(np.flatnonzero(r[1:] <= rtol)[0])  # row 0: before the load
+    result = newton_solve(problem, material, u, -2.0e-3,
+                          NewtonOptions(rtol=rtol, max_iterations=200))
+    assert result.converged and result.reason.name == "CONVERGED_RTOL"
+    got = np.array([row["relative_residual"] for row in result.history])
+    assert len(got) == first_below + 1, (len(got), first_below)
+    np.testing.assert_array_equal(got, r[:first_below + 1])
+    assert got[-1] <= rtol < got[-2]
