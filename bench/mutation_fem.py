@@ -90,12 +90,12 @@ MUTATIONS = {
 }
 
 
-def _pytest(tree: Path, tests: str, maxfail: int, timeout: float) -> tuple[str, list[str], float]:
+def _pytest(tree: Path, tests, maxfail: int, timeout: float) -> tuple[str, list[str], float]:
     env = {**os.environ, "PYTHONPATH": str(tree), "PYTHONDONTWRITEBYTECODE": "1"}
     t0 = time.perf_counter()
     try:
         proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-rf", "-p",
-                               "no:cacheprovider", f"--maxfail={maxfail}", tests],
+                               "no:cacheprovider", f"--maxfail={maxfail}", *tests],
                               cwd=tree, env=env, capture_output=True, text=True,
                               timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -106,7 +106,7 @@ def _pytest(tree: Path, tests: str, maxfail: int, timeout: float) -> tuple[str, 
     return outcome, failed, time.perf_counter() - t0
 
 
-def run(rev: str = "HEAD", only=None, maxfail: int = 3, tests: str = "tests/fem",
+def run(rev: str = "HEAD", only=None, maxfail: int = 3, tests=("tests/fem",),
         timeout: float = 1800.0) -> list[dict]:
     """The mutation table: one row per mutation (``name``, ``outcome`` "caught" / "NOT
     caught" / "site not found", ``tests``, ``seconds``), after a baseline row."""
@@ -154,9 +154,16 @@ def main(argv=None) -> int:
     p.add_argument("--only", nargs="+", choices=list(MUTATIONS), metavar="NAME",
                    help="these mutations only (default: all)")
     p.add_argument("--maxfail", type=int, default=3, help="failing tests named per mutation")
-    p.add_argument("--tests", default="tests/fem", help="the tests run against each copy")
+    p.add_argument("--tests", nargs="+", default=["tests/fem"],
+                   help="the tests run against each copy (default: tests/fem; a subset is "
+                        "quicker, but only tests/fem as a whole says 'NOT caught')")
     p.add_argument("--list", action="store_true", help="list the mutations and exit")
     args = p.parse_args(argv)
+    import signal
+
+    def stop(*_):  # a SIGTERM ends pytest and removes the worktree (KeyboardInterrupt)
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, stop)
     if args.list:
         for name, (path, _, _, what) in MUTATIONS.items():
             print(f"{name:38s} {path:20s} {what}")
