@@ -756,12 +756,24 @@ def _check_csv_headers(out: Path) -> None:
                              f"changed")
 
 
+def _with_new_defaults(ran: dict) -> dict:
+    """The case a checkpoint ran, with the defaults of keys this fe2dem has and its
+    version had not (a key is added with the default that keeps the earlier behaviour, e.g.
+    ``material.capped_load = "refuse"``): resolved again, as ``case.toml`` is on a resume.
+    As it was where it no longer resolves (then every difference is reported)."""
+    from coupling.case import resolve_case
+    try:
+        return resolve_case(json.loads(json.dumps(ran)))
+    except (ValueError, TypeError, KeyError):
+        return ran
+
+
 def check_resumed_case(out: Path, manifest: dict, case: dict, resumed_with=None) -> None:
     """The case a resume continues under against the case its checkpoint ran (the
     manifest's ``case``): the same, or (``resumed_with``: a ``--resume --with``) changed
     only where ``--with`` may change it. ValueError naming the keys otherwise."""
     from . import checkpoint as ckpt
-    ran = ckpt._canonical(manifest["case"])
+    ran = ckpt._canonical(_with_new_defaults(manifest["case"]))
     if resumed_with:
         resume_changes(ran, ckpt._canonical(case), f"--resume {out} --with:")
         return

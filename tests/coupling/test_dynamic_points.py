@@ -72,3 +72,23 @@ def test_a_folder_written_before_the_column_resumes_with_its_own_columns(tmp_pat
     drop = ("wall_time", "dynamic_points")
     assert [{k: v for k, v in r.items() if k not in drop} for r in got] == \
         [{k: v for k, v in r.items() if k not in drop} for r in ref]
+
+
+def test_a_checkpoint_of_a_case_without_a_later_key_resumes_under_its_default(tmp_path):
+    """A checkpoint's case written before material.capped_load existed lacks the key;
+    case.toml, resolved again on a resume, has its default ("refuse", the earlier
+    behaviour): the same case. A case.toml that sets another value is still refused."""
+    import copy
+    import tomllib
+
+    from coupling.case import resolve_case
+    from coupling.driver import check_resumed_case
+    case = resolve_case(tomllib.loads(tiny_case()))
+    ran = copy.deepcopy(case)
+    del ran["material"]["capped_load"]
+    manifest = {"case": ran, "step": 4}
+    check_resumed_case(tmp_path, manifest, case)   # no error
+    relaxed = copy.deepcopy(case)
+    relaxed["material"]["capped_load"] = "relax"
+    with pytest.raises(ValueError, match="material.capped_load"):
+        check_resumed_case(tmp_path, manifest, relaxed)
