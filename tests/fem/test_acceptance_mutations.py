@@ -44,3 +44,44 @@ def test_rtol_stops_at_the_first_iterate_below_it_and_not_before():
     assert len(got) == first_below + 1, (len(got), first_below)
     np.testing.assert_array_equal(got, r[:first_below + 1])
     assert got[-1] <= rtol < got[-2]
+
+
+def test_floor_commits_only_a_state_that_passes_the_floor_and_the_cap_itself(staircase):
+    """The state a floor strategy commits is the best iterate evaluated once more; a
+    response that changes when called again (a DEM REV re-run, here the staircase with
+    its re-evaluation shifted by 2 jumps at alternate Gauss points) must not be committed
+    on the strength of the first evaluation: whatever is committed has its own residual at
+    or below the floor and the cap (the books of the record)."""
+    from staircase_cases import WINDOW_LOAD
+
+    from fem import LoadProgram, StepOptions, run_steps
+
+    def run(shift_call=None):
+        problem, material = staircase()
+        inc = abs(WINDOW_LOAD)
+        evaluate, calls = material.evaluate, [0]
+
+        def changing(strain, *args, **kwargs):
+            out = evaluate(strain, *args, **kwargs)
+            calls[0] += 1
+            if calls[0] == shift_call:
+                stress = np.array(out[0], copy=True)
+                stress[::2] += 2 * material.params.jump
+                out = (stress, *out[1:])
+            return out
+        material.evaluate = changing
+        result = run_steps(problem, material, LoadProgram([WINDOW_LOAD]),
+                           StepOptions(inc, inc, strategy="floor", accept_cap=0.05),
+                           NewtonOptions(max_iterations=10))
+        return result
+
+    plain = run()
+    rec = plain.steps[-1]
+    assert plain.completed and rec["reason"] == "ACCEPTED_AT_FLOOR"
+    last = 1 + int(rec["material_evaluations"])  # step 0's, then the step's: the re-evaluation
+    changed = run(shift_call=last)
+    for r in changed.steps[1:]:
+        if r["reason"] == "ACCEPTED_AT_FLOOR":
+            assert r["residual_norm"] <= r["floor"], r
+            assert r["relative_residual"] <= 0.05, r
+    assert not changed.completed  # refused (no smaller increment allowed)
