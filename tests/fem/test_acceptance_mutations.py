@@ -85,3 +85,41 @@ def test_floor_commits_only_a_state_that_passes_the_floor_and_the_cap_itself(sta
             assert r["residual_norm"] <= r["floor"], r
             assert r["relative_residual"] <= 0.05, r
     assert not changed.completed  # refused (no smaller increment allowed)
+
+
+def test_carry_commits_only_a_state_whose_own_residual_is_under_the_cap(staircase):
+    """As above for "carry" (no floor: the cap alone): the re-evaluated state is shifted
+    above the cap, the step is refused; whatever is committed is under the cap."""
+    from staircase_cases import WINDOW_LOAD
+
+    from fem import LoadProgram, StepOptions, run_steps
+
+    def run(cap, shift_call=None):
+        problem, material = staircase()
+        inc = abs(WINDOW_LOAD)
+        evaluate, calls = material.evaluate, [0]
+
+        def changing(strain, *args, **kwargs):
+            out = evaluate(strain, *args, **kwargs)
+            calls[0] += 1
+            if calls[0] == shift_call:
+                stress = np.array(out[0], copy=True)
+                stress[::2] += 2 * material.params.jump
+                out = (stress, *out[1:])
+            return out
+        material.evaluate = changing
+        return run_steps(problem, material, LoadProgram([WINDOW_LOAD]),
+                         StepOptions(inc, inc, strategy="carry", accept_cap=cap),
+                         NewtonOptions(max_iterations=10))
+
+    plain = run(0.05)
+    rec = plain.steps[-1]
+    assert plain.completed and rec["reason"] == "ACCEPTED_CARRIED"
+    cap = 1.5 * rec["relative_residual"]
+    assert run(cap).completed  # the cap alone lets the unchanged response through
+    last = 1 + int(rec["material_evaluations"])
+    changed = run(cap, shift_call=last)
+    for r in changed.steps[1:]:
+        if r["reason"] == "ACCEPTED_CARRIED":
+            assert r["relative_residual"] <= cap, r
+    assert not changed.completed
