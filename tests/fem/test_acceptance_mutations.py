@@ -4,6 +4,7 @@ Oracle: the residual sequence of the same Newton solve run to a far tighter tole
 the tolerance under test is placed inside it, so a rule loosened by a factor 3 stops at
 an earlier iterate than the rule itself."""
 import numpy as np
+import pytest
 
 from fem import (DamageParams, DeviatoricDamage, NewtonOptions, biaxial_mesh, biaxial_problem,
                  newton_solve)
@@ -123,3 +124,66 @@ def test_carry_commits_only_a_state_whose_own_residual_is_under_the_cap(staircas
         if r["reason"] == "ACCEPTED_CARRIED":
             assert r["relative_residual"] <= cap, r
     assert not changed.completed
+
+
+def test_floor_accepts_only_at_increments_up_to_accept_max_increment(staircase):
+    """The stalled attempt of the no-root window is accepted with accept_max_increment at
+    its increment, refused with it at a fifth of that (and no cut allowed)."""
+    from staircase_cases import WINDOW_LOAD
+
+    from fem import LoadProgram, StepOptions, run_steps
+    inc = abs(WINDOW_LOAD)
+    for largest, accepted in ((inc, True), (0.2 * inc, False)):
+        problem, material = staircase()
+        result = run_steps(problem, material, LoadProgram([WINDOW_LOAD]),
+                           StepOptions(inc, inc, strategy="floor", accept_cap=0.05,
+                                       accept_max_increment=largest),
+                           NewtonOptions(max_iterations=10))
+        assert result.completed is accepted, largest
+        assert any(r["reason"] == "ACCEPTED_AT_FLOOR" for r in result.steps) is accepted
+
+
+def test_certified_refuses_a_residual_above_certify_factor_times_the_jump():
+    """The honest no-root window is certified (test_certified), its residual s and jump j
+    recorded; with certify_factor at half of s / j it is refused."""
+    from test_certified import staircase_run
+    _, result, _ = staircase_run(target=-3e-3)
+    accepted = [r for r in result.steps[1:] if r["reason"] == "ACCEPTED_CERTIFIED"]
+    assert result.completed and accepted
+    factor = 0.5 * min(r["stress_residual"] / r["jump_stress"] for r in accepted)
+    _, strict, log = staircase_run(target=-3e-3, certify_factor=factor)
+    assert not any(r["reason"] == "ACCEPTED_CERTIFIED" for r in strict.steps)
+    assert any(a["certificate"] == "refused-no-jump" for a in log.attempts)
+
+
+def ecnoise_sigmas(values):
+    """Moré & Wild's estimates σ_k = sqrt(γ_k mean ‖Δ^k‖²), γ_k = (k!)²/(2k)!, k = 1..m."""
+    from math import factorial
+    out, table = [], np.asarray(values, float)
+    for k in range(1, len(values)):
+        table = np.diff(table, axis=0)
+        gamma = factorial(k) ** 2 / factorial(2 * k)
+        out.append(np.sqrt(gamma * np.mean(np.sum(table ** 2, axis=1))))
+    return out
+
+
+def test_noise_level_finds_no_order_when_the_estimates_disagree_by_more_than_four():
+    """A quartic trend plus a small independent noise: the low orders carry the trend,
+    the high ones the noise; with the noise set so that every trio of successive
+    estimates spans a factor 4.5-35 (the oracle: the estimates computed here), no order
+    agrees within ECnoise's factor 4: k = 0 (the floor then refuses: fem.floor)."""
+    from fem import noise_level
+    m = 6
+    t = np.linspace(0.0, 1.0, m + 1)[:, None]
+    rng = np.random.default_rng(0)
+    noise = rng.normal(size=(m + 1, 50))
+    for scale in 10.0 ** (-np.arange(0, 40) / 8):
+        values = t ** 4 * np.ones(50) + scale * noise
+        s = ecnoise_sigmas(values)
+        trios = [max(s[k - 1:k + 2]) / min(s[k - 1:k + 2]) for k in range(2, m - 1)]
+        if all(4.5 < q < 35 for q in trios):
+            break
+    else:
+        pytest.fail("no scale gives trios spanning 4.5-35")
+    sigma, k = noise_level(values)
+    assert k == 0 and sigma == pytest.approx(min(s[1:]), rel=1e-12)
