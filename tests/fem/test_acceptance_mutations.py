@@ -187,3 +187,22 @@ def test_noise_level_finds_no_order_when_the_estimates_disagree_by_more_than_fou
         pytest.fail("no scale gives trios spanning 4.5-35")
     sigma, k = noise_level(values)
     assert k == 0 and sigma == pytest.approx(min(s[1:]), rel=1e-12)
+
+
+def test_certified_refuses_an_attempt_still_converging_when_its_budget_ran_out():
+    """Smooth softening with the elastic tangent converges linearly; with 6 iterations an
+    eligible attempt (after a cut) ends its budget still converging: the rate test refuses
+    it at once ("refused-still-converging", no certificate evaluation), nothing is
+    certified."""
+    from test_certified import NEW, Log, softening
+
+    from fem import LoadProgram, StepOptions, run_steps
+    problem, material = softening("elastic")
+    log = Log()
+    result = run_steps(problem, material, LoadProgram([-4e-3]),
+                       StepOptions(5e-4, 1e-5, 2e-3, strategy="certified"),
+                       NewtonOptions(**{**NEW, "max_iterations": 6}), observers=[log])
+    still = [a for a in log.attempts if a["certificate"] == "refused-still-converging"]
+    assert still, [a["certificate"] for a in log.attempts]
+    assert all(a["certificate_evaluations"] == 0 for a in still)
+    assert not any(r["reason"] == "ACCEPTED_CERTIFIED" for r in result.steps)
