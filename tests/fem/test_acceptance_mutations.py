@@ -206,3 +206,20 @@ def test_certified_refuses_an_attempt_still_converging_when_its_budget_ran_out()
     assert still, [a["certificate"] for a in log.attempts]
     assert all(a["certificate_evaluations"] == 0 for a in still)
     assert not any(r["reason"] == "ACCEPTED_CERTIFIED" for r in result.steps)
+
+
+def test_newton_stops_with_diverged_rate_where_the_best_residual_contracts_too_little():
+    """The elastic tangent's linear contraction (~0.46 per iterate) counts as stopped
+    against rate_stop = 0.3 over a window of 3: Newton stops with DIVERGED_RATE at the
+    first iterate where (b_k / b_(k-3))^(1/3) >= 0.3 in the tight solve's residuals."""
+    problem, material, u = damaged_specimen()
+    tight = newton_solve(problem, material, u, -2.0e-3,
+                         NewtonOptions(rtol=1e-13, max_iterations=200))
+    merits = [row["residual_norm"] for row in tight.history[1:]]  # row 0: before the load
+    best = np.minimum.accumulate(merits)
+    k = next(i for i in range(3, len(best)) if (best[i] / best[i - 3]) ** (1 / 3) >= 0.3)
+    result = newton_solve(problem, material, u, -2.0e-3,
+                          NewtonOptions(rtol=1e-13, max_iterations=200, rate_window=3,
+                                        rate_stop=0.3))
+    assert result.reason.name == "DIVERGED_RATE"
+    assert len(result.history) - 1 == k + 1, (len(result.history), k)
