@@ -10,6 +10,7 @@
 - the consistent damage tangent of one bond against finite differences of the damage law;
 - no contact network -> NoContactNetwork (a ValueError).
 """
+import copy
 import math
 
 import numpy as np
@@ -372,6 +373,20 @@ def test_contact_stiffness_kernel_gives_the_bits_of_the_array_expressions(
     a = sheared_bonded
     sliding = a.sliding.astype(bool)
     assert sliding.any()                         # the Coulomb cap held some contacts
+    if not mask and cone_band == 0.0:
+        # the kernel's own test |Ft| >= μ·Fn: whether a contact the cap held during the
+        # call still sits on its cone at the final positions depends on the trajectory's
+        # rounding (on one CPU some did, on another none), so the tangential forces of
+        # those contacts are put 1e-6 outside their cones, for the kernel and the array
+        # code alike
+        a = copy.copy(a)
+        a.tang = a.tang.copy()
+        _, dist = _branch(a, a.pair_i, a.pair_j)
+        fmax = a.contact.friction * a.contact.kn * (a.radius[a.pair_i] + a.radius[a.pair_j]
+                                                    - dist)
+        norm = np.linalg.norm(a.tang, axis=1)
+        on = sliding & (fmax > 0.0) & (norm > 0.0)
+        a.tang[on] *= ((1.0 + 1e-6) * fmax[on] / norm[on])[:, None]
     ref = _contacts_by_arrays(a, sliding if mask else None, cone_band, coulomb, refine)
     pi, pj = a.pair_i.astype(np.int64), a.pair_j.astype(np.int64)
     d, dist = _branch(a, pi, pj)
