@@ -12,9 +12,12 @@ Every tolerance comes from the spread of the same pair over packing pools, measu
 
 (committed: cases/chi_stats_results/cert_pair/runs.csv, read here). A run on another CPU
 rounds differently and follows another avalanche sequence, like another pool, so a run's
-figures are held to the 95 % prediction interval of one more pool, mean ± t(0.975, n − 1)
-· s · √(1 + 1/n) over the n measured pools (costs and the peak on a log scale), not to
-this machine's bits. Asserted:
+figures are held to the prediction interval of one more pool, mean ± t(q, n − 1) · s ·
+√(1 + 1/n) over the n measured pools (costs and the peak on a log scale), not to this
+machine's bits. The intervals hold together at 95 %: each of the FAMILY figures asserted
+(five per run, two runs, and the peak ratio) at q = 1 − 0.05 / (2 · FAMILY) (Bonferroni);
+at 95 % each, a run on a new CPU failed one of the eleven about 40 % of the time (seen:
+χ* = 1's peak at 0.85 % against [0.55, 0.81] % on an AVX-512 machine). Asserted:
 
 - the books: every committed step converged at 50 kPa (CONVERGED_STRESS) or certified
   with its figures; each run reaches its target;
@@ -59,6 +62,8 @@ STRESS_TOL = 5e4     # Pa, the cases' [newton] stress_tol
 #: the run figures held to the pools' prediction interval (log scale for all: positive)
 PREDICTED = ("peak", "peak_strain", "calls_per_0p1pc", "load_passes",
              "iterations_per_step")
+FAMILY = len(PREDICTED) * len(PAIR) + 1  # every figure held to an interval, the ratio too
+QUANTILE = 1 - 0.05 / (2 * FAMILY)  # two-sided, 95 % for the family (Bonferroni)
 
 
 def spread():
@@ -73,10 +78,10 @@ def spread():
 
 
 def prediction_interval(values):
-    """95 % prediction interval of one more value, on a log scale."""
+    """Prediction interval of one more value at QUANTILE, on a log scale."""
     x = np.log(np.asarray(values, dtype=float))
     n = len(x)
-    half = stats.t.ppf(0.975, n - 1) * x.std(ddof=1) * math.sqrt(1 + 1 / n)
+    half = stats.t.ppf(QUANTILE, n - 1) * x.std(ddof=1) * math.sqrt(1 + 1 / n)
     return math.exp(x.mean() - half), math.exp(x.mean() + half)
 
 
