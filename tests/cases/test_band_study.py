@@ -19,6 +19,8 @@ import numpy as np
 import pytest
 
 from cases import band_study as bs
+from cases.band import measure as bm
+from cases.band import tiny as bt
 
 WIDTH, HEIGHT = 0.05, 0.1
 
@@ -71,9 +73,9 @@ def measured(nx, ny, theta, width_elements, **kw):
     pts, cells = grid(nx, ny)
     width = width_elements * WIDTH / nx
     u = band_displacement(pts, theta, width, **kw)
-    centres, areas = bs.element_geometry(pts, cells)
-    eps = bs.element_strains(pts, cells, u)
-    return bs.measure_band(centres, areas, bs.deviatoric_invariant(eps), bs.volumetric(eps)), width
+    centres, areas = bm.element_geometry(pts, cells)
+    eps = bm.element_strains(pts, cells, u)
+    return bm.measure_band(centres, areas, bm.deviatoric_invariant(eps), bm.volumetric(eps)), width
 
 
 def test_element_strain_is_exact_for_an_affine_field_on_a_distorted_mesh():
@@ -82,11 +84,11 @@ def test_element_strain_is_exact_for_an_affine_field_on_a_distorted_mesh():
     pts[:, :2] += rng.uniform(-1e-3, 1e-3, (len(pts), 2))
     grad = np.array([[-0.01, 0.004], [0.002, -0.03]])  # ∂u_i/∂x_j
     u = pts[:, :2] @ grad.T
-    eps = bs.element_strains(pts, cells, u)
+    eps = bm.element_strains(pts, cells, u)
     assert np.allclose(eps, [-0.01, -0.03, 0.006], atol=1e-12)
     # the invariant: pure shear γ gives γ/√3, a uniaxial ε (εzz = 0) gives 2|ε|/3
-    assert np.allclose(bs.deviatoric_invariant(np.array([[0, 0, 0.03]])), 0.03 / math.sqrt(3))
-    assert np.allclose(bs.deviatoric_invariant(np.array([[0.03, 0, 0]])), 0.02)
+    assert np.allclose(bm.deviatoric_invariant(np.array([[0, 0, 0.03]])), 0.03 / math.sqrt(3))
+    assert np.allclose(bm.deviatoric_invariant(np.array([[0.03, 0, 0]])), 0.02)
 
 
 @pytest.mark.parametrize("theta", [30.0, 60.0, -60.0, 50.0])
@@ -111,19 +113,19 @@ def test_a_band_on_the_8x16_mesh_of_biaxial_band():
 
 def test_a_uniform_field_and_a_spot_are_no_band():
     pts, cells = grid(8, 16)
-    centres, areas = bs.element_geometry(pts, cells)
+    centres, areas = bm.element_geometry(pts, cells)
     rng = np.random.default_rng(1)
-    eps = bs.element_strains(pts, cells, uniform(pts, 0.004, -0.01))
-    w = bs.deviatoric_invariant(eps) * (1 + 0.05 * rng.standard_normal(len(cells)))
-    m = bs.measure_band(centres, areas, w, bs.volumetric(eps))
+    eps = bm.element_strains(pts, cells, uniform(pts, 0.004, -0.01))
+    w = bm.deviatoric_invariant(eps) * (1 + 0.05 * rng.standard_normal(len(cells)))
+    m = bm.measure_band(centres, areas, w, bm.volumetric(eps))
     assert not m["band"] and m["verdict"].startswith("no band"), m["verdict"]
     assert "angle_deg" not in m  # not fitted
     assert m["concentration"] < 1.5
     spot = np.exp(-np.sum((centres - [0.025, 0.05]) ** 2, axis=1) / (2 * 0.008 ** 2))
-    m = bs.measure_band(centres, areas, spot)
+    m = bm.measure_band(centres, areas, spot)
     assert not m["band"] and "elongation" in m["verdict"], m["verdict"]
     assert "crossed" not in m  # a round spot is no X either
-    m = bs.measure_band(centres, areas, np.zeros(len(cells)))
+    m = bm.measure_band(centres, areas, np.zeros(len(cells)))
     assert not m["band"] and "no deformation" in m["verdict"]
 
 
@@ -142,14 +144,14 @@ def test_friction_and_dilatancy_from_a_rev_curve(tmp_path):
         rows.append(",".join(repr(float(v[c])) for c in CURVE_COLUMNS))
     path = tmp_path / "curve.csv"
     path.write_text("\n".join(rows) + "\n")
-    a = bs.rev_curve_angles(path, window=0.005)
+    a = bm.rev_curve_angles(path, window=0.005)
     assert a["phi_deg"] == pytest.approx(30.0, abs=0.01)      # sin φ = 40 / 80
     assert a["dilatancy_rate"] == pytest.approx(0.5, rel=1e-6)
     assert a["psi_deg"] == pytest.approx(math.degrees(math.asin(0.2)), abs=0.01)
     assert a["mohr_coulomb_deg"] == pytest.approx(60.0, abs=0.01)
     assert a["arthur_deg"] == pytest.approx(45 + (30 + a["psi_deg"]) / 4)
-    with pytest.raises(bs.BandError):
-        bs.rev_curve_angles(tmp_path / "missing.csv")
+    with pytest.raises(bm.BandError):
+        bm.rev_curve_angles(tmp_path / "missing.csv")
 
 
 def test_analyse_a_synthetic_run_folder(tmp_path):
@@ -180,9 +182,9 @@ def test_an_x_of_two_conjugate_bands_is_measured_branch_by_branch():
     band, but each branch's angle within 4°."""
     pts, cells = grid(16, 32)
     u = band_displacement(pts, 55.0, 0.006) + band_displacement(pts, -55.0, 0.006)
-    centres, areas = bs.element_geometry(pts, cells)
-    eps = bs.element_strains(pts, cells, u)
-    m = bs.measure_band(centres, areas, bs.deviatoric_invariant(eps), bs.volumetric(eps))
+    centres, areas = bm.element_geometry(pts, cells)
+    eps = bm.element_strains(pts, cells, u)
+    m = bm.measure_band(centres, areas, bm.deviatoric_invariant(eps), bm.volumetric(eps))
     assert not m["band"] and m["verdict"].startswith("crossed bands")
     rising, falling = m["crossed"]
     assert abs(rising["angle_signed_deg"] - 55.0) < 4 and abs(falling["angle_signed_deg"] + 55.0) < 4
@@ -266,7 +268,7 @@ def test_the_band_case_itself_shrunk_runs_through_its_peak(tmp_path):
     assert bs.main(["--tiny-rev", "--out", str(out)]) == 0
     run = out / "run"
     case = tomllib.loads((run / "case.toml").read_text())
-    band = tomllib.loads(bs.BAND_CASE.read_text())
+    band = tomllib.loads(bt.BAND_CASE.read_text())
     for table in ("loading", "steps", "newton"):   # the band case's, but for the strain
         for key, value in band[table].items():
             if key != "axial_strain":
