@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from cases import chi_stats
+from cases.chi import design, stats
 from coupling.case import dump_toml
 
 T975_DF2 = 4.302652729911275  # Student t, 97.5 % quantile, 2 degrees of freedom (tables)
@@ -24,7 +25,7 @@ def write_run(folder, chi, delta0, seed, curve, status="completed", base=None):
     """A run folder as fe2dem writes it. ``curve``: per committed step (strain,
     reaction, iterations, reason, evaluations, cut attempts [(iterations, residual)])."""
     folder.mkdir(parents=True)
-    case = chi_stats.run_case(base or chi_stats.base_case(), chi, delta0, seed)
+    case = design.run_case(base or design.base_case(), chi, delta0, seed)
     (folder / "case.toml").write_text(dump_toml(case))
     steps = [dict(step=0, axial_strain=0.0, top_reaction=-1e6, iterations=0,
                   reason="INITIAL", stress_residual=1e5, material_evaluations=1)]
@@ -69,7 +70,7 @@ def curve_of(scale, peak=9e6):
 
 def test_run_measures_of_a_folder(tmp_path):
     write_run(tmp_path / "r", 3.0, 2e-6, 1, curve_of(2))
-    m = chi_stats.run_measures(tmp_path / "r")
+    m = stats.run_measures(tmp_path / "r")
     assert (m["chi_star"], m["delta0"], m["seed"], m["status"]) == (3.0, 2e-6, 1, "completed")
     assert m["peak"] == 9e6 and m["peak_strain"] == pytest.approx(0.006)
     assert m["post_steps"] == 3 and m["post_converged"] == 2 and m["post_certified"] == 1
@@ -96,18 +97,18 @@ def make_study(root, chis=(1.0, 3.0), scales=None):
     scales = scales or {1.0: (4, 5, 6), 3.0: (2, 3, 3)}
     for chi in chis:
         for seed, s in enumerate(scales[chi]):
-            name = chi_stats.run_name(chi, 2.5e-6, seed)
+            name = design.run_name(chi, 2.5e-6, seed)
             write_run(root / "runs" / name, chi, 2.5e-6, seed,
                       curve_of(s, peak=9e6 * (1 + 0.01 * seed)))
 
 
 def test_summary_rows_and_t_intervals(tmp_path):
     make_study(tmp_path)
-    runs = chi_stats.plan(tmp_path, [(c, 2.5e-6, s) for c in (1.0, 3.0) for s in range(3)],
-                          chi_stats.base_case())
+    runs = design.plan(tmp_path, [(c, 2.5e-6, s) for c in (1.0, 3.0) for s in range(3)],
+                       design.base_case())
     assert {r["state"] for r in runs} == {"finished"}
-    rows = [chi_stats.run_measures(r["folder"]) for r in runs]
-    summary = {s["chi_star"]: s for s in chi_stats.summarize(rows)}
+    rows = [stats.run_measures(r["folder"]) for r in runs]
+    summary = {s["chi_star"]: s for s in stats.summarize(rows)}
     span = 10.0
     for chi, scales in ((1.0, (4, 5, 6)), (3.0, (2, 3, 3))):
         s = summary[chi]
@@ -125,7 +126,7 @@ def test_summary_rows_and_t_intervals(tmp_path):
         assert s["converged_ci_high"] == pytest.approx(2 / 3)
     assert summary[3.0]["peak_vs_reference"] == pytest.approx(1.0)
 
-    tests = {(t["chi_star"], t["measure"]): t for t in chi_stats.compare(rows)}
+    tests = {(t["chi_star"], t["measure"]): t for t in stats.compare(rows)}
     t = tests[(3.0, "calls_per_0p1pc")]
     d = np.log((30 * np.array([2, 3, 3]) + 21) / (30 * np.array([4, 5, 6]) + 21))
     tstat = d.mean() / (d.std(ddof=1) / math.sqrt(3))
@@ -141,7 +142,7 @@ def test_summary_rows_and_t_intervals(tmp_path):
 def test_outputs_and_resume_skip_finished_runs(tmp_path, capsys, monkeypatch):
     make_study(tmp_path)
     launched = []
-    monkeypatch.setattr(chi_stats.subprocess, "Popen",
+    monkeypatch.setattr(design.subprocess, "Popen",
                         lambda *a, **k: launched.append(a) or pytest.fail("launched"))
     # every run finished: nothing is launched, the outputs are written
     code = chi_stats.main(["--chi", "1", "3", "--delta0", "3=2.5e-6", "--delta0",
@@ -160,14 +161,14 @@ def test_outputs_and_resume_skip_finished_runs(tmp_path, capsys, monkeypatch):
         assert (tmp_path / name).stat().st_size > 0, name
 
     # a killed run (no summary) is resumed; a missing one is started
-    killed = tmp_path / "runs" / chi_stats.run_name(3.0, 2.5e-6, 2)
+    killed = tmp_path / "runs" / design.run_name(3.0, 2.5e-6, 2)
     (killed / "summary.json").unlink()
-    runs = chi_stats.plan(tmp_path, [(3.0, 2.5e-6, 2), (3.0, 2.5e-6, 7)],
-                          chi_stats.base_case())
+    runs = design.plan(tmp_path, [(3.0, 2.5e-6, 2), (3.0, 2.5e-6, 7)],
+                       design.base_case())
     assert [r["state"] for r in runs] == ["resume", "new"]
-    cmd = chi_stats.command(runs[0]["folder"], tmp_path / "x.toml", "resume", 2)
+    cmd = design.command(runs[0]["folder"], tmp_path / "x.toml", "resume", 2)
     assert cmd[1:3] == ["-n", "2"] and cmd[cmd.index("--resume") + 1] == str(killed)
-    cmd = chi_stats.command(runs[1]["folder"], tmp_path / "x.toml", "new", 1)
+    cmd = design.command(runs[1]["folder"], tmp_path / "x.toml", "new", 1)
     assert "--resume" not in cmd and str(tmp_path / "x.toml") in cmd
     # --no-run --partial summarises the killed run too, as partial; without it, not
     for flags, want in (([], 2), (["--partial"], 3)):
@@ -180,7 +181,7 @@ def test_outputs_and_resume_skip_finished_runs(tmp_path, capsys, monkeypatch):
     capsys.readouterr()
 
     # a finished run of another case is one error line, nothing written
-    other = tmp_path / "runs" / chi_stats.run_name(1.0, 2.5e-6, 0)
+    other = tmp_path / "runs" / design.run_name(1.0, 2.5e-6, 0)
     text = (other / "case.toml").read_text().replace("friction = 0.5", "friction = 0.4")
     (other / "case.toml").write_text(text)
     before = (tmp_path / "summary.csv").read_bytes()
