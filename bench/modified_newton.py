@@ -82,7 +82,7 @@ def _read(path):
 
 def run_one(case: dict, work: Path) -> dict:
     from coupling import driver
-    from coupling.case import case_size
+    from coupling.sizes import case_size
     if work.exists():
         shutil.rmtree(work)
     with _TangentClock() as clock:

@@ -5,8 +5,12 @@ key is an error naming it (a typo never falls back to a default). Every value is
 for its type (a bool is not a number), finiteness and a physically meaningful range
 (:data:`RANGES`) before any work; ``name`` is a folder name, never a path
 (:func:`check_name`); the built-in material kinds get their dataclass defaults written
-out, so the ``case.toml`` of a run holds every parameter. :func:`check_memory` refuses a
-case whose estimated size (:func:`case_size`) exceeds the available memory::
+out, so the ``case.toml`` of a run holds every parameter. The schema is not written
+here: each table's keys, defaults, types, ranges and units are read from the fields of
+its option dataclass (:data:`TABLES`; the ranges in the fields' metadata,
+:mod:`fem.options`), ``[material]``'s from its kind's parameter dataclass
+(:mod:`coupling.material_kinds`). :func:`coupling.sizes.check_memory` refuses a case
+whose estimated size exceeds the available memory::
 
     name = "biaxial_softening"
     [mesh]      element ("Q1"|"Q2"|"T3"|"T6"), width [m], height [m], nx, ny
@@ -37,129 +41,81 @@ any directory.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
-import os
 import tomllib
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from coupling.material_kinds import material_factory
+from fem.mesh import MeshOptions
+from fem.newton import NewtonOptions
+from fem.options import check_range as _check_range, field_type, range_text
+from fem.problem import LoadingOptions
+from fem.stepping import StepOptions
+from coupling.material_kinds import MATERIAL_KINDS, material_kind
 
-__all__ = ["SCHEMA", "RANGES", "resolve_case", "load_case", "read_text", "default_case",
-           "default_case_text", "build_options", "dump_toml", "check_name", "case_size",
-           "check_memory", "available_memory"]
+__all__ = ["SCHEMA", "RANGES", "TYPES", "TABLES", "OutputOptions", "resolve_case",
+           "load_case", "read_text", "default_case", "default_case_text", "build_options",
+           "dump_toml", "check_name", "check_range"]
 
+
+@dataclass(frozen=True)
+class OutputOptions:
+    """The ``[output]`` table: the XDMF fields and the figures of a run."""
+
+    xdmf: bool = True
+    figures: bool = True
+
+
+#: the option dataclass of each table of a case, in the order of a ``case.toml``: the
+#: schema below (defaults, types, ranges and units) is read from their fields
+TABLES = {"mesh": MeshOptions, "loading": LoadingOptions, "steps": StepOptions,
+          "newton": NewtonOptions, "output": OutputOptions}
 REQUIRED = object()
 
+
+def _case_fields(cls):
+    return [f for f in dataclasses.fields(cls) if f.metadata.get("case", True)]
+
+
+def _type_of(f) -> type:
+    name = field_type(f)
+    return {"float": float, "int": int, "bool": bool, "str": str, "tuple": list,
+            "list": list}[name]
+
+
+def _spec(f):
+    """(low, high, low open, high open, unit) of a field with a range, else None."""
+    return (*f.metadata["range"], f.metadata.get("unit", "")) if "range" in f.metadata \
+        else None
+
+
+#: {table: {key: default or REQUIRED}}
 SCHEMA: dict[str, dict] = {
-    "mesh": {"element": "Q1", "width": REQUIRED, "height": REQUIRED, "nx": REQUIRED,
-             "ny": REQUIRED},
-    "loading": {"confining_pressure": REQUIRED, "platens": "smooth", "axial_strain": REQUIRED},
-    "steps": {"initial_increment": REQUIRED, "min_increment": REQUIRED,
-              "max_increment": math.inf, "cut_factor": 0.5, "grow_factor": 1.5,
-              "easy_iterations": 4, "grow_after": 0, "max_steps": 100_000,
-              # through the peak (fem.strategies): strict | certified | floor | carry |
-              # viscous | dissipation | dissipation_plastic (fem.pathfollowing)
-              "strategy": "strict", "accept_cap": 2e-2, "floor_factor": 8.0,
-              "floor_probes": 6, "viscosity": 0.0, "accept_max_increment": math.inf,
-              "certify_factor": 2.0, "accept_stress_cap": math.inf,
-              # the first iterate of a step: tangent | extrapolate (fem.stepping)
-              "predictor": "tangent"},
-    "newton": {"atol": 1e-10, "rtol": 1e-8, "stol": 0.0, "stol_rtol": 1e-6,
-               "max_iterations": 20, "stagnation_iterations": 0, "line_search": False,
-               # 1 full Newton; K > 1 re-form the tangent every K iterations; 0 once per solve
-               "tangent_every": 1,
-               # m > 0: Anderson-mix each correction with the last m (fem.newton); 0 off
-               "anderson": 0,
-               # converged when the stress-equivalent residual ≤ stress_tol [Pa]; 0 off
-               "stress_tol": 0.0,
-               # stop when the best residual contracts by ≥ rate_stop per iterate over
-               # rate_window iterates; 0 off
-               "rate_window": 0, "rate_stop": 0.98,
-               # stop when the residual exceeds divergence_factor × its first value; 0 off
-               "divergence_factor": 0.0,
-               # per-point secant correction of the tangent: none | increment | iterate
-               "secant": "none"},
-    "output": {"xdmf": True, "figures": True},
-}
-TYPES = {"element": str, "platens": str, "axial_strain": list, "line_search": bool,
-         "xdmf": bool, "figures": bool, "nx": int, "ny": int, "easy_iterations": int,
-         "grow_after": int, "max_steps": int, "max_iterations": int, "strategy": str, "floor_probes": int,
-         "stagnation_iterations": int, "tangent_every": int, "rate_window": int,
-         "secant": str, "predictor": str,
-         "anderson": int}
+    table: {f.name: REQUIRED if f.default is dataclasses.MISSING else f.default
+            for f in _case_fields(cls)} for table, cls in TABLES.items()}
+#: {key: Python type} of every key whose type is not float
+TYPES = {f.name: _type_of(f) for cls in TABLES.values() for f in _case_fields(cls)
+         if _type_of(f) is not float}
+#: {key: (low, high, low open, high open, unit)}: the physically meaningful ranges, checked
+#: after the type. Bounds are generous on purpose: they stop an absurd value (a 1e308 m
+#: specimen, a -1e9 strain, an int64 mesh) before any allocation, not an unusual study.
+RANGES = {f.name: _spec(f) for cls in TABLES.values() for f in _case_fields(cls)
+          if _spec(f) is not None}
 
 DEFAULT_CASE = ("cases", "biaxial_rev.toml")  # (package, file): cases/biaxial_rev.toml
-
-
-# Physically meaningful ranges of the schema's numbers, checked after the type: (low,
-# high, low open, high open, unit). A key without an entry is only checked for type and
-# finiteness. Bounds are generous on purpose: they stop an absurd value (a 1e308 m
-# specimen, a -1e9 strain, an int64 mesh) before any allocation, not an unusual study.
-RANGES = {
-    "width": (1e-9, 1e3, False, False, "m"), "height": (1e-9, 1e3, False, False, "m"),
-    "nx": (1, 100_000, False, False, ""), "ny": (1, 100_000, False, False, ""),
-    "confining_pressure": (0.0, 1e12, False, False, "Pa"),
-    "axial_strain": (-1.0, 1.0, False, False, "(each target; negative in compression)"),
-    "initial_increment": (0.0, 1.0, True, False, ""),
-    "min_increment": (1e-12, 1.0, False, False, ""),
-    "max_increment": (0.0, math.inf, True, False, ""),
-    "cut_factor": (0.0, 1.0, True, True, ""), "grow_factor": (1.0, 100.0, False, False, ""),
-    "easy_iterations": (1, 10_000, False, False, ""),
-    "grow_after": (0, 10_000, False, False, "(0 = off)"),
-    "max_steps": (1, 10_000_000, False, False, ""),
-    "accept_cap": (0.0, 1.0, True, False, ""), "floor_factor": (0.0, 1e6, True, False, ""),
-    "floor_probes": (4, 64, False, False, ""), "viscosity": (0.0, 1e6, False, False, ""),
-    "accept_max_increment": (0.0, math.inf, True, False, ""),
-    "atol": (0.0, 1e30, False, False, "N/m"), "rtol": (0.0, 1.0, False, False, ""),
-    "stol": (0.0, 1.0, False, False, ""), "stol_rtol": (0.0, 1.0, False, False, ""),
-    "max_iterations": (1, 10_000, False, False, ""),
-    "stagnation_iterations": (0, 10_000, False, False, ""),
-    "tangent_every": (0, 10_000, False, False, "(0 = once per solve, 1 = full Newton)"),
-    "anderson": (0, 10, False, False, "(history depth; 0 = off)"),
-    "stress_tol": (0.0, 1e12, False, False, "Pa (0 = off)"),
-    "rate_window": (0, 10_000, False, False, "(iterates; 0 = off)"),
-    "rate_stop": (0.0, 1.0, True, False, "(contraction per iterate)"),
-    "divergence_factor": (0.0, 1e12, False, False, "(0 = off, else > 1)"),
-    "certify_factor": (0.0, 1e6, True, False, ""),
-    "accept_stress_cap": (0.0, math.inf, True, False, "Pa"),
-}
-REV_CALL_STEPS = 10_000_000  # DEM steps of one phase (loading, relaxation) of an REV call
-# upper bounds of material parameters the material classes leave open (SI)
-MATERIAL_RANGES = {
-    # a physical stiffness: 1 Pa (a gel is ~1 kPa); 5e-324 Pa was accepted and stopped
-    # the run with DIVERGED_LINEAR_SOLVE
-    "young_modulus": (1.0, 1e13, False, False, "Pa"),
-    "particles": (8, 10_000_000, False, False, "spheres per REV"),
-    "realizations": (1, 100_000, False, False, ""),
-    "seed": (0, 2**32 - 1, False, False, ""),
-    # the work of one REV call, bounded (each loop of it is a kernel call; at 100 spheres
-    # 1e7 DEM steps take minutes): 1e9 was accepted and ran for ever
-    "min_load_steps": (1, REV_CALL_STEPS, False, False, "DEM steps"),
-    "max_load_steps": (1, REV_CALL_STEPS, False, False, "DEM steps"),
-    "relax_max_steps": (1, REV_CALL_STEPS, False, False, "DEM steps"),
-    "check_every": (1, REV_CALL_STEPS, False, False, "DEM steps"),
-    # an unbalanced-force ratio below ~1e-10 is round-off: 1e-300 could never be reached
-    "relax_tol": (1e-10, 1.0, False, False, "(unbalanced-force ratio)"),
-}
 MAX_CASE_BYTES = 1 << 20  # a case file is a page of TOML, not a data set
 NAME_MAX = 100
 
 
 def _range_text(lo, hi, lo_open, hi_open, unit) -> str:
-    fmt = (lambda v: str(v)) if isinstance(lo, int) and isinstance(hi, int) else \
-        (lambda v: f"{v:g}")
-    text = f"{'(' if lo_open else '['}{fmt(lo)}, {fmt(hi)}{')' if hi_open else ']'}"
-    return f"{text} {unit}" if unit else text
+    return range_text((lo, hi, lo_open, hi_open), unit)
 
 
 def check_range(where: str, value, spec) -> None:
     """ValueError ``'<where>' = value is out of range: valid is [lo, hi] unit``."""
-    lo, hi, lo_open, hi_open, unit = spec
-    ok = (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
-    if not ok:
-        raise ValueError(f"{where} = {value!r} is out of range: valid is "
-                         f"{_range_text(lo, hi, lo_open, hi_open, unit)}")
+    _check_range(where, value, spec[:4], spec[4])
 
 
 def _number(where: str, value, want=float, spec=None):
@@ -187,10 +143,8 @@ def _number(where: str, value, want=float, spec=None):
     return value
 
 
-def _check_type(section: str, key: str, value):
-    want = TYPES.get(key, float)
-    where = f"'{section}.{key}'"
-    spec = RANGES.get(key)
+def _check_value(where: str, value, want: type, spec):
+    """``value`` of a key checked for its type ``want`` and its range ``spec``."""
     if want in (float, int):
         value = _number(where, value, want, spec)
         if want is float and math.isinf(value) and not (spec and math.isinf(spec[1])
@@ -200,7 +154,7 @@ def _check_type(section: str, key: str, value):
             check_range(where, value, spec)
         return value
     if want is list:
-        if not isinstance(value, list) or not value:
+        if not isinstance(value, (list, tuple)) or not value:
             raise ValueError(f"{where} must be a non-empty list of numbers, got {value!r}")
         if len(value) > 10_000:
             raise ValueError(f"{where} has {len(value)} entries: valid is at most 10000")
@@ -214,6 +168,10 @@ def _check_type(section: str, key: str, value):
     if not isinstance(value, want):
         raise ValueError(f"{where} must be a {want.__name__}, got {value!r}")
     return value
+
+
+def _check_type(section: str, key: str, value):
+    return _check_value(f"'{section}.{key}'", value, TYPES.get(key, float), RANGES.get(key))
 
 
 #: Unicode categories never in a name: controls (C0, DEL, C1), format characters
@@ -259,25 +217,12 @@ def check_name(name) -> str:
     return name
 
 
-def _material_class(kind):
-    """The parameter dataclass of a built-in material kind (None for an extra kind)."""
-    if kind in ("elastic", "softening", "staircase"):
-        from fem import DamageParams, ElasticParams, StaircaseParams
-        return {"elastic": ElasticParams, "softening": DamageParams,
-                "staircase": StaircaseParams}[kind]
-    if kind == "rev":
-        from rev.point import RevParams
-        return RevParams
-    return None
-
-
 def _resolve_material(material: dict) -> dict:
-    """The ``[material]`` table typed key by key against its kind's dataclass, with the
-    dataclass defaults filled in (so ``case.toml`` of a run holds every parameter)."""
-    import dataclasses
-
+    """The ``[material]`` table typed key by key against its kind's dataclass (ranges and
+    units from its fields' metadata), with the dataclass defaults filled in (so
+    ``case.toml`` of a run holds every parameter)."""
     kind = material["kind"]
-    cls = _material_class(kind)
+    cls = material_kind(kind).params if kind in MATERIAL_KINDS else None
     if cls is None:
         return dict(material)
     fields = {f.name: f for f in dataclasses.fields(cls)}
@@ -286,15 +231,13 @@ def _resolve_material(material: dict) -> dict:
         if key == "kind" or key not in fields:
             continue  # unknown keys: the factory names them with the valid ones
         where = f"'material.{key}'"
-        want = fields[key].type if isinstance(fields[key].type, str) else \
-            getattr(fields[key].type, "__name__", "")
+        want, spec = field_type(fields[key]), _spec(fields[key])
         if want in ("float", "int"):
-            value = _number(where, value, float if want == "float" else int,
-                            MATERIAL_RANGES.get(key))
+            value = _number(where, value, float if want == "float" else int, spec)
             if want == "float" and math.isinf(value):
                 raise ValueError(f"{where} = {value!r} is out of range: valid is a finite number")
-            if key in MATERIAL_RANGES:
-                check_range(where, value, MATERIAL_RANGES[key])
+            if spec:
+                check_range(where, value, spec)
         elif want == "bool" and not isinstance(value, bool):
             raise ValueError(f"{where} must be true or false, got {value!r}")
         elif want == "str" and not isinstance(value, str):
@@ -318,7 +261,7 @@ def resolve_case(raw: dict, extra_materials=None) -> dict:
     """Validate a parsed case and fill in defaults; ValueError names any bad key.
 
     ``extra_materials``: {kind: factory} of material kinds besides the built-in ones
-    (:func:`coupling.material_kinds.material_factory`).
+    (:func:`coupling.material_kinds.material_kind`).
     """
     if not isinstance(raw, dict):
         raise ValueError("a case must be a TOML table")
@@ -348,10 +291,11 @@ def resolve_case(raw: dict, extra_materials=None) -> dict:
         raise ValueError("missing table 'material'")
     if "kind" not in material:
         raise ValueError("missing key 'material.kind'")
-    material_factory(material["kind"], extra_materials)
+    material_kind(material["kind"], extra_materials)
     case["material"] = _resolve_material(material)
     if "regularization" in raw:
-        case["regularization"] = _resolve_regularization(raw["regularization"], case)
+        case["regularization"] = _resolve_regularization(raw["regularization"], case,
+                                                         extra_materials)
     build_options(case)  # range checks of every dataclass now, not mid-run
     return case
 
@@ -361,7 +305,7 @@ REGULARIZATION_RANGES = {"modulus": (0.0, 1e15, True, False, "N"),
                          "penalty": (0.0, 1e13, True, False, "Pa")}
 
 
-def _resolve_regularization(table, case: dict) -> dict:
+def _resolve_regularization(table, case: dict, extra_materials=None) -> dict:
     """The ``[regularization]`` table checked key by key, ``penalty`` filled in from the
     material's moduli (λ + 2μ) where it has them (:func:`fem.second_gradient.regularize`)."""
     from fem.second_gradient import REGULARIZATION_KINDS
@@ -391,13 +335,13 @@ def _resolve_regularization(table, case: dict) -> dict:
                          f"'mesh.element' = {element!r}, valid is 'Q2' or 'T6'")
     if "penalty" not in out:
         m = case["material"]
-        E, nu = m.get("young_modulus"), m.get("poisson_ratio")
-        if m.get("kind") == "rev" or not isinstance(E, (int, float)) \
-                or not isinstance(nu, (int, float)) or not -1 < nu < 0.5:
+        moduli = material_kind(m.get("kind"), extra_materials).moduli(m)
+        if moduli is None:
             raise ValueError(f"missing key 'regularization.penalty' [Pa]: material.kind = "
                              f"{m.get('kind')!r} has no young_modulus/poisson_ratio to take "
                              f"it from (valid: {_range_text(*REGULARIZATION_RANGES['penalty'])}"
                              f", about the material's P-wave modulus λ + 2μ)")
+        E, nu = moduli
         out["penalty"] = float(E * (1 - nu) / ((1 + nu) * (1 - 2 * nu)))
     return out
 
@@ -552,93 +496,3 @@ def dump_toml(case: dict) -> str:
         if isinstance(table, dict):
             lines += ["", f"[{key}]"] + [f"{k} = {_toml_value(v)}" for k, v in table.items()]
     return "\n".join(lines) + "\n"
-
-
-# --- sizes ----------------------------------------------------------------------------
-
-# measured (bench-like probes on Q1, 40-200 spheres): the FE side takes ~3.2 kB per
-# Gauss point at 2 DOFs per 4 points (sparse LU included); a prepared REV's arrays take
-# ~450 B per sphere, held about three times per Gauss point (committed, trial, one being
-# relaxed), and the preparation of a packing peaks at ~5 kB per sphere (candidate
-# positions of the random sequential addition)
-FE_BYTES_PER_GAUSS_POINT = 1000
-FE_BYTES_PER_DOF = 5000
-REV_BYTES_PER_SPHERE = 1500
-PREPARE_BYTES_PER_SPHERE = 5000
-_NODES_PER_CELL_SIDE = {"Q1": 1, "Q2": 2, "T3": 1, "T6": 2}
-_ELEMENTS_PER_CELL = {"Q1": 1, "Q2": 1, "T3": 2, "T6": 2}
-_QUADRATURE_POINTS = {"Q1": 4, "Q2": 9, "T3": 1, "T6": 3}  # fem.mesh.ELEMENTS
-
-
-def case_size(case: dict) -> dict:
-    """Counts and a memory estimate [bytes] of a resolved case, from its numbers alone
-    (nothing is allocated): ``n_gauss_points``, ``n_dofs``, ``fe_bytes``, ``rev_bytes``,
-    ``bytes``."""
-    m = case["mesh"]
-    element = m["element"]
-    n_gauss = m["nx"] * m["ny"] * _ELEMENTS_PER_CELL[element] * _QUADRATURE_POINTS[element]
-    k = _NODES_PER_CELL_SIDE[element]
-    n_dofs = 2 * (k * m["nx"] + 1) * (k * m["ny"] + 1)
-    if case.get("regularization"):  # + v (4 per linear node) and λ (4 per element)
-        n_dofs += 4 * (m["nx"] + 1) * (m["ny"] + 1) + 4 * m["nx"] * m["ny"] * \
-            _ELEMENTS_PER_CELL[element]
-    fe = FE_BYTES_PER_GAUSS_POINT * n_gauss + FE_BYTES_PER_DOF * n_dofs
-    rev = 0
-    material = case["material"]
-    if material.get("kind") == "rev":
-        spheres = int(material.get("particles", 100))
-        rev = REV_BYTES_PER_SPHERE * spheres * n_gauss + PREPARE_BYTES_PER_SPHERE * spheres
-    return {"n_gauss_points": n_gauss, "n_dofs": n_dofs, "fe_bytes": fe, "rev_bytes": rev,
-            "bytes": fe + rev}
-
-
-def available_memory() -> int | None:
-    """Bytes this process may still allocate: MemAvailable, capped by a cgroup limit."""
-    limits = []
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemAvailable:"):
-                limits.append(int(line.split()[1]) * 1024)
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        cap = Path("/sys/fs/cgroup/memory.max").read_text().strip()
-        used = int(Path("/sys/fs/cgroup/memory.current").read_text().strip())
-        if cap != "max":
-            limits.append(int(cap) - used)
-    except (OSError, ValueError):
-        pass
-    if not limits:
-        try:
-            limits.append(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-        except (OSError, ValueError, AttributeError):
-            return None
-    return max(min(limits), 0)
-
-
-def _gib(n: float) -> str:
-    return f"{n / 2**30:.3g} GiB"
-
-
-def check_memory(case: dict, share: float = 1.0) -> dict:
-    """Refuse a case whose estimate (:func:`case_size`) exceeds the available memory.
-
-    ``share``: the fraction of the REVs held on this machine (MPI ranks on other nodes
-    hold the rest). ValueError names the estimate, its parts and the keys to reduce.
-    """
-    size = case_size(case)
-    need = size["fe_bytes"] + share * size["rev_bytes"]
-    have = available_memory()
-    if have is not None and need > have:
-        m = case["mesh"]
-        parts = f"FE: {size['n_gauss_points']} Gauss points, {size['n_dofs']} DOFs ~ " \
-                f"{_gib(size['fe_bytes'])}"
-        keys = "'mesh.nx', 'mesh.ny'"
-        if size["rev_bytes"]:
-            parts += (f"; REVs: {size['n_gauss_points']} x {case['material']['particles']} "
-                      f"spheres x ~{REV_BYTES_PER_SPHERE} B ~ {_gib(share * size['rev_bytes'])}")
-            keys += ", 'material.particles'"
-        raise ValueError(f"the case needs about {_gib(need)} of memory ({parts}; mesh "
-                         f"{m['nx']} x {m['ny']} {m['element']}) but {_gib(have)} is "
-                         f"available: reduce {keys}")
-    return size

@@ -69,7 +69,8 @@ from pathlib import Path
 
 import numpy as np
 
-from coupling.case import build_options, check_memory, default_case, dump_toml, load_case
+from coupling.case import build_options, default_case, dump_toml, load_case
+from coupling.sizes import check_memory
 from coupling.checkpoint import CHECKPOINT_DIR, CHECKPOINT_FILE, _kind
 from coupling.material_kinds import MaterialContext, material_factory
 

@@ -41,30 +41,28 @@ from dataclasses import dataclass
 import numpy as np
 
 from fem.material import Status
+from fem.options import check_options, option
 
 __all__ = ["ElasticParams", "DamageParams", "StaircaseParams", "LinearElastic",
            "DeviatoricDamage", "StaircaseSoftening", "plane_strain_stiffness"]
 
 
-def _check_range(name: str, value: float, lo: float, hi: float, lo_open=False, hi_open=False):
-    ok_lo = value > lo if lo_open else value >= lo
-    ok_hi = value < hi if hi_open else value <= hi
-    if not (ok_lo and ok_hi and np.isfinite(value)):
-        lb = "(" if lo_open else "["
-        rb = ")" if hi_open else "]"
-        raise ValueError(f"{name} = {value!r} is outside the valid range {lb}{lo}, {hi}{rb}")
+#: a physical stiffness: 1 Pa (a gel is ~1 kPa) to 1e13 Pa; 5e-324 Pa was accepted and
+#: stopped a run with DIVERGED_LINEAR_SOLVE
+YOUNG_MODULUS = dict(low=1.0, high=1e13, unit="Pa")
+POISSON_RATIO = dict(low=-1.0, high=0.5, low_open=True, high_open=True)
+POSITIVE = dict(low=0.0, high=np.inf, low_open=True, high_open=True)
 
 
 @dataclass(frozen=True)
 class ElasticParams:
     """Isotropic linear elasticity in plane strain."""
 
-    young_modulus: float  # E [Pa]
-    poisson_ratio: float  # ν [-]
+    young_modulus: float = option(**YOUNG_MODULUS)  # E
+    poisson_ratio: float = option(**POISSON_RATIO)  # ν [-]
 
     def __post_init__(self):
-        _check_range("young_modulus", self.young_modulus, 0.0, np.inf, lo_open=True, hi_open=True)
-        _check_range("poisson_ratio", self.poisson_ratio, -1.0, 0.5, lo_open=True, hi_open=True)
+        check_options(self)
 
     @property
     def lame(self) -> tuple[float, float]:
@@ -77,20 +75,18 @@ class ElasticParams:
 class DamageParams:
     """Deviatoric damage with Gaussian-exponential softening (see the module docstring)."""
 
-    young_modulus: float  # E [Pa]
-    poisson_ratio: float  # ν [-]
-    kappa0: float  # damage threshold of the deviatoric strain norm κ0 [-]
-    kappa_f: float  # softening scale of the deviatoric strain norm κ_f [-]
-    residual_stiffness: float = 1e-3  # floor of 1 − D [-]
-    max_damage_increment: float = 1.0  # ΔD per step above which a smaller step is asked [-]
+    young_modulus: float = option(**YOUNG_MODULUS)  # E
+    poisson_ratio: float = option(**POISSON_RATIO)  # ν [-]
+    # damage threshold of the deviatoric strain norm κ0 [-]
+    kappa0: float = option(**POSITIVE)
+    kappa_f: float = option(**POSITIVE)  # softening scale of the deviatoric strain norm κ_f [-]
+    residual_stiffness: float = option(1e-3, low=0.0, high=1.0, high_open=True)  # 1 − D ≥ it
+    # ΔD per step above which a smaller step is asked [-]
+    max_damage_increment: float = option(1.0, low=0.0, high=1.0, low_open=True)
     tangent: str = "consistent"  # "consistent" | "secant" | "elastic"
 
     def __post_init__(self):
-        ElasticParams(self.young_modulus, self.poisson_ratio)
-        _check_range("kappa0", self.kappa0, 0.0, np.inf, lo_open=True, hi_open=True)
-        _check_range("kappa_f", self.kappa_f, 0.0, np.inf, lo_open=True, hi_open=True)
-        _check_range("residual_stiffness", self.residual_stiffness, 0.0, 1.0, hi_open=True)
-        _check_range("max_damage_increment", self.max_damage_increment, 0.0, 1.0, lo_open=True)
+        check_options(self)
         if self.tangent not in ("consistent", "secant", "elastic"):
             raise ValueError(
                 f"tangent = {self.tangent!r} is not one of 'consistent', 'secant', 'elastic'"
@@ -105,21 +101,17 @@ class StaircaseParams:
     docstring for the law.
     """
 
-    young_modulus: float  # E [Pa]
-    poisson_ratio: float  # ν [-]
-    kappa0: float  # first threshold of κ [-]
-    kappa_step: float  # spacing Δκ of the thresholds [-]
-    jump: float  # J, the norm of each stress jump [Pa]
-    max_jumps: int = 1_000_000  # number of thresholds; past the last one the law is elastic
+    young_modulus: float = option(**YOUNG_MODULUS)  # E
+    poisson_ratio: float = option(**POISSON_RATIO)  # ν [-]
+    kappa0: float = option(low=0.0, high=np.inf, high_open=True)  # first threshold of κ [-]
+    kappa_step: float = option(**POSITIVE)  # spacing Δκ of the thresholds [-]
+    jump: float = option(low=0.0, high=np.inf, high_open=True, unit="Pa")  # J, each jump's norm
+    # number of thresholds; past the last one the law is elastic
+    max_jumps: int = option(1_000_000, low=0, high=2**63 - 1)
     jump_direction: tuple = (0.5, 1.0, 0.0)  # d (Voigt stress), normalised here [-]
 
     def __post_init__(self):
-        ElasticParams(self.young_modulus, self.poisson_ratio)
-        _check_range("kappa0", self.kappa0, 0.0, np.inf, hi_open=True)
-        _check_range("kappa_step", self.kappa_step, 0.0, np.inf, lo_open=True, hi_open=True)
-        _check_range("jump", self.jump, 0.0, np.inf, hi_open=True)
-        if int(self.max_jumps) != self.max_jumps or self.max_jumps < 0:
-            raise ValueError(f"max_jumps = {self.max_jumps!r} must be an integer >= 0")
+        check_options(self)
         d = np.asarray(self.jump_direction, dtype=np.float64)
         if d.shape != (3,) or not np.all(np.isfinite(d)) or not np.any(d):
             raise ValueError(f"jump_direction = {self.jump_direction!r} must be 3 finite "

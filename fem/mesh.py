@@ -16,7 +16,9 @@ import numpy as np
 import skfem
 from skfem.quadrature import get_quadrature
 
-__all__ = ["ELEMENTS", "ElementKind", "quadrature", "biaxial_mesh", "make_basis",
+from fem.options import check_options, option
+
+__all__ = ["ELEMENTS", "ElementKind", "MeshOptions", "quadrature", "biaxial_mesh", "make_basis",
            "gauss_point_coordinates"]
 
 
@@ -34,6 +36,22 @@ ELEMENTS: dict[str, ElementKind] = {
     "T3": ElementKind(skfem.MeshTri, skfem.ElementTriP1, 1, 1),
     "T6": ElementKind(skfem.MeshTri, skfem.ElementTriP2, 3, 2),
 }
+
+
+@dataclass(frozen=True, kw_only=True)
+class MeshOptions:
+    """The ``[mesh]`` table of a case: a ``width`` × ``height`` rectangle of ``nx`` × ``ny``
+    cells of ``element`` (ranges and units in the metadata, :mod:`fem.options`)."""
+
+    element: str = "Q1"  # a key of ELEMENTS
+    width: float = option(low=1e-9, high=1e3, unit="m")
+    height: float = option(low=1e-9, high=1e3, unit="m")
+    nx: int = option(low=1, high=100_000)
+    ny: int = option(low=1, high=100_000)
+
+    def __post_init__(self):
+        _kind(self.element)
+        check_options(self)
 
 
 def _kind(element: str) -> ElementKind:

@@ -108,6 +108,7 @@ import scipy.sparse.linalg as spla
 from skfem import condense
 
 from fem.acceleration import ANDERSON_MAX, Anderson, Viscous
+from fem.options import check_options, option
 from fem.linesearch import Backtracking, FullStep
 from fem.problem import NonlinearProblem
 from fem.state import (State, assemble_stiffness, evaluate_state, form_tangent,
@@ -166,68 +167,48 @@ FULL_STEP = FullStep()
 
 @dataclass(frozen=True)
 class NewtonOptions:
-    atol: float = 1e-10  # absolute tolerance on ‖R_free‖ [N/m]
-    rtol: float = 1e-8  # tolerance relative to the stated reference [-]
-    stol: float = 0.0  # step tolerance ‖δu_free‖ ≤ stol·‖u_free‖ [-]; 0 disables it
-    max_iterations: int = 20  # corrections per increment
+    """Newton's options, the ``[newton]`` table of a case (each field's range and unit in
+    its metadata, :mod:`fem.options`)."""
+
+    atol: float = option(1e-10, low=0.0, high=1e30, unit="N/m")  # on ‖R_free‖
+    rtol: float = option(1e-8, low=0.0, high=1.0)  # relative to the stated reference [-]
+    stol: float = option(0.0, low=0.0, high=1.0)  # ‖δu_free‖ ≤ stol·‖u_free‖ [-]; 0 off
+    # CONVERGED_STOL also needs ‖R_free‖ ≤ stol_rtol·reference [-]
+    stol_rtol: float = option(1e-6, low=0.0, high=1.0)
+    max_iterations: int = option(20, low=1, high=10_000)  # corrections per increment
+    # w > 0: stop when w iterates bring no new best; 0 = off
+    stagnation_iterations: int = option(0, low=0, high=10_000, unit="(0 = off)")
     line_search: bool = False  # backtracking on ‖R_free‖ (halving)
-    line_search_max_halvings: int = 6
-    stol_rtol: float = 1e-6  # CONVERGED_STOL also needs ‖R_free‖ ≤ stol_rtol·reference [-]
-    stagnation_iterations: int = 0  # w > 0: stop when w iterates bring no new best; 0 = off
-    tangent_every: int = 1  # 1 full Newton; K > 1 re-form every K iterates; 0 only at k = 0
-    anderson: int = 0  # m > 0: Anderson-mix each correction with the last m; 0 = off
-    stress_tol: float = 0.0  # converged when the stress-equivalent residual ≤ this [Pa]; 0 off
-    rate_window: int = 0  # w > 0: stop when the best residual contracts by ≥ rate_stop per
-    # iterate over the last w iterates (it stopped converging); 0 = off
-    rate_stop: float = 0.98  # the contraction factor per iterate that counts as stopped [-]
+    # 1 full Newton; K > 1 re-form every K iterates; 0 only at k = 0
+    tangent_every: int = option(1, low=0, high=10_000,
+                                unit="(0 = once per solve, 1 = full Newton)")
+    # m > 0: Anderson-mix each correction with the last m; 0 = off
+    anderson: int = option(0, low=0, high=ANDERSON_MAX, unit="(history depth; 0 = off)")
+    # converged when the stress-equivalent residual ≤ this; 0 off
+    stress_tol: float = option(0.0, low=0.0, high=1e12, unit="Pa (0 = off)")
+    # w > 0: stop when the best residual contracts by ≥ rate_stop per iterate over the
+    # last w iterates (it stopped converging); 0 = off
+    rate_window: int = option(0, low=0, high=10_000, unit="(iterates; 0 = off)")
+    # the contraction factor per iterate that counts as stopped [-]
+    rate_stop: float = option(0.98, low=0.0, high=1.0, low_open=True,
+                              unit="(contraction per iterate)")
+    # d > 0: stop when the residual exceeds d × the first residual with u_D imposed
+    # (DIVERGED_DTOL); 0 = off
+    divergence_factor: float = option(0.0, low=0.0, high=1e12, unit="(0 = off, else > 1)")
     secant: str = "none"  # per-point rank-1 secant correction of the tangent (module doc)
-    divergence_factor: float = 0.0  # d > 0: stop when the residual exceeds d × the first
-    # residual with u_D imposed (DIVERGED_DTOL); 0 = off
+    line_search_max_halvings: int = option(6, low=1, high=64, case=False)
 
     def __post_init__(self):
-        for name in ("atol", "rtol", "stol", "stol_rtol"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} = {value!r} is outside the valid range [0, inf)")
-        if not (np.isfinite(self.stress_tol) and self.stress_tol >= 0):
-            raise ValueError(f"stress_tol = {self.stress_tol!r} is outside the valid range "
-                             f"[0, inf) Pa")
+        check_options(self)
         if self.atol == 0 and self.rtol == 0 and self.stress_tol == 0 and \
                 (self.stol == 0 or self.stol_rtol == 0):
             raise ValueError("atol, rtol, stress_tol and stol (or stol_rtol) are all 0: "
                              "Newton could never converge")
-        if isinstance(self.rate_window, bool) or int(self.rate_window) != self.rate_window \
-                or self.rate_window < 0:
-            raise ValueError(f"rate_window = {self.rate_window!r} must be an integer >= 0 "
-                             f"(0 = off)")
-        if not (self.divergence_factor == 0 or
-                (self.divergence_factor > 1 and np.isfinite(self.divergence_factor))):
+        if not (self.divergence_factor == 0 or self.divergence_factor > 1):
             raise ValueError(f"divergence_factor = {self.divergence_factor!r} is outside the "
-                             f"valid range: 0 (off) or (1, inf)")
-        if not (0 < self.rate_stop <= 1):
-            raise ValueError(f"rate_stop = {self.rate_stop!r} is outside the valid range (0, 1]")
+                             f"valid range: 0 (off) or (1, 1e12]")
         if self.secant not in SECANTS:
             raise ValueError(f"secant = {self.secant!r} is not one of {SECANTS}")
-        if int(self.max_iterations) != self.max_iterations or self.max_iterations < 1:
-            raise ValueError(f"max_iterations = {self.max_iterations!r} must be an integer >= 1")
-        if int(self.line_search_max_halvings) != self.line_search_max_halvings or \
-                self.line_search_max_halvings < 1:
-            raise ValueError(
-                f"line_search_max_halvings = {self.line_search_max_halvings!r} must be an integer >= 1"
-            )
-        if int(self.stagnation_iterations) != self.stagnation_iterations or \
-                self.stagnation_iterations < 0:
-            raise ValueError(f"stagnation_iterations = {self.stagnation_iterations!r} must be "
-                             f"an integer >= 0 (0 = off)")
-        if isinstance(self.tangent_every, bool) or \
-                int(self.tangent_every) != self.tangent_every or self.tangent_every < 0:
-            raise ValueError(f"tangent_every = {self.tangent_every!r} must be an integer >= 0 "
-                             f"(1 = full Newton, K > 1 = every K iterations, 0 = once per "
-                             f"solve)")
-        if not isinstance(self.anderson, (int, np.integer)) or isinstance(self.anderson, bool) \
-                or not 0 <= self.anderson <= ANDERSON_MAX:
-            raise ValueError(f"anderson = {self.anderson!r} is out of range: valid is an "
-                             f"integer in [0, {ANDERSON_MAX}] (0 = off)")
 
 
 @dataclass

@@ -19,11 +19,29 @@ from skfem.helpers import dot
 
 from fem.assembly import Assembler
 from fem.mesh import make_basis
+from fem.options import check_options, option
 from fem.state import State, assemble_stiffness, evaluate_state, form_tangent
 
-__all__ = ["Problem", "NonlinearProblem", "biaxial_problem", "PLATENS"]
+__all__ = ["Problem", "NonlinearProblem", "biaxial_problem", "PLATENS", "LoadingOptions"]
 
 PLATENS = ("smooth", "rough")
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoadingOptions:
+    """The ``[loading]`` table of a case: the confining pressure σ3 on the free sides, the
+    platens, and the axial strain targets visited in turn from 0 (ranges and units in the
+    metadata, :mod:`fem.options`)."""
+
+    confining_pressure: float = option(low=0.0, high=1e12, unit="Pa")
+    platens: str = "smooth"  # one of PLATENS
+    axial_strain: tuple = option(low=-1.0, high=1.0,
+                                 unit="(each target; negative in compression)")
+
+    def __post_init__(self):
+        if self.platens not in PLATENS:
+            raise ValueError(f"platens = {self.platens!r} is not one of {PLATENS}")
+        check_options(self)
 
 
 @dataclass

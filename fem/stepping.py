@@ -66,6 +66,7 @@ committed state's). :func:`step_summary` counts them.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -73,6 +74,7 @@ import numpy as np
 
 import fem.pathfollowing  # noqa: F401  (registers strategy "dissipation")
 from fem.newton import NewtonOptions, Reason
+from fem.options import check_options, option
 from fem.state import evaluate_state, form_tangent
 from fem.strategies import (NO_CERTIFICATE, STRATEGY_CLASSES, Attempt, StepReason, Verdict,
                             make_strategy)
@@ -127,70 +129,46 @@ class LoadProgram:
 
 @dataclass(frozen=True)
 class StepOptions:
-    initial_increment: float  # first |Δload| tried [load units]
-    min_increment: float  # below this the run stops [load units]
-    max_increment: float = np.inf  # [load units]
-    cut_factor: float = 0.5  # increment multiplier after a failure, in (0, 1)
-    grow_factor: float = 1.5  # increment multiplier after an easy step, >= 1
-    easy_iterations: int = 4  # a step with at most this many iterations is easy
-    max_steps: int = 100_000  # committed steps before giving up
-    strategy: str = "strict"  # "strict" | "floor" | "carry" | "viscous" (module docstring)
-    accept_cap: float = 2e-2  # floor, carry, viscous: largest relative residual accepted [-]
-    floor_factor: float = 8.0  # floor: floor = floor_factor · ECnoise noise level [-]
-    floor_probes: int = 6  # floor: m, residual evaluations along the probe line
-    viscosity: float = 0.0  # viscous: η of η·K0·(u − u_n) [-]
-    accept_max_increment: float = np.inf  # floor, carry: accept only at increments ≤ this
-    grow_after: int = 0  # K > 0: also grow after K uncut steps at one increment; 0 off
+    """The step controller's options, the ``[steps]`` table of a case (each field's range
+    and unit in its metadata, :mod:`fem.options`; increments in load units)."""
+
+    initial_increment: float = option(low=0.0, high=1.0, low_open=True)  # first |Δload| tried
+    min_increment: float = option(low=1e-12, high=1.0)  # below this the run stops
+    max_increment: float = option(np.inf, low=0.0, high=math.inf, low_open=True)
+    cut_factor: float = option(0.5, low=0.0, high=1.0, low_open=True, high_open=True)
+    # increment multiplier after an easy step (and after grow_after uncut steps)
+    grow_factor: float = option(1.5, low=1.0, high=100.0)
+    easy_iterations: int = option(4, low=1, high=10_000)  # at most this many: easy
+    grow_after: int = option(0, low=0, high=10_000, unit="(0 = off)")  # K uncut steps: grow
+    max_steps: int = option(100_000, low=1, high=10_000_000)  # committed steps before giving up
+    strategy: str = "strict"  # a name of STRATEGIES (fem.strategies, module docstring)
+    # floor, carry, viscous: largest relative residual accepted [-]
+    accept_cap: float = option(2e-2, low=0.0, high=1.0, low_open=True)
+    floor_factor: float = option(8.0, low=0.0, high=1e6, low_open=True)  # × ECnoise level
+    floor_probes: int = option(6, low=4, high=64)  # floor: residual evaluations on the line
+    viscosity: float = option(0.0, low=0.0, high=1e6)  # viscous: η of η·K0·(u − u_n) [-]
+    # floor, carry, certified: accept only at increments ≤ this
+    accept_max_increment: float = option(np.inf, low=0.0, high=math.inf, low_open=True)
+    # certified: residual ≤ this × the bracketed jump [-]
+    certify_factor: float = option(2.0, low=0.0, high=1e6, low_open=True)
+    # certified: largest stress residual accepted
+    accept_stress_cap: float = option(np.inf, low=0.0, high=math.inf, low_open=True, unit="Pa")
     predictor: str = "tangent"  # first iterate: "tangent" | "extrapolate" (module docstring)
-    certify_factor: float = 2.0  # certified: residual ≤ this × the bracketed jump [-]
-    accept_stress_cap: float = np.inf  # certified: largest stress residual accepted [Pa]
 
     def __post_init__(self):
-        for name in ("initial_increment", "min_increment", "max_increment"):
-            value = getattr(self, name)
-            if not (value > 0):
-                raise ValueError(f"{name} = {value!r} is outside the valid range (0, inf]")
+        check_options(self)
         if not (self.min_increment <= self.initial_increment <= self.max_increment):
             raise ValueError(
                 f"need min_increment <= initial_increment <= max_increment, got "
                 f"{self.min_increment!r}, {self.initial_increment!r}, {self.max_increment!r}"
             )
-        if not (0 < self.cut_factor < 1):
-            raise ValueError(f"cut_factor = {self.cut_factor!r} is outside the valid range (0, 1)")
-        if not (self.grow_factor >= 1 and np.isfinite(self.grow_factor)):
-            raise ValueError(f"grow_factor = {self.grow_factor!r} is outside the valid range [1, inf)")
-        for name in ("easy_iterations", "max_steps"):
-            value = getattr(self, name)
-            if int(value) != value or value < 1:
-                raise ValueError(f"{name} = {value!r} must be an integer >= 1")
-        if int(self.grow_after) != self.grow_after or self.grow_after < 0:
-            raise ValueError(f"grow_after = {self.grow_after!r} must be an integer >= 0 "
-                             f"(0 = off)")
         if self.strategy not in STRATEGIES:
             raise ValueError(f"strategy = {self.strategy!r} is not one of {STRATEGIES}")
-        if not (0 < self.accept_cap <= 1):
-            raise ValueError(f"accept_cap = {self.accept_cap!r} is outside the valid range (0, 1]")
-        if not (self.floor_factor > 0 and np.isfinite(self.floor_factor)):
-            raise ValueError(f"floor_factor = {self.floor_factor!r} is outside the valid range "
-                             f"(0, inf)")
-        if int(self.floor_probes) != self.floor_probes or not (4 <= self.floor_probes <= 64):
-            raise ValueError(f"floor_probes = {self.floor_probes!r} must be an integer in [4, 64]")
-        if not (self.accept_max_increment > 0):
-            raise ValueError(f"accept_max_increment = {self.accept_max_increment!r} is outside "
-                             f"the valid range (0, inf]")
         if self.predictor not in PREDICTORS:
             raise ValueError(f"predictor = {self.predictor!r} is not one of {PREDICTORS}")
-        if not (self.certify_factor > 0 and np.isfinite(self.certify_factor)):
-            raise ValueError(f"certify_factor = {self.certify_factor!r} is outside the valid "
-                             f"range (0, inf)")
-        if not (self.accept_stress_cap > 0):
-            raise ValueError(f"accept_stress_cap = {self.accept_stress_cap!r} is outside the "
-                             f"valid range (0, inf] Pa")
-        if not (self.viscosity >= 0 and np.isfinite(self.viscosity)):
-            raise ValueError(f"viscosity = {self.viscosity!r} is outside the valid range [0, inf)")
         if (self.strategy == "viscous") != (self.viscosity > 0):
             raise ValueError(f"viscosity = {self.viscosity!r} with strategy = {self.strategy!r}: "
-                             f"valid is viscosity in (0, inf) with strategy 'viscous' and "
+                             f"valid is viscosity in (0, 1e6] with strategy 'viscous' and "
                              f"viscosity = 0 otherwise")
 
     @property

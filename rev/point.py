@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
@@ -51,13 +51,43 @@ def _check(name, value, ok, valid):
         raise ValueError(f"{name} = {value!r} is out of range: valid is {valid}")
 
 
+#: memory of REVs, measured (bench-like probes, 40-200 spheres): a prepared REV's arrays
+#: take ~450 B per sphere, held about three times per Gauss point (committed, trial, one
+#: being relaxed); the preparation of a packing peaks at ~5 kB per sphere (candidate
+#: positions of the random sequential addition)
+REV_BYTES_PER_SPHERE = 1500
+PREPARE_BYTES_PER_SPHERE = 5000
+REV_CALL_STEPS = 10_000_000  # DEM steps of one phase (loading, relaxation) of an REV call
+
+
+def _ranged(default, low, high, unit=""):
+    """A field valid in [low, high] (its ``unit`` printed after): the metadata keys of
+    ``fem.options``, which the case reader (coupling.case) reads as well."""
+    return field(default=default, metadata={"range": (low, high, False, False), "unit": unit})
+
+
+def _check_ranges(params) -> None:
+    """Every ranged field of ``params``: a number (an integer for an int field, never a
+    bool), finite, within its range."""
+    for f in fields(params):
+        if "range" not in f.metadata:
+            continue
+        value, (lo, hi, _, _) = getattr(params, f.name), f.metadata["range"]
+        integer = f.type in ("int", int)
+        fmt = str if integer else (lambda v: f"{v:g}")
+        valid = f"[{fmt(lo)}, {fmt(hi)}]" + (f" {f.metadata['unit']}" if f.metadata["unit"] else "")
+        number = not isinstance(value, bool) and (isinstance(value, (int, np.integer)) or (
+            not integer and isinstance(value, (float, np.floating)) and math.isfinite(value)))
+        _check(f.name, value, number and lo <= value <= hi, valid)
+
+
 @dataclass(frozen=True)
 class RevParams:
     """Parameters of an REV material point (the ``[material] kind = "rev"`` keys, SI)."""
 
-    particles: int = 100             # spheres per REV
-    realizations: int = 1            # pool size K of distinct packings
-    seed: int = 0                    # realisation k uses seed + k
+    particles: int = _ranged(100, 8, 10_000_000, "spheres per REV")
+    realizations: int = _ranged(1, 1, 100_000)  # pool size K of distinct packings
+    seed: int = _ranged(0, 0, 2**32 - 1)  # realisation k uses seed + k
     # which realisation a Gauss point g gets (coupling/rev_points.py): "cyclic" g mod K,
     # "random" drawn per g from (seed, g), the same on any number of ranks
     assignment: str = "cyclic"
@@ -70,7 +100,7 @@ class RevParams:
     kn: float = 1e7                  # contact normal stiffness [N/m] (linear law)
     kt: float = 1e7                  # contact tangential stiffness [N/m] (linear law)
     friction: float = 0.5            # μ
-    young_modulus: float = 70e9      # grains' E [Pa] (Hertz–Mindlin)
+    young_modulus: float = _ranged(70e9, 1.0, 1e13, "Pa")  # grains' E (Hertz–Mindlin)
     poisson_ratio: float = 0.25      # grains' ν, in (-1, 0.5] (Hertz–Mindlin)
     dt_overlap: float = 0.05         # δ/R* whose stiffness sets dt, in (0, 1] (Hertz–Mindlin)
     bonds: bool = True
@@ -94,8 +124,11 @@ class RevParams:
     tangent_solver: str = "direct"
     tangent_tol: float = 1e-4
     inertial_number: float = 1e-3    # sets the DEM steps of a strain increment
-    min_load_steps: int = 20         # DEM steps of the loading phase, at least
-    max_load_steps: int = 200000     # at most (a Gauss point losing its confinement needs more)
+    # DEM steps of the loading phase, at least and at most (a Gauss point losing its
+    # confinement needs more); each phase of a call is bounded (at 100 spheres 1e7 DEM
+    # steps take minutes: 1e9 was accepted and ran for ever)
+    min_load_steps: int = _ranged(20, 1, REV_CALL_STEPS, "DEM steps")
+    max_load_steps: int = _ranged(200000, 1, REV_CALL_STEPS, "DEM steps")
     # a call whose increment needs more than max_load_steps DEM steps at the rate of
     # inertial_number: "refuse" (status LOAD_STEP_CAP, the step is cut) or "relax" (loaded
     # in max_load_steps steps, faster than the bound, the relaxation at fixed cell carrying
@@ -110,19 +143,17 @@ class RevParams:
     # results only where the committed pressure is below it (cases/band_results/8x16_to4pc
     # is the band case with 2e5 Pa).
     rate_pressure_floor: float = PRESSURE_FLOOR
-    relax_tol: float = 1e-2          # unbalanced-force ratio ending the relaxation
-    relax_max_steps: int = 20000     # relaxation cap (deterministic)
-    check_every: int = 20            # relaxation check interval [steps]
+    # unbalanced-force ratio ending the relaxation (below ~1e-10 it is round-off: 1e-300
+    # could never be reached)
+    relax_tol: float = _ranged(1e-2, 1e-10, 1.0, "(unbalanced-force ratio)")
+    relax_max_steps: int = _ranged(20000, 1, REV_CALL_STEPS, "DEM steps")  # relaxation cap
+    check_every: int = _ranged(20, 1, REV_CALL_STEPS, "DEM steps")  # relaxation check interval
     perturbation: float = 3e-5       # strain step of the perturbation tangent [-] (bench/roughness.md)
     local_damping: float = 0.4       # Cundall coefficient
     dt_fraction: float = 0.2
 
     def __post_init__(self):
-        _check("particles", self.particles, isinstance(self.particles, int) and self.particles >= 8,
-               "an integer >= 8")
-        _check("realizations", self.realizations,
-               isinstance(self.realizations, int) and self.realizations >= 1, "an integer >= 1")
-        _check("seed", self.seed, isinstance(self.seed, int) and self.seed >= 0, "an integer >= 0")
+        _check_ranges(self)
         _check("tangent", self.tangent, self.tangent in TANGENTS, f"one of {TANGENTS}")
         _check("assignment", self.assignment, self.assignment in ASSIGNMENTS,
                f"one of {ASSIGNMENTS}")
@@ -139,7 +170,7 @@ class RevParams:
         _check("sliding_band", self.sliding_band,
                isinstance(self.sliding_band, (int, float)) and 0 <= self.sliding_band < 1,
                "in [0, 1)")
-        for name in ("inertial_number", "relax_tol", "perturbation"):
+        for name in ("inertial_number", "perturbation"):
             v = getattr(self, name)
             _check(name, v, isinstance(v, (int, float)) and math.isfinite(v) and v > 0, "> 0")
         _check("inertial_number", self.inertial_number, self.inertial_number <= 0.1, "<= 0.1")
@@ -150,9 +181,6 @@ class RevParams:
             _check("max_load_steps", self.max_load_steps,
                    self.max_load_steps >= self.min_load_steps,
                    f">= min_load_steps = {self.min_load_steps}")
-        for name in ("min_load_steps", "max_load_steps", "relax_max_steps", "check_every"):
-            v = getattr(self, name)
-            _check(name, v, isinstance(v, int) and v >= 1, "an integer >= 1")
         try:  # the rev parameter classes check the rest (radii, stiffness, χ*, α, dt)
             self.scene()
         except ValueError as exc:  # name the key as the case file spells it

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from coupling import case as case_module
+from coupling import sizes as sizes_module
 from coupling.case import SCHEMA, TYPES
 from coupling.cli import main
 from rev import cli as rev_cli
@@ -396,7 +396,7 @@ def assert_one_clean_line(code, err: str, words, label):
 @pytest.mark.parametrize("probe", PROBES, ids=[f"{p['cls']}:{p['label']}" for p in PROBES])
 def test_a_malformed_input_gets_one_clean_line_and_changes_nothing(
         probe, base_run, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(case_module, "available_memory", lambda: MEMORY)
+    monkeypatch.setattr(sizes_module, "available_memory", lambda: MEMORY)
     monkeypatch.setattr(rev_cli, "_available_memory", lambda: MEMORY)
     sandbox = sandbox_for(tmp_path, base_run, probe)
     monkeypatch.chdir(sandbox)  # the default runs/<name> would land here

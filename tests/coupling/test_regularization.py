@@ -90,7 +90,7 @@ def test_fe2dem_runs_a_regularized_case(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["completed"] and summary["n_gauss_points"] == 18
     assert summary["n_dofs"] == 2 * 3 * 5 + 4 * 2 * 3 + 4 * 2  # u (Q2), v (Q1), λ (P0)
-    from coupling.case import case_size
+    from coupling.sizes import case_size
     assert case_size(load_case(out / "case.toml"))["n_dofs"] == summary["n_dofs"]
     assert load_case(out / "case.toml")["regularization"]["modulus"] == 50.0
     assert (out / "fields.xdmf").exists()
