@@ -42,7 +42,7 @@ from .engine import NON_FINITE, CellControl, run
 from .neighbors import cell_list_pairs
 from .stability import omega_max
 from .params import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
-from .state import Assembly
+from .state import Assembly, cube
 
 PROTOCOL_VERSION = 4
 LOOSE_FRACTION = 0.25
@@ -128,7 +128,7 @@ def loose_assembly(particles: ParticleParams, contact: ContactParams, bonds: Bon
     rng = np.random.default_rng(seed)
     n = particles.n_particles
     radius = rng.uniform(particles.radius_min, particles.radius_max, n)
-    box = float((np.sum(4.0 / 3.0 * np.pi * radius ** 3) / LOOSE_FRACTION) ** (1.0 / 3.0))
+    box = float((np.sum(4.0 / 3.0 * np.pi * cube(radius)) / LOOSE_FRACTION) ** (1.0 / 3.0))
     candidates = rng.random((200 * n, 3))
     pos, used = _random_sequential_addition(radius, box, candidates)
     if used < 0:

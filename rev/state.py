@@ -20,6 +20,8 @@ import json
 import os
 import tempfile
 
+import math
+
 import numpy as np
 
 from .contact import stiffness_bound
@@ -169,7 +171,7 @@ class Assembly:
         if np.any(~np.isfinite(radius)) or np.any(radius <= 0):
             raise ValueError("radius: every radius must be finite and > 0 m")
         self.radius = radius
-        self.mass = particles.density * 4.0 / 3.0 * np.pi * radius ** 3
+        self.mass = particles.density * 4.0 / 3.0 * np.pi * cube(radius)
         self.inertia = 0.4 * self.mass * radius ** 2
         self.pos = np.ascontiguousarray(np.mod(pos, 1.0), dtype=np.float64).reshape(n, 3)
         self.vel = np.zeros((n, 3))
@@ -431,3 +433,14 @@ class Assembly:
             if a.tobytes() != b.tobytes():
                 return False
         return self.time_step == other.time_step
+
+
+def cube(x) -> np.ndarray:
+    """x³ element by element through the C library's pow. numpy's ``x ** 3`` calls it on a
+    CPU without AVX-512 and SVML's pow on one with it, which differs in the last bit for
+    some x; a packing prepared from such masses and box follows another DEM trajectory
+    (the default run: 29 steps and 455 REV evaluations on an AVX-512 machine against the
+    committed 22 and 284). With this, the same bits on both."""
+    x = np.asarray(x, dtype=np.float64)
+    return np.fromiter((math.pow(v, 3.0) for v in x.ravel()), np.float64,
+                       x.size).reshape(x.shape)

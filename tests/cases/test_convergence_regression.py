@@ -16,8 +16,9 @@ figures are held to the prediction interval of one more pool, mean ± t(q, n −
 √(1 + 1/n) over the n measured pools (costs and the peak on a log scale), not to this
 machine's bits. The intervals hold together at 95 %: each of the FAMILY figures asserted
 (five per run, two runs, and the peak ratio) at q = 1 − 0.05 / (2 · FAMILY) (Bonferroni);
-at 95 % each, a run on a new CPU failed one of the eleven about 40 % of the time (seen:
-χ* = 1's peak at 0.85 % against [0.55, 0.81] % on an AVX-512 machine). Asserted:
+at 95 % each, a run that follows another avalanche sequence fails one of the eleven
+about 40 % of the time (seen: χ* = 1's peak at 0.85 % against [0.55, 0.81] % on an
+AVX-512 machine while numpy's pow still set the REVs' masses, rev.state.cube). Asserted:
 
 - the books: every committed step converged at 50 kPa (CONVERGED_STRESS) or certified
   with its figures; each run reaches its target;

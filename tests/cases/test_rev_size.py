@@ -128,15 +128,12 @@ def test_tiny_study_walks_the_path_it_promises(tiny):
             assert float(r["q"]) == float(r["syy"]) - float(r["sxx"])
             assert float(r["lateral_error"]) == float(r["syy"]) + rz.SIGMA3
             if abs(float(r["lateral_error"])) > rz.LATERAL_TOL * rz.SIGMA3:
-                # only where the solve used every call (an avalanche across the root), and
-                # then within the size of one avalanche of a 40-sphere REV: measured 5.2 kPa
-                # (one increment of χ* = 1) on one CPU, 326 kPa (1.6 % of σ3) on another,
-                # whose rounding follows another avalanche sequence; 5 % of σ3 bounds both
+                # only where the solve used every call (a jump across the root), and then
+                # still within 0.1 % of σ3 (measured: one increment of χ* = 1, 5.2 kPa)
                 assert int(float(r["calls"])) == rz.LATERAL_ITERATIONS, r
-                assert abs(float(r["lateral_error"])) < 5e-2 * rz.SIGMA3, r
+                assert abs(float(r["lateral_error"])) < 1e-3 * rz.SIGMA3, r
                 misses += 1
-        # measured: up to 2 of the 40 increments on one CPU, 3 on another; a tenth bounds it
-        assert misses <= 4
+        assert misses <= 2
         summary = next(x for x in result["rows"] if x["name"] == name)
         assert summary["lateral_misses"] == misses
     by = {r["name"]: r for r in result["rows"]}

@@ -375,10 +375,10 @@ def test_contact_stiffness_kernel_gives_the_bits_of_the_array_expressions(
     assert sliding.any()                         # the Coulomb cap held some contacts
     if not mask and cone_band == 0.0:
         # the kernel's own test |Ft| >= μ·Fn: whether a contact the cap held during the
-        # call still sits on its cone at the final positions depends on the trajectory's
-        # rounding (on one CPU some did, on another none), so the tangential forces of
-        # those contacts are put 1e-6 outside their cones, for the kernel and the array
-        # code alike
+        # call still sits on its cone at the final positions is the last bits of the
+        # trajectory (none did on an AVX-512 machine while numpy's pow set the masses),
+        # so the tangential forces of those contacts are put 1e-6 outside their cones,
+        # for the kernel and the array code alike
         a = copy.copy(a)
         a.tang = a.tang.copy()
         _, dist = _branch(a, a.pair_i, a.pair_j)
