@@ -36,6 +36,7 @@ form (engineering shear).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,6 +53,14 @@ __all__ = ["ElasticParams", "DamageParams", "StaircaseParams", "LinearElastic",
 YOUNG_MODULUS = dict(low=1.0, high=1e13, unit="Pa")
 POISSON_RATIO = dict(low=-1.0, high=0.5, low_open=True, high_open=True)
 POSITIVE = dict(low=0.0, high=np.inf, low_open=True, high_open=True)
+
+
+def libm_exp(x: np.ndarray) -> np.ndarray:
+    """exp element by element through the C library: numpy's ``np.exp`` has its own
+    float64 code on a CPU with AVX-512 (libm's elsewhere), which differs in the last bit
+    for some x. With this, the same bits on every x86-64 CPU."""
+    x = np.asarray(x, dtype=np.float64)
+    return np.fromiter(map(math.exp, x.ravel()), np.float64, x.size).reshape(x.shape)
 
 
 @dataclass(frozen=True)
@@ -250,7 +259,7 @@ class DeviatoricDamage(_KappaHistory):
         """D(κ_h) and dD/dκ_h, both (n,) [-]."""
         p = self.params
         x = np.maximum(kappa - self.kappa0, 0.0) / p.kappa_f
-        intact = np.exp(-x * x)
+        intact = libm_exp(-x * x)
         d_intact = -2.0 * x / p.kappa_f * intact
         floored = intact <= p.residual_stiffness
         intact = np.where(floored, p.residual_stiffness, intact)
