@@ -71,7 +71,10 @@ import numpy as np
 
 from coupling.case import build_options, default_case, dump_toml, load_case
 from coupling.sizes import check_memory
-from coupling.checkpoint import CHECKPOINT_DIR, CHECKPOINT_FILE, _kind
+from coupling.files import file_kind, inside, open_regular
+from coupling.manifest import (CHECKPOINT_DIR, CHECKPOINT_FILE, MANIFEST, canonical,
+                               case_differences, checkpoint_dir, has_manifest, load_manifest,
+                               truncate_outputs)
 from coupling.material_kinds import MaterialContext, material_factory
 
 __all__ = ["RUN_CSV_FILES", "RUN_FILES", "build", "run_case", "run_command", "add_parser",
@@ -246,7 +249,7 @@ def check_run_folder(out, force: bool, flag: str = "--out") -> None:
         want_dir = name == CHECKPOINT_DIR
         if stat.S_ISLNK(st.st_mode) or stat.S_ISDIR(st.st_mode) != want_dir \
                 or not (want_dir or stat.S_ISREG(st.st_mode)):
-            raise ValueError(f"{flag} {shown}: {name} is {_kind(st.st_mode)}, not what "
+            raise ValueError(f"{flag} {shown}: {name} is {file_kind(st.st_mode)}, not what "
                              f"fe2dem writes there: --force does not move it; move it "
                              f"away first; nothing was changed")
         if want_dir:
@@ -339,8 +342,8 @@ def _discard(aside: Path | None, stream=None) -> None:
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    from coupling.checkpoint import _atomic_text
-    _atomic_text(path, text)
+    from coupling import checkpoint
+    checkpoint.atomic_text(path, text)
 
 
 _FOLDER_LOCKS: dict = {}  # resolved folder -> descriptor holding its flock (this process)
@@ -570,7 +573,7 @@ def _run_case(case: dict, out, force: bool = False, progress=None, *,
     try:
         if manifest is not None:
             where = f"--resume {out}: checkpoint manifest " \
-                    f"{ckpt.checkpoint_dir(out) / ckpt.MANIFEST}:"
+                    f"{checkpoint_dir(out) / MANIFEST}:"
             if manifest["n_points"] != problem.n_points:
                 raise ValueError(f"{where} the checkpoint has {manifest['n_points']} "
                                  f"Gauss points, the case {problem.n_points}")
@@ -588,13 +591,13 @@ def _run_case(case: dict, out, force: bool = False, progress=None, *,
                 raise ValueError(f"{where} the checkpoint has {start['u'].size} DOFs, the "
                                  f"case {problem.assembler.n_dofs}")
             try:
-                ckpt.load_material(material, ckpt.checkpoint_dir(out), manifest["material"])
+                ckpt.load_material(material, checkpoint_dir(out), manifest["material"])
             except ValueError as exc:
                 raise ValueError(f"--resume {out}: {exc}: the checkpoint is damaged; "
-                                 f"nothing was changed (restore {ckpt.checkpoint_dir(out)} "
+                                 f"nothing was changed (restore {checkpoint_dir(out)} "
                                  f"from a copy, or start the case again in a new folder)") \
                     from None
-            ckpt.truncate_outputs(out, manifest)  # only now is anything changed
+            truncate_outputs(out, manifest)  # only now is anything changed
             if resumed_with:  # --with: the case the steps after the checkpoint run under
                 previous = out / previous_case_name(manifest["step"])
                 if not previous.exists():
@@ -704,13 +707,11 @@ def check_before_writing(case: dict, out, force: bool = False, resume: bool = Fa
     """What :func:`run_case` refuses before it touches ``out``: the folder
     (:func:`check_run_folder`), or for ``resume`` the checkpoint's manifest, its case and
     the run's own files; touches nothing. The manifest of a resume (None otherwise)."""
-    from . import checkpoint as ckpt
-
     out = real_out(out)
     if not resume:
         check_run_folder(out, force)
         return None
-    manifest = ckpt.load_manifest(out, RUN_CSV_FILES)  # validated, nothing touched
+    manifest = load_manifest(out, RUN_CSV_FILES)  # validated, nothing touched
     check_resumed_case(out, manifest, case, resumed_with)
     _check_run_files(out)
     _check_csv_headers(out)
@@ -723,12 +724,11 @@ def _check_run_files(out: Path) -> None:
     symbolic link (a resume would write through it) nor a FIFO (it would block)."""
     for name in _own_files(out):
         path = out / name
-        from . import checkpoint as ckpt
-        ckpt._inside(out, name, f"--resume {out}:")  # a link out of the run, named so
+        inside(out, name, f"--resume {out}:")  # a link out of the run, named so
         st = os.lstat(path)
         ok = stat.S_ISDIR(st.st_mode) if name == CHECKPOINT_DIR else stat.S_ISREG(st.st_mode)
         if not ok:
-            raise ValueError(f"--resume {out}: {path} is {_kind(st.st_mode)}, not the "
+            raise ValueError(f"--resume {out}: {path} is {file_kind(st.st_mode)}, not the "
                              f"{'folder' if name == CHECKPOINT_DIR else 'regular file'} "
                              f"fe2dem wrote there; nothing was changed")
 
@@ -773,18 +773,17 @@ def check_resumed_case(out: Path, manifest: dict, case: dict, resumed_with=None)
     """The case a resume continues under against the case its checkpoint ran (the
     manifest's ``case``): the same, or (``resumed_with``: a ``--resume --with``) changed
     only where ``--with`` may change it. ValueError naming the keys otherwise."""
-    from . import checkpoint as ckpt
-    ran = ckpt._canonical(_with_new_defaults(manifest["case"]))
+    ran = canonical(_with_new_defaults(manifest["case"]))
     if resumed_with:
-        resume_changes(ran, ckpt._canonical(case), f"--resume {out} --with:")
+        resume_changes(ran, canonical(case), f"--resume {out} --with:")
         return
-    changed = ckpt.case_differences(ran, case)
+    changed = case_differences(ran, case)
     if changed:
         raise ValueError(f"--resume {out}: {out / 'case.toml'} differs from the case its "
                          f"checkpoint (step {manifest['step']}) ran, in "
                          f"{', '.join(changed[:8])}{', ...' if len(changed) > 8 else ''}: "
                          f"a run's case.toml is not edited (the case it ran is in "
-                         f"{ckpt.checkpoint_dir(out) / ckpt.MANIFEST}, 'case'); to "
+                         f"{checkpoint_dir(out) / MANIFEST}, 'case'); to "
                          f"continue under other solver settings, restore it and give "
                          f"--resume {out} --with CASE; nothing was changed")
 
@@ -840,14 +839,13 @@ def _case_toml_changes(out: Path, manifest: dict, case: dict) -> list[str] | Non
     checkpoint (the case it replaced, ``DIR/case.to-step-K.toml``, is the checkpoint's,
     and it changes only what ``--with`` may); ValueError naming the keys otherwise (an
     edited ``case.toml``)."""
-    from . import checkpoint as ckpt
-    if not ckpt.case_differences(manifest["case"], case):
+    if not case_differences(manifest["case"], case):
         return None
     previous = out / previous_case_name(manifest["step"])
     try:
         if stat.S_ISREG(os.lstat(previous).st_mode) and \
-                not ckpt.case_differences(manifest["case"], load_case(previous)):
-            return resume_changes(ckpt._canonical(manifest["case"]), ckpt._canonical(case),
+                not case_differences(manifest["case"], load_case(previous)):
+            return resume_changes(canonical(manifest["case"]), canonical(case),
                                   f"--resume {out}:")
     except (OSError, ValueError):
         pass
@@ -857,9 +855,8 @@ def _case_toml_changes(out: Path, manifest: dict, case: dict) -> list[str] | Non
 
 def _read_regular(path: Path, limit: int = 1 << 26) -> bytes:
     """The bytes of regular file ``path`` (OSError otherwise: never blocks on a FIFO)."""
-    from . import checkpoint as ckpt
     try:
-        fd = ckpt.open_regular(path, str(path))
+        fd = open_regular(path, str(path))
     except ValueError as exc:
         raise OSError(str(exc)) from None
     with os.fdopen(fd, "rb") as fh:
@@ -949,8 +946,6 @@ def _lost_steps(out: Path) -> str:
 
 def run_command(args) -> int:
     """``fe2dem run``: rank 0 (or the only process) runs the case, worker ranks serve it."""
-    from . import checkpoint as ckpt
-
     for flag, value in (("--out", args.out), ("--resume", args.resume)):
         if value is not None and (not value.strip() or "\0" in value):
             raise ValueError(f"{flag} {value!r} is not a folder name")
@@ -972,7 +967,7 @@ def run_command(args) -> int:
         except FileNotFoundError:
             raise ValueError(f"--resume {out}: {out / 'case.toml'} does not exist") from None
         if not stat.S_ISREG(mode):  # never opened: a FIFO would block
-            raise ValueError(f"--resume {out}: {out / 'case.toml'} is {_kind(mode)}, not "
+            raise ValueError(f"--resume {out}: {out / 'case.toml'} is {file_kind(mode)}, not "
                              f"the regular file fe2dem wrote there; nothing was changed")
         case = own_case = load_case(out / "case.toml")
         if args.with_case is not None:
@@ -992,7 +987,7 @@ def run_command(args) -> int:
         # so it starts again from its case.toml: the same bits as a fresh run of it, its
         # files set aside as --force does. Every rank decides alike (rank 0 changes
         # nothing before the workers have built their REVs).
-        restart = not ckpt.has_manifest(out)  # a FIFO, a folder, a link: an error
+        restart = not has_manifest(out)  # a FIFO, a folder, a link: an error
         if restart and changed is not None:
             raise ValueError(f"--resume {out} --with {args.with_case}: the run has no "
                              f"checkpoint to continue from; start CASE as a new run")
@@ -1005,7 +1000,7 @@ def run_command(args) -> int:
                              f"folder: fe2dem run {out / 'case.toml'} --out NEW_DIR")
         if not restart:
             # every rank checks it before any REV is built
-            manifest = ckpt.load_manifest(out, RUN_CSV_FILES)
+            manifest = load_manifest(out, RUN_CSV_FILES)
             pending = _case_toml_changes(out, manifest, own_case)
             if pending is not None and changed is None:
                 changed = pending  # a --with stopped before its first checkpoint

@@ -17,6 +17,7 @@ import pytest
 from coupling import checkpoint as ckpt
 from coupling import driver
 from coupling.case import resolve_case
+from coupling.manifest import load_manifest
 from fem import run_steps
 from rev_cases import fields, mpiexec, restart_case
 
@@ -204,7 +205,7 @@ def test_run_steps_continues_from_a_controller_state_bitwise():
 def test_a_kill_while_writing_a_checkpoint_leaves_the_previous_one(tmp_path, monkeypatch):
     case = softening_case()
     out = tmp_path / "run"
-    real = ckpt._atomic_text
+    real = ckpt.atomic_text
     calls = {"n": 0}
 
     def killed_in_the_third_manifest(path, text):
@@ -214,20 +215,20 @@ def test_a_kill_while_writing_a_checkpoint_leaves_the_previous_one(tmp_path, mon
             raise KeyboardInterrupt("killed while writing the manifest")
         real(path, text)
 
-    monkeypatch.setattr(ckpt, "_atomic_text", killed_in_the_third_manifest)
+    monkeypatch.setattr(ckpt, "atomic_text", killed_in_the_third_manifest)
     with pytest.raises(KeyboardInterrupt):
         driver.run_case(case, out, checkpoint_every=1)
-    manifest = ckpt.load_manifest(out)  # intact, and every file it names exists
+    manifest = load_manifest(out)  # intact, and every file it names exists
     assert manifest["step"] == 2
     # the unfinished checkpoint's state files were removed with it (no orphans)
     assert not (out / "checkpoint" / "fe_s000003.npz").exists()
     assert (out / "checkpoint" / "fe_s000002.npz").exists()
-    monkeypatch.setattr(ckpt, "_atomic_text", real)
+    monkeypatch.setattr(ckpt, "atomic_text", real)
     driver.run_case(case, out, resume=True, checkpoint_every=1)
     ref = tmp_path / "ref"
     driver.run_case(case, ref)
     assert_same_run(ref, out)
-    last = ckpt.load_manifest(out)["step"]
+    last = load_manifest(out)["step"]
     assert sorted(p.name for p in (out / "checkpoint").iterdir()) == sorted(
         ["manifest.json", f"fe_s{last:06d}.npz", f"material_s{last:06d}.npz"])
 
@@ -249,7 +250,7 @@ def test_a_full_disk_skips_a_checkpoint_and_the_run_goes_on(tmp_path, monkeypatc
     assert result.completed
     err = capsys.readouterr().err
     assert "checkpoint at step 3 failed" in err and "No space left" in err
-    assert ckpt.load_manifest(out)["step"] == 2  # the last good one, intact
+    assert load_manifest(out)["step"] == 2  # the last good one, intact
     monkeypatch.setattr(ckpt, "atomic_savez", real)
     driver.run_case(case, out, resume=True)
     ref = tmp_path / "ref"
@@ -285,7 +286,7 @@ def test_resume_drops_rows_written_after_the_checkpoint(tmp_path, monkeypatch):
     assert result.interrupted and len(read_csv(out / "steps.csv")) == 5
     with h5py.File(out / "fields.h5") as f:
         assert "step4" in f
-    assert ckpt.load_manifest(out)["step"] == 3
+    assert load_manifest(out)["step"] == 3
     driver.run_case(case, out, resume=True)
     assert_same_run(ref, out)
 
@@ -294,7 +295,7 @@ def test_an_unreadable_hdf5_file_is_moved_aside_and_the_run_continues(tmp_path, 
     case = softening_case()
     out = tmp_path / "run"
     driver.run_case(case, out, checkpoint_every=2)
-    step = ckpt.load_manifest(out)["step"]
+    step = load_manifest(out)["step"]
     (out / "fields.h5").write_bytes(b"not an HDF5 file")
     result = driver.run_case(case, out, resume=True)
     assert result.completed
@@ -342,7 +343,7 @@ def test_a_run_stopped_right_after_preparation_resumes_from_step_0_bitwise(tmp_p
     driver.run_case(case, ref)
 
     run_stopped_at(monkeypatch, 1, case, out, checkpoint_every=5)  # nothing due but step 0
-    manifest = ckpt.load_manifest(out)
+    manifest = load_manifest(out)
     assert manifest["step"] == 0 and len(read_csv(out / "steps.csv")) == 2
     driver.run_case(case, out, resume=True, checkpoint_every=5)
     assert_same_run(ref, out)
@@ -375,12 +376,12 @@ def test_checkpoint_seconds_is_a_wall_time_interval(tmp_path, monkeypatch):
 KILL_AFTER_MANIFEST = """\
 import os, signal, sys, json
 from coupling import checkpoint
-write = checkpoint._atomic_text
+write = checkpoint.atomic_text
 def write_then_die(path, text):  # SIGKILL right after the checkpoint of step K is complete
     write(path, text)
     if str(path).endswith("manifest.json") and json.loads(text)["step"] == int(os.environ["K"]):
         os.kill(os.getpid(), signal.SIGKILL)
-checkpoint._atomic_text = write_then_die
+checkpoint.atomic_text = write_then_die
 from coupling.cli import main
 sys.exit(main(sys.argv[1:]))
 """
@@ -433,7 +434,7 @@ def test_resume_with_a_changed_case_continues_a_finished_run_further(tmp_path, c
     assert driver.main(["run", str(first), "--out", str(out), "--quiet",
                         "--checkpoint-every", "3"]) == 0
     before = read_csv(out / "steps.csv")
-    k = ckpt.load_manifest(out)["step"]
+    k = load_manifest(out)["step"]
     assert 0 < k < len(before) - 1                  # steps after it are recomputed
     assert driver.main(["run", "--resume", str(out), "--quiet"]) == 0  # finished: nothing
     assert read_csv(out / "steps.csv") == before

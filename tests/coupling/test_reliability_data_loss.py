@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from coupling import checkpoint as ckpt
 from coupling import driver
 from coupling.cli import main
+from coupling.manifest import load_manifest, manifest_digest, truncate_outputs
 
 CASES = Path(__file__).resolve().parents[2] / "cases"
 ELASTIC = CASES / "biaxial_elastic.toml"
@@ -204,7 +204,7 @@ def edit_manifest(out: Path, edit, redigest=False):
     m = json.loads(path.read_text())
     edit(m)
     if redigest:  # a forger who recomputes the manifest's own digest
-        m["digest"] = ckpt.manifest_digest(m)
+        m["digest"] = manifest_digest(m)
     path.write_text(json.dumps(m))
 
 
@@ -309,7 +309,7 @@ def test_a_manifest_that_is_not_a_regular_file_is_an_error_not_a_restart(kind, k
 
 def test_a_checkpoint_records_the_digest_of_each_csv_prefix(killed):
     m = json.loads((killed / "run" / "checkpoint" / "manifest.json").read_text())
-    assert m["digest"] == ckpt.manifest_digest(m)
+    assert m["digest"] == manifest_digest(m)
     for name, entry in m["outputs"].items():
         data = (killed / "run" / name).read_bytes()[:entry["size"]]
         assert entry["sha256"] == hashlib.sha256(data).hexdigest()
@@ -319,11 +319,11 @@ def test_a_checkpoint_records_the_digest_of_each_csv_prefix(killed):
 def test_truncation_checks_again_right_before_it_cuts(killed, tmp_path):
     """A record changed after load_manifest (while the REVs were built) is still caught."""
     out = copy_run(killed, tmp_path)
-    manifest = ckpt.load_manifest(out, driver.RUN_CSV_FILES)
+    manifest = load_manifest(out, driver.RUN_CSV_FILES)
     flip_checkpointed_byte(out)
     before = snapshot(out)
     with pytest.raises(ValueError, match="steps.csv.*SHA-256"):
-        ckpt.truncate_outputs(out, manifest)
+        truncate_outputs(out, manifest)
     assert snapshot(out) == before
 
 

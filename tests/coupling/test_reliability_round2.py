@@ -266,7 +266,7 @@ def test_a_refused_checkpoint_leaves_no_file_behind(tmp_path, monkeypatch):
 
     def full_disk(path, text):
         raise OSError(28, "No space left on device")
-    monkeypatch.setattr(ckpt, "_atomic_text", full_disk)
+    monkeypatch.setattr(ckpt, "atomic_text", full_disk)
     with pytest.raises(OSError):
         writer.write(controller(5))
     assert snapshot(tmp_path) == before
@@ -399,7 +399,7 @@ def damage_material(out: Path, how: str):
 
     import numpy as np
 
-    from coupling import checkpoint as ckpt
+    from coupling.manifest import manifest_digest
     d = out / "checkpoint"
     m = json.loads((d / "manifest.json").read_text())
     path = d / m["material"]["file"]
@@ -407,7 +407,7 @@ def damage_material(out: Path, how: str):
         state = {k: z[k] for k in z.files}
     if how == "material.file is the FE file":
         m["material"]["file"] = m["fe"]
-        m["digest"] = ckpt.manifest_digest(m)  # a forger who recomputes the digest
+        m["digest"] = manifest_digest(m)  # a forger who recomputes the digest
         (d / "manifest.json").write_text(json.dumps(m))
         return
     if how == "the FE file's arrays":
