@@ -21,6 +21,8 @@ import argparse  # noqa: E402
 import re  # noqa: E402
 import sys  # noqa: E402
 
+from coupling.errors import describe, error_line, report_error  # noqa: E402
+
 # a value argparse would take for an option because it starts with '-' ("-1e-6"; argparse
 # itself recognises only "-1" and "-0.5" as negative numbers)
 _NEGATIVE = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.IGNORECASE)
@@ -45,13 +47,8 @@ class Parser(argparse.ArgumentParser):
             message = said.group(1)
         sub = self.prog.split(" ", 1)[1] if " " in self.prog else ""
         see = f"see fe2dem {sub} --help" if sub else "see fe2dem --help"
-        _error_line(f"{message} ({see})")
+        error_line(f"{message} ({see})")
         sys.exit(2)
-
-
-def _error_line(message: str) -> None:
-    text = " ".join(str(message).split("\n")).strip()
-    print(f"fe2dem: error: {text}", file=sys.stderr, flush=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -92,39 +89,6 @@ def _add_debug(p) -> None:
                 _add_debug(q)
 
 
-def interrupted(exc: BaseException | None) -> bool:
-    """Whether ``exc`` is a KeyboardInterrupt (a second SIGTERM/SIGINT) or was caused by
-    one (its ``__cause__`` / ``__context__`` chain holds one)."""
-    seen = set()
-    while exc is not None and id(exc) not in seen:
-        if isinstance(exc, KeyboardInterrupt):
-            return True
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
-    return False
-
-
-def _describe(exc: BaseException) -> tuple[str, int]:
-    """(one-line message, exit code) of an exception that reached the top: 2 for bad
-    input (ValueError, a file that cannot be read or written), 1 for a runtime failure,
-    130 for an interrupt (also one that reached a compiled kernel's caller as another
-    error: numba's 'returned a result with an exception set' SystemError)."""
-    if interrupted(exc):
-        return "interrupted", 130
-    if isinstance(exc, ValueError):
-        return str(exc), 2
-    if getattr(exc, "fe2dem_plain", False):  # a runtime failure that says all itself
-        return str(exc), 1
-    if isinstance(exc, MemoryError):
-        return ("out of memory (the case is larger than this machine can hold: reduce "
-                "the mesh or the spheres per REV)"), 1
-    if isinstance(exc, OSError):
-        where = f": {exc.filename}" if exc.filename else ""
-        return f"{exc.strerror or exc}{where}", 1 if exc.errno not in (2, 13, 20, 21) else 2
-    return f"{type(exc).__name__}: {exc} (a failure inside fe2dem; run with --debug for " \
-           f"the traceback)", 1
-
-
 #: the rank of this process, as MPI launchers announce it (MPICH's Hydra, Open MPI, PMIx)
 _RANK_VARS = ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK")
 
@@ -132,7 +96,7 @@ _RANK_VARS = ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK")
 def worker_rank() -> bool:
     """Whether this process is a rank other than 0 of an MPI launch: every rank
     validates the same input alike, and rank 0 alone reports a refusal (a worker's own
-    failures are :func:`coupling.driver._worker_failed`'s)."""
+    failures are :func:`coupling.launch.worker_failed`'s)."""
     for var in _RANK_VARS:
         try:
             if int(os.environ.get(var, "")) > 0:
@@ -146,25 +110,13 @@ def _one_process(command: str) -> None:
     """Refuse an MPI launch of a command that runs in one process (``rev biaxial``,
     ``compare``): its N ranks would each do the whole work into the same folder. Every
     rank refuses alike; rank 0 alone reports it (:func:`main`)."""
-    from coupling.driver import _launched_ranks
-    n, var = _launched_ranks()
+    from coupling.launch import launched_ranks
+    n, var = launched_ranks()
     if n > 1:
         raise ValueError(f"fe2dem {command} runs in one process, launched here as {n} ranks "
                          f"({var} = {n}): each would do the whole work into the same folder; "
                          f"run it without mpiexec (only fe2dem run of kind = 'rev' uses MPI "
                          f"ranks)")
-
-
-def report_error(exc: BaseException, debug: bool = False) -> int:
-    """The one report of an exception that reached the top (the serial run's and rank 0's
-    under MPI): one line ``fe2dem: error: ...`` on stderr, the traceback with ``debug``;
-    returns the exit code of :func:`_describe`."""
-    message, code = _describe(exc)
-    _error_line(message)
-    if debug:
-        import traceback
-        traceback.print_exception(exc)
-    return code
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -190,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         raise
     except BaseException as exc:  # noqa: BLE001 - the one top-level handler
         if worker_rank():  # rank 0 reports the same refusal, once
-            return _describe(exc)[1]
+            return describe(exc)[1]
         return report_error(exc, debug)
 
 

@@ -26,8 +26,8 @@ __all__ = ["compare_command", "add_parser"]
 
 
 def _check(args) -> tuple[list, Path]:
-    from coupling.driver import check_out, real_out
     from coupling.figures import read_run
+    from coupling.runfolder import check_out, real_out
 
     runs = []
     for folder in args.runs:
@@ -51,11 +51,11 @@ def _check(args) -> tuple[list, Path]:
 
 def compare_command(args) -> int:
     """``fe2dem compare``: check every folder, then draw the overlays."""
-    from coupling.driver import _make_out, _remove_created
     from coupling.figures import write_comparison
+    from coupling.runfolder import make_out, remove_created
 
     runs, out = _check(args)
-    created = _make_out(out)
+    created = make_out(out)
     tmp = None
     try:
         tmp = Path(tempfile.mkdtemp(dir=out, prefix=".compare."))
@@ -66,7 +66,7 @@ def compare_command(args) -> int:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
             tmp = None
-        _remove_created(created)
+        remove_created(created)
         raise
     finally:
         if tmp is not None:

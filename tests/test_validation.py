@@ -18,7 +18,7 @@ import scipy.sparse as sp
 sys.path.insert(0, str(Path(__file__).resolve().parent / "coupling"))
 from rev_cases import tiny_case  # noqa: E402
 
-from coupling import driver, rev_points  # noqa: E402
+from coupling import cli, driver, rev_points  # noqa: E402
 from rev.point import load_and_relax  # noqa: E402
 from rev.status import RevStatus  # noqa: E402
 from coupling.case import dump_toml, resolve_case  # noqa: E402
@@ -42,10 +42,10 @@ def elastic_raw():
 
 def existing_output(tmp_path):
     """An earlier run's folder (marked as fe2dem's, so --force may replace it)."""
-    from coupling.driver import _write_marker
+    from coupling.runfolder import write_marker
     out = tmp_path / "out"
     (out / "checkpoint").mkdir(parents=True)
-    _write_marker(out)
+    write_marker(out)
     (out / "steps.csv").write_text("step,time\n0,0.0\n")
     (out / "checkpoint" / "manifest.json").write_text('{"step": 7}\n')
     return out
@@ -91,7 +91,7 @@ def test_a_bad_case_is_refused_naming_key_value_range_and_touches_nothing(
     case.write_text(dump_toml(raw))
     out = existing_output(tmp_path)
     before = snapshot(out)
-    assert driver.main(["run", str(case), "--out", str(out), "--force", "--quiet"]) == 2
+    assert cli.main(["run", str(case), "--out", str(out), "--force", "--quiet"]) == 2
     err = capsys.readouterr().err
     for word in words:
         assert word in err, (word, err)
@@ -105,7 +105,7 @@ def test_a_bad_case_is_refused_naming_key_value_range_and_touches_nothing(
 def test_bad_cli_numbers_are_refused_and_touch_nothing(args, words, tmp_path, capsys):
     out = existing_output(tmp_path)
     before = snapshot(out)
-    assert driver.main(["run", str(CASES / "biaxial_elastic.toml"), "--out", str(out),
+    assert cli.main(["run", str(CASES / "biaxial_elastic.toml"), "--out", str(out),
                         "--force"] + args) == 2
     err = capsys.readouterr().err
     for word in words:
@@ -119,7 +119,7 @@ def test_a_resume_of_a_directory_with_a_bad_case_touches_nothing(tmp_path, capsy
     raw["newton"] = {"rtol": -1.0}
     (out / "case.toml").write_text(dump_toml(raw))
     before = snapshot(out)
-    assert driver.main(["run", "--resume", str(out)]) == 2
+    assert cli.main(["run", "--resume", str(out)]) == 2
     assert "'newton.rtol' = -1.0" in capsys.readouterr().err
     assert snapshot(out) == before
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from coupling import checkpoint as ckpt
-from coupling import driver
+from coupling import cli, driver
 from coupling.case import resolve_case
 from coupling.manifest import load_manifest
 from fem import run_steps
@@ -315,15 +315,15 @@ def test_resume_errors_leave_the_directory_untouched(tmp_path, capsys):
         driver.run_case(driver.load_case(out / "case.toml"), out, resume=True)
     (out / "case.toml").write_text((CASES / "biaxial_elastic.toml").read_text()
                                    .replace("nx = 4", "nxx = 4"))
-    assert driver.main(["run", "--resume", str(out)]) == 2
+    assert cli.main(["run", "--resume", str(out)]) == 2
     assert "mesh.nxx" in capsys.readouterr().err
     (out / "case.toml").write_bytes(before["case.toml"])
-    assert driver.main(["run", str(CASES / "biaxial_elastic.toml"), "--resume", str(out)]) == 2
+    assert cli.main(["run", str(CASES / "biaxial_elastic.toml"), "--resume", str(out)]) == 2
     assert "do not give a CASE" in capsys.readouterr().err
-    assert driver.main(["run", "--resume", str(tmp_path / "nowhere")]) == 2
+    assert cli.main(["run", "--resume", str(tmp_path / "nowhere")]) == 2
     assert "no such run folder" in capsys.readouterr().err
     (tmp_path / "nocase").mkdir()
-    assert driver.main(["run", "--resume", str(tmp_path / "nocase")]) == 2
+    assert cli.main(["run", "--resume", str(tmp_path / "nocase")]) == 2
     assert "case.toml" in capsys.readouterr().err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
@@ -431,32 +431,32 @@ def test_resume_with_a_changed_case_continues_a_finished_run_further(tmp_path, c
     first, further = tmp_path / "first.toml", tmp_path / "further.toml"
     first.write_text(dump_toml(resolve_case(raw)))
     out = tmp_path / "run"
-    assert driver.main(["run", str(first), "--out", str(out), "--quiet",
+    assert cli.main(["run", str(first), "--out", str(out), "--quiet",
                         "--checkpoint-every", "3"]) == 0
     before = read_csv(out / "steps.csv")
     k = load_manifest(out)["step"]
     assert 0 < k < len(before) - 1                  # steps after it are recomputed
-    assert driver.main(["run", "--resume", str(out), "--quiet"]) == 0  # finished: nothing
+    assert cli.main(["run", "--resume", str(out), "--quiet"]) == 0  # finished: nothing
     assert read_csv(out / "steps.csv") == before
     assert "nothing to do" in capsys.readouterr().out
 
     bad = dict(raw, mesh=dict(raw["mesh"], nx=2))
     further.write_text(dump_toml(resolve_case(bad)))
     files = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
-    assert driver.main(["run", "--resume", str(out), "--with", str(further)]) == 2
+    assert cli.main(["run", "--resume", str(out), "--with", str(further)]) == 2
     assert "mesh.nx" in capsys.readouterr().err
     bad = dict(raw, material=dict(raw["material"], young_modulus=2.0e9))
     further.write_text(dump_toml(resolve_case(bad)))
-    assert driver.main(["run", "--resume", str(out), "--with", str(further)]) == 2
+    assert cli.main(["run", "--resume", str(out), "--with", str(further)]) == 2
     assert "material.young_modulus" in capsys.readouterr().err
-    assert driver.main(["run", str(first), "--with", str(further)]) == 2  # no --resume
+    assert cli.main(["run", str(first), "--with", str(further)]) == 2  # no --resume
     assert "--resume" in capsys.readouterr().err
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == files
 
     raw["loading"]["axial_strain"] = [-0.008]
     raw["newton"]["rtol"] = 1.0e-10
     further.write_text(dump_toml(resolve_case(raw)))
-    assert driver.main(["run", "--resume", str(out), "--with", str(further), "--quiet"]) == 0
+    assert cli.main(["run", "--resume", str(out), "--with", str(further), "--quiet"]) == 0
     after = read_csv(out / "steps.csv")
     assert after[:k + 1] == before[:k + 1]           # up to the checkpoint, bit for bit
     assert len(after) > len(before) and float(after[-1]["axial_strain"]) == pytest.approx(-0.008)

@@ -10,9 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coupling import driver
+from coupling import cli, driver, launch
 from coupling.case import default_case, default_case_text, dump_toml, load_case, resolve_case
 from coupling.material_kinds import MATERIAL_KINDS
+from coupling.progress import Progress
 
 CASES = Path(__file__).resolve().parents[2] / "cases"
 
@@ -49,14 +50,14 @@ def test_malformed_case_is_refused_naming_the_key(edit, message, tmp_path):
 def test_cli_reports_a_malformed_file_and_exits_2(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text((CASES / "biaxial_elastic.toml").read_text().replace("nx = 4", "nxx = 4"))
-    assert driver.main(["run", str(bad), "--out", str(tmp_path / "out")]) == 2
+    assert cli.main(["run", str(bad), "--out", str(tmp_path / "out")]) == 2
     assert "mesh.nxx" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
 
 
 def test_elastic_case_runs_and_writes_everything(tmp_path):
     out = tmp_path / "run"
-    assert driver.main(["run", str(CASES / "biaxial_elastic.toml"), "--out", str(out), "--quiet"]) == 0
+    assert cli.main(["run", str(CASES / "biaxial_elastic.toml"), "--out", str(out), "--quiet"]) == 0
     for name in ("case.toml", "steps.csv", "newton.csv", "attempts.csv", "fields.xdmf",
                  "fields.h5", "reaction.png", "iterations.png", "summary.json"):
         assert (out / name).is_file(), name
@@ -79,24 +80,24 @@ def test_existing_output_is_not_overwritten_without_force(tmp_path, capsys):
     out.mkdir()
     (out / "keep.txt").write_text("precious")
     args = ["run", str(CASES / "biaxial_elastic.toml"), "--out", str(out), "--quiet"]
-    assert driver.main(args) == 2
+    assert cli.main(args) == 2
     assert "--force" in capsys.readouterr().err
     assert not (out / "steps.csv").exists()
     # not a run folder fe2dem made: --force is refused too (issue 36, item 2)
-    assert driver.main(args + ["--force"]) == 2
+    assert cli.main(args + ["--force"]) == 2
     assert "not a run folder fe2dem made" in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
     # a run folder of fe2dem's with a user's file in it: --force keeps that file
     (out / "keep.txt").unlink()
-    assert driver.main(args) == 0
+    assert cli.main(args) == 0
     (out / "keep.txt").write_text("precious")
-    assert driver.main(args + ["--force"]) == 0
+    assert cli.main(args + ["--force"]) == 0
     assert (out / "steps.csv").exists() and (out / "keep.txt").read_text() == "precious"
 
 
 def test_softening_example_softens(tmp_path):
     out = tmp_path / "softening"
-    assert driver.main(["run", str(CASES / "biaxial_softening.toml"), "--out", str(out),
+    assert cli.main(["run", str(CASES / "biaxial_softening.toml"), "--out", str(out),
                         "--quiet"]) == 0
     with open(out / "steps.csv") as f:
         reaction = np.array([float(r["top_reaction"]) for r in csv.DictReader(f)])
@@ -133,7 +134,7 @@ def test_fe2dem_run_without_a_case_runs_the_default(tmp_path, monkeypatch):
         return Done()
 
     monkeypatch.setattr(driver, "run_case", fake_run_case)
-    assert driver.main(["run", "--out", str(tmp_path / "d"), "--quiet"]) == 0
+    assert cli.main(["run", "--out", str(tmp_path / "d"), "--quiet"]) == 0
     assert ran["case"] == default_case() and ran["out"] == tmp_path / "d"
 
 
@@ -196,7 +197,7 @@ def test_force_keeps_the_previous_run_aside_until_the_first_checkpoint(tmp_path,
     (out / "keep.txt").write_text("not a run file")
     old_manifest = (out / "checkpoint" / "manifest.json").read_bytes()
     seen = []
-    real = driver._discard
+    real = driver.discard
 
     def discard(aside, stream=None):
         if aside is not None and aside.exists():  # what the new run sets aside, when
@@ -204,7 +205,7 @@ def test_force_keeps_the_previous_run_aside_until_the_first_checkpoint(tmp_path,
                          json.loads((out / "checkpoint" / "manifest.json").read_text())["step"]))
         real(aside, stream)
 
-    monkeypatch.setattr(driver, "_discard", discard)
+    monkeypatch.setattr(driver, "discard", discard)
     driver.run_case(case, out, force=True, checkpoint_every=2)
     # the old run survived until the new one's step-0 checkpoint, then went
     assert seen == [(".previous-1", old_manifest, 0)]
@@ -254,7 +255,7 @@ def test_a_case_refused_while_building_leaves_no_folder(tmp_path, capsys):
     raw["material"]["young_modulos"] = 1.0  # caught by the material factory, in build()
     bad = tmp_path / "bad.toml"
     bad.write_text(dump_toml(raw))
-    assert driver.main(["run", str(bad), "--out", str(tmp_path / "a" / "b" / "out")]) == 2
+    assert cli.main(["run", str(bad), "--out", str(tmp_path / "a" / "b" / "out")]) == 2
     assert "material.young_modulos" in capsys.readouterr().err
     assert not (tmp_path / "a").exists()
 
@@ -281,11 +282,11 @@ def test_rev_runs_announce_the_preparation_and_a_failed_one_leaves_no_folder(
 
 def test_resuming_a_finished_run_says_so_and_changes_nothing(tmp_path, capsys):
     out = tmp_path / "run"
-    assert driver.main(["run", str(CASES / "biaxial_elastic.toml"), "--out", str(out),
+    assert cli.main(["run", str(CASES / "biaxial_elastic.toml"), "--out", str(out),
                         "--quiet"]) == 0
     capsys.readouterr()
     before = snapshot(out)
-    assert driver.main(["run", "--resume", str(out)]) == 0
+    assert cli.main(["run", "--resume", str(out)]) == 0
     assert "has finished" in capsys.readouterr().out
     assert snapshot(out) == before
 
@@ -298,10 +299,10 @@ def test_the_written_case_holds_every_parameter_and_reruns_the_same(tmp_path):
     text = dump_toml(rev)
     assert resolve_case(tomllib.loads(text)) == rev and "relax_max_steps = 20000" in text
     first, again = tmp_path / "first", tmp_path / "again"
-    assert driver.main(["run", str(CASES / "biaxial_softening.toml"), "--out", str(first),
+    assert cli.main(["run", str(CASES / "biaxial_softening.toml"), "--out", str(first),
                         "--quiet"]) == 0
     assert "residual_stiffness = 0.001" in (first / "case.toml").read_text()
-    assert driver.main(["run", str(first / "case.toml"), "--out", str(again), "--quiet"]) == 0
+    assert cli.main(["run", str(first / "case.toml"), "--out", str(again), "--quiet"]) == 0
     assert (again / "case.toml").read_text() == (first / "case.toml").read_text()
     drop = lambda p: [{k: v for k, v in r.items() if k != "wall_time"}
                       for r in csv.DictReader(open(p))]
@@ -309,7 +310,7 @@ def test_the_written_case_holds_every_parameter_and_reruns_the_same(tmp_path):
 
 
 def test_progress_lines_give_target_percentage_and_eta(tmp_path, capsys):
-    assert driver.main(["run", str(CASES / "biaxial_softening.toml"), "--out",
+    assert cli.main(["run", str(CASES / "biaxial_softening.toml"), "--out",
                         str(tmp_path / "run")]) == 0
     lines = [l for l in capsys.readouterr().out.splitlines() if l.startswith("step")]
     assert len(lines) >= 3
@@ -328,13 +329,13 @@ def test_an_mpi_launcher_that_does_not_match_mpi4py_is_explained(monkeypatch):
     if library != "mpich":
         pytest.skip(f"mpi4py uses {library}")
     with pytest.raises(ValueError, match=r"openmpi mpiexec .* mpi4py uses mpich.*bin/mpiexec"):
-        driver.mpi_world()
+        launch.mpi_world()
     # a launcher whose ranks all come up as singletons: N copies of one run, refused
     monkeypatch.setenv("FE2DEM_MPI_CHECK", "0")
     import coupling.farm
     monkeypatch.setattr(coupling.farm, "world", lambda: None)
     with pytest.raises(ValueError, match=r"launched as 2 ranks .* MPI sees one process.*mpich"):
-        driver.mpi_world()
+        launch.mpi_world()
 
 
 def test_every_shipped_case_round_trips_through_its_resolved_toml():
@@ -353,7 +354,7 @@ def test_progress_shows_cut_attempts_as_they_happen_and_follows_newton_on_a_tty(
                                                                   'strategy = "strict"')
     case = tmp_path / "strict.toml"
     case.write_text(text)
-    assert driver.main(["run", str(case), "--out", str(tmp_path / "run")]) == 1
+    assert cli.main(["run", str(case), "--out", str(tmp_path / "run")]) == 1
     out = capsys.readouterr().out
     refused = [l for l in out.splitlines() if " refused: " in l]
     attempts = list(csv.DictReader(open(tmp_path / "run" / "attempts.csv")))
@@ -371,7 +372,7 @@ def test_progress_shows_cut_attempts_as_they_happen_and_follows_newton_on_a_tty(
         def isatty(self):
             return True
     tty = Tty()
-    progress = driver._Progress(tty)
+    progress = Progress(tty)
     progress.on_iteration({"step": 3, "attempt": 2, "load": -1e-3, "iteration": 4,
                            "relative_residual": 1.5e-3, "stress_residual": 2.5e4})
     progress.on_attempt({"step": 3, "attempt": 2, "committed": False, "reason": "DIVERGED_MAX_IT",

@@ -82,7 +82,7 @@ def test_a_checkpoint_of_a_case_without_a_later_key_resumes_under_its_default(tm
     import tomllib
 
     from coupling.case import resolve_case
-    from coupling.driver import check_resumed_case
+    from coupling.resume import check_resumed_case
     case = resolve_case(tomllib.loads(tiny_case()))
     ran = copy.deepcopy(case)
     del ran["material"]["capped_load"]

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from coupling import cli, driver
+from coupling import cli
 from coupling.case import dump_toml, resolve_case
 from coupling.figures import iteration_counts, read_run
 from fem.records import CsvRecorder
@@ -46,7 +46,7 @@ def title(fig):
 
 def test_the_figures_of_fe2dem_run_name_the_case_and_plot_strain_in_percent(tmp_path, saved):
     out = tmp_path / "soft_run"
-    assert driver.main(["run", str(CASES / "biaxial_softening.toml"), "--out", str(out),
+    assert cli.main(["run", str(CASES / "biaxial_softening.toml"), "--out", str(out),
                         "--quiet"]) == 0
     assert set(saved) == {"reaction.png", "iterations.png", "residuals.png"}
     assert (out / "reaction.png").is_file() and (out / "iterations.png").is_file()
@@ -139,7 +139,7 @@ def test_iterations_figure_draws_the_refused_attempts_apart_from_the_committed(t
 def two_runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("compare")
     for name in ("biaxial_elastic", "biaxial_softening"):
-        assert driver.main(["run", str(CASES / f"{name}.toml"), "--out", str(root / name),
+        assert cli.main(["run", str(CASES / f"{name}.toml"), "--out", str(root / name),
                             "--quiet"]) == 0
     return root
 

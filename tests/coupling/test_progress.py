@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from coupling import driver
+from coupling import cli
 from coupling.progress import CLEAR, Progress
 
 CASES = Path(__file__).resolve().parents[2] / "cases"
@@ -92,7 +92,7 @@ def test_every_committed_step_stays_on_a_terminal_under_an_erased_live_line(tmp_
     monkeypatch.setattr(sys, "stdout", tty)
     monkeypatch.delenv("COLUMNS", raising=False)
     try:
-        code = driver.main(["run", str(case), "--out", str(tmp_path / "run")])
+        code = cli.main(["run", str(case), "--out", str(tmp_path / "run")])
     finally:
         monkeypatch.setattr(sys, "stdout", sys.__stdout__)
         tty.close()
@@ -383,8 +383,8 @@ def test_ctrl_c_on_a_terminal_is_said_on_its_own_line_exits_130_and_resume_conti
     shown = screen(raw, columns)
     assert any(l.startswith("fe2dem: continue with: fe2dem run --resume ") for l in shown)
     assert not any(" in the step" in l for l in shown)
-    assert driver.main(["run", "--resume", str(tmp_path / "run"), "--quiet"]) == 0
-    assert driver.main(["run", str(case), "--out", str(tmp_path / "fresh"), "--quiet"]) == 0
+    assert cli.main(["run", "--resume", str(tmp_path / "run"), "--quiet"]) == 0
+    assert cli.main(["run", str(case), "--out", str(tmp_path / "fresh"), "--quiet"]) == 0
 
     def rows(folder, name):
         with open(folder / name) as fh:

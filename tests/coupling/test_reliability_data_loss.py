@@ -17,9 +17,10 @@ from pathlib import Path
 
 import pytest
 
-from coupling import driver
+from coupling import driver, runfolder
 from coupling.cli import main
 from coupling.manifest import load_manifest, manifest_digest, truncate_outputs
+from coupling.resume import previous_case_name
 
 CASES = Path(__file__).resolve().parents[2] / "cases"
 ELASTIC = CASES / "biaxial_elastic.toml"
@@ -108,13 +109,13 @@ def test_force_never_replaces_a_users_file_of_a_run_files_name(files, tmp_path, 
 def test_force_replaces_a_run_folder_of_fe2dem_and_keeps_a_users_file_in_it(tmp_path, capsys):
     out = tmp_path / "run"
     assert fe2dem(["run", str(ELASTIC), "--out", str(out), "--quiet"], capsys)[0] == 0
-    marker = json.loads((out / driver.MARKER).read_text())
+    marker = json.loads((out / runfolder.MARKER).read_text())
     assert json.loads((out / "summary.json").read_text())["run_id"] == marker["run_id"]
     (out / "keep.txt").write_text("mine")
     assert fe2dem(["run", str(ELASTIC), "--out", str(out), "--force", "--quiet"],
                   capsys)[0] == 0
     assert (out / "keep.txt").read_text() == "mine"
-    assert json.loads((out / driver.MARKER).read_text()) == marker
+    assert json.loads((out / runfolder.MARKER).read_text()) == marker
     # but a user's file inside its checkpoint/ is not the run's: refused, kept
     (out / "checkpoint" / "mine.bin").write_text("mine")
     before = snapshot(tmp_path)
@@ -132,7 +133,7 @@ def test_a_filesystem_root_or_a_home_directory_is_never_a_run_folder(tmp_path, c
     # a home directory, even one that carries a run marker
     home = tmp_path / "home"
     home.mkdir()
-    (home / driver.MARKER).write_text(json.dumps({"fe2dem": "run folder", "run_id": "x"}))
+    (home / runfolder.MARKER).write_text(json.dumps({"fe2dem": "run folder", "run_id": "x"}))
     (home / ".bashrc").write_text("mine\n")
     monkeypatch.setenv("HOME", str(home))
     before = snapshot(tmp_path)
@@ -169,10 +170,10 @@ def test_a_refused_long_name_leaves_no_runs_folder(tmp_path, capsys, monkeypatch
 
 
 def test_a_failure_to_create_the_folder_removes_the_parents_it_made(tmp_path):
-    created = driver._make_out(tmp_path / "a" / "b")
+    created = runfolder.make_out(tmp_path / "a" / "b")
     assert [p.name for p in created] == ["a", "b"]
     (tmp_path / "a" / "b").rmdir()
-    driver._remove_created(created)  # "b" is gone already: "a" still goes
+    runfolder.remove_created(created)  # "b" is gone already: "a" still goes
     assert not (tmp_path / "a").exists()
 
 
@@ -286,7 +287,7 @@ def test_the_untampered_copy_resumes_to_the_uninterrupted_records(killed, tmp_pa
     """The control of the probes above: their run folder is resumable as it stands."""
     out = copy_run(killed, tmp_path)
     assert fe2dem(["run", "--resume", str(out), "--quiet"], capsys)[0] == 0
-    for name in driver.RUN_CSV_FILES:
+    for name in runfolder.RUN_CSV_FILES:
         assert read_csv(out / name) == read_csv(killed / "ref" / name), name
     m = json.loads((out / "checkpoint" / "manifest.json").read_text())
     assert m["case"] == json.loads(json.dumps(driver.load_case(out / "case.toml")))
@@ -319,7 +320,7 @@ def test_a_checkpoint_records_the_digest_of_each_csv_prefix(killed):
 def test_truncation_checks_again_right_before_it_cuts(killed, tmp_path):
     """A record changed after load_manifest (while the REVs were built) is still caught."""
     out = copy_run(killed, tmp_path)
-    manifest = load_manifest(out, driver.RUN_CSV_FILES)
+    manifest = load_manifest(out, runfolder.RUN_CSV_FILES)
     flip_checkpointed_byte(out)
     before = snapshot(out)
     with pytest.raises(ValueError, match="steps.csv.*SHA-256"):
@@ -344,7 +345,7 @@ def test_a_with_stopped_before_its_first_checkpoint_continues_under_its_case(kil
     """case.toml differs from the checkpoint's case, but case.to-step-6.toml (what a
     --with set aside) is the checkpoint's: the interrupted --with goes on."""
     out = copy_run(killed, tmp_path)
-    shutil.copy(out / "case.toml", out / driver.previous_case_name(6))
+    shutil.copy(out / "case.toml", out / previous_case_name(6))
     (out / "case.toml").write_text((out / "case.toml").read_text().replace(
         "max_iterations = 15", "max_iterations = 31"))
     assert fe2dem(["run", "--resume", str(out), "--quiet"], capsys)[0] == 0
@@ -354,7 +355,7 @@ def test_a_with_stopped_before_its_first_checkpoint_continues_under_its_case(kil
     out2 = copy_run(killed, tmp_path / "b")
     (out2 / "case.toml").write_text((out2 / "case.toml").read_text().replace(
         "max_iterations = 15", "max_iterations = 31"))
-    shutil.copy(out2 / "case.toml", out2 / driver.previous_case_name(6))
+    shutil.copy(out2 / "case.toml", out2 / previous_case_name(6))
     before = snapshot(out2)
     code, err = fe2dem(["run", "--resume", str(out2), "--quiet"], capsys)
     one_error(code, err, "newton.max_iterations", "differs from the case its checkpoint")
@@ -365,7 +366,7 @@ def test_a_with_stopped_before_its_first_checkpoint_continues_under_its_case(kil
 
 def test_compare_still_reads_a_run_folder_of_an_older_fe2dem(tmp_path, capsys):
     old = CASES / "chi_series_results" / "chi3_floor"  # the floor-strategy default run
-    assert not (old / driver.MARKER).exists()
+    assert not (old / runfolder.MARKER).exists()
     figures = tmp_path / "figs"
     code, err = fe2dem(["compare", str(old), "--out", f"{tmp_path}/new/../figs", "--quiet"],
                        capsys)

@@ -41,7 +41,8 @@ case["material"].update(kind="rev", realizations=1, particles=8)
 driver.load_case = lambda path, extra=None: case
 real_check = driver.check_memory  # the FE's estimate: no REV is prepared
 driver.check_memory = lambda case, share=1.0: real_check(dict(case, material={}), share)
-driver.WORKER_GRACE = 1.0
+from coupling import launch
+launch.WORKER_GRACE = 1.0
 class Farm:
     def serve(self):
         from mpi4py import MPI

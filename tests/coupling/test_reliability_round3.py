@@ -72,18 +72,18 @@ def test_the_lock_is_held_by_the_run_and_released_however_it_ends(tmp_path, caps
     """In process: a folder locked by this process is refused to no other call of it
     (run_case is re-entrant for its caller's lock), released when run_case returns; a
     refused run (bad case) releases it too."""
-    from coupling import driver
+    from coupling import runfolder
     out = tmp_path / "o"
     out.mkdir()
-    assert driver.lock_run_folder(out) is True
-    assert driver.lock_run_folder(out) is False  # this process holds it already
-    driver.unlock_run_folder(out)
+    assert runfolder.lock_run_folder(out) is True
+    assert runfolder.lock_run_folder(out) is False  # this process holds it already
+    runfolder.unlock_run_folder(out)
     code, err = fe2dem(["run", str(ELASTIC), "--out", str(out), "--quiet"], capsys)
     assert code == 0, err
-    assert os.path.realpath(out) not in driver._FOLDER_LOCKS
+    assert os.path.realpath(out) not in runfolder._FOLDER_LOCKS
     code, err = fe2dem(["run", str(ELASTIC), "--out", str(out), "--quiet"], capsys)
     one_error(code, err, "exists and is not empty")  # refused: no --force
-    assert os.path.realpath(out) not in driver._FOLDER_LOCKS
+    assert os.path.realpath(out) not in runfolder._FOLDER_LOCKS
     # another process can take it now
     probe = subprocess.run([sys.executable, "-c", (
         "import fcntl, os, sys; fd = os.open(sys.argv[1], os.O_RDONLY); "
@@ -171,7 +171,7 @@ def test_a_second_signal_inside_a_long_rev_call_is_interrupted_130_checkpoint_in
 def test_an_interrupt_raised_inside_a_kernel_call_is_an_interrupt():
     """A KeyboardInterrupt that reached the caller as numba's SystemError ('returned a
     result with an exception set') is 'interrupted', 130, not an internal failure."""
-    from coupling.cli import _describe
+    from coupling.errors import describe
     try:
         try:
             raise KeyboardInterrupt
@@ -179,8 +179,8 @@ def test_an_interrupt_raised_inside_a_kernel_call_is_an_interrupt():
             raise SystemError("CPUDispatcher(<function _multifrontal>) returned a result "
                               "with an exception set") from exc
     except SystemError as exc:
-        assert _describe(exc) == ("interrupted", 130)
-    assert _describe(SystemError("other"))[1] == 1
+        assert describe(exc) == ("interrupted", 130)
+    assert describe(SystemError("other"))[1] == 1
 
 
 def test_the_dem_loop_leaves_on_an_interrupt_within_its_poll_interval():

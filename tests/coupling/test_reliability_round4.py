@@ -261,9 +261,9 @@ def limited_run(out: Path, kib: int, checked: bool = True):
 
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
-    from coupling import driver
+    from coupling import cli
     out = tmp_path_factory.mktemp("round4") / "ref"
-    assert driver.main(["run", str(SOFTENING), "--out", str(out), "--quiet"]) == 0
+    assert cli.main(["run", str(SOFTENING), "--out", str(out), "--quiet"]) == 0
     return out
 
 
@@ -313,14 +313,14 @@ def test_a_file_size_limit_stops_the_run_before_the_fields_file_is_touched(
     enabled?)', SIGSEGV. Under ulimit -f 56 KiB the step that would not fit is refused
     before it is written: one line naming fields.h5 and the limit, every step before it
     readable; a resume without the limit ends with the records of an uninterrupted run."""
-    from coupling import driver
+    from coupling import cli
     out = tmp_path / "X"
     line = one_line(limited_run(out, 56), f"{out / 'fields.h5'}",
                     "file-size limit (ulimit -f)", "fe2dem run --resume")
     k = int(line.split("the fields of step ")[1].split()[0])
     assert 3 < k < 7  # past the checkpoint of step 3, before the end
     assert readable_steps(out / "fields.h5") == list(range(k))
-    assert driver.main(["run", "--resume", str(out), "--quiet"]) == 0
+    assert cli.main(["run", "--resume", str(out), "--quiet"]) == 0
     assert "warning" not in capsys.readouterr().err  # nothing to rebuild
     assert records(out) == records(uninterrupted)
 
@@ -331,14 +331,14 @@ def test_a_write_that_fails_inside_hdf5_is_one_line_and_the_resume_rebuilds_the_
     1, no traceback, no SIGSEGV); the steps written before stay readable, the failed one
     does not; a resume rebuilds fields.h5 from the readable steps before its checkpoint
     (warning: the failed step named) and ends with the records of an uninterrupted run."""
-    from coupling import driver
+    from coupling import cli
     out = tmp_path / "Y"
     line = one_line(limited_run(out, 40, checked=False), f"{out / 'fields.h5'}",
                     "file-size limit (ulimit -f)")
     k = int(line.split("the fields of step ")[1].split()[0])
     assert k > 3
     assert readable_steps(out / "fields.h5") == list(range(k))
-    assert driver.main(["run", "--resume", str(out), "--quiet"]) == 0
+    assert cli.main(["run", "--resume", str(out), "--quiet"]) == 0
     err = capsys.readouterr().err
     assert f"rebuilt without step{k}" in err, err
     assert records(out) == records(uninterrupted)

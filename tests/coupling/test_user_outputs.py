@@ -39,7 +39,7 @@ def floor_run(tmp_path_factory):
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(Figure, "savefig", spy)
-        assert driver.main(["run", str(case), "--out", str(root / "run"), "--quiet"]) == 0
+        assert cli.main(["run", str(case), "--out", str(root / "run"), "--quiet"]) == 0
     return root / "run", saved
 
 
@@ -207,7 +207,7 @@ def test_run_files_follow_the_umask_and_a_resume_says_where_it_resumes(tmp_path,
     case = tmp_path / "el.toml"
     case.write_text(ELASTIC)
     out = tmp_path / "run"
-    assert driver.main(["run", str(case), "--out", str(out), "--checkpoint-every", "1",
+    assert cli.main(["run", str(case), "--out", str(out), "--checkpoint-every", "1",
                         "--quiet"]) == 0
     found = modes(out)
     assert {"case.toml", "summary.json", "steps.csv", "fields.h5"} <= set(found)
@@ -215,7 +215,7 @@ def test_run_files_follow_the_umask_and_a_resume_says_where_it_resumes(tmp_path,
     assert set(found.values()) == {umask_027}, found
     (out / "summary.json").unlink()  # as if killed after its last checkpoint
     capsys.readouterr()
-    assert driver.main(["run", "--resume", str(out)]) == 0
+    assert cli.main(["run", "--resume", str(out)]) == 0
     first = capsys.readouterr().out.splitlines()[0]
     step = json.loads((out / "checkpoint" / "manifest.json").read_text())["step"]
     assert first.startswith(f"resuming from step {step} of {out}")
