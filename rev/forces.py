@@ -25,8 +25,15 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from .contact import (law_params, normal_force, stiffness, tangential_force,
-                      at_coulomb_limit, bond_shear, bond_unchanged, bond_damage, bond_force)
+from .contact import law_params, normal_force, stiffness, at_coulomb_limit, bond_damage, \
+    bond_force
+from .pair_kernels import (BLOCK, G_D, G_DIST2, G_RI, G_RJ, G_DV, G_WI, G_WJ, G_TANG, N_GIN,
+                           O_F, O_T, O_TI, O_TJ, O_N, O_FN, O_CAPPED, N_GOUT, BI_A, BI_RI,
+                           BI_RJ, BI_REF, BI_DV, BI_WI, BI_WJ, BI_DISP, BI_CHI, N_BIN, BO_D,
+                           BO_N, BO_OPEN, BO_LI, BO_LJ, BO_U, BO_F, BO_TI, BO_TJ, BO_K,
+                           BO_SAME, BO_DAMAGE, N_BOUT, branch, flat, gather_motion,
+                           contact_block, bond_block, torques, accumulate, add_forces,
+                           love_weber)
 
 # indices of the per-call counters (``counts`` array)
 N_CONTACTS, N_SLIDING, N_BROKEN_OPENING, N_BROKEN_SHEAR = 0, 1, 2, 3
@@ -61,33 +68,6 @@ stiffness of each interaction), the affine stiffness of each normal component ti
 (used by the servo); counts (N_COUNTS,) int64
 and sums (N_SUMS,) (see the module constants)."""
 
-# touching contacts evaluated together by the contact law of :func:`step_forces` (its
-# pass 2): the block's inputs and outputs are rows of BLOCK values at fixed offsets
-# (``row * BLOCK + lane``), so that LLVM can prove the rows apart and vectorise the law
-# across the block; 64 measured fastest (32: −5 %, 128: same)
-BLOCK = 64
-# rows of a block's inputs (Scratch.gin): branch d (3), |d|², r_i, r_j, v_j − v_i (3),
-# ω_i (3), ω_j (3), the stored tangential force (3)
-_G_D, _G_DIST2, _G_RI, _G_RJ, _G_DV, _G_WI, _G_WJ, _G_TANG = 0, 3, 4, 5, 6, 9, 12, 15
-_N_GIN = 18
-# rows of a block's outputs (Scratch.gout): force on i (3), tangential force (3), torque on
-# i (3), on j (3), normal n (3), Fn, capped (1.0 where the Coulomb cap held)
-_O_F, _O_T, _O_TI, _O_TJ, _O_N, _O_FN, _O_CAPPED = 0, 3, 6, 9, 12, 15, 16
-_N_GOUT = 17
-
-# the same for the intact bonds (:func:`_bond_block`). Inputs (Scratch.bin): reduced
-# difference s_j − s_i (3), r_i, r_j, reference distance, v_j − v_i (3), ω_i (3), ω_j (3),
-# the stored δt (3), the stored χ
-_BI_A, _BI_RI, _BI_RJ, _BI_REF, _BI_DV, _BI_WI, _BI_WJ, _BI_DISP, _BI_CHI = \
-    0, 3, 4, 5, 6, 9, 12, 15, 18
-_N_BIN = 19
-# outputs (Scratch.bout): branch d (3), n (3), opening δn, levers r_i', r_j', the new δt
-# (3), force on i (3), torque on i (3), on j (3), (1 − D)·Kn_coh, unchanged (1.0 where the
-# damage rule surely keeps the stored χ: rev.damage.unchanged_state), D
-_BO_D, _BO_N, _BO_OPEN, _BO_LI, _BO_LJ, _BO_U, _BO_F, _BO_TI, _BO_TJ, _BO_K, _BO_SAME, \
-    _BO_DAMAGE = 0, 3, 6, 7, 8, 9, 12, 15, 18, 21, 22, 23
-_N_BOUT = 24
-
 Scratch = namedtuple("Scratch", ("touch", "geom", "was", "gin", "gout", "alive", "bin",
                                  "bout"))
 Scratch.__doc__ = """Work arrays of :func:`step_forces` for a list of M pairs and B bonds:
@@ -95,7 +75,7 @@ touch int64 and geom (·,4) the compacted touching pairs, was int8 the pairs tha
 at the previous call (1 for every pair when the list or its histories come from
 elsewhere), each ≥ M long; alive int64 (≥ B) the compacted intact bonds; gin, gout one
 block's inputs and outputs of the contact law, bin, bout of the bond law (BLOCK values
-per row, the rows of ``_G_*``, ``_O_*``, ``_BI_*``, ``_BO_*``)."""
+per row, the rows ``G_*``, ``O_*``, ``BI_*``, ``BO_*`` of :mod:`rev.pair_kernels`)."""
 
 
 def output_buffers(n: int) -> Outputs:
@@ -110,8 +90,8 @@ def scratch_of(m, nb):
     possibly touching."""
     # the lanes of a block past the last contact or bond are computed too, on finite inputs
     return Scratch(np.empty(m, np.int64), np.empty((m, 4)), np.ones(m, np.int8),
-                   np.ones(_N_GIN * BLOCK), np.zeros(_N_GOUT * BLOCK), np.empty(nb, np.int64),
-                   np.ones(_N_BIN * BLOCK), np.zeros(_N_BOUT * BLOCK))
+                   np.ones(N_GIN * BLOCK), np.zeros(N_GOUT * BLOCK), np.empty(nb, np.int64),
+                   np.ones(N_BIN * BLOCK), np.zeros(N_BOUT * BLOCK))
 
 
 def kernel_packs(a):
@@ -130,177 +110,10 @@ def kernel_packs(a):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _image(a0, a1, a2, hc):
-    """Branch vector d [m] of the reduced difference a = s_j − s_i ∈ (−1, 1): its minimum
-    image a − floor(a + 1/2), without the rounding call (branch-free), times the cell
-    matrix ``hc`` as a 9-tuple (row major)."""
-    x0 = a0 + 0.5
-    x1 = a1 + 0.5
-    x2 = a2 + 0.5
-    a0 -= np.float64(x0 >= 1.0) - np.float64(x0 < 0.0)
-    a1 -= np.float64(x1 >= 1.0) - np.float64(x1 < 0.0)
-    a2 -= np.float64(x2 >= 1.0) - np.float64(x2 < 0.0)
-    return (hc[0] * a0 + hc[1] * a1 + hc[2] * a2,
-            hc[3] * a0 + hc[4] * a1 + hc[5] * a2,
-            hc[6] * a0 + hc[7] * a1 + hc[8] * a2)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _branch(pos, hc, i, j):
-    """Branch vector d from i to j [m] (:func:`_image` of their reduced positions)."""
-    return _image(pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1], pos[j, 2] - pos[i, 2], hc)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _flat(m):
-    """A 3×3 array as a 9-tuple, row major (held in registers by the loops)."""
-    return (m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _relative_velocity(dv0, dv1, dv2, wi0, wi1, wi2, wj0, wj1, wj2, d0, d1, d2, n0, n1, n2,
-                       ri, rj, lc, dt):
-    """Relative velocity v of j w.r.t. i at the contact point [m/s] from the difference
-    dv = v_j − v_i of the fluctuating velocities, the affine field L·d (L as a 9-tuple
-    ``lc``) and the spins ω_i, ω_j with levers ri, rj; its normal part vn, and the twist
-    dt·ω̄·n of the pair about n [rad]: (v0, v1, v2, vn, twist)."""
-    w0 = ri * wi0 + rj * wj0
-    w1 = ri * wi1 + rj * wj1
-    w2 = ri * wi2 + rj * wj2
-    v0 = dv0 + lc[0] * d0 + lc[1] * d1 + lc[2] * d2 - (w1 * n2 - w2 * n1)
-    v1 = dv1 + lc[3] * d0 + lc[4] * d1 + lc[5] * d2 - (w2 * n0 - w0 * n2)
-    v2 = dv2 + lc[6] * d0 + lc[7] * d1 + lc[8] * d2 - (w0 * n1 - w1 * n0)
-    vn = v0 * n0 + v1 * n1 + v2 * n2
-    twist = 0.5 * dt * ((wi0 + wj0) * n0 + (wi1 + wj1) * n1 + (wi2 + wj2) * n2)
-    return v0, v1, v2, vn, twist
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _relative_motion(vel, spin, i, j, d0, d1, d2, n0, n1, n2, ri, rj, lc, dt):
-    """:func:`_relative_velocity` of the pair (i, j), read from the particle arrays."""
-    return _relative_velocity(vel[j, 0] - vel[i, 0], vel[j, 1] - vel[i, 1],
-                              vel[j, 2] - vel[i, 2], spin[i, 0], spin[i, 1], spin[i, 2],
-                              spin[j, 0], spin[j, 1], spin[j, 2], d0, d1, d2, n0, n1, n2,
-                              ri, rj, lc, dt)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _gather_motion(buf, dv_row, wi_row, wj_row, k, i, j, vel, spin):
-    """Lane k of a block's input rows: v_j − v_i into rows dv_row.., ω_i into wi_row..,
-    ω_j into wj_row.. (three rows each; the contact and the bond blocks)."""
-    buf[(dv_row + 0) * BLOCK + k] = vel[j, 0] - vel[i, 0]
-    buf[(dv_row + 1) * BLOCK + k] = vel[j, 1] - vel[i, 1]
-    buf[(dv_row + 2) * BLOCK + k] = vel[j, 2] - vel[i, 2]
-    buf[(wi_row + 0) * BLOCK + k] = spin[i, 0]
-    buf[(wi_row + 1) * BLOCK + k] = spin[i, 1]
-    buf[(wi_row + 2) * BLOCK + k] = spin[i, 2]
-    buf[(wj_row + 0) * BLOCK + k] = spin[j, 0]
-    buf[(wj_row + 1) * BLOCK + k] = spin[j, 1]
-    buf[(wj_row + 2) * BLOCK + k] = spin[j, 2]
-
-
-@njit(cache=True, error_model="numpy")
-def _contact_block(law, lc, gin, gout):
-    """The contact law on one block of touching contacts: BLOCK lanes of ``gin`` (rows
-    ``_G_*``) into ``gout`` (rows ``_O_*``). No branch and no indirect access, so that
-    the loop vectorises (4 lanes with AVX2); each lane's arithmetic is that of the scalar
-    law, operation for operation, so the bits are too."""
-    for k in range(BLOCK):
-        d0 = gin[(_G_D + 0) * BLOCK + k]
-        d1 = gin[(_G_D + 1) * BLOCK + k]
-        d2 = gin[(_G_D + 2) * BLOCK + k]
-        dist = np.sqrt(gin[_G_DIST2 * BLOCK + k])
-        inv = 1.0 / dist
-        n0 = d0 * inv
-        n1 = d1 * inv
-        n2 = d2 * inv
-        rad_i = gin[_G_RI * BLOCK + k]
-        rad_j = gin[_G_RJ * BLOCK + k]
-        overlap = (rad_i + rad_j) - dist
-        fn = normal_force(law, overlap, rad_i, rad_j)
-        kt = stiffness(law, overlap, rad_i, rad_j)[1]
-        ri = rad_i - 0.5 * overlap
-        rj = rad_j - 0.5 * overlap
-        v0, v1, v2, vn, twist = _relative_velocity(
-            gin[(_G_DV + 0) * BLOCK + k], gin[(_G_DV + 1) * BLOCK + k],
-            gin[(_G_DV + 2) * BLOCK + k], gin[(_G_WI + 0) * BLOCK + k],
-            gin[(_G_WI + 1) * BLOCK + k], gin[(_G_WI + 2) * BLOCK + k],
-            gin[(_G_WJ + 0) * BLOCK + k], gin[(_G_WJ + 1) * BLOCK + k],
-            gin[(_G_WJ + 2) * BLOCK + k], d0, d1, d2, n0, n1, n2, ri, rj, lc, law.dt)
-        t0, t1, t2, capped = tangential_force(
-            law, gin[(_G_TANG + 0) * BLOCK + k], gin[(_G_TANG + 1) * BLOCK + k],
-            gin[(_G_TANG + 2) * BLOCK + k], n0, n1, n2, twist, v0, v1, v2, vn, fn, kt)
-        gout[(_O_F + 0) * BLOCK + k] = -fn * n0 + t0
-        gout[(_O_F + 1) * BLOCK + k] = -fn * n1 + t1
-        gout[(_O_F + 2) * BLOCK + k] = -fn * n2 + t2
-        gout[(_O_T + 0) * BLOCK + k] = t0
-        gout[(_O_T + 1) * BLOCK + k] = t1
-        gout[(_O_T + 2) * BLOCK + k] = t2
-        ti0, ti1, ti2, tj0, tj1, tj2 = _torques(t0, t1, t2, n0, n1, n2, ri, rj)
-        gout[(_O_TI + 0) * BLOCK + k] = ti0
-        gout[(_O_TI + 1) * BLOCK + k] = ti1
-        gout[(_O_TI + 2) * BLOCK + k] = ti2
-        gout[(_O_TJ + 0) * BLOCK + k] = tj0
-        gout[(_O_TJ + 1) * BLOCK + k] = tj1
-        gout[(_O_TJ + 2) * BLOCK + k] = tj2
-        gout[(_O_N + 0) * BLOCK + k] = n0
-        gout[(_O_N + 1) * BLOCK + k] = n1
-        gout[(_O_N + 2) * BLOCK + k] = n2
-        gout[_O_FN * BLOCK + k] = fn
-        gout[_O_CAPPED * BLOCK + k] = 1.0 if capped else 0.0
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _torques(t0, t1, t2, n0, n1, n2, ri, rj):
-    """The torques on i and on j of an interaction's tangential force t (on i) with
-    levers ri, rj along the normal n: (ti0, ti1, ti2, tj0, tj1, tj2)."""
-    c0 = n1 * t2 - n2 * t1
-    c1 = n2 * t0 - n0 * t2
-    c2 = n0 * t1 - n1 * t0
-    return ri * c0, ri * c1, ri * c2, rj * c0, rj * c1, rj * c2
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _accumulate(force, torque, i, j, f0, f1, f2, ti0, ti1, ti2, tj0, tj1, tj2):
-    """Add an interaction's force F (on i; −F on j) and its torques on i and j."""
-    force[i, 0] += f0
-    force[i, 1] += f1
-    force[i, 2] += f2
-    force[j, 0] -= f0
-    force[j, 1] -= f1
-    force[j, 2] -= f2
-    torque[i, 0] += ti0
-    torque[i, 1] += ti1
-    torque[i, 2] += ti2
-    torque[j, 0] += tj0
-    torque[j, 1] += tj1
-    torque[j, 2] += tj2
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _add_forces(force, torque, i, j, f0, f1, f2, t0, t1, t2, n0, n1, n2, ri, rj):
-    """Add an interaction's force F (on i; −F on j) and the torques of its tangential
-    part t with levers ri, rj (:func:`_torques`)."""
-    ti0, ti1, ti2, tj0, tj1, tj2 = _torques(t0, t1, t2, n0, n1, n2, ri, rj)
-    _accumulate(force, torque, i, j, f0, f1, f2, ti0, ti1, ti2, tj0, tj1, tj2)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _love_weber(acc, f0, f1, f2, d0, d1, d2, n0, n1, n2, k):
-    """The running sums (Σ F ⊗ d row major, Σ k (n_a d_a)²) as a 12-tuple, with one more
-    interaction of force F, branch d, normal n and normal stiffness k."""
-    return (acc[0] + f0 * d0, acc[1] + f0 * d1, acc[2] + f0 * d2,
-            acc[3] + f1 * d0, acc[4] + f1 * d1, acc[5] + f1 * d2,
-            acc[6] + f2 * d0, acc[7] + f2 * d1, acc[8] + f2 * d2,
-            acc[9] + k * d0 * d0 * n0 * n0, acc[10] + k * d1 * d1 * n1 * n1,
-            acc[11] + k * d2 * d2 * n2 * n2)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
 def _store(out, acc, n_contacts, n_sliding, n_broken_opening, n_broken_shear, sum_f, sum_b,
            n_bond_forces):
-    """Write a kernel call's Love–Weber sums (``acc``, as :func:`_love_weber`), counts
-    and sums into ``out``."""
+    """Write a kernel call's Love–Weber sums (``acc``, as
+    :func:`rev.pair_kernels.love_weber`), counts and sums into ``out``."""
     for a in range(3):
         for b in range(3):
             out.stress_sum[a, b] = acc[3 * a + b]
@@ -339,7 +152,7 @@ def compute_forces(law, particles, h, vgrad, contacts, bonds, out, update):
     pair_j = contacts.pair_j
     tang = contacts.tang
     sliding = contacts.sliding
-    hc = _flat(h)
+    hc = flat(h)
     out.force[:, :] = 0.0
     out.torque[:, :] = 0.0
     acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -350,7 +163,7 @@ def compute_forces(law, particles, h, vgrad, contacts, bonds, out, update):
         i = pair_i[c]
         j = pair_j[c]
         sliding[c] = 0
-        d0, d1, d2 = _branch(pos, hc, i, j)
+        d0, d1, d2 = branch(pos, hc, i, j)
         dist2 = d0 * d0 + d1 * d1 + d2 * d2
         rsum = radius[i] + radius[j]
         if dist2 >= rsum * rsum:
@@ -373,9 +186,9 @@ def compute_forces(law, particles, h, vgrad, contacts, bonds, out, update):
         f0 = -fn * n0 + t0
         f1 = -fn * n1 + t1
         f2 = -fn * n2 + t2
-        _add_forces(out.force, out.torque, i, j, f0, f1, f2, t0, t1, t2, n0, n1, n2,
-                    radius[i] - 0.5 * overlap, radius[j] - 0.5 * overlap)
-        acc = _love_weber(acc, f0, f1, f2, d0, d1, d2, n0, n1, n2, kn)
+        add_forces(out.force, out.torque, i, j, f0, f1, f2, t0, t1, t2, n0, n1, n2,
+                   radius[i] - 0.5 * overlap, radius[j] - 0.5 * overlap)
+        acc = love_weber(acc, f0, f1, f2, d0, d1, d2, n0, n1, n2, kn)
     sum_b = 0.0
     n_bond_forces = 0
     for b in range(bonds.bond_i.shape[0]):
@@ -383,7 +196,7 @@ def compute_forces(law, particles, h, vgrad, contacts, bonds, out, update):
             continue
         i = bonds.bond_i[b]
         j = bonds.bond_j[b]
-        d0, d1, d2 = _branch(pos, hc, i, j)
+        d0, d1, d2 = branch(pos, hc, i, j)
         dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         n0 = d0 / dist
         n1 = d1 / dist
@@ -395,73 +208,12 @@ def compute_forces(law, particles, h, vgrad, contacts, bonds, out, update):
         f0 = fnc * n0 + u0
         f1 = fnc * n1 + u1
         f2 = fnc * n2 + u2
-        _add_forces(out.force, out.torque, i, j, f0, f1, f2, u0, u1, u2, n0, n1, n2,
-                    radius[i] + 0.5 * gap, radius[j] + 0.5 * gap)
-        acc = _love_weber(acc, f0, f1, f2, d0, d1, d2, n0, n1, n2, kb)
+        add_forces(out.force, out.torque, i, j, f0, f1, f2, u0, u1, u2, n0, n1, n2,
+                   radius[i] + 0.5 * gap, radius[j] + 0.5 * gap)
+        acc = love_weber(acc, f0, f1, f2, d0, d1, d2, n0, n1, n2, kb)
         sum_b += np.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
         n_bond_forces += 1
     _store(out, acc, n_contacts, n_sliding, 0, 0, sum_f, sum_b, n_bond_forces)
-
-
-@njit(cache=True, error_model="numpy")
-def _bond_block(law, hc, lc, bin, bout):
-    """The bond law on one block of intact bonds: BLOCK lanes of ``bin`` (rows ``_BI_*``)
-    into ``bout`` (rows ``_BO_*``), branch-free so that the loop vectorises: geometry,
-    the δt update, and the force as if the damage rule kept the stored χ, with the flag
-    that says where it surely does (the rule itself, when χ may grow, is left to the
-    scalar scatter). Each lane's arithmetic is that of the scalar law, so are its bits."""
-    for k in range(BLOCK):
-        d0, d1, d2 = _image(bin[(_BI_A + 0) * BLOCK + k], bin[(_BI_A + 1) * BLOCK + k],
-                            bin[(_BI_A + 2) * BLOCK + k], hc)
-        dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        inv = 1.0 / dist
-        n0 = d0 * inv
-        n1 = d1 * inv
-        n2 = d2 * inv
-        rad_i = bin[_BI_RI * BLOCK + k]
-        rad_j = bin[_BI_RJ * BLOCK + k]
-        opening = dist - bin[_BI_REF * BLOCK + k]
-        gap = dist - rad_i - rad_j
-        ri = rad_i + 0.5 * gap
-        rj = rad_j + 0.5 * gap
-        v0, v1, v2, vn, twist = _relative_velocity(
-            bin[(_BI_DV + 0) * BLOCK + k], bin[(_BI_DV + 1) * BLOCK + k],
-            bin[(_BI_DV + 2) * BLOCK + k], bin[(_BI_WI + 0) * BLOCK + k],
-            bin[(_BI_WI + 1) * BLOCK + k], bin[(_BI_WI + 2) * BLOCK + k],
-            bin[(_BI_WJ + 0) * BLOCK + k], bin[(_BI_WJ + 1) * BLOCK + k],
-            bin[(_BI_WJ + 2) * BLOCK + k], d0, d1, d2, n0, n1, n2, ri, rj, lc, law.dt)
-        u0, u1, u2 = bond_shear(law, bin[(_BI_DISP + 0) * BLOCK + k],
-                                bin[(_BI_DISP + 1) * BLOCK + k],
-                                bin[(_BI_DISP + 2) * BLOCK + k], n0, n1, n2, twist, v0, v1,
-                                v2, vn)
-        same, damage = bond_unchanged(law, opening, np.sqrt(u0 * u0 + u1 * u1 + u2 * u2),
-                                      bin[_BI_CHI * BLOCK + k])
-        kb, fnc, ktu0, ktu1, ktu2 = bond_force(law, damage, opening, u0, u1, u2)
-        ti0, ti1, ti2, tj0, tj1, tj2 = _torques(ktu0, ktu1, ktu2, n0, n1, n2, ri, rj)
-        bout[(_BO_D + 0) * BLOCK + k] = d0
-        bout[(_BO_D + 1) * BLOCK + k] = d1
-        bout[(_BO_D + 2) * BLOCK + k] = d2
-        bout[(_BO_N + 0) * BLOCK + k] = n0
-        bout[(_BO_N + 1) * BLOCK + k] = n1
-        bout[(_BO_N + 2) * BLOCK + k] = n2
-        bout[_BO_OPEN * BLOCK + k] = opening
-        bout[_BO_LI * BLOCK + k] = ri
-        bout[_BO_LJ * BLOCK + k] = rj
-        bout[(_BO_U + 0) * BLOCK + k] = u0
-        bout[(_BO_U + 1) * BLOCK + k] = u1
-        bout[(_BO_U + 2) * BLOCK + k] = u2
-        bout[(_BO_F + 0) * BLOCK + k] = fnc * n0 + ktu0
-        bout[(_BO_F + 1) * BLOCK + k] = fnc * n1 + ktu1
-        bout[(_BO_F + 2) * BLOCK + k] = fnc * n2 + ktu2
-        bout[(_BO_TI + 0) * BLOCK + k] = ti0
-        bout[(_BO_TI + 1) * BLOCK + k] = ti1
-        bout[(_BO_TI + 2) * BLOCK + k] = ti2
-        bout[(_BO_TJ + 0) * BLOCK + k] = tj0
-        bout[(_BO_TJ + 1) * BLOCK + k] = tj1
-        bout[(_BO_TJ + 2) * BLOCK + k] = tj2
-        bout[_BO_K * BLOCK + k] = kb
-        bout[_BO_SAME * BLOCK + k] = 1.0 if same else 0.0
-        bout[_BO_DAMAGE * BLOCK + k] = damage
 
 
 @njit(cache=True, error_model="numpy")
@@ -480,13 +232,13 @@ def step_forces(law, particles, h, vgrad, contacts, bonds, out, work, need_stres
     the touching pairs only and writes their ``contacts.sliding`` flag, by blocks of
     BLOCK contacts: a scalar loop gathers a block's inputs into rows (``work.gin``), the
     law runs on the whole block as one branch-free loop that LLVM vectorises
-    (:func:`_contact_block`: its three square roots and three divisions, a fifth of the
-    kernel's time when scalar, run four lanes at a time with AVX2), and a scalar loop
-    scatters the forces, torques and histories in list order. Vectorising changes no
+    (:func:`rev.pair_kernels.contact_block`: its three square roots and three divisions, a
+    fifth of the kernel's time when scalar, run four lanes at a time with AVX2), and a
+    scalar loop scatters the forces, torques and histories in list order. Vectorising changes no
     bit: IEEE sqrt, division, product and sum round the same in a vector lane, and no
     sum is reordered. The bond pass runs by blocks of intact bonds the same way
-    (:func:`_bond_block`; the damage rule runs in the scatter, only for the bonds whose χ
-    may grow) and marks ``bonds.chi_grew`` where χ grows (never clears it).
+    (:func:`rev.pair_kernels.bond_block`; the damage rule runs in the scatter, only for the
+    bonds whose χ may grow) and marks ``bonds.chi_grew`` where χ grows (never clears it).
     ``need_stress``: fill stress_sum and stiff_diag (else zero); ``need_sums``: fill
     ``sums`` (Σ|F|, used by the balance check; else zero).
 
@@ -510,14 +262,14 @@ def step_forces(law, particles, h, vgrad, contacts, bonds, out, work, need_stres
     dt = law.dt
     force[:, :] = 0.0
     torque[:, :] = 0.0
-    hc = _flat(h)
-    lc = _flat(vgrad)
+    hc = flat(h)
+    lc = flat(vgrad)
     # ---- pass 1: geometry of every Verlet pair, compaction of the touching ones
     m = 0
     for c in range(pair_i.shape[0]):
         i = pair_i[c]
         j = pair_j[c]
-        d0, d1, d2 = _branch(pos, hc, i, j)
+        d0, d1, d2 = branch(pos, hc, i, j)
         dist2 = d0 * d0 + d1 * d1 + d2 * d2
         rsum = radius[i] + radius[j]
         # branch-free compaction: always write, advance only when touching
@@ -550,55 +302,55 @@ def step_forces(law, particles, h, vgrad, contacts, bonds, out, work, need_stres
             c = touch[q]
             i = pair_i[c]
             j = pair_j[c]
-            gin[(_G_D + 0) * BLOCK + k] = geom[q, 0]
-            gin[(_G_D + 1) * BLOCK + k] = geom[q, 1]
-            gin[(_G_D + 2) * BLOCK + k] = geom[q, 2]
-            _gather_motion(gin, _G_DV, _G_WI, _G_WJ, k, i, j, vel, spin)
-            gin[(_G_TANG + 0) * BLOCK + k] = tang[c, 0]
-            gin[(_G_TANG + 1) * BLOCK + k] = tang[c, 1]
-            gin[(_G_TANG + 2) * BLOCK + k] = tang[c, 2]
-            gin[_G_DIST2 * BLOCK + k] = geom[q, 3]
-            gin[_G_RI * BLOCK + k] = radius[i]
-            gin[_G_RJ * BLOCK + k] = radius[j]
-        _contact_block(law, lc, gin, gout)
+            gin[(G_D + 0) * BLOCK + k] = geom[q, 0]
+            gin[(G_D + 1) * BLOCK + k] = geom[q, 1]
+            gin[(G_D + 2) * BLOCK + k] = geom[q, 2]
+            gather_motion(gin, G_DV, G_WI, G_WJ, k, i, j, vel, spin)
+            gin[(G_TANG + 0) * BLOCK + k] = tang[c, 0]
+            gin[(G_TANG + 1) * BLOCK + k] = tang[c, 1]
+            gin[(G_TANG + 2) * BLOCK + k] = tang[c, 2]
+            gin[G_DIST2 * BLOCK + k] = geom[q, 3]
+            gin[G_RI * BLOCK + k] = radius[i]
+            gin[G_RJ * BLOCK + k] = radius[j]
+        contact_block(law, lc, gin, gout)
         for k in range(nb):
             q = q0 + k
             c = touch[q]
             i = pair_i[c]
             j = pair_j[c]
-            f0 = gout[(_O_F + 0) * BLOCK + k]
-            f1 = gout[(_O_F + 1) * BLOCK + k]
-            f2 = gout[(_O_F + 2) * BLOCK + k]
-            tang[c, 0] = gout[(_O_T + 0) * BLOCK + k]
-            tang[c, 1] = gout[(_O_T + 1) * BLOCK + k]
-            tang[c, 2] = gout[(_O_T + 2) * BLOCK + k]
-            capped = np.int8(gout[_O_CAPPED * BLOCK + k] != 0.0)
+            f0 = gout[(O_F + 0) * BLOCK + k]
+            f1 = gout[(O_F + 1) * BLOCK + k]
+            f2 = gout[(O_F + 2) * BLOCK + k]
+            tang[c, 0] = gout[(O_T + 0) * BLOCK + k]
+            tang[c, 1] = gout[(O_T + 1) * BLOCK + k]
+            tang[c, 2] = gout[(O_T + 2) * BLOCK + k]
+            capped = np.int8(gout[O_CAPPED * BLOCK + k] != 0.0)
             sliding[c] = capped
             n_sliding += capped
-            _accumulate(force, torque, i, j, f0, f1, f2, gout[(_O_TI + 0) * BLOCK + k],
-                        gout[(_O_TI + 1) * BLOCK + k], gout[(_O_TI + 2) * BLOCK + k],
-                        gout[(_O_TJ + 0) * BLOCK + k], gout[(_O_TJ + 1) * BLOCK + k],
-                        gout[(_O_TJ + 2) * BLOCK + k])
+            accumulate(force, torque, i, j, f0, f1, f2, gout[(O_TI + 0) * BLOCK + k],
+                       gout[(O_TI + 1) * BLOCK + k], gout[(O_TI + 2) * BLOCK + k],
+                       gout[(O_TJ + 0) * BLOCK + k], gout[(O_TJ + 1) * BLOCK + k],
+                       gout[(O_TJ + 2) * BLOCK + k])
             if need_stress:
                 # the normal stiffness at the block's overlap (same bits); a constant for
                 # the linear law, whose kernel then computes no overlap here
                 rad_i = radius[i]
                 rad_j = radius[j]
                 kn = stiffness(law, (rad_i + rad_j) - np.sqrt(geom[q, 3]), rad_i, rad_j)[0]
-                acc = _love_weber(acc, f0, f1, f2, geom[q, 0], geom[q, 1], geom[q, 2],
-                                  gout[(_O_N + 0) * BLOCK + k], gout[(_O_N + 1) * BLOCK + k],
-                                  gout[(_O_N + 2) * BLOCK + k], kn)
+                acc = love_weber(acc, f0, f1, f2, geom[q, 0], geom[q, 1], geom[q, 2],
+                                 gout[(O_N + 0) * BLOCK + k], gout[(O_N + 1) * BLOCK + k],
+                                 gout[(O_N + 2) * BLOCK + k], kn)
             if need_sums:
-                fn = gout[_O_FN * BLOCK + k]
+                fn = gout[O_FN * BLOCK + k]
                 t0 = tang[c, 0]
                 t1 = tang[c, 1]
                 t2 = tang[c, 2]
                 sum_f += np.sqrt(fn * fn + t0 * t0 + t1 * t1 + t2 * t2)
 
     # ---- cohesive bonds (none in a scene without bonds: the loops are empty), by blocks
-    # of BLOCK intact bonds as the contacts: gather, vectorised law (:func:`_bond_block`),
-    # scatter in list order; the damage rule runs in the scatter only for the bonds whose
-    # χ may grow
+    # of BLOCK intact bonds as the contacts: gather, vectorised law
+    # (:func:`rev.pair_kernels.bond_block`), scatter in list order; the damage rule runs in
+    # the scatter only for the bonds whose χ may grow
     sum_b = 0.0
     n_bond_forces = 0
     n_broken_opening = 0
@@ -617,45 +369,45 @@ def step_forces(law, particles, h, vgrad, contacts, bonds, out, work, need_stres
             b = alive[q0 + k]
             i = bonds.bond_i[b]
             j = bonds.bond_j[b]
-            bin[(_BI_A + 0) * BLOCK + k] = pos[j, 0] - pos[i, 0]
-            bin[(_BI_A + 1) * BLOCK + k] = pos[j, 1] - pos[i, 1]
-            bin[(_BI_A + 2) * BLOCK + k] = pos[j, 2] - pos[i, 2]
-            bin[_BI_RI * BLOCK + k] = radius[i]
-            bin[_BI_RJ * BLOCK + k] = radius[j]
-            bin[_BI_REF * BLOCK + k] = bonds.ref[b]
-            _gather_motion(bin, _BI_DV, _BI_WI, _BI_WJ, k, i, j, vel, spin)
-            bin[(_BI_DISP + 0) * BLOCK + k] = disp[b, 0]
-            bin[(_BI_DISP + 1) * BLOCK + k] = disp[b, 1]
-            bin[(_BI_DISP + 2) * BLOCK + k] = disp[b, 2]
-            bin[_BI_CHI * BLOCK + k] = bonds.chi[b]
-        _bond_block(law, hc, lc, bin, bout)
+            bin[(BI_A + 0) * BLOCK + k] = pos[j, 0] - pos[i, 0]
+            bin[(BI_A + 1) * BLOCK + k] = pos[j, 1] - pos[i, 1]
+            bin[(BI_A + 2) * BLOCK + k] = pos[j, 2] - pos[i, 2]
+            bin[BI_RI * BLOCK + k] = radius[i]
+            bin[BI_RJ * BLOCK + k] = radius[j]
+            bin[BI_REF * BLOCK + k] = bonds.ref[b]
+            gather_motion(bin, BI_DV, BI_WI, BI_WJ, k, i, j, vel, spin)
+            bin[(BI_DISP + 0) * BLOCK + k] = disp[b, 0]
+            bin[(BI_DISP + 1) * BLOCK + k] = disp[b, 1]
+            bin[(BI_DISP + 2) * BLOCK + k] = disp[b, 2]
+            bin[BI_CHI * BLOCK + k] = bonds.chi[b]
+        bond_block(law, hc, lc, bin, bout)
         for k in range(nb):
             b = alive[q0 + k]
             i = bonds.bond_i[b]
             j = bonds.bond_j[b]
-            u0 = bout[(_BO_U + 0) * BLOCK + k]
-            u1 = bout[(_BO_U + 1) * BLOCK + k]
-            u2 = bout[(_BO_U + 2) * BLOCK + k]
+            u0 = bout[(BO_U + 0) * BLOCK + k]
+            u1 = bout[(BO_U + 1) * BLOCK + k]
+            u2 = bout[(BO_U + 2) * BLOCK + k]
             disp[b, 0] = u0
             disp[b, 1] = u1
             disp[b, 2] = u2
-            n0 = bout[(_BO_N + 0) * BLOCK + k]
-            n1 = bout[(_BO_N + 1) * BLOCK + k]
-            n2 = bout[(_BO_N + 2) * BLOCK + k]
-            if bout[_BO_SAME * BLOCK + k] != 0.0:
-                bonds.damage[b] = bout[_BO_DAMAGE * BLOCK + k]
-                kb = bout[_BO_K * BLOCK + k]
-                f0 = bout[(_BO_F + 0) * BLOCK + k]
-                f1 = bout[(_BO_F + 1) * BLOCK + k]
-                f2 = bout[(_BO_F + 2) * BLOCK + k]
-                ti0 = bout[(_BO_TI + 0) * BLOCK + k]
-                ti1 = bout[(_BO_TI + 1) * BLOCK + k]
-                ti2 = bout[(_BO_TI + 2) * BLOCK + k]
-                tj0 = bout[(_BO_TJ + 0) * BLOCK + k]
-                tj1 = bout[(_BO_TJ + 1) * BLOCK + k]
-                tj2 = bout[(_BO_TJ + 2) * BLOCK + k]
+            n0 = bout[(BO_N + 0) * BLOCK + k]
+            n1 = bout[(BO_N + 1) * BLOCK + k]
+            n2 = bout[(BO_N + 2) * BLOCK + k]
+            if bout[BO_SAME * BLOCK + k] != 0.0:
+                bonds.damage[b] = bout[BO_DAMAGE * BLOCK + k]
+                kb = bout[BO_K * BLOCK + k]
+                f0 = bout[(BO_F + 0) * BLOCK + k]
+                f1 = bout[(BO_F + 1) * BLOCK + k]
+                f2 = bout[(BO_F + 2) * BLOCK + k]
+                ti0 = bout[(BO_TI + 0) * BLOCK + k]
+                ti1 = bout[(BO_TI + 1) * BLOCK + k]
+                ti2 = bout[(BO_TI + 2) * BLOCK + k]
+                tj0 = bout[(BO_TJ + 0) * BLOCK + k]
+                tj1 = bout[(BO_TJ + 1) * BLOCK + k]
+                tj2 = bout[(BO_TJ + 2) * BLOCK + k]
             else:  # χ may grow: the damage rule, scalar
-                opening = bout[_BO_OPEN * BLOCK + k]
+                opening = bout[BO_OPEN * BLOCK + k]
                 chi_old = bonds.chi[b]
                 chi_new, damage, mode = bond_damage(law, opening, u0, u1, u2, chi_old)
                 bonds.chi[b] = chi_new
@@ -674,14 +426,14 @@ def step_forces(law, particles, h, vgrad, contacts, bonds, out, work, need_stres
                 f0 = fnc * n0 + ktu0
                 f1 = fnc * n1 + ktu1
                 f2 = fnc * n2 + ktu2
-                ti0, ti1, ti2, tj0, tj1, tj2 = _torques(ktu0, ktu1, ktu2, n0, n1, n2,
-                                                        bout[_BO_LI * BLOCK + k],
-                                                        bout[_BO_LJ * BLOCK + k])
-            _accumulate(force, torque, i, j, f0, f1, f2, ti0, ti1, ti2, tj0, tj1, tj2)
+                ti0, ti1, ti2, tj0, tj1, tj2 = torques(ktu0, ktu1, ktu2, n0, n1, n2,
+                                                       bout[BO_LI * BLOCK + k],
+                                                       bout[BO_LJ * BLOCK + k])
+            accumulate(force, torque, i, j, f0, f1, f2, ti0, ti1, ti2, tj0, tj1, tj2)
             if need_stress:
-                acc = _love_weber(acc, f0, f1, f2, bout[(_BO_D + 0) * BLOCK + k],
-                                  bout[(_BO_D + 1) * BLOCK + k], bout[(_BO_D + 2) * BLOCK + k],
-                                  n0, n1, n2, kb)
+                acc = love_weber(acc, f0, f1, f2, bout[(BO_D + 0) * BLOCK + k],
+                                 bout[(BO_D + 1) * BLOCK + k], bout[(BO_D + 2) * BLOCK + k],
+                                 n0, n1, n2, kb)
             if need_sums:
                 sum_b += np.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
             n_bond_forces += 1

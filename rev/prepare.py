@@ -197,8 +197,8 @@ def _code_fingerprint() -> str:
     contact = sorted(os.path.join("contact", name)
                      for name in os.listdir(os.path.join(here, "contact"))
                      if name.endswith(".py"))  # every contact law
-    for name in (*contact, "forces.py", "engine.py", "neighbors.py", "damage.py",
-                 "state.py", "prepare.py", "params.py", "stability.py"):
+    for name in (*contact, "forces.py", "pair_kernels.py", "engine.py", "neighbors.py",
+                 "damage.py", "state.py", "prepare.py", "params.py", "stability.py"):
         with open(os.path.join(here, name), "rb") as fh:
             h.update(fh.read())
     return h.hexdigest()[:16]

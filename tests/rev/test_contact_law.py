@@ -293,8 +293,8 @@ def test_blocked_contact_pass_equals_the_pairs_evaluated_one_by_one(frictional_r
     partial) with varied histories, spins and an affine field, each pair's new history,
     sliding flag, force and torques are bitwise those of the same pair evaluated alone,
     summed in list order: no lane reads another pair's data, none is lost or doubled."""
-    from rev.forces import (BLOCK, Contacts, Particles, compute_forces, kernel_packs,
-                            output_buffers)
+    from rev.forces import Contacts, Particles, compute_forces, kernel_packs, output_buffers
+    from rev.pair_kernels import BLOCK
     a = frictional_rev.copy()
     rng = np.random.default_rng(5)
     n = a.n_particles
@@ -337,8 +337,9 @@ def test_blocked_bond_pass_equals_the_bonds_evaluated_one_by_one(bonded_rev):
     rule where χ may grow. With varied δt (some bonds inside, some damaging, some
     breaking), some damaged and some broken bonds, each bond's δt, χ, D, mode and χ-grew
     flag, and the summed forces and torques, are bitwise those of the same bond alone."""
-    from rev.forces import (BLOCK, Bonds, Contacts, Particles, compute_forces, kernel_packs,
+    from rev.forces import (Bonds, Contacts, Particles, compute_forces, kernel_packs,
                             output_buffers)
+    from rev.pair_kernels import BLOCK
     a = bonded_rev.copy()
     rng = np.random.default_rng(7)
     n = a.n_particles
