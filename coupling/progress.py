@@ -29,7 +29,7 @@ two updates (a signal's, a warning): on a terminal the live line is erased first
 message gets its own line.
 
 Before a REV run prepares its REVs, :func:`warm_up_kernels` compiles (or, cached, loads)
-the DEM kernels on a REV of 20 spheres under :class:`rev._jit_cache.CompileWatch`: a
+the DEM kernels on a REV of 20 spheres under :class:`rev.jit_cache.CompileWatch`: a
 compile (the first run of a checkout or version, about a minute or two) is said as it
 happens, with the seconds elapsed on a terminal, and timed, instead of ~35 s of silence in
 "preparing N REVs" and ~2 min more inside step 1. ``fe2dem warmup [CASE]`` does it ahead.
@@ -290,10 +290,10 @@ _WARMED: set = set()
 def warm_up_kernels(case: dict, stream):
     """The DEM kernels of the REV case ``case`` (resolved, ``material.kind = "rev"``)
     compiled or loaded, a compile said on ``stream`` (None: silently); returns the
-    :class:`rev._jit_cache.CompileWatch` (``compiled``: the kernels numba compiled), or
+    :class:`rev.jit_cache.CompileWatch` (``compiled``: the kernels numba compiled), or
     None when this process did it already for the same REV settings (the pool's size and
     seeds aside)."""
-    from rev._jit_cache import CompileWatch, warm_up
+    from rev.jit_cache import CompileWatch, warm_up
     from rev.point import RevParams
     params = RevParams.from_dict({k: v for k, v in case["material"].items() if k != "kind"})
     sigma0 = case["loading"]["confining_pressure"]
@@ -325,7 +325,7 @@ def add_parser(sub) -> None:
 def warmup_command(args) -> int:
     import sys
 
-    from rev._jit_cache import cache_dir
+    from rev.jit_cache import cache_dir
 
     from .case import default_case, load_case
     case = default_case() if args.case is None else load_case(args.case)

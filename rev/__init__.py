@@ -14,9 +14,9 @@ The REV as a material point (the FE² call): :class:`RevParams`, :func:`respond`
 operators in :mod:`rev.tangent`.
 The damage rule of the paper (eqs. 4–5): :func:`damage_update`.
 """
-from ._jit_cache import use_source_keyed_cache as _use_source_keyed_cache
+from .jit_cache import use_source_keyed_cache as _use_source_keyed_cache
 
-_use_source_keyed_cache()  # before any kernel is compiled (see rev/_jit_cache.py)
+_use_source_keyed_cache()  # before any kernel is compiled (see rev/jit_cache.py)
 
 from .params import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
 from .state import Assembly

@@ -270,7 +270,7 @@ def run_biaxial(args) -> int:
     from .loading import biaxial, write_csv
     from .prepare import prepare
 
-    from ._jit_cache import CompileWatch, warm_up
+    from .jit_cache import CompileWatch, warm_up
     with CompileWatch(sys.stderr):  # a compile said and timed, not in prepare_seconds
         warm_up(particles, contact, bonds, sigma0=args.sigma3)
     t0 = time.perf_counter()

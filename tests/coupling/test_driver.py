@@ -274,7 +274,7 @@ def test_rev_runs_announce_the_preparation_and_a_failed_one_leaves_no_folder(
     stream = io.StringIO()
     with pytest.raises(ValueError, match="cannot be prepared"):
         driver.run_case(case, tmp_path / "new" / "out", progress=stream)
-    from rev._jit_cache import COMPILING
+    from rev.jit_cache import COMPILING
     lines = [l for l in stream.getvalue().splitlines() if l != COMPILING]  # a fresh cache
     assert len(lines) == 1 and lines[0].startswith("preparing 8 REVs (3 packing(s) of 40 spheres")
     assert not (tmp_path / "new").exists()

@@ -241,7 +241,7 @@ def test_the_default_heartbeat_off_a_terminal_is_at_most_every_ten_seconds():
 
 
 def _compile_watch(stream, clock, columns=None):
-    from rev._jit_cache import CompileWatch
+    from rev.jit_cache import CompileWatch
     return CompileWatch(stream, after=2.0, tick=3600.0, clock=clock,  # no tick in the test
                         columns=columns)
 
@@ -252,19 +252,19 @@ def test_a_compile_is_said_with_its_seconds_on_a_terminal_and_its_time_at_the_en
     width, and the end line replaces it; off a terminal one line when it is said and one
     at the end; a compile shorter than 2 s is not said; a block left by an interrupt says
     it stopped."""
-    from rev._jit_cache import COMPILING, ONCE
+    from rev.jit_cache import COMPILING, ONCE
 
     class Tty(io.StringIO):
         def isatty(self):
             return True
     clock, tty = Clock(), Tty()
     with _compile_watch(tty, clock, columns=60) as watch:
-        watch._on_start()  # a kernel, and one it calls
-        watch._on_start()
+        watch.on_compile_start()  # a kernel, and one it calls
+        watch.on_compile_start()
         for clock.now in (1.0, 3.0, 4.0):
-            watch._update()
-        watch._on_end()
-        watch._on_end()
+            watch.update()
+        watch.on_compile_end()
+        watch.on_compile_end()
     raw = tty.getvalue()
     shown = raw.split(CLEAR)[1:]
     assert shown[:2] == [f"compiling the DEM kernels (numba) ... {t} s ({ONCE})"[:59]
@@ -273,26 +273,26 @@ def test_a_compile_is_said_with_its_seconds_on_a_terminal_and_its_time_at_the_en
     assert [l for l in screen(raw, 60) if l] == screen(shown[-1].rstrip("\n"), 60)
     clock, log = Clock(), io.StringIO()
     with _compile_watch(log, clock) as watch:
-        watch._on_start()
+        watch.on_compile_start()
         for clock.now in (1.0, 3.0, 4.0, 65.0):
-            watch._update()
-        watch._on_end()
-        watch._on_start()  # a second kernel
-        watch._on_end()
+            watch.update()
+        watch.on_compile_end()
+        watch.on_compile_start()  # a second kernel
+        watch.on_compile_end()
     assert log.getvalue().splitlines() == [
         f"{COMPILING} ...", log.getvalue().splitlines()[1]]
     assert log.getvalue().splitlines()[1].startswith("compiled the DEM kernels in 65 s "
                                                      "(2 kernels, cached in ")
     clock, log = Clock(), io.StringIO()
     with _compile_watch(log, clock) as watch:  # 1.5 s: not said
-        watch._on_start()
+        watch.on_compile_start()
         clock.now = 1.5
-        watch._on_end()
+        watch.on_compile_end()
     assert log.getvalue() == "" and watch.compiled == 1 and not watch.announced
     clock, tty = Clock(), Tty()
     with pytest.raises(KeyboardInterrupt):
         with _compile_watch(tty, clock) as watch:
-            watch._on_start()
+            watch.on_compile_start()
             clock.now = 12.0
             raise KeyboardInterrupt
     assert screen(tty.getvalue(), 400)[0] == "compiling the DEM kernels: stopped after 12 s"
@@ -308,7 +308,7 @@ def test_numba_compiling_is_said_and_a_kernel_loaded_from_its_cache_is_not(tmp_p
     script.write_text(textwrap.dedent("""
         import sys
         from numba import njit
-        from rev._jit_cache import CompileWatch
+        from rev.jit_cache import CompileWatch
         @njit(cache=True)
         def twice(x):
             return 2.0 * x
@@ -320,7 +320,7 @@ def test_numba_compiling_is_said_and_a_kernel_loaded_from_its_cache_is_not(tmp_p
     runs = [subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
                            env=env, cwd=CASES.parent, timeout=120) for _ in range(2)]
     assert [r.returncode for r in runs] == [0, 0], runs[0].stderr + runs[1].stderr
-    from rev._jit_cache import COMPILING
+    from rev.jit_cache import COMPILING
     first = runs[0].stdout.splitlines()
     assert first[0] == f"{COMPILING} ..." and first[2] == "compiled 1"
     assert first[1].startswith("compiled the DEM kernels in ") and \

@@ -283,7 +283,7 @@ def test_a_rev_run_compiles_its_kernels_first_and_says_so(tmp_path, monkeypatch,
     minute; the REV material stubbed: nothing is prepared)."""
     import numba
 
-    import rev._jit_cache as jit
+    import rev.jit_cache as jit
     from coupling import progress
 
     seen = []

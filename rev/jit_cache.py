@@ -23,7 +23,7 @@ import time
 
 #: the files of ``rev`` that no kernel is compiled from or calls into: left out of the hash,
 #: so that editing them (the command line, this file) compiles nothing
-NO_KERNELS = ("cli.py", "_jit_cache.py")
+NO_KERNELS = ("cli.py", "jit_cache.py")
 
 
 def source_hash() -> str:
@@ -107,17 +107,20 @@ class CompileWatch:
         self._thread = None
         self._listener = None
 
-    def _on_start(self) -> None:
+    def on_compile_start(self) -> None:
+        """Numba's ``numba:compile`` start event: counts a top-level compile (not one
+        nested in it, a kernel it calls) and times the first."""
         if self._depth == 0:
             self.compiled += 1
             if self.started is None:
                 self.started = self.clock()
         self._depth += 1
 
-    def _on_end(self) -> None:
+    def on_compile_end(self) -> None:
+        """Numba's ``numba:compile`` end event."""
         self._depth -= 1
 
-    def _update(self) -> None:
+    def update(self) -> None:
         """Announce once :attr:`after` seconds of compiling have passed; on a terminal,
         redraw the elapsed time."""
         with self._lock:
@@ -149,7 +152,7 @@ class CompileWatch:
 
     def _ticker(self) -> None:
         while not self._stop.wait(self.tick):
-            self._update()
+            self.update()
 
     def __enter__(self):
         from numba.core import event
@@ -158,10 +161,10 @@ class CompileWatch:
 
         class Listener(event.Listener):
             def on_start(self, ev):
-                watch._on_start()
+                watch.on_compile_start()
 
             def on_end(self, ev):
-                watch._on_end()
+                watch.on_compile_end()
 
         self._listener = Listener()
         event.register("numba:compile", self._listener)
@@ -177,7 +180,7 @@ class CompileWatch:
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
-        self._update()  # a compile longer than `after` that ended between two ticks
+        self.update()  # a compile longer than `after` that ended between two ticks
         if not self.announced:
             return False
         took = self.clock() - self.started
