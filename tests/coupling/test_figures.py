@@ -12,7 +12,8 @@ from matplotlib.figure import Figure
 
 from coupling import cli
 from coupling.case import dump_toml, resolve_case
-from coupling.figures import iteration_counts, read_run
+from coupling.figures import iteration_counts
+from coupling.run_records import read_run
 from fem.records import CsvRecorder
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -334,7 +334,7 @@ def test_compare_reads_a_folder_without_attempts_or_newton_and_a_linked_record(
     (out / "attempts.csv").unlink()
     os.rename(out / "newton.csv", tmp_path / "newton.csv")
     (out / "newton.csv").symlink_to(tmp_path / "newton.csv")
-    from coupling.figures import read_run
+    from coupling.run_records import read_run
     run = read_run(out)
     assert run.attempts == [] and len(run.newton) > 0 and run.case["name"] == "biaxial_softening"
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coupling import figures
+from coupling import figures, run_records
 
 CASES = Path(__file__).resolve().parents[2] / "cases"
 SOFTENING = CASES / "biaxial_softening.toml"
@@ -24,7 +24,7 @@ SOFTENING = CASES / "biaxial_softening.toml"
 def dict_rows(path: Path, which: str) -> list[dict]:
     """The oracle: the rows as csv.DictReader gives them, each cell float() where it is a
     number, kept to the columns the figures read."""
-    numbers, words = figures.COLUMNS[which]
+    numbers, words = run_records.COLUMNS[which]
 
     def number(text):
         try:
@@ -108,14 +108,14 @@ def test_records_read_by_column_are_the_rows_dictreader_reads(damage, tmp_path,
     path = tmp_path / "newton.csv"
     path.write_bytes(text.encode())
     by_rows = []  # how many rows each call of the row-by-row reader read
-    real = figures._by_rows
+    real = run_records._by_rows
 
     def counted(reader, *args):
         got = real(reader, *args)
         by_rows.append(len(got))
         return got
-    monkeypatch.setattr(figures, "_by_rows", counted)
-    got = figures.read_records(path, "newton")
+    monkeypatch.setattr(run_records, "_by_rows", counted)
+    got = run_records.read_records(path, "newton")
     want = dict_rows(path, "newton")
     same_rows(list(got), want)
     same_rows([got[i] for i in range(len(got))], want)
@@ -206,7 +206,7 @@ def test_compare_of_a_long_run_draws_each_kind_once_and_what_the_bars_would(tmp_
     assert cli.main(["compare", str(run), "--out", str(tmp_path / "figs"), "--quiet"]) == 0
     assert sorted(p.name for p in (tmp_path / "figs").iterdir()) == sorted(
         figures.COMPARE_FIGURES)
-    r = figures.read_run(run)
+    r = run_records.read_run(run)
     fig = figures.iterations_figure([r])
     ax = fig.axes[0]
     assert not ax.patches and not ax.texts and not ax.collections

@@ -15,7 +15,8 @@ import pytest
 from matplotlib.figure import Figure
 
 from coupling import cli, driver
-from coupling.figures import COMMITTED_WORDS, iterations_figure, read_run
+from coupling.figures import COMMITTED_WORDS, iterations_figure
+from coupling.run_records import read_run
 
 CASES = Path(__file__).resolve().parents[2] / "cases"
 
