@@ -53,20 +53,20 @@ def capture(n: int, seed: int):
     params = RevParams(particles=n, chi_star=3.0, seed=seed, tangent_solver="iterative")
     state = prepare_realization(params, 0, 20e6)
     systems = []
-    solve = tangent._iterative
+    solve = tangent.iterative_schur
 
     def record(*args):
         systems.append(tuple(x.copy() if isinstance(x, np.ndarray) else x for x in args))
         return solve(*args)
 
-    tangent._iterative = record
+    tangent.iterative_schur = record
     try:
         pressure = None
         for e in strain_path(1e-3, 0.02, 0.3):
             r = respond(state, e, params, pressure=pressure, columns=PLANE_ROWS)
             state, pressure = r.trial, r.pressure
     finally:
-        tangent._iterative = solve
+        tangent.iterative_schur = solve
     return systems
 
 

@@ -5,8 +5,8 @@ trial copy brought to the trial strain (``coupling.rev_points.RevCells``; the ca
 responses beside them are a few hundred bytes). This benchmark prepares the packing,
 walks it ``--calls`` increments of Δε_yy = −1e-3 (ε_xx = +0.3·|Δε_yy|, plane strain,
 each committed, without tangents) so that its contact list is the loaded one, then
-prints the bytes of every state array (``rev.state._ARRAYS``) of the committed and the
-trial state, the Verlet pairs and bonds they hold, and the peak of one call's temporary
+prints the bytes of every state array (``rev.state.STATE_ARRAYS``) of the committed and
+the trial state, the Verlet pairs and bonds they hold, and the peak of one call's temporary
 numpy allocations, the tangent included (``tracemalloc``, after a warm-up call; arrays
 allocated inside numba kernels — the multifrontal fronts — are not traced, so this is a
 lower bound)::
@@ -24,12 +24,12 @@ import numpy as np
 from bench.rev_call import SIGMA3, strain_path
 from rev.diagnostics import stress
 from rev.point import RevParams, prepare_realization, pressure_from_stress, respond
-from rev.state import _ARRAYS
+from rev.state import STATE_ARRAYS
 
 
 def state_bytes(assembly) -> int:
     """Bytes of the state arrays of one Assembly."""
-    return int(sum(np.asarray(getattr(assembly, name)).nbytes for name in _ARRAYS))
+    return int(sum(np.asarray(getattr(assembly, name)).nbytes for name in STATE_ARRAYS))
 
 
 def measure(n: int, calls: int, seed: int) -> dict:

@@ -111,7 +111,7 @@ def finished(out: Path) -> bool:
     return path.exists() and not json.loads(path.read_text()).get("interrupted")
 
 
-def _run_one(job) -> tuple[str, float, int]:
+def run_one(job) -> tuple[str, float, int]:
     """Run one case in a child process (fresh interpreter, one BLAS thread); an
     interrupted run is resumed from its checkpoint."""
     case_path, out = job
@@ -148,7 +148,7 @@ def run_all(args, runs: list[dict], root: Path) -> None:
     # each job is a child process (`fe2dem run`): threads only wait for them
     from concurrent.futures import ThreadPoolExecutor
     with ThreadPoolExecutor(args.jobs) as pool:
-        for out, seconds, code in pool.map(_run_one, jobs):
+        for out, seconds, code in pool.map(run_one, jobs):
             print(f"  {Path(out).name}: exit {code} after {seconds:.0f} s", flush=True)
 
 

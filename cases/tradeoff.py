@@ -186,7 +186,7 @@ def main(argv=None) -> int:
         from concurrent.futures import ThreadPoolExecutor
         print(f"running {len(jobs)} case(s), {args.jobs} at a time", flush=True)
         with ThreadPoolExecutor(args.jobs) as pool:
-            for out, seconds, code in pool.map(fe2_study._run_one, jobs):
+            for out, seconds, code in pool.map(fe2_study.run_one, jobs):
                 print(f"  {Path(out).name}: exit {code} after {seconds:.0f} s", flush=True)
     width = cases["reference"]["mesh"]["width"]
     ref_out = root / "runs" / "reference"

@@ -150,7 +150,7 @@ class NonlinearProblem:
         return K if self.regularization is None else K + self.regularization.matrix
 
 
-def _pressure_force(basis, mesh, boundaries, pressure: float) -> np.ndarray:
+def pressure_force(basis, mesh, boundaries, pressure: float) -> np.ndarray:
     """Dead load of a normal pressure (positive in compression) on named boundaries."""
     facets = np.concatenate([mesh.boundaries[name] for name in boundaries])
     fbasis = skfem.FacetBasis(mesh, basis.elem, facets=facets, intorder=4)
@@ -198,7 +198,7 @@ def biaxial_problem(mesh, element: str = "Q1", confining_pressure: float = 0.0,
     top_y = top.all("u^2")
     dofs = np.concatenate([fixed, top_y])
     rate = np.concatenate([np.zeros(fixed.size), np.full(top_y.size, height)])
-    f_ext = _pressure_force(basis, mesh, ("left", "right"), confining_pressure)
+    f_ext = pressure_force(basis, mesh, ("left", "right"), confining_pressure)
     width = mesh.p[0].max() - mesh.p[0].min()
     info = {"width": float(width), "height": float(height), "element": element,
             "platens": platens, "confining_pressure": float(confining_pressure)}

@@ -27,7 +27,9 @@ import numpy as np
 from .contact import stiffness_bound
 from .params import BondParams, ContactParams, DynamicsParams, ParticleParams, ServoParams
 
-_ARRAYS = (
+#: the arrays of an Assembly, by name: the whole state (copied, saved, loaded and compared
+#: by these names)
+STATE_ARRAYS = (
     # particles
     "radius", "mass", "inertia", "pos", "vel", "spin",
     # cell: h (current), hdot (its rate), h_ref (zero-strain reference of the strain measure)
@@ -91,7 +93,7 @@ def check_state_arrays(arrays: dict) -> None:
     of range would be a segmentation fault, not an error). ``arrays``: name -> array,
     every name of the state (the optional ones may be absent)."""
     optional = {name for name, _ in _OPTIONAL}
-    for name in _ARRAYS:
+    for name in STATE_ARRAYS:
         if name not in arrays and name not in optional:
             raise ValueError(f"state array '{name}' is missing")
     for name in ("radius", "pair_i", "bond_i"):
@@ -336,7 +338,7 @@ class Assembly:
     # ------------------------------------------------------------------ state
     def copy(self) -> "Assembly":
         new = object.__new__(Assembly)
-        for name in _ARRAYS:
+        for name in STATE_ARRAYS:
             setattr(new, name, getattr(self, name).copy())
         for name in _PARAMS:
             setattr(new, name, getattr(self, name))
@@ -347,7 +349,7 @@ class Assembly:
 
     def restore(self, snapshot: "Assembly") -> None:
         """Overwrite this state with a snapshot's (copies its arrays)."""
-        for name in _ARRAYS:
+        for name in STATE_ARRAYS:
             setattr(self, name, getattr(snapshot, name).copy())
         for name in _PARAMS:
             setattr(self, name, getattr(snapshot, name))
@@ -357,7 +359,7 @@ class Assembly:
 
     def state_dict(self) -> dict:
         """Every array and parameter, as a flat dict of numpy arrays (copies)."""
-        out = {name: getattr(self, name).copy() for name in _ARRAYS}
+        out = {name: getattr(self, name).copy() for name in STATE_ARRAYS}
         meta = {key: getattr(self, key).to_dict() for key in _PARAMS}
         meta["time_step"] = self.time_step
         meta["omega_ref"] = self.omega_ref
@@ -369,7 +371,8 @@ class Assembly:
     def from_state_dict(cls, data) -> "Assembly":
         """The state of :meth:`state_dict`; ValueError, before any kernel sees it, if the
         arrays or parameters are not those of a state (:func:`check_state_arrays`)."""
-        check_state_arrays({name: np.asarray(data[name]) for name in _ARRAYS if name in data})
+        check_state_arrays({name: np.asarray(data[name]) for name in STATE_ARRAYS
+                            if name in data})
         if "meta_json" not in data:
             raise ValueError("state 'meta_json' is missing")
         try:
@@ -395,7 +398,7 @@ class Assembly:
             except TypeError as exc:
                 raise ValueError(f"state parameters '{key}': {exc}") from None
         optional = dict(_OPTIONAL)
-        for name in _ARRAYS:
+        for name in STATE_ARRAYS:
             if name in optional and name not in data:
                 setattr(new, name, np.zeros(len(data[optional[name]]), np.int8))
             else:
@@ -426,7 +429,7 @@ class Assembly:
 
     def bitwise_equal(self, other: "Assembly") -> bool:
         """True when every state array is identical bit for bit."""
-        for name in _ARRAYS:
+        for name in STATE_ARRAYS:
             a, b = getattr(self, name), getattr(other, name)
             if a.shape != b.shape or a.dtype != b.dtype:
                 return False

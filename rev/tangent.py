@@ -81,7 +81,7 @@ from .krylov import gmres
 from .multifrontal import regularised, schur_complement
 
 __all__ = ["NoContactNetwork", "TangentOptions", "SOLVERS", "affine_tangent", "affine_norm",
-           "condensed_tangent", "condensed_tangent_and_affine_norm"]
+           "condensed_tangent", "condensed_tangent_and_affine_norm", "iterative_schur"]
 
 
 #: the solvers of K_uu X = K_uE (:attr:`TangentOptions.solver`)
@@ -317,8 +317,8 @@ def _condensed(a, options: TangentOptions, damaging, sliding, affine_columns):
     if options.solver == "iterative":
         cols = np.arange(6) if options.columns is None else np.asarray(options.columns,
                                                                         np.int64)
-        schur = _iterative(live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b, cols,
-                           options.tol)
+        schur = iterative_schur(live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b, cols,
+                                options.tol)
         if schur is not None:
             c6 = np.zeros((6, 6))
             c6[:, cols] = (k_ee[:, cols] + schur) / a.volume
@@ -327,7 +327,7 @@ def _condensed(a, options: TangentOptions, damaging, sliding, affine_columns):
     return (k_ee + schur) / a.volume, anorm
 
 
-def _iterative(live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b, cols, tol):
+def iterative_schur(live, diag, k_ab, k_ba, k_ue, k_eu, pair_a, pair_b, cols, tol):
     """−K_Eu X (6, len(cols)) with K_uu X = K_uE[:, cols] by :func:`rev.krylov.gmres`
     (K_uu regularised as the direct path's first try), or None where it did not converge."""
     N = live.shape[0]

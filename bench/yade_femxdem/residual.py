@@ -25,7 +25,7 @@ import skfem
 from skfem.quadrature import get_quadrature
 
 from fem.assembly import Assembler
-from fem.problem import Problem, _pressure_force
+from fem.problem import Problem, pressure_force
 
 WIDTH, HEIGHT = 0.05, 0.1
 
@@ -82,7 +82,7 @@ class YadeMesh:
         fixed = np.concatenate([bottom.all("u^2"), [basis.nodal_dofs[0, centre]]])
         top_y = top.all("u^2")
         dofs = np.concatenate([fixed, top_y])
-        f_ext = _pressure_force(basis, mesh, ("left", "right"), sigma3)
+        f_ext = pressure_force(basis, mesh, ("left", "right"), sigma3)
         return Problem(Assembler(basis), dofs, np.zeros(dofs.size), f_ext, top_y)
 
 
