@@ -33,7 +33,6 @@ from pathlib import Path
 
 import numpy as np
 
-from coupling.files import file_kind as _kind  # noqa: F401 - coupling.figures imports it here
 from coupling.manifest import (FORMAT, MANIFEST, canonical, checkpoint_dir, digest_prefix,
                                manifest_digest)
 

@@ -3,7 +3,7 @@
 Sub-commands are registered by the module that owns them, so that this file stays a
 dispatcher: ``fe2dem rev ...`` lives in :mod:`rev.cli`, ``fe2dem run ...`` in
 :mod:`coupling.driver`, ``fe2dem compare ...`` in :mod:`coupling.compare`, ``fe2dem
-warmup`` in :mod:`coupling.progress`. Heavy imports (numba kernels, scikit-fem) happen
+warmup`` in :mod:`coupling.warmup`. Heavy imports (numba kernels, scikit-fem) happen
 only inside the chosen sub-command.
 """
 from __future__ import annotations
@@ -70,9 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
     from coupling import compare
 
     compare.add_parser(sub)
-    from coupling import progress
+    from coupling import warmup
 
-    progress.add_parser(sub)
+    warmup.add_parser(sub)
     for p in sub.choices.values():  # --debug after the sub-command too
         _add_debug(p)
     return parser

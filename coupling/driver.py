@@ -53,10 +53,10 @@ from coupling.files import file_kind
 from coupling.launch import abort, local_share, mpi_world, worker_failed
 from coupling.manifest import (MANIFEST, checkpoint_dir, has_manifest, load_manifest,
                                truncate_outputs)
-from coupling.material_kinds import MaterialContext, material_factory
+from coupling.material_kinds import MATERIAL_KINDS, MaterialContext, material_factory, material_kind
 # the progress lines of a run (one permanent line per committed step, a live line on a
 # terminal)
-from coupling.progress import Progress, warm_up_kernels
+from coupling.progress import Progress
 from coupling.resume import (case_toml_changes, check_before_writing, finished_run,
                              lost_steps, previous_case_name, resume_changes)
 from coupling.runfolder import (MARKER, RUN_CSV_FILES, atomic_write, check_run_folder,
@@ -117,8 +117,9 @@ def build(case: dict, extra_materials=None):
                           gauss_point_coordinates(problem.assembler.basis),
                           np.array([-s3, -s3, 0.0]), -s3, case)
     params = {k: v for k, v in case["material"].items() if k != "kind"}
-    if case["material"]["kind"] == "rev":  # the kernels first: a compile is said and timed
-        warm_up_kernels(case, _build_stream)
+    kind = material_kind(case["material"]["kind"], extra_materials)
+    if kind.compile is not None:  # the kernels first: a compile is said and timed
+        kind.compile(case, _build_stream)
     try:
         material = material_factory(case["material"]["kind"], extra_materials)(params, ctx)
     except (ValueError, TypeError) as exc:
@@ -143,15 +144,15 @@ def build(case: dict, extra_materials=None):
     return problem, material, opts["loading"], opts["steps"], opts["newton"]
 
 
-def check_rev_parameters(case: dict) -> None:
-    """For ``material.kind = "rev"``: the [material] keys and values as the REVs will
-    take them (:meth:`coupling.material.RevParams.from_dict`), checked before a REV is
+def check_material_parameters(case: dict, extra_materials=None) -> None:
+    """The [material] keys and values as the kind's points will take them
+    (:attr:`MaterialKind.check`, e.g. ``RevParams.from_dict``), checked before a point is
     prepared or a word about one printed; ValueError naming the key otherwise."""
-    if case["material"]["kind"] != "rev":
+    kind = material_kind(case["material"]["kind"], extra_materials)
+    if kind.check is None:
         return
-    from coupling.material import RevParams
     try:
-        RevParams.from_dict({k: v for k, v in case["material"].items() if k != "kind"})
+        kind.check({k: v for k, v in case["material"].items() if k != "kind"})
     except (ValueError, TypeError) as exc:
         raise ValueError(f"[material] {exc}") from None
 
@@ -207,19 +208,17 @@ def _run_case(case: dict, out, force: bool = False, progress=None, *,
         raise ValueError(f"checkpoint_seconds = {checkpoint_seconds!r} is out of range: "
                          f"valid is a finite number >= 0 [s]")
     size = check_memory(case, memory_share)
-    check_rev_parameters(case)  # a typo in [material] before anything is said or made
+    check_material_parameters(case, extra_materials)  # a [material] typo, before anything
+    kind = material_kind(case["material"]["kind"], extra_materials)
     manifest = check_before_writing(case, out, force, resume, resumed_with)
     created = [] if resume else make_out(out)
     if lock_run_folder(out):  # a folder new at the check: locked once it exists, and
         check_run_folder(out, force)  # checked again (another run may have been first)
     if manifest is not None:
         say(progress, f"resuming from step {manifest['step']} of {out} (its last "
-                      f"checkpoint)" + (": rebuilding the REVs, then loading their states"
-                                        if case["material"]["kind"] == "rev" else ""))
-    if case["material"]["kind"] == "rev":
-        m = case["material"]
-        say(progress, f"preparing {size['n_gauss_points']} REVs ({m['realizations']} "
-                      f"packing(s) of {m['particles']} spheres, cached on disk) ...")
+                      f"checkpoint)" + kind.resume_note)
+    if kind.preparing is not None:
+        say(progress, kind.preparing(case["material"], size["n_gauss_points"]) + " ...")
     t_build = time.perf_counter()
     global _build_stream
     _build_stream = progress  # build() says there when the kernels compile
@@ -230,7 +229,7 @@ def _run_case(case: dict, out, force: bool = False, progress=None, *,
         raise
     finally:
         _build_stream = None
-    if case["material"]["kind"] == "rev":
+    if kind.preparing is not None:
         say(progress, f"prepared in {time.perf_counter() - t_build:.1f} s; "
                       f"{size['n_gauss_points']} Gauss points, {problem.assembler.n_dofs} DOFs")
     closers = []
@@ -449,10 +448,12 @@ def run_command(args) -> int:
     if comm is not None:
         from coupling.farm import rank_timeout
         rank_timeout()  # FE2DEM_RANK_TIMEOUT checked alike on every rank
-    if comm is not None and case["material"]["kind"] != "rev":
-        # only REVs are farmed: N ranks would run N copies into the same directory
+    if comm is not None and not material_kind(case["material"]["kind"]).farmed:
+        # only farmed points use ranks: N ranks would run N copies into the same directory
+        farmed = [name for name, k in MATERIAL_KINDS.items() if k.farmed]
         raise ValueError(f"material.kind = {case['material']['kind']!r} runs in one process; "
-                         f"launch it without mpiexec (only kind = 'rev' uses MPI ranks)")
+                         f"launch it without mpiexec (only kind = "
+                         f"{' or '.join(map(repr, farmed))} uses MPI ranks)")
     resume = args.resume is not None and not restart
     if comm is not None and comm.Get_rank() != 0:
         # a worker rank: hold a block of REVs and serve rank 0 until it says stop; signals

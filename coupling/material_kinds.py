@@ -111,7 +111,7 @@ def _rev_memory(material: dict, n_points: int) -> int:
 
 
 def _rev_summary(material: dict) -> list:
-    g = (lambda v: f"{v:g}" if isinstance(v, float) else str(v))
+    g = (lambda v: f"{v:.4g}" if isinstance(v, float) else str(v))
     parts = [f"χ* = {g(material['chi_star'])}"] if "chi_star" in material else []
     if "particles" in material:
         parts.append(f"{material['particles']} spheres/REV")
@@ -145,6 +145,7 @@ class MaterialKind:
     memory_key: str = ""
     compile: Callable | None = None  # (case, stream) -> compiles its kernels, said on stream
     preparing: Callable[[dict, int], str] | None = None  # what its preparation says
+    resume_note: str = ""  # what a resume adds to "resuming from step K ..."
     summary: Callable[[dict], list] = staticmethod(lambda material: [])  # key parameters
     resume_keys: tuple = ()  # [material] keys `--resume --with` may change
 
@@ -166,7 +167,7 @@ def _builtin_kinds() -> dict:
         "rev": MaterialKind(
             _rev, RevParams, _rev_params, farmed=True, memory=_rev_memory,
             memory_key="particles", compile=_rev_compile, preparing=_rev_preparing,
-            summary=_rev_summary,
+            resume_note=": rebuilding the REVs, then loading their states", summary=_rev_summary,
             # the REV call's numerical settings: they change how a call is computed, not
             # the material
             resume_keys=("rate_pressure_floor", "inertial_number", "min_load_steps",

@@ -11,7 +11,7 @@ that are links or whose checkpointed bytes differ from their digests
 other columns, a ``case.toml`` that differs from the case the checkpoint ran (the keys
 named; a ``--with`` stopped before its first checkpoint is recognised by its
 ``case.to-step-K.toml``: :func:`case_toml_changes`), a ``--with`` that changes more than
-:data:`RESUME_TABLES` and :data:`RESUME_MATERIAL_KEYS` (:func:`resume_changes`), and a
+:data:`RESUME_TABLES` and the kind's :func:`resume_material_keys` (:func:`resume_changes`), and a
 checkpoint of an older fe2dem (no digests).
 """
 from __future__ import annotations
@@ -27,7 +27,7 @@ from coupling.manifest import (CHECKPOINT_DIR, MANIFEST, canonical, case_differe
                                checkpoint_dir, load_manifest)
 from coupling.runfolder import RUN_CSV_FILES, check_run_folder, own_files, read_regular, real_out
 
-__all__ = ["RESUME_TABLES", "RESUME_MATERIAL_KEYS", "previous_case_name", "resume_changes",
+__all__ = ["RESUME_TABLES", "resume_material_keys", "previous_case_name", "resume_changes",
            "check_before_writing", "check_resumed_case", "case_toml_changes", "finished_run",
            "lost_steps"]
 
@@ -35,12 +35,21 @@ __all__ = ["RESUME_TABLES", "RESUME_MATERIAL_KEYS", "previous_case_name", "resum
 #: goes, not the specimen or its material. Whole tables, and these keys of [material] (the
 #: REV's loading rate, relaxation and tangent: numerical settings of the REV call)
 RESUME_TABLES = ("steps", "newton", "output")
-RESUME_MATERIAL_KEYS = ("rate_pressure_floor", "inertial_number", "min_load_steps",
-                        "max_load_steps", "relax_tol", "relax_max_steps", "check_every",
-                        "tangent", "sliding_band", "coulomb_coupling", "perturbation",
-                        "tangent_solver", "tangent_tol")
-_RESUME_ALLOWED = (f"--with may change only [{'], ['.join(RESUME_TABLES)}], "
-                   f"loading.axial_strain and material.{{{', '.join(RESUME_MATERIAL_KEYS)}}}")
+
+
+def _allowed(material_keys) -> str:
+    keys = f" and material.{{{', '.join(material_keys)}}}" if material_keys else ""
+    return (f"--with may change only [{'], ['.join(RESUME_TABLES)}], loading.axial_strain"
+            f"{keys}")
+
+
+def resume_material_keys(case: dict) -> tuple:
+    """The [material] keys of ``case``'s kind that a resume may change (the numerical
+    settings of its points' call: :attr:`coupling.material_kinds.MaterialKind.resume_keys`;
+    none for a kind fe2dem does not know)."""
+    from coupling.material_kinds import MATERIAL_KINDS
+    kind = MATERIAL_KINDS.get((case.get("material") or {}).get("kind"))
+    return kind.resume_keys if kind is not None else ()
 
 
 def previous_case_name(step: int) -> str:
@@ -51,25 +60,27 @@ def previous_case_name(step: int) -> str:
 def resume_changes(old: dict, new: dict, where: str) -> list[str]:
     """The keys (``table.key``) in which ``new`` differs from the run's case ``old``;
     raises ValueError naming the first change ``--resume --with`` does not allow: the
-    specimen, the material (but :data:`RESUME_MATERIAL_KEYS`), the loading but its
+    specimen, the material (but :func:`resume_material_keys`), the loading but its
     target ``axial_strain``, the name."""
+    material_keys = resume_material_keys(old)
+    allowed_text = _allowed(material_keys)
     changed = []
     for table in sorted(set(old) | set(new)):
         a, b = old.get(table), new.get(table)
         if a == b:
             continue
         if not (isinstance(a, dict) and isinstance(b, dict)):
-            raise ValueError(f"{where} '{table}' differs from the run's; {_RESUME_ALLOWED}")
+            raise ValueError(f"{where} '{table}' differs from the run's; {allowed_text}")
         for key in sorted(set(a) | set(b)):
             if a.get(key) == b.get(key):
                 continue
             allowed = (table in RESUME_TABLES
                        or (table == "loading" and key == "axial_strain")
-                       or (table == "material" and key in RESUME_MATERIAL_KEYS))
+                       or (table == "material" and key in material_keys))
             if not allowed:
                 raise ValueError(f"{where} '{table}.{key}' = {b.get(key)!r} differs from the "
                                  f"run's {a.get(key)!r}: a resumed run keeps its specimen, "
-                                 f"material and loading; {_RESUME_ALLOWED}")
+                                 f"material and loading; {allowed_text}")
             changed.append(f"{table}.{key}")
     return changed
 

@@ -28,7 +28,7 @@ def _open_record(path: Path, missing_ok: bool = True):
     import os
     import stat
 
-    from coupling.checkpoint import _kind
+    from coupling.files import file_kind as kind_of
     try:
         st = os.stat(path)
     except FileNotFoundError:
@@ -37,7 +37,7 @@ def _open_record(path: Path, missing_ok: bool = True):
         raise ValueError(f"{path} is missing (or a broken link)") from None
     except OSError as exc:
         raise ValueError(f"{path}: {exc.strerror or exc}") from None
-    why = f"{path} is {_kind(st.st_mode)}, not a regular file (a run folder's files are " \
+    why = f"{path} is {kind_of(st.st_mode)}, not a regular file (a run folder's files are " \
           f"regular files: put the run's own back, or leave that folder out)"
     if not stat.S_ISREG(st.st_mode):
         raise ValueError(why)
@@ -362,21 +362,17 @@ def _g(value, unit: str = "", scale: float = 1.0) -> str:
 
 
 def case_parameters(case: dict) -> str:
-    """The key parameters of a (resolved or raw) case in one line: material kind (χ*,
-    spheres per REV and realizations for ``rev``), σ3, mesh, strategy; keys missing from
-    ``case`` are left out."""
+    """The key parameters of a (resolved or raw) case in one line: material kind and its
+    own (:attr:`MaterialKind.summary`: χ*, spheres per REV and realizations for ``rev``),
+    σ3, mesh, strategy; keys missing from ``case`` are left out."""
     parts = []
     material = case.get("material") if isinstance(case.get("material"), dict) else {}
     kind = material.get("kind")
     if kind is not None:
         parts.append(f"material {kind}")
-    if kind == "rev":
-        if "chi_star" in material:
-            parts.append(f"χ* = {_g(material['chi_star'])}")
-        if "particles" in material:
-            parts.append(f"{material['particles']} spheres/REV")
-        if "realizations" in material:
-            parts.append(f"{material['realizations']} packing(s)")
+    from coupling.material_kinds import MATERIAL_KINDS
+    if kind in MATERIAL_KINDS:  # the kind's own key parameters (χ*, spheres for "rev")
+        parts += MATERIAL_KINDS[kind].summary(material)
     loading = case.get("loading") if isinstance(case.get("loading"), dict) else {}
     if "confining_pressure" in loading:
         parts.append(f"σ3 = {_g(loading['confining_pressure'], ' MPa', 1e6)}")

@@ -87,7 +87,7 @@ class CsvRecorder:
     ``attempts_path``, ``attempts.csv`` (``on_attempt``).
 
     ``append``: continue existing files (no header; after
-    :func:`coupling.checkpoint.truncate_outputs` on a resume) instead of starting them,
+    :func:`coupling.manifest.truncate_outputs` on a resume) instead of starting them,
     with the columns of each file's own header (a file of an earlier version lacks the
     :data:`ADDED_COLUMNS`).
     """

@@ -40,6 +40,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .lanes import dot, dot3, subtract_dot3
+
 __all__ = ["dilu", "matvec", "gmres"]
 
 #: GMRES iterations per cycle. Restarting bounds the orthogonalisation (most of an
@@ -275,105 +277,6 @@ def matvec(X, diag, k_ab, k_ba, pair_a, pair_b):
     return R
 
 
-# The Gram–Schmidt products are summed in four interleaved partial sums (element t into
-# sum t mod 4, added pairwise at the end), an order written in the code: LLVM may run the
-# lanes side by side, never reorder them. A reassociating (fastmath) reduction chose its
-# lanes at each compile, and a kernel numba compiled in the process summed otherwise than
-# the same kernel loaded from its cache (1e-16 apart, enough to change an FE² run's bits
-# with the packing cache warm or cold).
-
-
-@njit(cache=True)
-def _dot(w, v):
-    """w·v in four interleaved partial sums."""
-    n = v.shape[0]
-    m = n - n % 4
-    s0 = s1 = s2 = s3 = 0.0
-    for t in range(0, m, 4):
-        s0 += w[t] * v[t]
-        s1 += w[t + 1] * v[t + 1]
-        s2 += w[t + 2] * v[t + 2]
-        s3 += w[t + 3] * v[t + 3]
-    for t in range(m, n):
-        s0 += w[t] * v[t]
-    return (s0 + s1) + (s2 + s3)
-
-
-@njit(cache=True)
-def _dot3(w0, w1, w2, v):
-    """(w0·v, w1·v, w2·v), v read once, each in four interleaved partial sums."""
-    n = v.shape[0]
-    m = n - n % 4
-    a0 = a1 = a2 = a3 = b0 = b1 = b2 = b3 = c0 = c1 = c2 = c3 = 0.0
-    for t in range(0, m, 4):
-        v0, v1, v2, v3 = v[t], v[t + 1], v[t + 2], v[t + 3]
-        a0 += w0[t] * v0
-        a1 += w0[t + 1] * v1
-        a2 += w0[t + 2] * v2
-        a3 += w0[t + 3] * v3
-        b0 += w1[t] * v0
-        b1 += w1[t + 1] * v1
-        b2 += w1[t + 2] * v2
-        b3 += w1[t + 3] * v3
-        c0 += w2[t] * v0
-        c1 += w2[t + 1] * v1
-        c2 += w2[t + 2] * v2
-        c3 += w2[t + 3] * v3
-    for t in range(m, n):
-        a0 += w0[t] * v[t]
-        b0 += w1[t] * v[t]
-        c0 += w2[t] * v[t]
-    return (a0 + a1) + (a2 + a3), (b0 + b1) + (b2 + b3), (c0 + c1) + (c2 + c3)
-
-
-@njit(cache=True)
-def _subtract_dot3(w0, w1, w2, h0, h1, h2, v, x):
-    """w_l −= h_l·v, then (w0·x, w1·x, w2·x) of the updated w_l, in one pass: modified
-    Gram–Schmidt's step with one basis vector fused with its products with the next
-    (each w_l read and written once per basis vector, not twice); the products in four
-    interleaved partial sums, as :func:`_dot3`."""
-    n = v.shape[0]
-    m = n - n % 4
-    a0 = a1 = a2 = a3 = b0 = b1 = b2 = b3 = c0 = c1 = c2 = c3 = 0.0
-    for t in range(0, m, 4):
-        for k in range(4):
-            u = t + k
-            y0 = w0[u] - h0 * v[u]
-            y1 = w1[u] - h1 * v[u]
-            y2 = w2[u] - h2 * v[u]
-            w0[u] = y0
-            w1[u] = y1
-            w2[u] = y2
-            xk = x[u]
-            if k == 0:
-                a0 += y0 * xk
-                b0 += y1 * xk
-                c0 += y2 * xk
-            elif k == 1:
-                a1 += y0 * xk
-                b1 += y1 * xk
-                c1 += y2 * xk
-            elif k == 2:
-                a2 += y0 * xk
-                b2 += y1 * xk
-                c2 += y2 * xk
-            else:
-                a3 += y0 * xk
-                b3 += y1 * xk
-                c3 += y2 * xk
-    for u in range(m, n):
-        y0 = w0[u] - h0 * v[u]
-        y1 = w1[u] - h1 * v[u]
-        y2 = w2[u] - h2 * v[u]
-        w0[u] = y0
-        w1[u] = y1
-        w2[u] = y2
-        a0 += y0 * x[u]
-        b0 += y1 * x[u]
-        c0 += y2 * x[u]
-    return (a0 + a1) + (a2 + a3), (b0 + b1) + (b2 + b3), (c0 + c1) + (c2 + c3)
-
-
 @njit(cache=True, inline="always")
 def _subtract(W, h, v, p, n):
     """W[l] -= h[l]·v for the p rows of W."""
@@ -470,13 +373,13 @@ def _cycle(F, Dt, Dinv, Er, adj_ptr, adj_q, R, target, active, X, restart):
         nb = (k + 1) * p
         if p == 3:
             w0_, w1_, w2_ = W[0], W[1], W[2]
-            h0, h1, h2 = _dot3(w0_, w1_, w2_, V[0, 0])
+            h0, h1, h2 = dot3(w0_, w1_, w2_, V[0, 0])
             for r in range(nb):
                 H[r, k * p] = h0
                 H[r, k * p + 1] = h1
                 H[r, k * p + 2] = h2
                 if r + 1 < nb:
-                    h0, h1, h2 = _subtract_dot3(w0_, w1_, w2_, h0, h1, h2, V[r // p, r % p],
+                    h0, h1, h2 = subtract_dot3(w0_, w1_, w2_, h0, h1, h2, V[r // p, r % p],
                                                 V[(r + 1) // p, (r + 1) % p])
                 else:
                     hv[0] = h0
@@ -487,7 +390,7 @@ def _cycle(F, Dt, Dinv, Er, adj_ptr, adj_q, R, target, active, X, restart):
             for r in range(nb):
                 vj = V[r // p, r % p]
                 for l in range(p):
-                    hv[l] = _dot(W[l], vj)
+                    hv[l] = dot(W[l], vj)
                     H[r, k * p + l] = hv[l]
                 _subtract(W, hv, vj, p, n)
         # QR of what is left: the next block and the subdiagonal block of H

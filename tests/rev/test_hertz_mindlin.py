@@ -316,9 +316,11 @@ def test_parameters_are_range_checked_with_their_names(key, value, valid):
         ContactParams(**{key: value})
     assert str(err.value) == f"{key} = {value!r} is out of range: valid is {valid}"
     case_key = "contact_law" if key == "law" else key
+    # RevParams' young_modulus carries the case file's physical range (its field metadata)
+    rev_valid = "[1, 1e+13] Pa" if key == "young_modulus" else valid
     with pytest.raises(ValueError) as err:
         RevParams(**{case_key: value})
-    assert str(err.value) == f"{case_key} = {value!r} is out of range: valid is {valid}"
+    assert str(err.value) == f"{case_key} = {value!r} is out of range: valid is {rev_valid}"
 
 
 def test_rev_params_select_the_law():

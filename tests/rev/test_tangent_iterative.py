@@ -15,6 +15,7 @@ import pytest
 import rev
 import rev.tangent as tangent
 from rev import krylov
+from rev import lanes
 from rev.point import RevParams, form_tangent, respond
 from rev.blocks import particle_graph as _particle_graph
 from rev.tangent import TangentOptions, condensed_tangent
@@ -213,13 +214,14 @@ def test_block_gmres_takes_no_more_iterations_than_any_column_alone():
 
 
 def test_gram_schmidt_kernels_are_modified_gram_schmidt():
-    """The fused step (krylov._subtract_dot3: subtract one basis vector, then the
+    """The fused step (lanes.subtract_dot3: subtract one basis vector, then the
     products with the next, in one pass) swept over a basis gives modified Gram–Schmidt's
     coefficients and result — each product taken with the vector already reduced by the
     basis vectors before it — against a sequential reference. The basis is orthonormal
     only to 1e-4, so classical Gram–Schmidt (every product with the original vector)
-    differs from modified by far more than the tolerance; _dot and _dot3 are dot
-    products (summed in lanes: to round-off, not bitwise)."""
+    differs from modified by far more than the tolerance; dot and dot3 are dot products
+    summed in four interleaved partial sums, bit for bit the same order written out in
+    Python (the order is the code's, not the compiler's)."""
     rng = np.random.default_rng(21)
     n, nb = 1003, 17                       # not a multiple of any vector width
     Q = np.linalg.qr(rng.standard_normal((n, nb)))[0].T
@@ -227,9 +229,9 @@ def test_gram_schmidt_kernels_are_modified_gram_schmidt():
     W0 = rng.standard_normal((3, n))
     W = W0.copy()
     h = np.empty((nb, 3))
-    h[0] = krylov._dot3(W[0], W[1], W[2], Q[0])
+    h[0] = lanes.dot3(W[0], W[1], W[2], Q[0])
     for r in range(1, nb):
-        h[r] = krylov._subtract_dot3(W[0], W[1], W[2], *h[r - 1], Q[r - 1], Q[r])
+        h[r] = lanes.subtract_dot3(W[0], W[1], W[2], *h[r - 1], Q[r - 1], Q[r])
     W -= np.outer(h[-1], Q[-1])
     ref_W = W0.copy()
     ref_h = np.empty((nb, 3))
@@ -241,7 +243,21 @@ def test_gram_schmidt_kernels_are_modified_gram_schmidt():
     assert np.abs(h - ref_h).max() <= tol
     assert np.abs(W - ref_W).max() <= tol
     assert np.abs(classical - ref_W).max() > 1e3 * tol     # the oracle tells them apart
-    assert abs(krylov._dot(W0[0], W0[1]) - W0[0] @ W0[1]) <= 1e-13 * n
+    assert abs(lanes.dot(W0[0], W0[1]) - W0[0] @ W0[1]) <= 1e-13 * n
+
+    def four_lanes(w, v):  # element t into partial sum t mod 4, then (s0 + s1) + (s2 + s3)
+        s = [0.0, 0.0, 0.0, 0.0]
+        m = len(v) - len(v) % 4
+        for t in range(m):
+            s[t % 4] += float(w[t]) * float(v[t])
+        for t in range(m, len(v)):
+            s[0] += float(w[t]) * float(v[t])
+        return (s[0] + s[1]) + (s[2] + s[3])
+    for k in (1003, 8, 3):
+        a, b = W0[0][:k], W0[1][:k]
+        assert lanes.dot(a, b) == four_lanes(a, b)
+        assert lanes.dot3(W0[0][:k], W0[1][:k], W0[2][:k], Q[0][:k]) == tuple(
+            four_lanes(W0[i][:k], Q[0][:k]) for i in range(3))
 
 
 def test_dependent_right_hand_sides_are_solved():
