@@ -74,12 +74,12 @@ MUTATIONS = {
         "certified: a response that changes with the call count accepted"),
     "no rate test in the certificate": (
         "fem/strategies.py",
-        "    if newton.rate_window and not _stopped_converging(",
-        "    if False and not _stopped_converging(",
+        "    if newton.rate_window and not stopped_converging(",
+        "    if False and not stopped_converging(",
         "certified: an attempt still converging when its budget ran out certified"),
     "no rate stop in Newton": (
         "fem/newton.py",
-        "        if o.rate_window and _stopped_converging(merits, o.rate_window, o.rate_stop):\n",
+        "        if o.rate_window and stopped_converging(merits, o.rate_window, o.rate_stop):\n",
         "        if False:\n",
         "Newton never stops with DIVERGED_RATE"),
     "no divergence stop": (

@@ -73,7 +73,7 @@ import math
 import sys
 from pathlib import Path
 
-from cases.band.analysis import _json_default, _write, analyse, compare, compare_report
+from cases.band.analysis import json_default, write_text, analyse, compare, compare_report
 from cases.band.measure import PSI_WINDOW, THRESHOLD_STD, BandError
 from cases.band.tiny import run_tiny, run_tiny_rev
 
@@ -138,8 +138,8 @@ def main(argv=None) -> int:
             return 2
         out.mkdir(parents=True, exist_ok=True)
         text = compare_report(rows)
-        _write(out / "compare.md", text)
-        _write(out / "compare.json", json.dumps(rows, indent=2, default=_json_default) + "\n")
+        write_text(out / "compare.md", text)
+        write_text(out / "compare.json", json.dumps(rows, indent=2, default=json_default) + "\n")
         print(text, end="")
         return 0
     try:

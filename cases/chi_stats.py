@@ -69,8 +69,8 @@ from cases.chi.design import (BASE_CASE, DEFAULT_OUT, DELTA0, STUDY_CHI, STUDY_P
                               execute, plan)
 from cases.chi.outputs import write_outputs
 # imported from here by tests/cases/test_convergence_regression.py
-from cases.chi.design import _comparable, run_case  # noqa: F401
-from cases.chi.stats import _rows, run_measures  # noqa: F401
+from cases.chi.design import comparable, run_case  # noqa: F401
+from cases.chi.stats import read_rows, run_measures  # noqa: F401
 
 
 def _delta0_arg(text: str) -> tuple[float, float]:

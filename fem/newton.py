@@ -229,7 +229,7 @@ class NewtonResult:
         return self.reason.converged
 
 
-def _stopped_converging(merits: list, window: int, stop: float) -> bool:
+def stopped_converging(merits: list, window: int, stop: float) -> bool:
     """The rate test: over the last ``window`` iterates the lowest residual so far fell by
     less than ``stop`` per iterate, ``(b_k / b_{k−w})^(1/w) ≥ stop`` with ``b`` the running
     minimum — a sequence that still contracts (linearly, from an approximate tangent) goes
@@ -296,7 +296,7 @@ def stop_test(o: NewtonOptions, state: State, r_k: float, merits: list, k: int,
         if w and len(merits) > w and \
                 min(merits[-w:]) > STAGNATION_DECREASE * min(merits[:-w]):
             return Reason.DIVERGED_STAGNATION
-        if o.rate_window and _stopped_converging(merits, o.rate_window, o.rate_stop):
+        if o.rate_window and stopped_converging(merits, o.rate_window, o.rate_stop):
             return Reason.DIVERGED_RATE
         if o.divergence_factor and r_k > o.divergence_factor * merits[0]:
             return Reason.DIVERGED_DTOL

@@ -59,7 +59,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from fem.floor import measure_floor
-from fem.newton import Reason, ReasonCode, _stopped_converging, newton_solve
+from fem.newton import Reason, ReasonCode, stopped_converging, newton_solve
 from fem.state import evaluate_state, material_response
 
 __all__ = ["StepReason", "Attempt", "Verdict", "Strategy", "Strict", "Certified", "Floor",
@@ -344,7 +344,7 @@ def certify(problem, material, result, steps, newton):
     best = result.best
     if best is None or result.reason not in ACCEPTABLE:
         return (*refused("no-best"), 0)
-    if newton.rate_window and not _stopped_converging(result.merits, newton.rate_window,
+    if newton.rate_window and not stopped_converging(result.merits, newton.rate_window,
                                                       newton.rate_stop):
         return (*refused("still-converging"), 0)  # the budget ran out, not the progress
     relative = best.residual_norm / best.reference_norm if best.reference_norm > 0 else np.inf

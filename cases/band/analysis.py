@@ -92,18 +92,18 @@ def analyse(run_dir, out, *, sigma3: float | None = None, rev_curve=None,
         result["figures"] = figures
     finally:
         fields.close()
-    _write(out / "band.json", json.dumps(result, indent=2, default=_json_default) + "\n")
-    _write(out / "band.md", report(result))
+    write_text(out / "band.json", json.dumps(result, indent=2, default=json_default) + "\n")
+    write_text(out / "band.md", report(result))
     return result
 
 
-def _json_default(x):
+def json_default(x):
     if isinstance(x, (np.floating, np.integer)):
         return x.item()
     raise TypeError(type(x))
 
 
-def _write(path: Path, text: str) -> None:
+def write_text(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text)
     os.replace(tmp, path)

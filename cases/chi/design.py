@@ -67,7 +67,7 @@ def run_case(base: dict, chi: float, delta0: float, seed: int) -> dict:
     return case
 
 
-def _comparable(case: dict) -> dict:
+def comparable(case: dict) -> dict:
     """The case with its defaults filled in (an older record lacks keys added since with
     a default that keeps its results), name and [output] aside."""
     from coupling.case import resolve_case
@@ -88,8 +88,8 @@ def folder_state(folder: Path, case: dict) -> str:
         except (OSError, ValueError):
             verdict = None
         if verdict in ("completed", "stopped"):
-            recorded = _comparable(tomllib.loads((folder / "case.toml").read_text()))
-            case = _comparable(case)
+            recorded = comparable(tomllib.loads((folder / "case.toml").read_text()))
+            case = comparable(case)
             if recorded != case:
                 diff = sorted(f"[{s}] {k}" for s in set(recorded) | set(case)
                               if s not in ("name", "output")

@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 
 from cases.chi.design import HERE, StudyError
-from cases.chi.stats import (RUN_COLUMNS, SUMMARY_COLUMNS, TEST_COLUMNS, _rows, compare,
+from cases.chi.stats import (RUN_COLUMNS, SUMMARY_COLUMNS, TEST_COLUMNS, read_rows, compare,
                              run_measures, summarize)
 
 
@@ -129,7 +129,7 @@ def figures(rows, summary, out: Path) -> list[str]:
     colours = {c: f"C{i}" for i, c in enumerate(chis)}
     styles = ("-", "--", ":", "-.")
     for r in rows:
-        steps = _rows(out / "runs" / r["name"] / "steps.csv")
+        steps = read_rows(out / "runs" / r["name"] / "steps.csv")
         e = [-100 * float(s["axial_strain"]) for s in steps]
         f = [-float(s["top_reaction"]) / 1e6 for s in steps]
         ax.plot(e, f, styles[r["seed"] % len(styles)], color=colours[r["chi_star"]], lw=1,

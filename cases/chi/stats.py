@@ -33,7 +33,7 @@ MEASURES = (("peak", "level"), ("converged_fraction", "level"),
 
 # --- measures of one run ----------------------------------------------------------------
 
-def _rows(path: Path) -> list[dict]:
+def read_rows(path: Path) -> list[dict]:
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))
 
@@ -48,11 +48,11 @@ def _float(text) -> float:
 def run_measures(folder: Path, partial: bool = False) -> dict:
     """The figures of one run folder (module docstring); ``partial``: of a run still
     going or killed (status ``partial``, attempts of steps not committed left out)."""
-    steps = _rows(folder / "steps.csv")
+    steps = read_rows(folder / "steps.csv")
     if len(steps) < 2:
         raise StudyError(f"{folder}: steps.csv holds no committed step")
     last = int(steps[-1]["step"])
-    attempts = [a for a in _rows(folder / "attempts.csv") if int(a["step"]) <= last]
+    attempts = [a for a in read_rows(folder / "attempts.csv") if int(a["step"]) <= last]
     case = tomllib.loads((folder / "case.toml").read_text())
     summary = ({"verdict": {"run": "partial"}} if partial
                else json.loads((folder / "summary.json").read_text()))

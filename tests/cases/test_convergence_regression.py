@@ -128,7 +128,7 @@ def test_the_cases_are_the_spread_studys_design():
     for name, chi in PAIR.items():
         case = tomllib.loads((CASES / f"cert_{name}_low.toml").read_text())
         want = chi_stats.run_case(base, chi, 2.5e-6, SEED)
-        assert chi_stats._comparable(case) == chi_stats._comparable(want), name
+        assert chi_stats.comparable(case) == chi_stats.comparable(want), name
     pools = spread()
     for chi in PAIR.values():
         assert len(pools[chi]) >= 3 and SEED in pools[chi], sorted(pools[chi])
@@ -139,7 +139,7 @@ def test_the_cases_are_the_spread_studys_design():
 def test_every_step_converged_or_certified(runs, name):
     code, log, out = runs[name]
     assert code == 0, log
-    steps = chi_stats._rows(out / "steps.csv")
+    steps = chi_stats.read_rows(out / "steps.csv")
     assert -float(steps[-1]["axial_strain"]) == pytest.approx(TARGET, rel=1e-9)
     for s in steps[1:]:
         if s["reason"] == "CONVERGED_STRESS":
@@ -162,7 +162,7 @@ def test_peak_and_cost_within_the_pools_spread(runs, name):
         lo, hi = prediction_interval([r[key] for r in pools.values()])
         assert lo <= m[key] <= hi, (key, m[key], (lo, hi))
     # softened after the peak (every pool: by more than 15 % at some step)
-    reactions = [-float(s["top_reaction"]) for s in chi_stats._rows(out / "steps.csv")]
+    reactions = [-float(s["top_reaction"]) for s in chi_stats.read_rows(out / "steps.csv")]
     k = reactions.index(max(reactions))
     assert min(reactions[k + 1:]) < 0.85 * reactions[k]
 

@@ -18,7 +18,7 @@ from staircase_cases import S3, STAIRS, make_staircase
 
 from fem import (DamageParams, DeviatoricDamage, LoadProgram, NewtonOptions, Reason, StepReason,
                  StepOptions, biaxial_mesh, biaxial_problem, run_steps, step_summary)
-from fem.newton import _stopped_converging, secant_corrected
+from fem.newton import stopped_converging, secant_corrected
 
 NEW = dict(rtol=0.0, atol=0.0, stress_tol=1e3, max_iterations=60, rate_window=8,
            rate_stop=0.98)
@@ -77,11 +77,11 @@ def staircase_run(material_wrap=None, target=-1.6e-3, platens="smooth", newton=N
 
 def test_the_rate_test_lets_linear_convergence_run_and_stops_a_creep():
     linear = list(1e6 * 0.92 ** np.arange(20))
-    assert not any(_stopped_converging(linear[:k], 8, 0.98) for k in range(1, 21))
+    assert not any(stopped_converging(linear[:k], 8, 0.98) for k in range(1, 21))
     creep = list(1e6 * 0.995 ** np.arange(20))
-    assert _stopped_converging(creep, 8, 0.98) and not _stopped_converging(creep[:8], 8, 0.98)
+    assert stopped_converging(creep, 8, 0.98) and not stopped_converging(creep[:8], 8, 0.98)
     cycle = [1e6, 5e5] + [4e5, 6e5] * 5  # a cycle: no new best over the window
-    assert _stopped_converging(cycle, 8, 0.98)
+    assert stopped_converging(cycle, 8, 0.98)
 
 
 def test_the_secant_correction_reproduces_the_secant_and_keeps_the_rest():
