@@ -18,7 +18,7 @@ import dataclasses
 import math
 import numbers
 
-__all__ = ["option", "range_text", "check_range", "check_options", "field_type"]
+__all__ = ["option", "range_text", "in_range", "check_range", "check_options", "field_type"]
 
 
 def option(default=dataclasses.MISSING, *, low=None, high=None, low_open=False,
@@ -40,11 +40,15 @@ def range_text(spec, unit: str = "") -> str:
     return f"{text} {unit}" if unit else text
 
 
+def in_range(value, spec) -> bool:
+    """Whether ``value`` lies in the range ``spec`` (low, high, low open, high open)."""
+    lo, hi, lo_open, hi_open = spec
+    return (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
+
+
 def check_range(where: str, value, spec, unit: str = "") -> None:
     """ValueError ``<where> = value is out of range: valid is [lo, hi] unit``."""
-    lo, hi, lo_open, hi_open = spec
-    ok = (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
-    if not ok:
+    if not in_range(value, spec):
         raise ValueError(f"{where} = {value!r} is out of range: valid is "
                          f"{range_text(spec, unit)}")
 
@@ -73,16 +77,14 @@ def check_options(obj) -> None:
 
 
 def _check_number(where: str, value, kind: str, spec, unit: str) -> None:
+    """One value of a ranged field: a number of its kind (an ``int`` field an integer, never
+    a bool), not NaN, finite unless the range reaches +inf, within the range."""
     valid = range_text(spec, unit)
     if kind == "int":
         valid = f"an integer in {valid}"
-        ok = isinstance(value, numbers.Integral) and not isinstance(value, bool)
-    else:
-        ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
-    if not ok:
-        raise ValueError(f"{where} = {value!r} is out of range: valid is {valid}")
-    if math.isnan(value) or (math.isinf(value) and not (value > 0 and math.isinf(spec[1]))):
-        raise ValueError(f"{where} = {value!r} is out of range: valid is {valid}")
-    lo, hi, lo_open, hi_open = spec
-    if not ((value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)):
+    number = isinstance(value, numbers.Integral if kind == "int" else numbers.Real) \
+        and not isinstance(value, bool)
+    if not (number and not math.isnan(value)
+            and (math.isfinite(value) or (value > 0 and math.isinf(spec[1])))
+            and in_range(value, spec)):
         raise ValueError(f"{where} = {value!r} is out of range: valid is {valid}")
