@@ -146,16 +146,33 @@ def figures(rows, summary, out: Path) -> list[str]:
     return ["by_chi.png", "reaction.png"]
 
 
+def repository_root(path: Path) -> Path | None:
+    """The nearest folder above ``path`` (or itself) holding a ``.git`` (a checkout or a
+    worktree), None if there is none."""
+    for d in (path, *path.parents):
+        if (d / ".git").exists():
+            return d
+    return None
+
+
+def shown_path(arg: str) -> str:
+    """``arg`` as commands.md shows it: relative to the checkout it lies in (this code's,
+    or, when the study runs from another worktree, the one the path is in), so that the
+    command reads the same from any clone; unchanged when it lies in no checkout."""
+    path = Path(arg).resolve()
+    for root in (HERE.parent, repository_root(path)):
+        if root is not None:
+            try:
+                return str(path.relative_to(root))
+            except ValueError:
+                pass
+    return arg
+
+
 def commands_text(out: Path, runs: list[dict], argv: list[str]) -> str:
     """commands.md: every invocation that wrote into ``out`` (kept from the file as it
     was, this one added), and one command per run."""
-    root = HERE.parent
-    shown = []
-    for a in argv:
-        try:
-            shown.append(str(Path(a).resolve().relative_to(root)) if os.sep in a else a)
-        except ValueError:
-            shown.append(a)
+    shown = [shown_path(a) if os.sep in a else a for a in argv]
     line = "    python -m cases.chi_stats " + " ".join(shown)
     old = []
     if (out / "commands.md").is_file():

@@ -200,3 +200,20 @@ def test_bad_input_is_one_line(tmp_path, capsys, args, word):
     code = chi_stats.main(args + ([] if "--tiny" in args else ["--out", str(tmp_path)]))
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and word in err[0], err
+
+
+def test_commands_show_paths_relative_to_their_checkout(tmp_path):
+    """A study run from one worktree into another checkout's cases/ folder (or from this
+    one) records its --out relative to the checkout the folder lies in; a path in no
+    checkout stays as given."""
+    from cases.chi import outputs
+    other = tmp_path / "clone"
+    (other / ".git").mkdir(parents=True)
+    out = other / "cases" / "chi_stats_results"
+    out.mkdir(parents=True)
+    text = outputs.commands_text(out, [], ["--out", str(out), "--jobs", "2"])
+    assert "    python -m cases.chi_stats --out cases/chi_stats_results --jobs 2" in text
+    here = outputs.HERE / "chi_stats_results"
+    assert outputs.shown_path(str(here)) == "cases/chi_stats_results"
+    lone = tmp_path / "nowhere" / "out"
+    assert outputs.shown_path(str(lone)) == str(lone)
