@@ -30,7 +30,13 @@ STUDY_POOLS = (0, 1, 2)
 #: study's own runs' mean peak checked against the target (within 3 %), δ0 corrected
 #: once if it is off. χ* without an entry have no calibrated δ0 yet: the tool refuses
 #: to run them unless one is given (``--delta0 CHI=VALUE``).
-DELTA0 = {1.0: 2.5e-6, 3.0: 1.78e-6}
+#: The calibration runs (pool 0, the study's case cut to 1.1-1.4 %,
+#: ``chi_stats_results/calibration/``; pool 0 of χ* = 1 peaks at 9.66 MN/m):
+#: χ* = 2: 2.33 µm -> 9.78 MN/m (+1.2 %), from its 10.41 at 2.5 µm;
+#: χ* = 3: 1.63 µm -> 9.04 (-6.4 %), corrected to 1.78 µm (cases/README.md);
+#: χ* = 5: 1.23 µm -> 10.01 (+3.6 %), 1.18 µm -> 9.70 (+0.5 %);
+#: χ* = 10: 1.0 µm -> 14.18, 0.7 µm -> 10.30, 0.65 µm -> 9.83 (+1.7 %).
+DELTA0 = {1.0: 2.5e-6, 2.0: 2.33e-6, 3.0: 1.78e-6, 5.0: 1.18e-6, 10.0: 0.65e-6}
 #: the equal-strength tolerance of the design
 STRENGTH_RTOL = 0.03
 
