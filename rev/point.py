@@ -318,11 +318,22 @@ def _perturbation_tangent(committed, strain, sigma, params: RevParams, pressure:
 
 def _checked_block(params: RevParams, columns):
     """The part of a condensed tangent that the refined sliding branch's check compares
-    with the same part of the affine one: all of it (None) for the direct solver, which
-    fills all six columns; the asked rows and columns for
-    the iterative one (the block a plane-strain caller uses; a principal block, so the
-    bound of a relaxed stiffness by the affine one holds for it too)."""
-    return None if params.tangent_solver == "direct" else columns
+    with the same part of the affine one: the principal block of the asked Voigt
+    ``columns`` (the block a plane-strain caller uses; a principal block, so the bound of
+    a relaxed stiffness by the affine one holds for it too), or all of it (None) where
+    all six are asked. The same block for both solvers (issue 35): the iterative one
+    fills the asked columns only, and the direct one, which fills all six, used to
+    check the whole 6×6 — so the two took different branches where the two tests
+    disagree (6 of 880 calls of bench.rev_call's paths, the plane tangents 18–90 %
+    apart; bench/log/tangent_fd_2026-12-24.md). Where they disagree the block test is
+    the one that follows the REV's response: on the two states the whole-6×6 test let
+    through, the refined plane block was 80–160 % off finite differences of the REV call
+    and the standard one 20–40 %; where only the whole 6×6 fails, it fails in the
+    out-of-plane columns a plane-strain caller never reads."""
+    del params          # the same block whichever solver formed the tangent
+    if columns is None or len(set(int(c) for c in columns)) == 6:
+        return None
+    return columns
 
 
 def _norm(c6, params: RevParams, columns):
@@ -362,11 +373,12 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
                 # singular point and the condensation returns nonsense (once in 15 states,
                 # 366 % off against FD: bench/tangent_fd.md). A condensed stiffness relaxes
                 # the particles, so it is not stiffer than the affine one; where it is, the
-                # standard branch. (The iterative solver fills the asked columns only:
-                # compared on their principal block, :func:`_norm`, which catches what a
-                # full norm lets through, e.g. a refined C_xx 11 % above the affine one at
-                # 1000 spheres.) The affine norm comes from the same geometry pass as the
-                # tangent.
+                # standard branch. (Compared on the principal block of the asked
+                # columns, :func:`_norm`, whichever solver: the iterative one fills only
+                # those, and the block catches what a full norm lets through, e.g. a refined
+                # C_xx 11 % above the affine one at 1000 spheres, or a refined plane block
+                # 90 % off finite differences, issue 35.) The affine norm comes from the
+                # same geometry pass as the tangent.
                 c6, affine = tangents.condensed_tangent_and_affine_norm(
                     trial, chosen, norm_columns=_checked_block(params, columns), **masks)
                 finite = np.all(np.isfinite(c6))

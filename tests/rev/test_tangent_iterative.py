@@ -418,16 +418,19 @@ def test_bad_solver_settings_are_refused_by_name(key, value, valid):
         RevParams(**{key: value})
 
 
-def test_the_refined_branch_check_compares_the_block_each_solver_fills(bonded_rev):
-    """Direct: the whole 6×6 (the check as it always was); iterative: the principal block
-    of the asked columns, the only part it fills — compared with the same part of the
-    affine tangent."""
-    from rev.point import _norm
+def test_the_refined_branch_check_compares_the_asked_block_for_both_solvers(bonded_rev):
+    """Both solvers: the principal block of the asked columns (the only part the
+    iterative one fills), the whole 6×6 where all six are asked — compared with the same
+    part of the affine tangent (issue 35: the direct solver checked the whole 6×6 and took
+    another branch than the iterative one where the two tests disagree)."""
+    from rev.point import VOIGT_ALL, _norm
     c6 = np.arange(36.0).reshape(6, 6)
     direct, it = RevParams(), RevParams(tangent_solver="iterative")
-    assert _norm(c6, direct, PLANE) == np.linalg.norm(c6)
-    assert _norm(c6, it, PLANE) == np.linalg.norm(c6[np.ix_(PLANE, PLANE)])
-    assert _norm(c6, it, PLANE) < _norm(c6, direct, PLANE)
+    for p in (direct, it):
+        assert _norm(c6, p, PLANE) == np.linalg.norm(c6[np.ix_(PLANE, PLANE)])
+        assert _norm(c6, p, VOIGT_ALL) == np.linalg.norm(c6)
+        assert _norm(c6, p, (5, 4, 3, 2, 1, 0)) == np.linalg.norm(c6)
+    assert _norm(c6, it, PLANE) < _norm(c6, direct, VOIGT_ALL)
 
 
 @pytest.mark.parametrize("solver", ["direct", "iterative"])
