@@ -328,7 +328,7 @@ def _checked_block(params: RevParams, columns):
     apart; bench/log/tangent_fd_2026-12-24.md). Where they disagree the block test is
     the one that follows the REV's response: on the two states the whole-6×6 test let
     through, the refined plane block was 80–160 % off finite differences of the REV call
-    and the standard one 20–40 %; where only the whole 6×6 fails, it fails in the
+    and the standard one 20–42 %; where only the whole 6×6 fails, it fails in the
     out-of-plane columns a plane-strain caller never reads."""
     del params          # the same block whichever solver formed the tangent
     if columns is None or len(set(int(c) for c in columns)) == 6:
