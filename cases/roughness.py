@@ -73,7 +73,10 @@ RAW_COLUMNS = ("particles", "chi_star", "seed", "state", "relax_tol", "direction
                "sign", "dsxx", "dsyy", "dsxy", "dem_steps", "base_dem_steps")
 
 
-def _stress(committed, strain, params):
+def stress_at(committed, strain, params):
+    """The production stress (3,) of ``committed`` brought to plane-strain ``strain`` and
+    relaxed (``evaluate_rev`` without its tangent), and the DEM steps it took;
+    ``committed`` is not touched."""
     from coupling.voigt import strain_to_tensor, tensor_to_stress
     from rev.point import load_and_relax, pressure_of
     trial = committed.copy()
@@ -81,8 +84,15 @@ def _stress(committed, strain, params):
     return tensor_to_stress(out["stress"])[0], out["load_steps"] + out["relax_steps"]
 
 
-def loaded_state(assembly, params, target, increment, sigma3=SIGMA3):
-    """Commit a biaxial Gauss-point path (σyy = −σ3, εzz = 0) down to εxx = target."""
+def loaded_state(assembly, params, target, increment, sigma3=SIGMA3, observer=None,
+                 tol=1e-3, iterations=8):
+    """Commit a biaxial Gauss-point path (σyy = −σ3, εzz = 0) down to εxx = target.
+
+    Each increment: εxx −= ``increment``, εyy predicted from the last increment's ratio
+    and corrected by Newton on σyy (the trial's c_yy,yy) until |σyy + σ3| < ``tol`` σ3 or
+    ``iterations`` calls; the last call's trial is committed with the strain it answered.
+    ``observer(i, assembly, strain, stress, tangent, diag, calls, dem_steps)`` is called
+    after each commit (``calls`` REV calls, ``dem_steps`` their DEM steps, all of them)."""
     from coupling.rev_points import evaluate_rev
     n = int(round(abs(target) / increment))
     eyy, ratio = 0.0, -0.3
@@ -90,18 +100,22 @@ def loaded_state(assembly, params, target, increment, sigma3=SIGMA3):
     for i in range(1, n + 1):
         exx = -increment * i
         eyy_i = eyy + ratio * (-increment)
-        for _ in range(8):
+        steps = 0
+        for calls in range(1, iterations + 1):
             trial, s, c, status, diag = evaluate_rev(assembly, np.array([exx, eyy_i, 0.0]), params)
             if status != 0:
-                raise RuntimeError(f"path: REV failed at εxx = {exx}")
+                raise RuntimeError(f"path: REV failed at εxx = {exx} (status {status})")
+            steps += int(diag["dem_steps"])
             r = s[1] + sigma3
-            if abs(r) < 1e-3 * sigma3:
-                break
+            if abs(r) < tol * sigma3 or calls == iterations:
+                break  # the strain of the committed trial is the one it answered
             eyy_i -= r / c[1, 1]
         ratio = (eyy_i - eyy) / (-increment)
         eyy = eyy_i
         assembly = trial
         path.append((exx, eyy, *s, diag["mean_damage"], diag["broken_fraction"]))
+        if observer is not None:
+            observer(i, trial, np.array([exx, eyy, 0.0]), s, c, diag, calls, steps)
     return assembly, np.array([exx, eyy, 0.0]), path
 
 
@@ -121,7 +135,7 @@ def run_rev(particles, chi, seed, tols, deltas, loaded_strain, path_increment, s
     for state, (committed, eps) in states.items():
         for tol in tols:
             params = replace(base_params, relax_tol=tol)
-            s0, steps0 = _stress(committed, eps, params)
+            s0, steps0 = stress_at(committed, eps, params)
             row = dict(particles=particles, chi_star=chi, seed=seed, state=state, relax_tol=tol,
                        eps=eps.tolist(), sigma=s0.tolist(), base_dem_steps=steps0,
                        perturbation_step=params.perturbation)
@@ -140,7 +154,7 @@ def run_rev(particles, chi, seed, tols, deltas, loaded_strain, path_increment, s
                     for sign in (1, -1):
                         e = eps.copy()
                         e[k] += sign * delta
-                        s, steps = _stress(committed, e, params)
+                        s, steps = stress_at(committed, e, params)
                         ds = s - s0
                         raw.append(dict(particles=particles, chi_star=chi, seed=seed, state=state,
                                         relax_tol=tol, direction=name, delta=delta, sign=sign,

@@ -181,13 +181,14 @@ def _spread(values) -> bool:
     return bool(np.ptp(x) > 1e-12 * max(1.0, float(np.max(np.abs(x)))))
 
 
-def compare(rows: list[dict], reference_chi: float = 1.0) -> list[dict]:
+def compare(rows: list[dict], reference_chi: float = 1.0, measures=MEASURES) -> list[dict]:
     """χ* = ``reference_chi`` against each other χ*, per measure. Paired by pool seed (the
     seeds both have): for a cost, the paired t-test of log(cost_χ / cost_ref) (``ratio``
     = the geometric mean of the paired ratios, with its 95 % interval); for a level, of
     the difference (``difference`` with its interval). ``p_paired`` is the two-sided
     p-value of that test; ``p_welch`` that of Welch's unpaired t-test on the same scale
-    (every run of both). ``pairs`` = the number of seeds both have."""
+    (every run of both). ``pairs`` = the number of seeds both have. ``measures``: the
+    (name, kind) pairs compared (default :data:`MEASURES`, the FE² study's)."""
     from scipy import stats
     by = {}
     for r in rows:
@@ -197,7 +198,7 @@ def compare(rows: list[dict], reference_chi: float = 1.0) -> list[dict]:
     for chi in sorted(c for c in by if c != reference_chi):
         other = by[chi]
         seeds = sorted(set(ref) & set(other))
-        for m, kind in MEASURES:
+        for m, kind in measures:
             f = (lambda v: math.log(v) if v > 0 else math.nan) if kind == "cost" else float
             a = [f(ref[s][m]) for s in seeds]
             b = [f(other[s][m]) for s in seeds]
