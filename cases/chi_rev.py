@@ -85,6 +85,12 @@ another configuration stops the tool (move it away or choose another --out); an
 unfinished folder is walked again from the start. Every file is written atomically.
 ``--jobs N`` walks N REVs at once in forked processes (each single-threaded).
 
+Related: cases/rev_size.py (issue 15) walks the same path without the tangent
+(``columns = ()``, lateral tolerance 2.5e-4 σ3) and counts drops below a running median
+over 0.5–2 × the peak strain, with the threshold 5 × the median |residual| of that same
+window. Here the tangent is needed (path stiffness), and the threshold comes from the
+quiet part of the path, so the jumps themselves do not raise it; the two are not unified.
+
 ``--tiny`` (CI, well under a minute once the numba kernels are compiled): 40 spheres,
 χ* = 1 and 3, seeds 0 and 1, increments of 2.5e-4 to 1.8 %.
 """
