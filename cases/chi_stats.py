@@ -54,7 +54,7 @@ specimen, Pa.
 ``--tiny`` (CI, about a minute on 2 cores once the kernels are compiled): the 1×2 Q1
 specimen of ``cases/regression/`` (8 REVs of 40 spheres, two packings per pool; 1×1 has no
 free DOF between rough platens) at σ3 = 5 MPa, where the bonds of both χ* carry the peak,
-χ* = 1 and 3 at one δ0, pools 0 and 1, to 1.2 % (just past both peaks); ``--out`` is
+χ* = 1 and 3 at one δ0, pools 0 and 2, to 1.2 % (just past both peaks); ``--out`` is
 required.
 """
 from __future__ import annotations
@@ -66,6 +66,7 @@ from pathlib import Path
 
 from cases.chi.design import (BASE_CASE, DEFAULT_OUT, DELTA0, STUDY_CHI, STUDY_POOLS,
                               TINY_CHI, TINY_DELTA0, TINY_POOLS, StudyError, base_case,
+                              independence_note,
                               execute, plan)
 from cases.chi.outputs import write_outputs
 # imported from here by tests/cases/test_convergence_regression.py
@@ -87,8 +88,10 @@ def main(argv=None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--chi", type=float, nargs="+", help="χ* values (default: the study's "
                    "1 2 3 5 10; with --tiny 1 3)")
-    p.add_argument("--pools", type=int, nargs="+", help="pool seeds (default 0 1 2; "
-                   "with --tiny 0 1)")
+    p.add_argument("--pools", type=int, nargs="+", help="pool seeds (default 0 4 8; "
+                   "with --tiny 0 2). Pool s holds the packings of seeds s … s + "
+                   "realizations − 1: pools closer than that share packings and are not "
+                   "independent samples (the tool says so)")
     p.add_argument("--delta0", type=_delta0_arg, action="append", default=[],
                    metavar="CHI=VALUE", help="δ0 [m] for a χ* (overrides the calibrated one)")
     p.add_argument("--jobs", type=int, default=1, help="runs at a time (default 1)")
@@ -136,7 +139,10 @@ def main(argv=None) -> int:
         if not args.no_run:
             execute(runs, args.jobs, args.ranks)
             runs = plan(out, design, base)
-        result = write_outputs(out, runs, argv, args.partial)
+        note = independence_note(pools, int(base["material"].get("realizations", 1)))
+        if note:
+            print(f"chi_stats: note: {note}", file=sys.stderr)
+        result = write_outputs(out, runs, argv, args.partial, note)
     except StudyError as exc:
         print(f"chi_stats: error: {exc}", file=sys.stderr)
         return 2

@@ -22,7 +22,7 @@ DEFAULT_OUT = HERE / "chi_stats_results"
 
 #: the design: χ* values, pools (``[material] seed``)
 STUDY_CHI = (1.0, 2.0, 3.0, 5.0, 10.0)
-STUDY_POOLS = (0, 1, 2)
+STUDY_POOLS = (0, 4, 8)  # spaced by the base case's realizations (4): no shared packing
 #: δ0 [m] per χ* for equal FE² strength: χ* = 1 at the default δ0 = 2.5 µm is the
 #: reference (its peak, the mean over pools 0-2, is the target). The others are
 #: calibrated on FE² runs of this specimen (cases/README.md, "χ* with statistics"):
@@ -41,7 +41,7 @@ DELTA0 = {1.0: 2.5e-6, 2.0: 2.33e-6, 3.0: 1.78e-6, 5.0: 1.18e-6, 10.0: 0.65e-6}
 STRENGTH_RTOL = 0.03
 
 TINY_CHI = (1.0, 3.0)
-TINY_POOLS = (0, 1)
+TINY_POOLS = (0, 2)  # two packings per pool: no shared packing
 TINY_DELTA0 = {1.0: 2.5e-6, 3.0: 2.5e-6}
 
 
@@ -50,6 +50,37 @@ class StudyError(Exception):
 
 
 # --- the design -----------------------------------------------------------------------
+
+def shared_packings(pools, realizations: int) -> list[tuple[int, int, list[int]]]:
+    """The pairs of pools that share packings: pool ``s`` is the packings of seeds
+    ``s … s + realizations − 1`` (``rev.point``: realisation k uses seed + k), so two pools
+    closer than ``realizations`` share some, placed at other Gauss points. Returns
+    ``(a, b, shared seeds)`` for each such pair, ``a < b``."""
+    k = max(int(realizations), 1)
+    out = []
+    ordered = sorted(set(int(s) for s in pools))
+    for i, a in enumerate(ordered):
+        for b in ordered[i + 1:]:
+            common = sorted(set(range(a, a + k)) & set(range(b, b + k)))
+            if common:
+                out.append((a, b, common))
+    return out
+
+
+def independence_note(pools, realizations: int) -> str:
+    """One sentence naming the pools that share packings (their runs are not independent
+    samples, which the t-intervals over pools assume), or '' if none do."""
+    pairs = shared_packings(pools, realizations)
+    if not pairs:
+        return ""
+    shown = "; ".join(f"{a} and {b} share {', '.join(map(str, c))}" for a, b, c in pairs[:4])
+    more = f" (and {len(pairs) - 4} more pairs)" if len(pairs) > 4 else ""
+    return (f"pools that share packings (realizations = {realizations}: pool s holds seeds "
+            f"s…s+{realizations - 1}): {shown}{more}; their runs are not independent "
+            f"samples, so the intervals over pools are too narrow by an unknown factor. "
+            f"Pools spaced by {realizations} (e.g. "
+            f"{' '.join(str(realizations * i) for i in range(5))}) share none.")
+
 
 def run_name(chi: float, delta0: float, seed: int) -> str:
     return f"chi{chi:g}_d{delta0 * 1e6:g}um_s{seed}"

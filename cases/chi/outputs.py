@@ -187,10 +187,12 @@ def commands_text(out: Path, runs: list[dict], argv: list[str]) -> str:
             + "\n(the same bits on any number of ranks: prefix `mpiexec -n 2`).\n")
 
 
-def write_outputs(out: Path, runs: list[dict], argv: list[str], partial: bool = False) -> dict:
+def write_outputs(out: Path, runs: list[dict], argv: list[str], partial: bool = False,
+                  note: str = "") -> dict:
     """The tables, figures and commands of the finished runs (with ``partial``, also of
     the unfinished ones that have committed a step past their peak, as status
-    ``partial``: their figures are over the part they have run)."""
+    ``partial``: their figures are over the part they have run). ``note``: a caveat of
+    the design (:func:`cases.chi.design.independence_note`), written under the tables."""
     rows = []
     for r in runs:
         if r["state"] == "finished":
@@ -209,7 +211,7 @@ def write_outputs(out: Path, runs: list[dict], argv: list[str], partial: bool = 
     _write_csv(out / "runs.csv", rows, RUN_COLUMNS)
     _write_csv(out / "summary.csv", summary, SUMMARY_COLUMNS)
     _write_csv(out / "tests.csv", tests, TEST_COLUMNS)
-    text = report(rows, summary, tests)
+    text = report(rows, summary, tests) + (f"\n**Note:** {note}\n" if note else "")
     (out / "summary.md").write_text(text)
     figs = figures(rows, summary, out)
     (out / "commands.md").write_text(commands_text(out, runs, argv))

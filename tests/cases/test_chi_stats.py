@@ -146,10 +146,13 @@ def test_outputs_and_resume_skip_finished_runs(tmp_path, capsys, monkeypatch):
                         lambda *a, **k: launched.append(a) or pytest.fail("launched"))
     # every run finished: nothing is launched, the outputs are written
     code = chi_stats.main(["--chi", "1", "3", "--delta0", "3=2.5e-6", "--delta0",
-                           "1=2.5e-6", "--out", str(tmp_path)])
+                           "1=2.5e-6", "--pools", "0", "1", "2", "--out", str(tmp_path)])
     assert code == 0 and not launched
     err = capsys.readouterr()
     assert err.out.count("finished, not run again") == 6
+    # pools 0, 1, 2 share packings (realizations = 4): said on stderr and in summary.md
+    assert "chi_stats: note: pools that share packings" in err.err
+    assert "0 and 1 share 1, 2, 3" in (tmp_path / "summary.md").read_text()
     with open(tmp_path / "summary.csv") as fh:
         rows = list(csv.DictReader(fh))
     need = {"chi_star", "delta0", "pools", "peak_mean", "peak_ci", "converged_fraction",
@@ -173,7 +176,7 @@ def test_outputs_and_resume_skip_finished_runs(tmp_path, capsys, monkeypatch):
     # --no-run --partial summarises the killed run too, as partial; without it, not
     for flags, want in (([], 2), (["--partial"], 3)):
         code = chi_stats.main(["--chi", "3", "--delta0", "3=2.5e-6", "--no-run",
-                               "--out", str(tmp_path)] + flags)
+                               "--pools", "0", "1", "2", "--out", str(tmp_path)] + flags)
         with open(tmp_path / "runs.csv") as fh:
             rows = list(csv.DictReader(fh))
         assert code == 1 and len(rows) == want, (flags, rows)
@@ -185,7 +188,8 @@ def test_outputs_and_resume_skip_finished_runs(tmp_path, capsys, monkeypatch):
     text = (other / "case.toml").read_text().replace("friction = 0.5", "friction = 0.4")
     (other / "case.toml").write_text(text)
     before = (tmp_path / "summary.csv").read_bytes()
-    code = chi_stats.main(["--chi", "1", "--delta0", "1=2.5e-6", "--out", str(tmp_path)])
+    code = chi_stats.main(["--chi", "1", "--delta0", "1=2.5e-6", "--pools", "0", "1", "2",
+                           "--out", str(tmp_path)])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and err[0].startswith("chi_stats: error:")
     assert "[material] friction" in err[0]
@@ -217,3 +221,17 @@ def test_commands_show_paths_relative_to_their_checkout(tmp_path):
     assert outputs.shown_path(str(here)) == "cases/chi_stats_results"
     lone = tmp_path / "nowhere" / "out"
     assert outputs.shown_path(str(lone)) == str(lone)
+
+
+def test_pools_that_share_packings_are_named():
+    """Pool s holds the packings of seeds s…s+K−1: pools closer than K share some (not
+    independent samples); pools spaced by K share none."""
+    assert design.shared_packings([0, 1, 4], 4) == [(0, 1, [1, 2, 3]), (1, 4, [4])]
+    assert design.shared_packings([0, 4, 8, 12, 16], 4) == []
+    assert design.shared_packings([3, 0], 1) == []
+    note = design.independence_note([0, 1, 2], 4)
+    assert "0 and 1 share 1, 2, 3" in note and "0 4 8 12 16" in note
+    assert design.independence_note([0, 4, 8], 4) == ""
+    # the default design's pools are independent
+    k = int(design.base_case()["material"]["realizations"])
+    assert design.shared_packings(design.STUDY_POOLS, k) == []
