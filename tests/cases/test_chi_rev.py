@@ -153,7 +153,7 @@ def test_measures_windows_and_path_stiffness():
 
 @pytest.mark.parametrize("argv, name", [
     (["--chi", "0.5", "1"], "--chi"),
-    (["--chi", "1", "5"], "--delta0"),
+    (["--chi", "1", "7"], "--delta0"),   # χ* = 7 has no calibrated δ0
     (["--jobs", "0"], "--jobs"),
     (["--delta0", "5"], "--delta0"),
     (["--seeds", "-1"], "--seeds"),
