@@ -316,29 +316,23 @@ def _perturbation_tangent(committed, strain, sigma, params: RevParams, pressure:
     return c6, extra, RevStatus.OK
 
 
-def _checked_block(params: RevParams, columns):
+def _checked_block(columns):
     """The part of a condensed tangent that the refined sliding branch's check compares
     with the same part of the affine one: the principal block of the asked Voigt
     ``columns`` (the block a plane-strain caller uses; a principal block, so the bound of
     a relaxed stiffness by the affine one holds for it too), or all of it (None) where
-    all six are asked. The same block for both solvers (issue 35): the iterative one
-    fills the asked columns only, and the direct one, which fills all six, used to
-    check the whole 6×6 — so the two took different branches where the two tests
-    disagree (6 of 880 calls of bench.rev_call's paths, the plane tangents 18–90 %
-    apart; bench/log/tangent_fd_2026-12-24.md). Where they disagree the block test is
-    the one that follows the REV's response: on the two states the whole-6×6 test let
-    through, the refined plane block was 80–160 % off finite differences of the REV call
-    and the standard one 20–42 %; where only the whole 6×6 fails, it fails in the
-    out-of-plane columns a plane-strain caller never reads."""
-    del params          # the same block whichever solver formed the tangent
+    all six are asked. It depends on the columns only, so both tangent solvers take the
+    same branch; where a whole-6×6 test and this one disagree, this one follows the
+    REV's response (the refined plane block the 6×6 test let through was 80–160 % off
+    finite differences of the REV call: bench/log/tangent_fd_2026-12-24.md)."""
     if columns is None or len(set(int(c) for c in columns)) == 6:
         return None
     return columns
 
 
-def _norm(c6, params: RevParams, columns):
+def _norm(c6, columns):
     """The norm of :func:`_checked_block` of a condensed tangent."""
-    part = _checked_block(params, columns)
+    part = _checked_block(columns)
     if part is None:
         return np.linalg.norm(c6)
     cols = np.asarray(part, np.int64)
@@ -380,11 +374,11 @@ def _tangent(committed, trial, strain, sigma, params: RevParams, pressure: float
                 # 90 % off finite differences, issue 35.) The affine norm comes from the
                 # same geometry pass as the tangent.
                 c6, affine = tangents.condensed_tangent_and_affine_norm(
-                    trial, chosen, norm_columns=_checked_block(params, columns), **masks)
+                    trial, chosen, norm_columns=_checked_block(columns), **masks)
                 finite = np.all(np.isfinite(c6))
                 if finite and affine is None:
                     raise tangents.NoContactNetwork("no affine network to check against")
-                if not (finite and _norm(c6, params, columns) <= affine):
+                if not (finite and _norm(c6, columns) <= affine):
                     standard = tangents.TangentOptions(coulomb_coupling=False, **solve)
                     c6 = tangents.condensed_tangent(trial, standard, **masks)
     except (tangents.NoContactNetwork, np.linalg.LinAlgError):

@@ -425,12 +425,11 @@ def test_the_refined_branch_check_compares_the_asked_block_for_both_solvers(bond
     another branch than the iterative one where the two tests disagree)."""
     from rev.point import VOIGT_ALL, _norm
     c6 = np.arange(36.0).reshape(6, 6)
-    direct, it = RevParams(), RevParams(tangent_solver="iterative")
-    for p in (direct, it):
-        assert _norm(c6, p, PLANE) == np.linalg.norm(c6[np.ix_(PLANE, PLANE)])
-        assert _norm(c6, p, VOIGT_ALL) == np.linalg.norm(c6)
-        assert _norm(c6, p, (5, 4, 3, 2, 1, 0)) == np.linalg.norm(c6)
-    assert _norm(c6, it, PLANE) < _norm(c6, direct, VOIGT_ALL)
+    # the block depends on the asked columns only (no solver argument to depend on)
+    assert _norm(c6, PLANE) == np.linalg.norm(c6[np.ix_(PLANE, PLANE)])
+    assert _norm(c6, VOIGT_ALL) == np.linalg.norm(c6)
+    assert _norm(c6, (5, 4, 3, 2, 1, 0)) == np.linalg.norm(c6)
+    assert _norm(c6, PLANE) < _norm(c6, VOIGT_ALL)
 
 
 @pytest.mark.parametrize("solver", ["direct", "iterative"])
