@@ -103,7 +103,7 @@ import sys
 import time
 from pathlib import Path
 
-from cases.chi.design import DELTA0
+from cases.chi.design import DELTA0, StudyError, delta0_arg, resolve_delta0
 
 CHI = (1.0, 2.0, 3.0, 5.0, 10.0)
 PARTICLES = (100, 300, 1000)
@@ -111,22 +111,10 @@ SEEDS = (0, 1, 2, 3, 4)
 TINY = dict(particles=(40,), chi=(1.0, 3.0), seeds=(0, 1), increment=2.5e-4, strain=0.018)
 
 
-class StudyError(Exception):
-    """A problem the user can fix (one ``chi_rev: error:`` line, exit 2)."""
-
-
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
         print(f"chi_rev: error: {message}", file=sys.stderr)
         sys.exit(2)
-
-
-def _delta0_arg(text: str) -> tuple[float, float]:
-    try:
-        chi, value = text.split("=")
-        return float(chi), float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--delta0 {text!r}: expected CHI=VALUE, e.g. 5=1.2e-6")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -139,7 +127,7 @@ def parser() -> argparse.ArgumentParser:
                    "--tiny 1 3)")
     p.add_argument("--seeds", type=int, nargs="+", help="packing seeds (default 0 1 2 3 4; "
                    "--tiny 0 1)")
-    p.add_argument("--delta0", type=_delta0_arg, action="append", default=[],
+    p.add_argument("--delta0", type=delta0_arg, action="append", default=[],
                    metavar="CHI=VALUE", help="δ0 [m] for a χ* (overrides the calibrated one)")
     p.add_argument("--jobs", type=int, default=1, help="REVs walked at once (default 1)")
     p.add_argument("--increment", type=float, help="axial strain increment (default 1e-4)")
@@ -182,15 +170,7 @@ def resolve(args) -> dict:
         raise StudyError(f"--jump-k {jump_k!r}: must be a finite number ≥ 0")
     if not (math.isfinite(jump_min) and jump_min >= 0):
         raise StudyError(f"--jump-min {jump_min!r}: must be a finite number ≥ 0")
-    delta0 = dict(DELTA0)
-    for chi, value in args.delta0:
-        if not 0 < value < 1e-3:
-            raise StudyError(f"--delta0 {chi:g}={value!r}: δ0 must be in (0, 1e-3) m")
-        delta0[chi] = value
-    missing = [c for c in chis if c not in delta0]
-    if missing:
-        raise StudyError(f"χ* = {', '.join(f'{c:g}' for c in missing)}: no calibrated δ0 "
-                         f"(give one with --delta0 CHI=VALUE)")
+    delta0 = resolve_delta0(DELTA0, args.delta0, chis)
     if 1.0 not in chis:
         raise StudyError(f"--chi {[f'{c:g}' for c in chis]}: must include 1 (the reference "
                          f"of the tests)")

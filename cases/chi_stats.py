@@ -66,20 +66,12 @@ from pathlib import Path
 
 from cases.chi.design import (BASE_CASE, DEFAULT_OUT, DELTA0, STUDY_CHI, STUDY_POOLS,
                               TINY_CHI, TINY_DELTA0, TINY_POOLS, StudyError, base_case,
-                              independence_note,
-                              execute, plan)
+                              delta0_arg, execute, independence_note, plan,
+                              resolve_delta0)
 from cases.chi.outputs import write_outputs
 # imported from here by tests/cases/test_convergence_regression.py
 from cases.chi.design import comparable, run_case  # noqa: F401
 from cases.chi.stats import read_rows, run_measures  # noqa: F401
-
-
-def _delta0_arg(text: str) -> tuple[float, float]:
-    try:
-        chi, value = text.split("=")
-        return float(chi), float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--delta0 {text!r}: expected CHI=VALUE, e.g. 5=1.2e-6")
 
 
 def main(argv=None) -> int:
@@ -92,7 +84,7 @@ def main(argv=None) -> int:
                    "with --tiny 0 2). Pool s holds the packings of seeds s … s + "
                    "realizations − 1: pools closer than that share packings and are not "
                    "independent samples (the tool says so)")
-    p.add_argument("--delta0", type=_delta0_arg, action="append", default=[],
+    p.add_argument("--delta0", type=delta0_arg, action="append", default=[],
                    metavar="CHI=VALUE", help="δ0 [m] for a χ* (overrides the calibrated one)")
     p.add_argument("--jobs", type=int, default=1, help="runs at a time (default 1)")
     p.add_argument("--ranks", type=int, default=1, help="MPI ranks per run (default 1)")
@@ -123,15 +115,8 @@ def main(argv=None) -> int:
         if not args.base.is_file():
             raise StudyError(f"--base {args.base}: no such case file")
         own_base = args.base.resolve() != BASE_CASE.resolve()
-        delta0 = {} if own_base else dict(TINY_DELTA0 if args.tiny else DELTA0)
-        for chi, value in args.delta0:
-            if not 0 < value < 1e-3:
-                raise StudyError(f"--delta0 {chi:g}={value!r}: δ0 must be in (0, 1e-3) m")
-            delta0[chi] = value
-        missing = [c for c in chis if c not in delta0]
-        if missing:
-            raise StudyError(f"χ* = {', '.join(f'{c:g}' for c in missing)}: no calibrated "
-                             f"δ0 (give one with --delta0 CHI=VALUE)")
+        delta0 = resolve_delta0({} if own_base else (TINY_DELTA0 if args.tiny else DELTA0),
+                                args.delta0, chis)
         design = [(c, delta0[c], s) for c in chis for s in pools]
         base = base_case(args.tiny, args.base)
         out.mkdir(parents=True, exist_ok=True)

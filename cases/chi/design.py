@@ -4,6 +4,7 @@ new, finished or to resume, and the launching of the unfinished runs (``fe2dem r
 ``--resume``, ``mpiexec``)."""
 from __future__ import annotations
 
+import argparse
 import copy
 import json
 import os
@@ -46,7 +47,32 @@ TINY_DELTA0 = {1.0: 2.5e-6, 3.0: 2.5e-6}
 
 
 class StudyError(Exception):
-    """A problem the user can fix (printed as one ``chi_stats: error:`` line)."""
+    """A problem the user can fix (printed as one ``<tool>: error:`` line by the tool that
+    caught it: cases.chi_stats, cases.chi_rev)."""
+
+
+def delta0_arg(text: str) -> tuple[float, float]:
+    """``--delta0 CHI=VALUE`` as (χ*, δ0 [m]) (an argparse type)."""
+    try:
+        chi, value = text.split("=")
+        return float(chi), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--delta0 {text!r}: expected CHI=VALUE, e.g. 5=1.2e-6")
+
+
+def resolve_delta0(known: dict, overrides, chis) -> dict:
+    """δ0 [m] per χ*: ``known`` with the ``--delta0`` pairs of ``overrides`` put in (each
+    in (0, 1e-3) m); StudyError if a χ* of ``chis`` has none."""
+    delta0 = dict(known)
+    for chi, value in overrides:
+        if not 0 < value < 1e-3:
+            raise StudyError(f"--delta0 {chi:g}={value!r}: δ0 must be in (0, 1e-3) m")
+        delta0[chi] = value
+    missing = [c for c in chis if c not in delta0]
+    if missing:
+        raise StudyError(f"χ* = {', '.join(f'{c:g}' for c in missing)}: no calibrated "
+                         f"δ0 (give one with --delta0 CHI=VALUE)")
+    return delta0
 
 
 # --- the design -----------------------------------------------------------------------

@@ -169,16 +169,24 @@ def shown_path(arg: str) -> str:
     return arg
 
 
-def commands_text(out: Path, runs: list[dict], argv: list[str]) -> str:
-    """commands.md: every invocation that wrote into ``out`` (kept from the file as it
-    was, this one added), and one command per run."""
+def invocation_lines(out: Path, module: str, argv: list[str]) -> list[str]:
+    """The ``python -m <module> ...`` lines of ``out/commands.md`` (every invocation that
+    wrote into ``out``, in order), with this one (``argv``, paths shown by
+    :func:`shown_path`) added unless it is there already."""
     shown = [shown_path(a) if os.sep in a else a for a in argv]
-    line = "    python -m cases.chi_stats " + " ".join(shown)
+    prefix = f"    python -m {module}"
+    line = f"{prefix} " + " ".join(shown)
     old = []
     if (out / "commands.md").is_file():
         old = [x for x in (out / "commands.md").read_text().splitlines()
-               if x.startswith("    python -m cases.chi_stats")]
-    lines = old + ([line] if line not in old else [])
+               if x.startswith(prefix)]
+    return old + ([line] if line not in old else [])
+
+
+def commands_text(out: Path, runs: list[dict], argv: list[str]) -> str:
+    """commands.md: every invocation that wrote into ``out`` (kept from the file as it
+    was, this one added), and one command per run."""
+    lines = invocation_lines(out, "cases.chi_stats", argv)
     return ("# The commands of this output\n\nInvocations that wrote into this folder, in "
             "order (from the repository root; each run's first launch is in "
             "`logs/<run>.log`):\n\n" + "\n".join(lines) + "\n\n"

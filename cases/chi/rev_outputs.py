@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cases.chi.outputs import shown_path
+from cases.chi.outputs import invocation_lines
 from cases.chi.rev_measures import LABELS, MEASURES, ROW_COLUMNS
 from cases.chi.rev_walk import atomic_write, csv_text, read_csv
 from cases.chi.stats import TEST_COLUMNS, compare, t_interval
@@ -209,13 +209,7 @@ def sizes_figure(jumps, rows, out: Path) -> None:
 def commands_text(out: Path, argv: list[str]) -> str:
     """commands.md: every invocation that wrote into ``out`` (those already in the file
     kept, this one added)."""
-    shown = [shown_path(a) if "/" in a else a for a in argv]
-    line = "    python -m cases.chi_rev " + " ".join(shown)
-    old = []
-    if (out / "commands.md").is_file():
-        old = [x for x in (out / "commands.md").read_text().splitlines()
-               if x.startswith("    python -m cases.chi_rev")]
-    lines = old + ([line] if line not in old else [])
+    lines = invocation_lines(out, "cases.chi_rev", argv)
     return ("# The commands of this output\n\nInvocations that wrote into this folder, in "
             "order (from the repository root; `revs/<REV>/rev.json` holds each REV's every "
             "parameter):\n\n" + "\n".join(lines) + "\n")
