@@ -27,7 +27,8 @@ whose estimated size exceeds the available memory::
     [newton]    atol [N/m], rtol, stol, stol_rtol, max_iterations, stagnation_iterations,
                 line_search, tangent_every (1 full Newton, K > 1 modified, 0 once per solve),
                 anderson (m > 0: Anderson acceleration of the corrections, depth m; 0 off),
-                stress_tol [Pa], rate_window, rate_stop, divergence_factor, secant (none|increment|iterate)
+                stress_tol [Pa], rate_window, rate_stop, divergence_factor, secant (none|increment|iterate),
+                relaxation (ω in (0, 1]: corrections after the first scaled by ω; 1 off)
     [output]    xdmf (bool), figures (bool)
     [regularization]  optional, absent = off: kind ("second_gradient"), modulus D [N],
                 penalty α [Pa] (default λ + 2μ of the material's young_modulus and

@@ -86,6 +86,13 @@ costs no material evaluation (a small least-squares problem on the free DOFs); a
 correction that is not finite or is over ANDERSON_GROWTH times the plain one falls back
 to the plain one. ``anderson = 0`` (the default) leaves every bit of the plain path.
 
+Under-relaxation (``relaxation = ω`` in (0, 1)): every correction after the one that
+imposes the prescribed displacements is scaled by ω (after Anderson mixing, where it is
+on) — the correction of a tangent uniformly stiffer by 1/ω on the free DOFs. For a
+residual with jumps (a REV's avalanches) a full correction can cycle between branches;
+a shorter one is a contraction where the full one is not. ``relaxation = 1`` (the
+default) leaves every bit of the plain path.
+
 Singular tangent (e.g. every REV of a region broken, a zero-stiffness law): SuperLU's
 "exactly singular" error, a non-finite solution, or a solution whose linear residual
 ``‖A·x − b‖ > LINEAR_RESIDUAL_TOL · ‖b‖`` (a numerically singular matrix: the factors
@@ -196,6 +203,9 @@ class NewtonOptions:
     # (DIVERGED_DTOL); 0 = off
     divergence_factor: float = option(0.0, low=0.0, high=1e12, unit="(0 = off, else > 1)")
     secant: str = "none"  # per-point rank-1 secant correction of the tangent (module doc)
+    # ω: every correction after the one imposing u_D is scaled by ω (under-relaxed Newton,
+    # module doc); 1 = the full correction
+    relaxation: float = option(1.0, low=0.0, high=1.0, low_open=True, unit="(1 = off)")
     line_search_max_halvings: int = option(6, low=1, high=64, case=False)
 
     def __post_init__(self):
@@ -408,6 +418,8 @@ class _Solve:
         if self.anderson is not None and imposed:  # not the correction imposing u_D
             free = self.problem.free_dofs
             du[free] = self.anderson.correction(state.u[free], du[free])
+        if self.options.relaxation != 1.0 and imposed:
+            du *= self.options.relaxation  # u_D imposed: du is zero on the Dirichlet DOFs
         return du, formed, time.perf_counter() - t0
 
     def finish(self, reason, k):
