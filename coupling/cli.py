@@ -31,7 +31,30 @@ _NEGATIVE = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.I
 class Parser(argparse.ArgumentParser):
     """argparse with the CLI's one-line errors: ``fe2dem: error: ...`` and exit code 2
     (the usage is in ``--help``). A negative number given as a separate word to an option
-    gets the hint to write ``--flag=-1e-6``."""
+    gets the hint to write ``--flag=-1e-6``. It keeps its option strings and its
+    sub-command parsers (``options``, ``commands``) for :func:`_add_debug`, so nothing
+    reads argparse's private lists."""
+
+    def __init__(self, *args, **kwargs):
+        self.options: set = set()
+        self.commands: list = []  # the parsers of its sub-commands, as they are added
+        super().__init__(*args, **kwargs)
+
+    def add_argument(self, *args, **kwargs):
+        action = super().add_argument(*args, **kwargs)
+        self.options.update(action.option_strings)
+        return action
+
+    def add_subparsers(self, **kwargs):
+        group = super().add_subparsers(**kwargs)
+        add, commands = group.add_parser, self.commands
+
+        def add_parser(name, **kw):
+            q = add(name, **kw)
+            commands.append(q)
+            return q
+        group.add_parser = add_parser
+        return group
 
     def error(self, message):
         argv = getattr(self, "_argv", None) or sys.argv[1:]
@@ -78,15 +101,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _add_debug(p) -> None:
-    if any("--debug" in a.option_strings for a in p._actions):
+def _add_debug(p: Parser) -> None:
+    if "--debug" in p.options:
         return
     p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                    help="show the Python traceback of an error")
-    for action in p._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            for q in action.choices.values():
-                _add_debug(q)
+    for q in p.commands:
+        _add_debug(q)
 
 
 #: the rank of this process, as MPI launchers announce it (MPICH's Hydra, Open MPI, PMIx)

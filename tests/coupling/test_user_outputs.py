@@ -310,3 +310,30 @@ def test_a_rev_run_compiles_its_kernels_first_and_says_so(tmp_path, monkeypatch,
     assert out[0].startswith("preparing 8 REVs") and len(out) == 3
     assert out[1] == f"{jit.COMPILING} ..."
     assert out[2].startswith("compiled the DEM kernels in ") and "(1 kernel, cached in " in out[2]
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "{missing}", "--out", "{out}"],
+    ["rev", "biaxial", "--a-min", "4e-4", "--a-max", "3e-4", "--out", "{out}"],
+])
+def test_debug_after_any_sub_command_adds_the_traceback_to_the_one_line_error(
+        tmp_path, capsys, argv):
+    from coupling.cli import main
+    argv = [a.format(missing=tmp_path / "no.toml", out=tmp_path / "o") for a in argv]
+    for place in ("after", "before"):
+        args = argv + ["--debug"] if place == "after" else ["--debug"] + argv
+        plain = _exit_code(main, argv)
+        plain_err = capsys.readouterr().err
+        debug = _exit_code(main, args)
+        debug_err = capsys.readouterr().err
+        assert plain != 0 and debug == plain, (plain, debug)
+        assert plain_err.count("\n") == 1 and "Traceback" not in plain_err
+        # the same one line, then the traceback
+        assert "Traceback" in debug_err and plain_err.strip() in debug_err, debug_err
+
+
+def _exit_code(main, argv):
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return exc.code
