@@ -90,7 +90,9 @@ Under-relaxation (``relaxation = ω`` in (0, 1)): every correction after the one
 imposes the prescribed displacements is scaled by ω (after Anderson mixing, where it is
 on) — the correction of a tangent uniformly stiffer by 1/ω on the free DOFs. For a
 residual with jumps (a REV's avalanches) a full correction can cycle between branches;
-a shorter one is a contraction where the full one is not. ``relaxation = 1`` (the
+a shorter one is a contraction where the full one is not. Measured on the default case's
+five pools (``bench/log/relaxation_2026-12-24.md``): ω = 0.7 costs ×1.55 [0.79, 3.07] the
+REV evaluations of ω = 1, every step converged either way. ``relaxation = 1`` (the
 default) leaves every bit of the plain path.
 
 Singular tangent (e.g. every REV of a region broken, a zero-stiffness law): SuperLU's
