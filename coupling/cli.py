@@ -31,30 +31,14 @@ _NEGATIVE = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.I
 class Parser(argparse.ArgumentParser):
     """argparse with the CLI's one-line errors: ``fe2dem: error: ...`` and exit code 2
     (the usage is in ``--help``). A negative number given as a separate word to an option
-    gets the hint to write ``--flag=-1e-6``. It keeps its option strings and its
-    sub-command parsers (``options``, ``commands``) for :func:`_add_debug`, so nothing
-    reads argparse's private lists."""
+    gets the hint to write ``--flag=-1e-6``. Every parser of the CLI has ``--debug`` (a
+    sub-command's too, so it works before or after the sub-command's name; its default
+    does not overwrite the top-level's), ``debug_help`` its help line."""
 
-    def __init__(self, *args, **kwargs):
-        self.options: set = set()
-        self.commands: list = []  # the parsers of its sub-commands, as they are added
+    def __init__(self, *args, debug_help="show the Python traceback of an error", **kwargs):
         super().__init__(*args, **kwargs)
-
-    def add_argument(self, *args, **kwargs):
-        action = super().add_argument(*args, **kwargs)
-        self.options.update(action.option_strings)
-        return action
-
-    def add_subparsers(self, **kwargs):
-        group = super().add_subparsers(**kwargs)
-        add, commands = group.add_parser, self.commands
-
-        def add_parser(name, **kw):
-            q = add(name, **kw)
-            commands.append(q)
-            return q
-        group.add_parser = add_parser
-        return group
+        self.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                          help=debug_help)
 
     def error(self, message):
         argv = getattr(self, "_argv", None) or sys.argv[1:]
@@ -78,9 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = Parser(
         prog="fe2dem",
         description="FE² multiscale solver for bonded granular materials (FEM × periodic DEM).",
+        debug_help="show the Python traceback of an error (after its one-line message)",
     )
-    parser.add_argument("--debug", action="store_true",
-                        help="show the Python traceback of an error (after its one-line message)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
 
@@ -96,18 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     from coupling import warmup
 
     warmup.add_parser(sub)
-    for p in sub.choices.values():  # --debug after the sub-command too
-        _add_debug(p)
     return parser
-
-
-def _add_debug(p: Parser) -> None:
-    if "--debug" in p.options:
-        return
-    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
-                   help="show the Python traceback of an error")
-    for q in p.commands:
-        _add_debug(q)
 
 
 #: the rank of this process, as MPI launchers announce it (MPICH's Hydra, Open MPI, PMIx)
