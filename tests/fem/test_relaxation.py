@@ -25,27 +25,26 @@ class Offset:
         self.n_points = inner.n_points
         rng = np.random.default_rng(3)
         self.offset = rng.normal(0.0, 1e5, (inner.n_points, 3))
-        self.calls = 0
 
     def evaluate(self, strain):
         stress, c, status, diag = self.inner.evaluate(strain)
-        self.calls += 1
         return stress + self.offset, 2.0 * c, status, diag
 
 
-def solve(omega):
+def solve(omega=None):
+    """Newton on the specimen, with ``relaxation = omega`` (None: the option not given)."""
     problem = biaxial_problem(biaxial_mesh(0.05, 0.1, 2, 4), "Q1", S3, "rough")
     material = Offset(LinearElastic(ElasticParams(1e9, 0.25), problem.n_points,
                                     initial_stress=[-S3, -S3, 0.0]))
     u0 = np.zeros(problem.assembler.n_dofs)
     result = newton_solve(problem, material, u0, -1e-3,
                           NewtonOptions(rtol=1e-10, atol=0.0, max_iterations=200,
-                                        relaxation=omega))
+                                        **({} if omega is None else {"relaxation": omega})))
     return result, problem
 
 
 @pytest.mark.parametrize("omega", [0.3, 0.7, 1.0])
-def test_each_relaxed_correction_leaves_one_minus_omega_of_the_residual(omega):
+def test_each_relaxed_correction_leaves_one_minus_half_omega_of_the_residual(omega):
     result, _ = solve(omega)
     assert result.reason == Reason.CONVERGED_RTOL
     r = np.array([row["residual_norm"] for row in result.history])
@@ -69,17 +68,9 @@ def test_the_relaxed_solution_is_the_full_one():
 
 def test_relaxation_one_leaves_the_plain_path_bitwise():
     a, _ = solve(1.0)
-    b = newton_solve(*_plain())
+    b, _ = solve()
     np.testing.assert_array_equal(a.state.u, b.state.u)
     assert [r["residual_norm"] for r in a.history] == [r["residual_norm"] for r in b.history]
-
-
-def _plain():
-    problem = biaxial_problem(biaxial_mesh(0.05, 0.1, 2, 4), "Q1", S3, "rough")
-    material = Offset(LinearElastic(ElasticParams(1e9, 0.25), problem.n_points,
-                                    initial_stress=[-S3, -S3, 0.0]))
-    return (problem, material, np.zeros(problem.assembler.n_dofs), -1e-3,
-            NewtonOptions(rtol=1e-10, atol=0.0, max_iterations=200))
 
 
 @pytest.mark.parametrize("bad", [0.0, -0.5, 1.5, float("nan")])
