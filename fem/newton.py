@@ -86,9 +86,11 @@ costs no material evaluation (a small least-squares problem on the free DOFs); a
 correction that is not finite or is over ANDERSON_GROWTH times the plain one falls back
 to the plain one. ``anderson = 0`` (the default) leaves every bit of the plain path.
 
-Under-relaxation (``relaxation = ω`` in (0, 1)): every correction after the one that
+Relaxation (``relaxation = ω`` in (0, 2)): every correction after the one that
 imposes the prescribed displacements is scaled by ω (after Anderson mixing, where it is
-on) — the correction of a tangent uniformly stiffer by 1/ω on the free DOFs. For a
+on) — the correction of a tangent uniformly stiffer (ω < 1) or softer (ω > 1) by 1/ω on
+the free DOFs; for a linear problem with its exact tangent each correction leaves 1 − ω
+of the residual, a contraction for every ω in (0, 2). For a
 residual with jumps (a REV's avalanches) a full correction can cycle between branches;
 a shorter one is a contraction where the full one is not. Measured on the default case's
 five pools (``bench/log/relaxation_2026-12-24.md``): ω = 0.7 costs ×1.55 [0.79, 3.07] the
@@ -207,7 +209,8 @@ class NewtonOptions:
     secant: str = "none"  # per-point rank-1 secant correction of the tangent (module doc)
     # ω: every correction after the one imposing u_D is scaled by ω (under-relaxed Newton,
     # module doc); 1 = the full correction
-    relaxation: float = option(1.0, low=0.0, high=1.0, low_open=True, unit="(1 = off)")
+    relaxation: float = option(1.0, low=0.0, high=2.0, low_open=True, high_open=True,
+                               unit="(1 = off)")
     line_search_max_halvings: int = option(6, low=1, high=64, case=False)
 
     def __post_init__(self):

@@ -43,7 +43,7 @@ def solve(omega=None):
     return result, problem
 
 
-@pytest.mark.parametrize("omega", [0.3, 0.7, 1.0])
+@pytest.mark.parametrize("omega", [0.3, 0.7, 1.0, 1.5])
 def test_each_relaxed_correction_leaves_one_minus_half_omega_of_the_residual(omega):
     result, _ = solve(omega)
     assert result.reason == Reason.CONVERGED_RTOL
@@ -73,7 +73,7 @@ def test_relaxation_one_leaves_the_plain_path_bitwise():
     assert [r["residual_norm"] for r in a.history] == [r["residual_norm"] for r in b.history]
 
 
-@pytest.mark.parametrize("bad", [0.0, -0.5, 1.5, float("nan")])
+@pytest.mark.parametrize("bad", [0.0, -0.5, 2.0, 2.5, float("nan")])
 def test_relaxation_outside_its_range_is_refused_by_name(bad):
-    with pytest.raises(ValueError, match=r"relaxation = .* out of range: valid is \(0, 1\]"):
+    with pytest.raises(ValueError, match=r"relaxation = .* out of range: valid is \(0, 2\)"):
         NewtonOptions(relaxation=bad)
