@@ -322,6 +322,8 @@ def _run_case(case: dict, out, force: bool = False, progress=None, *,
             checkpointer.restore_signals()
         for c in closers:
             c.close()
+        # REV calls of this process's run (since its start or resume), before the farm goes
+        rev_calls = getattr(material, "rev_calls", None) if failure is None else None
         close = getattr(material, "close", None)
         if close is not None:  # an MPI farm releases its worker ranks here
             released = close()  # False: a worker did not answer (MPI_Abort ends it)
@@ -348,6 +350,7 @@ def _run_case(case: dict, out, force: bool = False, progress=None, *,
                "wall_time": time.perf_counter() - t0,
                "strategy": case["steps"]["strategy"],
                "failed_step_evaluations": result.failed_step_evaluations,
+               **({"rev_calls": int(rev_calls)} if rev_calls is not None else {}),
                **step_summary(result.steps)}
     atomic_write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return result

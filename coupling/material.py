@@ -26,7 +26,7 @@ def _joined(parts: list) -> tuple:
     out = []
     for field in zip(*parts):
         if isinstance(field[0], dict):
-            out.append({k: np.concatenate([f[k] for f in field]) for k in DIAGNOSTICS})
+            out.append({k: np.concatenate([f[k] for f in field]) for k in field[0]})
         else:
             out.append(np.concatenate(field))
     return tuple(out)
@@ -76,6 +76,12 @@ class RevPoints:
         self.last_diagnostics = diag
         _report_failures(status)
         return tangent, status, diag
+
+    @property
+    def rev_calls(self) -> int:
+        """REV calls made so far (all Gauss points, all ranks; trial strains the elastic
+        shortcut or the committed response answered are not calls): a cost counter."""
+        return int(sum(self.farm.call("rev_calls")))
 
     @property
     def tangents_formed(self) -> int:

@@ -23,6 +23,39 @@ The committed response is the answer to the committed strain: evaluating that st
 time from its committed state would not give the committed stress back (an avalanche may
 be under way), and the residual of a converged step must stay what it was.
 
+The elastic shortcut (``[material] shortcut``; "none", the default, changes no bit and
+costs nothing). Most of a localising specimen unloads once its band forms, and an REV that
+unloads elastically answers what its committed tangent predicts. With "measure" every
+trial strain is still an REV call (the same calls, the same bits as "none"), and each
+call's *misfit* — ``‖σ − (σ_A + C_A (ε − ε_A))‖`` [Pa] over the three plane components,
+against the linear prediction of the REV state it started from (its *anchor* A: strain,
+stress and tangent of the last REV call committed at this point) — is reported
+(diagnostic ``shortcut_misfit``; NaN where there is no anchor or the call failed). A call
+is *quiet* (diagnostic ``shortcut_quiet``) when its status is OK, it broke no bond and
+damaged none (``broken_fraction`` and ``mean_damage`` at most the anchor's), it ends with
+no contact sliding (``n_sliding`` = 0: the condensed tangent of a state with sliding
+contacts is the loading one, softer than the sticking response of an unloading), and its
+misfit is ≤ ``shortcut_tolerance``.
+Committing a quiet call verifies the point elastic over a ball centred on the new anchor,
+of radius ``ρ`` = ``shortcut_reach`` × the call's strain increment ‖ε − ε_A‖ (Frobenius
+norm of the tensor; reach 2 by default: a monotone unloading in equal steps is answered
+for one or two steps after each verifying call); any other committed call sets ρ = 0.
+
+With "unloading" a trial strain is answered by the shortcut — stress ``σ_A + C_A (ε −
+ε_A)``, tangent ``C_A``, no REV call (diagnostic ``shortcut`` 1, DEM steps and seconds 0)
+— when the point is verified (ρ > 0), the trial strain lies in the ball (‖ε − ε_A‖ ≤ ρ),
+it unloads the point (the predicted in-plane shear stress ``sqrt(((σxx − σyy)/2)² +
+σxy²)`` does not exceed the anchor's: a strain that loads it may break bonds), fewer than
+``shortcut_max_skip`` consecutive steps have been committed on the shortcut, and no REV
+call has answered the point since the last commit. So a point switches from the shortcut
+to REV calls at most once per step and never back: Newton sees one response function per
+point, not a switch it could cycle across. A commit on the shortcut keeps the REV state of
+the anchor (its next call starts from there; the strain it is asked for is total). The
+next REV call at the point, on leaving the ball or on the schedule, measures the
+shortcut's error there: its misfit is the reported bound of the stress error the
+committed shortcut states carried. Checkpoints hold the anchor, ρ and the count, so a
+resumed run decides as the uninterrupted one.
+
 REVs per Gauss point: ``realizations = K`` prepared packings with seeds ``seed + k``;
 Gauss point g gets realisation ``g mod K`` (``assignment = "cyclic"``, the default; on a
 structured mesh that repeats along rows, a columnar pattern) or one drawn at random from
@@ -33,6 +66,7 @@ cloned everywhere.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,14 +77,19 @@ from rev.status import RevStatus
 
 from .voigt import PLANE_ROWS, strain_to_tensor, tangent6_to_plane, tensor_to_stress
 
-__all__ = ["BLOCK_COMMANDS", "DIAGNOSTICS", "TANGENTS", "PointState", "Response", "RevCells",
+__all__ = ["BLOCK_COMMANDS", "DIAGNOSTICS", "SHORTCUT_DIAGNOSTICS", "TANGENTS", "PointState", "Response", "RevCells",
            "RevError", "RevParams", "Stage", "evaluate_rev", "prepare_realization",
            "realization_of"]
+
+#: the diagnostics the elastic shortcut adds (shortcut != "none"; module docstring):
+#: ``shortcut`` 1 where the answer is the shortcut's; of the point's last REV call,
+#: ``shortcut_quiet`` 1 where it verified the point elastic and ``shortcut_misfit`` [Pa]
+SHORTCUT_DIAGNOSTICS = ("shortcut", "shortcut_quiet", "shortcut_misfit")
 
 #: what a block of REVs answers (:class:`RevCells`' methods and its cost counter): the
 #: commands a farm passes on to each block
 BLOCK_COMMANDS = ("evaluate", "form_tangent", "commit", "initial_stress", "initial_tangent",
-                  "state_dict", "load_state_dict", "tangents_formed")
+                  "state_dict", "load_state_dict", "tangents_formed", "rev_calls")
 
 
 @dataclass
@@ -74,6 +113,11 @@ class Stage:
     assembly: object  # the rev.Assembly
     pressure: float  # its mean pressure [Pa] (sets the loading rate of the next call)
     response: Response | None  # the call that made it; None: prepared or restored without
+    # how the trial stage was made: "call" (an REV call), "cached" (the committed response
+    # again, no call) or "shortcut" (the linear prediction of the anchor, no call)
+    made_by: str = "call"
+    misfit: float = math.nan  # of an REV call against its anchor's prediction [Pa]
+    quiet: bool = False  # an REV call that verifies the point elastic (module docstring)
 
 
 @dataclass
@@ -88,9 +132,49 @@ class PointState:
     # (RevCells.initial_stress)
     measured_stress: np.ndarray
     trial: Stage | None = None
+    # the elastic shortcut (module docstring; unused with shortcut = "none"): the response
+    # of the last REV call committed here, the verified radius [-] and the consecutive
+    # steps committed on the shortcut since
+    anchor: Response | None = None
+    radius: float = 0.0
+    skipped: int = 0
+    called: bool = False  # an REV call answered a trial strain since the last commit
 
-    def commit(self) -> None:
-        self.committed, self.trial = self.trial, None
+    def commit(self, shortcut: bool = False, reach: float = 1.0) -> None:
+        """The trial stage becomes the committed one; with the shortcut on its record
+        follows."""
+        trial, self.trial = self.trial, None
+        self.called = False
+        if not shortcut:  # shortcut = "none"
+            self.committed = trial
+            return
+        if trial.made_by == "cached":  # the committed response again: nothing moved
+            return
+        if trial.made_by == "shortcut":  # the REV state stays the anchor's
+            self.committed = Stage(self.committed.assembly, self.committed.pressure,
+                                   trial.response, "shortcut", trial.misfit, trial.quiet)
+            self.skipped += 1
+            return
+        r, a = trial.response, self.anchor
+        self.radius = reach * _strain_distance(r.strain, a.strain) if trial.quiet else 0.0
+        self.anchor, self.skipped, self.committed = r, 0, trial
+
+
+def _strain_distance(a, b) -> float:
+    """Frobenius norm of the tensor difference of two plane-strain Voigt strains (γxy)."""
+    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    return float(math.sqrt(d[0] ** 2 + d[1] ** 2 + 0.5 * d[2] ** 2))
+
+
+def _linear_prediction(anchor: Response, strain) -> np.ndarray:
+    """The anchor's stress continued by its tangent to ``strain`` (plane Voigt) [Pa]."""
+    return anchor.stress + anchor.tangent @ (np.asarray(strain, dtype=np.float64)
+                                             - anchor.strain)
+
+
+def _plane_shear(stress) -> float:
+    """In-plane maximum shear stress sqrt(((σxx − σyy)/2)² + σxy²) [Pa]."""
+    return float(math.hypot(0.5 * (stress[0] - stress[1]), stress[2]))
 
 
 def _stage(r, strain, tangent: bool) -> Stage:
@@ -120,6 +204,15 @@ def realization_of(g: int, params: RevParams) -> int:
     if params.assignment == "random":
         return int(np.random.default_rng([params.seed, 0x7E5E, int(g)]).integers(K))
     return int(g) % K
+
+
+def _no_call(diagnostics: dict) -> dict:
+    """A committed state's diagnostics for an answer made without an REV call: its DEM
+    steps and seconds 0."""
+    d = dict(diagnostics)
+    d["dem_steps"] = 0.0
+    d["rev_seconds"] = d["tangent_seconds"] = 0.0
+    return d
 
 
 def _reraise_interrupt(exc: Exception) -> None:
@@ -165,6 +258,7 @@ class RevCells:
         self.points = _measured(self.gauss_ids, realizations, assemblies,
                                 [None] * len(assemblies))
         self.tangents_formed = 0  # REV tangents formed (successfully) by this block: a cost counter
+        self.rev_calls = 0  # REV calls made by this block (trial strains answered by a call)
 
     def initial_stress(self) -> np.ndarray:
         """(n_local, 3) [Pa]: the committed stress of every Gauss point as measured at
@@ -195,17 +289,49 @@ class RevCells:
         committed = point.committed
         cached = committed.response
         if cached is not None and np.array_equal(cached.strain, strain):
-            d = dict(cached.diagnostics)
-            d["dem_steps"] = 0.0
-            d["rev_seconds"] = d["tangent_seconds"] = 0.0
             return Stage(committed.assembly, committed.pressure,
                          dataclasses.replace(cached, strain=np.array(strain, dtype=np.float64),
-                                             diagnostics=d, sigma=None))
+                                             diagnostics=_no_call(cached.diagnostics),
+                                             sigma=None), made_by="cached",
+                         misfit=committed.misfit, quiet=committed.quiet)
+        mode = self.params.shortcut
+        if mode == "unloading":
+            predicted = self._shortcut(point, strain)
+            if predicted is not None:
+                return Stage(committed.assembly, committed.pressure, predicted,
+                             made_by="shortcut", misfit=committed.misfit,
+                             quiet=committed.quiet)
         r = respond(committed.assembly, strain_to_tensor(strain), self.params,
                     pressure=committed.pressure, columns=PLANE_ROWS if tangent else ())
+        self.rev_calls += 1
+        point.called = True
         if tangent and r.status == RevStatus.OK:
             self.tangents_formed += 1
-        return _stage(r, strain, tangent)
+        stage = _stage(r, strain, tangent)
+        a = point.anchor
+        if mode != "none" and a is not None and stage.response.status == RevStatus.OK:
+            r = stage.response
+            stage.misfit = float(np.linalg.norm(r.stress - _linear_prediction(a, strain)))
+            d, da = r.diagnostics, a.diagnostics
+            stage.quiet = bool(stage.misfit <= self.params.shortcut_tolerance
+                               and d["broken_fraction"] == da["broken_fraction"]
+                               and not d["mean_damage"] > da["mean_damage"]
+                               and d["n_sliding"] == 0)
+        return stage
+
+    def _shortcut(self, point: PointState, strain: np.ndarray) -> Response | None:
+        """The shortcut's answer at ``strain`` (module docstring), or None where an REV
+        call must answer."""
+        a = point.anchor
+        if a is None or point.called or point.radius <= 0.0 \
+                or point.skipped >= self.params.shortcut_max_skip \
+                or _strain_distance(strain, a.strain) > point.radius:
+            return None
+        stress = _linear_prediction(a, strain)
+        if not _plane_shear(stress) <= _plane_shear(a.stress):
+            return None
+        return Response(np.array(strain, dtype=np.float64), stress, a.tangent.copy(),
+                        int(RevStatus.OK), _no_call(a.diagnostics))
 
     def _failed(self, point: PointState, exc: Exception) -> RevError:
         """An exception inside ``point``'s REV call, named by its Gauss point (an
@@ -220,7 +346,7 @@ class RevCells:
         stress = np.zeros((n, 3))
         tangents = np.zeros((n, 3, 3))
         status = np.zeros(n, np.int64)
-        diag = {k: np.zeros(n) for k in DIAGNOSTICS}
+        diag = {k: np.zeros(n) for k in self.diagnostics}
         for i, point in enumerate(self.points):
             try:
                 point.trial = self.trial_of(point, strain[i], tangent)
@@ -231,7 +357,29 @@ class RevCells:
             tangents[i] = r.tangent if tangent else np.nan
             for k in DIAGNOSTICS:
                 diag[k][i] = r.diagnostics[k]
+            self._shortcut_diagnostics(diag, i, point)
         return stress, tangents, status, diag
+
+    @property
+    def diagnostics(self) -> tuple:
+        """The diagnostics this block reports: the REV's (:data:`DIAGNOSTICS`), and with
+        the shortcut on :data:`SHORTCUT_DIAGNOSTICS` as well."""
+        return DIAGNOSTICS if self.params.shortcut == "none" else \
+            DIAGNOSTICS + SHORTCUT_DIAGNOSTICS
+
+    def _shortcut_diagnostics(self, diag: dict, i: int, point: PointState) -> None:
+        """Row i of the shortcut's diagnostics (nothing with the shortcut off): whether the
+        trial stage is the shortcut's (1) or an answer of the committed state's kind (the
+        cached committed answer keeps the committed one's flag), and the misfit of the
+        last REV call of the point (this trial's, or the anchor's call's where no call was
+        made)."""
+        if self.params.shortcut == "none":
+            return
+        trial = point.trial
+        kind = point.committed.made_by if trial.made_by == "cached" else trial.made_by
+        diag["shortcut"][i] = 1.0 if kind == "shortcut" else 0.0
+        diag["shortcut_quiet"][i] = 1.0 if trial.quiet else 0.0
+        diag["shortcut_misfit"][i] = trial.misfit
 
     def form_tangent(self, strain: np.ndarray):
         """The tangents of the last :meth:`evaluate`, formed now where it skipped them:
@@ -244,7 +392,7 @@ class RevCells:
         n = len(self.points)
         tangents = np.zeros((n, 3, 3))
         status = np.zeros(n, np.int64)
-        diag = {k: np.zeros(n) for k in DIAGNOSTICS}
+        diag = {k: np.zeros(n) for k in self.diagnostics}
         for i, point in enumerate(self.points):
             trial = point.trial
             if trial is None or not np.array_equal(trial.response.strain, strain[i]):
@@ -269,6 +417,7 @@ class RevCells:
             tangents[i], status[i] = r.tangent, r.status
             for k in DIAGNOSTICS:
                 diag[k][i] = r.diagnostics[k]
+            self._shortcut_diagnostics(diag, i, point)
         return tangents, status, diag
 
     def commit(self) -> None:
@@ -278,8 +427,9 @@ class RevCells:
             # the committed response is the next step's predictor: it must hold its tangent
             raise RuntimeError("commit() of a state whose tangent was not formed: call "
                                "form_tangent() first")
+        shortcut, reach = self.params.shortcut != "none", self.params.shortcut_reach
         for p in self.points:
-            p.commit()
+            p.commit(shortcut, reach)
 
     def state_dict(self) -> dict:
         """The committed stages as arrays: ``rev<g>/<array>`` of each REV state and, where
@@ -297,6 +447,8 @@ class RevCells:
                 out[prefix + "response/status"] = np.asarray(r.status)
                 out[prefix + "response/diagnostics"] = np.array([r.diagnostics[k]
                                                                  for k in DIAGNOSTICS])
+            if self.params.shortcut != "none":
+                out.update(_shortcut_state(prefix, p))
         return out
 
     def load_state_dict(self, state: dict) -> None:
@@ -306,7 +458,7 @@ class RevCells:
         prepared packing (the same spheres, bond list and parameters) and each response
         has the shapes of one."""
         from rev import Assembly
-        assemblies, responses = [], []
+        assemblies, responses, shortcuts = [], [], []
         for p in self.points:
             prefix = f"rev{p.gauss_id}/"
             mine = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
@@ -320,8 +472,19 @@ class RevCells:
                                  f"not one of this run ({type(exc).__name__}: {exc})") from None
             assemblies.append(a)
             responses.append(response)
-        self.points = _measured(self.gauss_ids, [p.realization for p in self.points],
-                                assemblies, responses)
+            if self.params.shortcut != "none":
+                try:
+                    shortcuts.append(_shortcut_of(mine, response))
+                except (KeyError, ValueError, TypeError) as exc:
+                    raise ValueError(f"checkpoint: the elastic shortcut's state of Gauss "
+                                     f"point {p.gauss_id} is not one of this run "
+                                     f"({type(exc).__name__}: {exc})") from None
+        points = _measured(self.gauss_ids, [p.realization for p in self.points],
+                           assemblies, responses)
+        for p, record in zip(points, shortcuts):
+            (p.committed.made_by, p.committed.misfit, p.committed.quiet, p.anchor, p.radius,
+             p.skipped) = record
+        self.points = points
 
 
 def _measured(gauss_ids, realizations, assemblies, responses) -> list[PointState]:
@@ -354,6 +517,46 @@ def _check_of_packing(a, prepared) -> None:
     if a.time_step != prepared.time_step:
         raise ValueError(f"its time step {a.time_step!r} s is not the prepared packing's "
                          f"{prepared.time_step!r} s")
+
+
+def _shortcut_state(prefix: str, p: PointState) -> dict:
+    """The elastic shortcut's record of point ``p`` as arrays under ``prefix``
+    (``shortcut/...``): the committed stage's kind and misfit, the anchor response (absent
+    before the first committed REV call), ρ and the count."""
+    out = {prefix + "shortcut/on_shortcut": np.asarray(int(p.committed.made_by == "shortcut")),
+           prefix + "shortcut/misfit": np.asarray(float(p.committed.misfit)),
+           prefix + "shortcut/quiet": np.asarray(int(p.committed.quiet)),
+           prefix + "shortcut/radius": np.asarray(float(p.radius)),
+           prefix + "shortcut/skipped": np.asarray(int(p.skipped))}
+    a = p.anchor
+    if a is not None:
+        out[prefix + "shortcut/anchor/strain"] = a.strain
+        out[prefix + "shortcut/anchor/stress"] = np.asarray(a.stress)
+        out[prefix + "shortcut/anchor/tangent"] = np.asarray(a.tangent)
+        out[prefix + "shortcut/anchor/status"] = np.asarray(a.status)
+        out[prefix + "shortcut/anchor/diagnostics"] = np.array([a.diagnostics[k]
+                                                                for k in DIAGNOSTICS])
+    return out
+
+
+def _shortcut_of(mine: dict, response: Response | None) -> tuple:
+    """(made_by, misfit, quiet, anchor, radius, skipped) of a point from the arrays of
+    :func:`_shortcut_state`; an anchor that is the committed response is that object."""
+    on = int(np.asarray(mine["shortcut/on_shortcut"]))
+    misfit = float(np.asarray(mine["shortcut/misfit"]))
+    quiet = bool(int(np.asarray(mine["shortcut/quiet"])))
+    radius = float(np.asarray(mine["shortcut/radius"]))
+    skipped = int(np.asarray(mine["shortcut/skipped"]))
+    if on not in (0, 1) or not radius >= 0.0 or skipped < 0:
+        raise ValueError(f"on_shortcut {on}, radius {radius!r}, skipped {skipped}: valid "
+                         f"are 0 or 1, ≥ 0, ≥ 0")
+    head = "shortcut/anchor/"
+    anchor = _response_of({"response/" + k[len(head):]: v
+                           for k, v in mine.items() if k.startswith(head)})
+    if anchor is not None and response is not None and not on \
+            and np.array_equal(anchor.strain, response.strain):
+        anchor = response
+    return ("shortcut" if on else "call"), misfit, quiet, anchor, radius, skipped
 
 
 def _response_of(mine: dict) -> Response | None:

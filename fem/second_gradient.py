@@ -320,7 +320,8 @@ class SecondGradientPoints:
     """
 
     _FORWARDED = ("save_checkpoint", "load_checkpoint", "close", "describe_status", "farm",
-                  "params", "tangents_formed", "last_diagnostics", "flagged_points")
+                  "params", "tangents_formed", "rev_calls", "last_diagnostics",
+                  "flagged_points")
 
     def __init__(self, classical, modulus: float, pseudo_tangent: np.ndarray):
         if not (np.isfinite(modulus) and modulus > 0):

@@ -43,6 +43,7 @@ _VOIGT_PAIRS = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
 
 
 CAPPED_LOADS = ("refuse", "relax")
+SHORTCUTS = ("none", "measure", "unloading")  # the FE² coupling's elastic shortcut
 ASSIGNMENTS = ("cyclic", "random")  # realisation per Gauss point: g mod K, or seeded random
 
 
@@ -151,6 +152,21 @@ class RevParams:
     perturbation: float = 3e-5       # strain step of the perturbation tangent [-] (bench/roughness.md)
     local_damping: float = 0.4       # Cundall coefficient
     dt_fraction: float = 0.2
+    # the elastic shortcut of the FE² coupling (coupling/rev_points.py, "The elastic
+    # shortcut"): "none" (every trial strain is an REV call), "measure" (every trial strain
+    # is an REV call, and each call's misfit against its committed state's linear
+    # prediction is reported), "unloading" (a Gauss point verified elastic answers trial
+    # strains inside its verified neighbourhood that unload it by its committed tangent)
+    shortcut: str = "none"
+    # largest misfit [Pa] of an REV call against the linear prediction that verifies the
+    # point elastic over that call's strain increment
+    shortcut_tolerance: float = _ranged(2.0e4, 1e-3, 1e9, "Pa")
+    # consecutive committed steps a point may be answered by the shortcut before an REV
+    # call re-verifies it
+    shortcut_max_skip: int = _ranged(4, 1, 1000, "steps")
+    # radius of the verified ball around the anchor ÷ the strain increment of the call
+    # that verified it
+    shortcut_reach: float = _ranged(2.0, 1.0, 100.0, "(÷ the verified increment)")
 
     def __post_init__(self):
         _check_ranges(self)
@@ -158,6 +174,7 @@ class RevParams:
         _check("assignment", self.assignment, self.assignment in ASSIGNMENTS,
                f"one of {ASSIGNMENTS}")
         _check("bonds", self.bonds, isinstance(self.bonds, bool), "true or false")
+        _check("shortcut", self.shortcut, self.shortcut in SHORTCUTS, f"one of {SHORTCUTS}")
         _check("capped_load", self.capped_load, self.capped_load in CAPPED_LOADS,
                f"one of {CAPPED_LOADS}")
         _check("coulomb_coupling", self.coulomb_coupling,
