@@ -90,12 +90,13 @@ Relaxation (``relaxation = ω`` in (0, 2)): every correction after the one that
 imposes the prescribed displacements is scaled by ω (after Anderson mixing, where it is
 on) — the correction of a tangent uniformly stiffer (ω < 1) or softer (ω > 1) by 1/ω on
 the free DOFs; for a linear problem with its exact tangent each correction leaves 1 − ω
-of the residual, a contraction for every ω in (0, 2). For a
-residual with jumps (a REV's avalanches) a full correction can cycle between branches;
-a shorter one is a contraction where the full one is not. Measured on the default case's
-five pools (``bench/log/relaxation_2026-12-24.md``): ω = 0.7 costs ×1.55 [0.79, 3.07] the
-REV evaluations of ω = 1, every step converged either way. ``relaxation = 1`` (the
-default) leaves every bit of the plain path.
+of the residual, a contraction for every ω in (0, 2). For a residual with jumps (a REV's
+avalanches) a full correction can cycle between branches, where a shorter one contracts;
+for a tangent stiffer than the response (a REV's condensed tangent past its peak) a longer
+one reaches further. Measured on the default case's five pools
+(``bench/log/relaxation_2026-12-24.md``): ω = 0.7, 1.3 and 1.6 cost ×1.55 [0.79, 3.07],
+×1.01 [0.71, 1.44] and ×1.82 [1.23, 2.70] the REV evaluations of ω = 1, every step
+converged in each. ``relaxation = 1`` (the default) leaves every bit of the plain path.
 
 Singular tangent (e.g. every REV of a region broken, a zero-stiffness law): SuperLU's
 "exactly singular" error, a non-finite solution, or a solution whose linear residual
