@@ -541,7 +541,11 @@ def _shortcut_state(prefix: str, p: PointState) -> dict:
 
 def _shortcut_of(mine: dict, response: Response | None) -> tuple:
     """(made_by, misfit, quiet, anchor, radius, skipped) of a point from the arrays of
-    :func:`_shortcut_state`; an anchor that is the committed response is that object."""
+    :func:`_shortcut_state`; an anchor that is the committed response is that object. A
+    state saved with the shortcut off has none of them: the point starts unverified (the
+    shortcut switched on by ``fe2dem run --resume DIR --with CASE``)."""
+    if not any(k.startswith("shortcut/") for k in mine):
+        return "call", math.nan, False, None, 0.0, 0
     on = int(np.asarray(mine["shortcut/on_shortcut"]))
     misfit = float(np.asarray(mine["shortcut/misfit"]))
     quiet = bool(int(np.asarray(mine["shortcut/quiet"])))

@@ -169,10 +169,20 @@ def test_a_checkpoint_on_the_shortcut_continues_as_the_uninterrupted_run():
         np.testing.assert_array_equal(d0["shortcut"], d1["shortcut"])
 
 
-def test_none_writes_no_shortcut_state():
+def test_none_writes_no_shortcut_state_and_a_resume_may_switch_it_on():
     m = material()
-    walk(m, LOAD[:1])
-    assert not any("shortcut" in k for k in m.state_dict())
+    walk(m, LOAD + UNLOAD[:1])
+    state = m.state_dict()
+    assert not any("shortcut" in k for k in state)
+    on = material("unloading", shortcut_tolerance=1e9, shortcut_max_skip=1000)
+    on.load_state_dict(state)  # no anchor: the first call makes one, the second verifies
+    out = walk(on, UNLOAD[1:4])
+    assert not np.any(out[0][2]["shortcut"]) and not np.any(out[1][2]["shortcut"])
+    assert np.all(out[2][2]["shortcut"] == 1)
+    broken = dict(on.state_dict())
+    del broken[next(k for k in broken if k.endswith("shortcut/radius"))]
+    with pytest.raises(ValueError, match="elastic shortcut's state of Gauss point"):
+        material("unloading").load_state_dict(broken)
 
 
 @pytest.mark.parametrize("key, value, valid", [
