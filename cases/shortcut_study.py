@@ -4,6 +4,7 @@ changes (issue 35, item 3; the shortcut itself is ``coupling/rev_points.py``).
     python -m cases.shortcut_study [--case cases/biaxial_band_4x8.toml] --out DIR
                                    [--tolerance PA] [--jobs 2] [--ranks 1] [--tiny]
     python -m cases.shortcut_study --compare FULL_RUN SHORTCUT_RUN --out DIR
+    python -m cases.shortcut_study --measured FULL_RUN --out DIR
 
 Two ``fe2dem run`` of the case, side by side (``--jobs`` at a time, each on ``--ranks``
 MPI ranks): ``DIR/runs/measure`` with ``[material] shortcut = "measure"`` — every trial
@@ -29,6 +30,10 @@ folders, the second one's shortcut on):
   peaks; and the
   band (``cases.band_study``'s definitions: angle, width in mm and in elements,
   localisation index) of both at the strains of ``--at`` [%].
+
+``--measured RUN``: what a ``"measure"`` run says alone (:func:`measured`: per step the
+quiet fraction, the element-mean misfit's percentiles and the sliding contacts per REV,
+summarised before and after the peak).
 
 ``--tiny`` (CI): the tiny REV specimen of ``tests/coupling/rev_cases.py`` loaded to
 −0.3 % and unloaded to −0.15 % (the shortcut's branch), tolerance 3e5 Pa, no band.
@@ -144,6 +149,71 @@ def per_step(full: Path, short: Path) -> list[dict]:
                      "shortcut_axial_strain": strain_short.get(k, math.nan),
                      "shortcut_fraction": float(np.mean(used[k])) if k in used else math.nan})
     return rows
+
+
+def measured(run: Path, out: Path) -> dict:
+    """What a run with ``shortcut = "measure"`` says alone: per committed step the fraction
+    of quiet Gauss points, the element-mean misfit's 10th, 50th and 90th percentiles [Pa]
+    and the mean sliding contacts per REV (``measured.csv``), and their summary over the
+    steps before and after the peak (``measured.json``, ``measured.md``)."""
+    quiet, misfit = _field_steps(run, "shortcut_quiet"), _field_steps(run, "shortcut_misfit")
+    if not quiet:
+        raise StudyError(f"{run}/fields.h5 holds no shortcut_quiet: not a run with "
+                         f"shortcut = \"measure\" or \"unloading\"")
+    sliding = _field_steps(run, "n_sliding")
+    steps = _steps(run)
+    reaction = [-float(r["top_reaction"]) for r in steps]
+    peak = int(steps[max(range(len(steps)), key=lambda i: reaction[i])]["step"])
+    rows = []
+    for r in steps:
+        k = int(r["step"])
+        if k == 0 or k not in quiet:
+            continue
+        m = misfit[k][np.isfinite(misfit[k])]
+        p10, p50, p90 = (np.percentile(m, (10, 50, 90)) if m.size else (math.nan,) * 3)
+        rows.append({"step": k, "axial_strain": float(r["axial_strain"]),
+                     "past_peak": k > peak, "quiet_fraction": float(np.mean(quiet[k])),
+                     "misfit_p10_Pa": float(p10), "misfit_p50_Pa": float(p50),
+                     "misfit_p90_Pa": float(p90),
+                     "sliding_per_rev": float(np.mean(sliding[k])) if k in sliding else math.nan})
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "measured.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, list(rows[0]))
+        w.writeheader()
+        for row in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+    result = {"run": str(run), "peak_step": peak}
+    for name, part in (("before_peak", [x for x in rows if not x["past_peak"]]),
+                       ("past_peak", [x for x in rows if x["past_peak"]])):
+        if not part:
+            continue
+        q = np.array([x["quiet_fraction"] for x in part])
+        result[name] = {
+            "steps": len(part), "quiet_fraction_mean": float(q.mean()),
+            "quiet_fraction_max": float(q.max()),
+            "misfit_p10_Pa_range": [float(np.nanmin([x["misfit_p10_Pa"] for x in part])),
+                                    float(np.nanmax([x["misfit_p10_Pa"] for x in part]))],
+            "misfit_p50_Pa_range": [float(np.nanmin([x["misfit_p50_Pa"] for x in part])),
+                                    float(np.nanmax([x["misfit_p50_Pa"] for x in part]))],
+            "sliding_per_rev_mean": float(np.nanmean([x["sliding_per_rev"] for x in part]))}
+    (out / "measured.json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = [f"# What the committed tangent predicts: `{run}`", "",
+             "| | steps | quiet Gauss points, mean (largest) | element-mean misfit, 10th "
+             "percentile [kPa] | median [kPa] | sliding contacts per REV |",
+             "|---|---|---|---|---|---|"]
+    for name in ("before_peak", "past_peak"):
+        if name in result:
+            x = result[name]
+            lines.append(f"| {name.replace('_', ' ')} | {x['steps']} | "
+                         f"{100 * x['quiet_fraction_mean']:.1f} % "
+                         f"({100 * x['quiet_fraction_max']:.1f} %) | "
+                         f"{x['misfit_p10_Pa_range'][0] / 1e3:.0f}–"
+                         f"{x['misfit_p10_Pa_range'][1] / 1e3:.0f} | "
+                         f"{x['misfit_p50_Pa_range'][0] / 1e3:.0f}–"
+                         f"{x['misfit_p50_Pa_range'][1] / 1e3:.0f} | "
+                         f"{x['sliding_per_rev_mean']:.1f} |")
+    (out / "measured.md").write_text("\n".join(lines) + "\n")
+    return result
 
 
 def curve_difference(full: Path, short: Path) -> dict:
@@ -265,10 +335,16 @@ def main(argv=None) -> int:
     p.add_argument("--ranks", type=int, default=1)
     p.add_argument("--at", type=float, nargs="*", default=[1.5, 2.5, 4.0], metavar="PCT")
     p.add_argument("--compare", nargs=2, metavar=("FULL_RUN", "SHORTCUT_RUN"))
+    p.add_argument("--measured", metavar="RUN",
+                   help="only what one run with shortcut = \"measure\" says (measured.*)")
     p.add_argument("--tiny", action="store_true")
     args = p.parse_args(argv)
     out = Path(args.out)
     try:
+        if args.measured:
+            measured(Path(args.measured), out)
+            print((out / "measured.md").read_text(), end="")
+            return 0
         if args.compare:
             full, short = (Path(x) for x in args.compare)
         else:

@@ -38,3 +38,12 @@ def test_tiny_study_reports_calls_saved_and_the_curve_it_recomputes(tmp_path):
     assert np.isclose(r["curve"]["max_abs_difference_over_peak"], expected, rtol=1e-9)
     assert expected < 1e-3
     assert "REV calls" in (out / "shortcut.md").read_text()
+    # --measured: the same quiet fractions, summarised on each side of the peak
+    assert shortcut_study.main(["--measured", str(out / "runs" / "measure"),
+                                "--out", str(tmp_path / "m")]) == 0
+    m = json.loads((tmp_path / "m" / "measured.json").read_text())
+    by_step = {int(x["step"]): float(x["quiet_fraction"]) for x in rows}
+    past = [q for k, q in by_step.items() if k > m["peak_step"]]
+    assert np.isclose(m["past_peak"]["quiet_fraction_mean"], np.mean(past))
+    assert shortcut_study.main(["--measured", str(tmp_path / "nothing"),
+                                "--out", str(tmp_path / "m2")]) == 2
