@@ -328,3 +328,20 @@ def test_a_packing_that_fails_on_one_rank_fails_on_every_rank_without_hanging(tm
     for r in run_pool_script(tmp_path, 1).values():
         # rank 1's error reached both ranks, and rank 0 did not wait for it
         assert "rank 1: preparing packing 1: injected preparation failure" in r["error"], r
+
+
+@pytest.mark.mpi
+def test_the_elastic_shortcut_serial_and_mpi_runs_are_bitwise_identical(tmp_path):
+    """shortcut = "unloading" keeps per-point state in each rank's block: a 2-rank run of
+    a load–unload case that uses it gives the serial records, fields and REV call count."""
+    import json
+    case = tmp_path / "case.toml"
+    case.write_text(tiny_case(tangent="condensed", strain="-0.003, -0.0015",
+                              increment="2.5e-4").replace(
+        'tangent = "condensed"\n',
+        'tangent = "condensed"\nshortcut = "unloading"\nshortcut_tolerance = 3e5\n'))
+    outs = {n: run_on(n, case, tmp_path / f"n{n}") for n in (1, 2)}
+    assert_same_records(outs[2], outs[1], "-n 2")
+    assert np.any(fields(outs[1] / "fields.h5")["step16/shortcut"] > 0)
+    calls = [json.loads((outs[n] / "summary.json").read_text())["rev_calls"] for n in (1, 2)]
+    assert calls[0] == calls[1] > 0
