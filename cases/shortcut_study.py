@@ -106,7 +106,7 @@ def run_study(base: dict, out: Path, tolerance, jobs: int, ranks: int) -> None:
         folder = out / "runs" / mode
         runs.append(dict(name=mode, case=case, folder=folder,
                          state=folder_state(folder, case)))
-    outcomes = execute(runs, jobs, ranks)
+    outcomes = execute(runs, jobs, ranks, tool="shortcut_study")
     failed = [o["name"] for o in outcomes if not o["finished"]]
     if failed:
         raise StudyError(f"run(s) {', '.join(failed)} did not finish: see {out / 'logs'}")

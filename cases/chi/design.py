@@ -205,18 +205,20 @@ def code_version() -> str:
                                   if dirty else "")
 
 
-def execute(runs: list[dict], jobs: int, ranks: int, log=print) -> list[dict]:
+def execute(runs: list[dict], jobs: int, ranks: int, log=print,
+            tool: str = "chi_stats") -> list[dict]:
     """Runs every unfinished run, ``jobs`` at a time; returns their outcomes. Each run's
-    output goes to ``OUT/logs/<name>.log``, after a line naming the code it runs."""
+    output goes to ``OUT/logs/<name>.log``, after a line naming the code it runs; ``tool``
+    names the study in the log lines."""
     from coupling.case import dump_toml
     version = code_version() if any(r["state"] != "finished" for r in runs) else ""
     todo = [r for r in runs if r["state"] != "finished"]
     for r in runs:
         if r["state"] == "finished":
-            log(f"chi_stats: {r['name']}: finished, not run again")
+            log(f"{tool}: {r['name']}: finished, not run again")
             shutil.rmtree(r["folder"] / "checkpoint", ignore_errors=True)
     outcomes, active = [], []
-    with tempfile.TemporaryDirectory(prefix="chi_stats_") as tmp:
+    with tempfile.TemporaryDirectory(prefix=f"{tool}_") as tmp:
         while todo or active:
             while todo and len(active) < jobs:
                 r = todo.pop(0)
@@ -226,9 +228,10 @@ def execute(runs: list[dict], jobs: int, ranks: int, log=print) -> list[dict]:
                 logs = r["folder"].parent.parent / "logs"
                 logs.mkdir(parents=True, exist_ok=True)
                 cmd = command(r["folder"], case_path, r["state"], ranks)
-                log(f"chi_stats: {r['name']}: {'resumed' if r['state'] == 'resume' else 'started'}")
+                log(f"{tool}: {r['name']}: "
+                    f"{'resumed' if r['state'] == 'resume' else 'started'}")
                 fh = open(logs / f"{r['name']}.log", "a")
-                fh.write(f"chi_stats: {time.strftime('%Y-%m-%d %H:%M:%S')} "
+                fh.write(f"{tool}: {time.strftime('%Y-%m-%d %H:%M:%S')} "
                          f"{' '.join(cmd[-4:])}; code: {version}\n")
                 fh.flush()
                 proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT,
@@ -243,7 +246,7 @@ def execute(runs: list[dict], jobs: int, ranks: int, log=print) -> list[dict]:
                 ok = folder_state(r["folder"], r["case"]) == "finished"
                 if ok:
                     shutil.rmtree(r["folder"] / "checkpoint", ignore_errors=True)
-                log(f"chi_stats: {r['name']}: exit {proc.returncode} after "
+                log(f"{tool}: {r['name']}: exit {proc.returncode} after "
                     f"{time.monotonic() - t0:.0f} s" + ("" if ok else " (not finished)"))
                 outcomes.append(dict(name=r["name"], returncode=proc.returncode, finished=ok))
             time.sleep(0.5)
