@@ -323,7 +323,10 @@ def _run_case(case: dict, out, force: bool = False, progress=None, *,
         for c in closers:
             c.close()
         # REV calls of this process's run (since its start or resume), before the farm goes
-        rev_calls = getattr(material, "rev_calls", None) if failure is None else None
+        try:
+            rev_calls = getattr(material, "rev_calls", None) if failure is None else None
+        except Exception:  # a farm that cannot answer: the count is lost, not the close
+            rev_calls = None
         close = getattr(material, "close", None)
         if close is not None:  # an MPI farm releases its worker ranks here
             released = close()  # False: a worker did not answer (MPI_Abort ends it)

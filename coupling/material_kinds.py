@@ -173,7 +173,8 @@ def _builtin_kinds() -> dict:
             resume_keys=("rate_pressure_floor", "inertial_number", "min_load_steps",
                          "max_load_steps", "relax_tol", "relax_max_steps", "check_every",
                          "tangent", "sliding_band", "coulomb_coupling", "perturbation",
-                         "tangent_solver", "tangent_tol")),
+                         "tangent_solver", "tangent_tol", "shortcut", "shortcut_tolerance",
+                         "shortcut_max_skip", "shortcut_reach")),
     }
 
 

@@ -34,12 +34,15 @@ stress and tangent of the last REV call committed at this point) — is reported
 is *quiet* (diagnostic ``shortcut_quiet``) when its status is OK, it broke no bond and
 damaged none (``broken_fraction`` and ``mean_damage`` at most the anchor's), it ends with
 no contact sliding (``n_sliding`` = 0: the condensed tangent of a state with sliding
-contacts is the loading one, softer than the sticking response of an unloading), and its
-misfit is ≤ ``shortcut_tolerance``.
-Committing a quiet call verifies the point elastic over a ball centred on the new anchor,
-of radius ``ρ`` = ``shortcut_reach`` × the call's strain increment ‖ε − ε_A‖ (Frobenius
-norm of the tensor; reach 2 by default: a monotone unloading in equal steps is answered
-for one or two steps after each verifying call); any other committed call sets ρ = 0.
+contacts is the loading one, softer than the sticking response of an unloading), its
+misfit is ≤ ``shortcut_tolerance``, and so is the *backward* misfit ``‖σ_A − (σ + C (ε_A
+− ε))‖`` of its own tangent C (the tangent the shortcut will use must predict the same
+increment; where the tangent is formed later, :meth:`RevCells.form_tangent` completes the
+verdict). Committing a quiet call verifies the point elastic over a ball centred on the
+new anchor, of radius ``ρ`` = ``shortcut_reach`` × the strain increment of that step at
+the point (from the state committed before it, Frobenius norm of the tensor; reach 2 by
+default: a monotone unloading in equal steps is answered for two steps after each
+verifying call); any other committed call sets ρ = 0.
 
 With "unloading" a trial strain is answered by the shortcut — stress ``σ_A + C_A (ε −
 ε_A)``, tangent ``C_A``, no REV call (diagnostic ``shortcut`` 1, DEM steps and seconds 0)
@@ -49,11 +52,15 @@ it unloads the point (the predicted in-plane shear stress ``sqrt(((σxx − σyy
 ``shortcut_max_skip`` consecutive steps have been committed on the shortcut, and no REV
 call has answered the point since the last commit. So a point switches from the shortcut
 to REV calls at most once per step and never back: Newton sees one response function per
-point, not a switch it could cycle across. A commit on the shortcut keeps the REV state of
+point, not a switch it could cycle across; and a strain the shortcut has answered in the
+step gets that answer again (a re-evaluated iterate is repeatable). A shortcut answer's
+``sigma_zz`` and ``unbalanced`` diagnostics are the anchor's (the plane tangent carries
+no zz row) and its ``inertial_number`` is 0 (no loading). A commit on the shortcut keeps the REV state of
 the anchor (its next call starts from there; the strain it is asked for is total). The
-next REV call at the point, on leaving the ball or on the schedule, measures the
-shortcut's error there: its misfit is the reported bound of the stress error the
-committed shortcut states carried. Checkpoints hold the anchor, ρ and the count, so a
+next REV call at the point, on leaving the ball or on the schedule, measures the anchor's
+prediction error at its own strain: its misfit is the reported estimate of the stress
+error the committed shortcut states carried (an estimate, not a bound: it is taken
+outside the ball, and for a loading call it includes what the loading broke). Checkpoints hold the anchor, ρ and the count, so a
 resumed run decides as the uninterrupted one.
 
 REVs per Gauss point: ``realizations = K`` prepared packings with seeds ``seed + k``;
@@ -139,6 +146,8 @@ class PointState:
     radius: float = 0.0
     skipped: int = 0
     called: bool = False  # an REV call answered a trial strain since the last commit
+    # the shortcut's answers since the last commit, by the strain's bytes (repeatable)
+    answers: dict = dataclasses.field(default_factory=dict)
 
     def commit(self, shortcut: bool = False, reach: float = 1.0) -> None:
         """The trial stage becomes the committed one; with the shortcut on its record
@@ -148,15 +157,21 @@ class PointState:
         if not shortcut:  # shortcut = "none"
             self.committed = trial
             return
+        self.answers = {}
+        before = self.committed
         if trial.made_by == "cached":  # the committed response again: nothing moved
+            self.committed = Stage(before.assembly, before.pressure, trial.response,
+                                   before.made_by, before.misfit, before.quiet)
             return
         if trial.made_by == "shortcut":  # the REV state stays the anchor's
             self.committed = Stage(self.committed.assembly, self.committed.pressure,
                                    trial.response, "shortcut", trial.misfit, trial.quiet)
             self.skipped += 1
             return
-        r, a = trial.response, self.anchor
-        self.radius = reach * _strain_distance(r.strain, a.strain) if trial.quiet else 0.0
+        r = trial.response
+        step = _strain_distance(r.strain, before.response.strain) \
+            if trial.quiet and before.response is not None else 0.0
+        self.radius = reach * step if math.isfinite(step) else 0.0
         self.anchor, self.skipped, self.committed = r, 0, trial
 
 
@@ -296,8 +311,10 @@ class RevCells:
                          misfit=committed.misfit, quiet=committed.quiet)
         mode = self.params.shortcut
         if mode == "unloading":
-            predicted = self._shortcut(point, strain)
+            key = np.asarray(strain, dtype=np.float64).tobytes()
+            predicted = point.answers.get(key) or self._shortcut(point, strain)
             if predicted is not None:
+                point.answers[key] = predicted
                 return Stage(committed.assembly, committed.pressure, predicted,
                              made_by="shortcut", misfit=committed.misfit,
                              quiet=committed.quiet)
@@ -308,30 +325,41 @@ class RevCells:
         if tangent and r.status == RevStatus.OK:
             self.tangents_formed += 1
         stage = _stage(r, strain, tangent)
-        a = point.anchor
-        if mode != "none" and a is not None and stage.response.status == RevStatus.OK:
-            r = stage.response
-            stage.misfit = float(np.linalg.norm(r.stress - _linear_prediction(a, strain)))
-            d, da = r.diagnostics, a.diagnostics
-            stage.quiet = bool(stage.misfit <= self.params.shortcut_tolerance
-                               and d["broken_fraction"] == da["broken_fraction"]
-                               and not d["mean_damage"] > da["mean_damage"]
-                               and d["n_sliding"] == 0)
+        if mode != "none":
+            self._verdict(stage, point.anchor)
         return stage
+
+    def _verdict(self, stage: Stage, anchor: Response | None) -> None:
+        """The misfit and the quiet verdict of an REV call's ``stage`` against ``anchor``
+        (module docstring); the backward test waits for the call's tangent (NaN until
+        :meth:`form_tangent`: not quiet until then)."""
+        r = stage.response
+        if anchor is None or r.status != RevStatus.OK:
+            stage.misfit, stage.quiet = math.nan, False
+            return
+        stage.misfit = float(np.linalg.norm(r.stress - _linear_prediction(anchor, r.strain)))
+        backward = float(np.linalg.norm(anchor.stress - _linear_prediction(r, anchor.strain)))
+        d, da, tol = r.diagnostics, anchor.diagnostics, self.params.shortcut_tolerance
+        stage.quiet = bool(stage.misfit <= tol and backward <= tol
+                           and d["broken_fraction"] == da["broken_fraction"]
+                           and d["mean_damage"] <= da["mean_damage"]
+                           and d["n_sliding"] == 0)
 
     def _shortcut(self, point: PointState, strain: np.ndarray) -> Response | None:
         """The shortcut's answer at ``strain`` (module docstring), or None where an REV
         call must answer."""
         a = point.anchor
-        if a is None or point.called or point.radius <= 0.0 \
+        if a is None or point.called or not point.radius > 0.0 \
                 or point.skipped >= self.params.shortcut_max_skip \
-                or _strain_distance(strain, a.strain) > point.radius:
+                or not _strain_distance(strain, a.strain) <= point.radius:
             return None
         stress = _linear_prediction(a, strain)
         if not _plane_shear(stress) <= _plane_shear(a.stress):
             return None
+        d = _no_call(a.diagnostics)
+        d["inertial_number"] = 0.0  # no loading (sigma_zz, unbalanced: the anchor's)
         return Response(np.array(strain, dtype=np.float64), stress, a.tangent.copy(),
-                        int(RevStatus.OK), _no_call(a.diagnostics))
+                        int(RevStatus.OK), d)
 
     def _failed(self, point: PointState, exc: Exception) -> RevError:
         """An exception inside ``point``'s REV call, named by its Gauss point (an
@@ -414,6 +442,8 @@ class RevCells:
                 d["tangent_seconds"] += seconds
                 r = trial.response = dataclasses.replace(
                     r, tangent=tangent6_to_plane(c6), status=int(st), diagnostics=d, sigma=None)
+                if self.params.shortcut != "none" and trial.made_by == "call":
+                    self._verdict(trial, point.anchor)
             tangents[i], status[i] = r.tangent, r.status
             for k in DIAGNOSTICS:
                 diag[k][i] = r.diagnostics[k]
@@ -546,21 +576,32 @@ def _shortcut_of(mine: dict, response: Response | None) -> tuple:
     shortcut switched on by ``fe2dem run --resume DIR --with CASE``)."""
     if not any(k.startswith("shortcut/") for k in mine):
         return "call", math.nan, False, None, 0.0, 0
-    on = int(np.asarray(mine["shortcut/on_shortcut"]))
+    flags = {}
+    for name in ("on_shortcut", "quiet", "skipped"):
+        value = np.asarray(mine[f"shortcut/{name}"])
+        if value.shape != () or value.dtype.kind not in "iu":
+            raise ValueError(f"'shortcut/{name}' is {value.dtype} {value.shape}, valid is an "
+                             f"integer scalar")
+        flags[name] = int(value)
+    on, quiet, skipped = flags["on_shortcut"], flags["quiet"], flags["skipped"]
     misfit = float(np.asarray(mine["shortcut/misfit"]))
-    quiet = bool(int(np.asarray(mine["shortcut/quiet"])))
     radius = float(np.asarray(mine["shortcut/radius"]))
-    skipped = int(np.asarray(mine["shortcut/skipped"]))
-    if on not in (0, 1) or not radius >= 0.0 or skipped < 0:
-        raise ValueError(f"on_shortcut {on}, radius {radius!r}, skipped {skipped}: valid "
-                         f"are 0 or 1, ≥ 0, ≥ 0")
+    if on not in (0, 1) or quiet not in (0, 1) or not (math.isfinite(radius) and radius >= 0)\
+            or skipped < 0:
+        raise ValueError(f"on_shortcut {on}, quiet {quiet}, radius {radius!r}, skipped "
+                         f"{skipped}: valid are 0 or 1, 0 or 1, finite ≥ 0, ≥ 0")
     head = "shortcut/anchor/"
     anchor = _response_of({"response/" + k[len(head):]: v
                            for k, v in mine.items() if k.startswith(head)})
+    if anchor is None and (on or radius > 0):
+        raise ValueError("a point on the shortcut or verified has no anchor")
+    if anchor is not None and not (np.all(np.isfinite(anchor.stress))
+                                   and np.all(np.isfinite(anchor.tangent))):
+        raise ValueError("the anchor's stress or tangent is not finite")
     if anchor is not None and response is not None and not on \
             and np.array_equal(anchor.strain, response.strain):
         anchor = response
-    return ("shortcut" if on else "call"), misfit, quiet, anchor, radius, skipped
+    return ("shortcut" if on else "call"), misfit, bool(quiet), anchor, radius, skipped
 
 
 def _response_of(mine: dict) -> Response | None:

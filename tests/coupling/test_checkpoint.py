@@ -500,3 +500,16 @@ def test_sigkill_on_the_certified_extrapolated_path_then_resume_is_bitwise(tmp_p
         assert "u_previous" in data.files
     run(["--resume", str(out)])
     assert_same_run(tmp_path / "ref", out)
+
+
+def test_resume_with_may_switch_the_elastic_shortcut_and_not_the_packing():
+    from coupling.resume import resume_changes
+    old = {"material": {"kind": "rev", "particles": 40, "shortcut": "none"}}
+    new = {"material": {"kind": "rev", "particles": 40, "shortcut": "unloading",
+                        "shortcut_tolerance": 5e4, "shortcut_max_skip": 2,
+                        "shortcut_reach": 1.5}}
+    assert resume_changes(old, new, "--with") == [
+        "material.shortcut", "material.shortcut_max_skip", "material.shortcut_reach",
+        "material.shortcut_tolerance"]
+    with pytest.raises(ValueError, match="material.particles"):
+        resume_changes(old, {"material": {**new["material"], "particles": 50}}, "--with")

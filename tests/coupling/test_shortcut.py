@@ -47,6 +47,24 @@ def plain():
     return walk(m, LOAD + UNLOAD), m.rev_calls
 
 
+def test_measure_commits_the_states_of_none_a_held_strain_included():
+    path = LOAD + [LOAD[-1]]  # the strain held for one step: a cached commit
+    timing = [DIAGNOSTICS.index("rev_seconds"), DIAGNOSTICS.index("tangent_seconds")]
+    states = []
+    for mode in ("none", "measure"):
+        m = material(mode)
+        walk(m, path)
+        states.append({k: v for k, v in m.state_dict().items() if "/shortcut/" not in k})
+    assert states[0].keys() == states[1].keys()
+    for key, value in states[0].items():
+        if key.endswith("response/diagnostics"):  # wall times aside
+            assert value[DIAGNOSTICS.index("dem_steps")] == 0.0  # the held step: no call
+            value, other = np.delete(value, timing), np.delete(states[1][key], timing)
+        else:
+            other = states[1][key]
+        np.testing.assert_array_equal(other, value, err_msg=key)
+
+
 def test_measure_makes_the_calls_of_none_and_reports_their_misfit(plain):
     reference, calls = plain
     m = material("measure")
@@ -98,11 +116,10 @@ def test_unloading_is_answered_by_the_anchor_tangent_without_a_call():
                                    rtol=1e-12, atol=1e-6)
         np.testing.assert_array_equal(out[k][1], c_a)
         assert np.all(out[k][2]["dem_steps"] == 0) and np.all(out[k][2]["rev_seconds"] == 0)
-        # inside the ball: no farther from the anchor than reach (2) × the distance of
-        # the call that verified it from its own anchor
-        b = max(j for j in range(a) if j not in short)
+        # inside the ball: no farther from the anchor than reach (2) × the strain
+        # increment of the step that verified it
         assert np.linalg.norm(path[k] - path[a]) <= \
-            2.0 * np.linalg.norm(path[a] - path[b]) * (1 + 1e-12)
+            2.0 * np.linalg.norm(path[a] - path[a - 1]) * (1 + 1e-12)
 
 
 def test_the_schedule_forces_a_call_after_max_skip_steps():
@@ -118,23 +135,32 @@ def test_a_trial_outside_the_ball_is_an_rev_call():
     walk(m, LOAD + UNLOAD[:1])  # verified over one unloading increment (5e-5): ρ = 1e-4
     calls = m.rev_calls
     inside = UNLOAD[0] + np.array([0.0, 9e-5, 0.0])
-    _, _, _, d = m.evaluate(np.tile(inside, (N, 1)))
+    s_inside, _, _, d = m.evaluate(np.tile(inside, (N, 1)))
     assert np.all(d["shortcut"] == 1) and m.rev_calls == calls
     outside = UNLOAD[0] + np.array([0.0, 1.1e-4, 0.0])
     _, _, _, d = m.evaluate(np.tile(outside, (N, 1)))
     assert np.all(d["shortcut"] == 0) and m.rev_calls == calls + N
-    # and once a call has answered a point in this step, no shortcut until the commit
-    _, _, _, d = m.evaluate(np.tile(inside, (N, 1)))
+    # once a call has answered a point in this step, no new shortcut answer until the
+    # commit; a strain the shortcut answered in the step gets the same answer again
+    _, _, _, d = m.evaluate(np.tile(UNLOAD[0] + np.array([0.0, 8e-5, 0.0]), (N, 1)))
     assert np.all(d["shortcut"] == 0) and m.rev_calls == calls + 2 * N
+    s_again, _, _, d = m.evaluate(np.tile(inside, (N, 1)))
+    assert np.all(d["shortcut"] == 1) and m.rev_calls == calls + 2 * N
+    np.testing.assert_array_equal(s_again, s_inside)
 
 
 def test_measure_says_quiet_by_its_rule(plain):
     m = material("measure", shortcut_tolerance=3e5)
     out = walk(m, LOAD + UNLOAD)
     seen = set()
+    path = LOAD + UNLOAD
     for k in range(1, len(out)):
-        d, d_prev = out[k][2], out[k - 1][2]
-        rule = ((d["shortcut_misfit"] <= 3e5) & (d["broken_fraction"] == d_prev["broken_fraction"])
+        (s, c, d), (s_prev, _, d_prev) = out[k], out[k - 1]
+        # the backward test: this call's tangent takes its stress back to the anchor's
+        backward = np.linalg.norm(s_prev - (s + np.einsum("gij,j->gi", c, path[k - 1]
+                                                          - path[k])), axis=1)
+        rule = ((d["shortcut_misfit"] <= 3e5) & (backward <= 3e5)
+                & (d["broken_fraction"] == d_prev["broken_fraction"])
                 & (d["mean_damage"] <= d_prev["mean_damage"])
                 & (d["n_sliding"] == 0))
         np.testing.assert_array_equal(d["shortcut_quiet"], rule.astype(float))
@@ -179,10 +205,19 @@ def test_none_writes_no_shortcut_state_and_a_resume_may_switch_it_on():
     out = walk(on, UNLOAD[1:4])
     assert not np.any(out[0][2]["shortcut"]) and not np.any(out[1][2]["shortcut"])
     assert np.all(out[2][2]["shortcut"] == 1)
-    broken = dict(on.state_dict())
-    del broken[next(k for k in broken if k.endswith("shortcut/radius"))]
-    with pytest.raises(ValueError, match="elastic shortcut's state of Gauss point"):
-        material("unloading").load_state_dict(broken)
+    good = on.state_dict()
+    radius = next(k for k in good if k.endswith("shortcut/radius"))
+    flag = next(k for k in good if k.endswith("shortcut/on_shortcut"))
+    for damage in ({radius: None}, {radius: np.asarray(np.inf)},
+                   {flag: np.asarray(0.9)}, {flag: np.asarray(2)}):
+        broken = dict(good)
+        for key, value in damage.items():
+            if value is None:
+                del broken[key]
+            else:
+                broken[key] = value
+        with pytest.raises(ValueError, match="elastic shortcut's state of Gauss point"):
+            material("unloading").load_state_dict(broken)
 
 
 @pytest.mark.parametrize("key, value, valid", [
