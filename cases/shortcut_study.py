@@ -35,8 +35,9 @@ folders, the second one's shortcut on):
 quiet fraction, the element-mean misfit's percentiles and the sliding contacts per REV,
 summarised before and after the peak).
 
-``--tiny`` (CI): the tiny REV specimen of ``tests/coupling/rev_cases.py`` loaded to
-−0.3 % and unloaded to −0.15 % (the shortcut's branch), tolerance 3e5 Pa, no band.
+``--tiny`` (CI): the tiny REV specimen of ``tests/coupling/rev_cases.py`` with one packing
+(the preparation is most of a fresh run's time) loaded to −0.3 % and unloaded to −0.15 %
+(the shortcut's branch), tolerance 3e5 Pa, no band.
 """
 from __future__ import annotations
 
@@ -64,7 +65,7 @@ ny = 2
 [material]
 kind = "rev"
 particles = 40
-realizations = 3
+realizations = 1
 seed = 5
 chi_star = 2.0
 [loading]

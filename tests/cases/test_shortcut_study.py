@@ -18,7 +18,7 @@ def test_tiny_study_reports_calls_saved_and_the_curve_it_recomputes(tmp_path):
     assert shortcut_study.main(["--tiny", "--out", str(out)]) == 0
     r = json.loads((out / "shortcut.json").read_text())
     full, short = r["costs_full"], r["costs_shortcut"]
-    n_points = 8  # 1 × 2 Q1 elements, 2 × 2 Gauss points each
+    n_points = 8  # 1 × 2 Q1 elements, 2 × 2 Gauss points each (one packing cloned)
     assert 0 < full["rev_calls"] <= full["material_evaluations"] * n_points
     assert short["rev_calls"] < full["rev_calls"]
     assert np.isclose(r["rev_calls_saved_fraction"], 1 - short["rev_calls"] / full["rev_calls"])
