@@ -55,13 +55,14 @@ to REV calls at most once per step and never back: Newton sees one response func
 point, not a switch it could cycle across; and a strain the shortcut has answered in the
 step gets that answer again (a re-evaluated iterate is repeatable). A shortcut answer's
 ``sigma_zz`` and ``unbalanced`` diagnostics are the anchor's (the plane tangent carries
-no zz row) and its ``inertial_number`` is 0 (no loading). A commit on the shortcut keeps the REV state of
-the anchor (its next call starts from there; the strain it is asked for is total). The
-next REV call at the point, on leaving the ball or on the schedule, measures the anchor's
-prediction error at its own strain: its misfit is the reported estimate of the stress
-error the committed shortcut states carried (an estimate, not a bound: it is taken
-outside the ball, and for a loading call it includes what the loading broke). Checkpoints hold the anchor, ρ and the count, so a
-resumed run decides as the uninterrupted one.
+no zz row) and its ``inertial_number`` is 0 (no loading). A commit on the shortcut keeps
+the REV state of the anchor (its next call starts from there; the strain it is asked for
+is total). The next REV call at the point, on leaving the ball or on the schedule,
+measures the anchor's prediction error at its own strain: its misfit is the reported
+estimate of the stress error the committed shortcut states carried (an estimate, not a
+bound: it is taken outside the ball, and for a loading call it includes what the loading
+broke). Checkpoints hold the anchor, ρ and the count, so a resumed run decides as the
+uninterrupted one.
 
 REVs per Gauss point: ``realizations = K`` prepared packings with seeds ``seed + k``;
 Gauss point g gets realisation ``g mod K`` (``assignment = "cyclic"``, the default; on a
@@ -84,9 +85,9 @@ from rev.status import RevStatus
 
 from .voigt import PLANE_ROWS, strain_to_tensor, tangent6_to_plane, tensor_to_stress
 
-__all__ = ["BLOCK_COMMANDS", "DIAGNOSTICS", "SHORTCUT_DIAGNOSTICS", "TANGENTS", "PointState", "Response", "RevCells",
-           "RevError", "RevParams", "Stage", "evaluate_rev", "prepare_realization",
-           "realization_of"]
+__all__ = ["BLOCK_COMMANDS", "DIAGNOSTICS", "SHORTCUT_DIAGNOSTICS", "TANGENTS", "PointState",
+           "Response", "RevCells", "RevError", "RevParams", "Stage", "evaluate_rev",
+           "prepare_realization", "realization_of"]
 
 #: the diagnostics the elastic shortcut adds (shortcut != "none"; module docstring):
 #: ``shortcut`` 1 where the answer is the shortcut's; of the point's last REV call,
@@ -164,8 +165,8 @@ class PointState:
                                    before.made_by, before.misfit, before.quiet)
             return
         if trial.made_by == "shortcut":  # the REV state stays the anchor's
-            self.committed = Stage(self.committed.assembly, self.committed.pressure,
-                                   trial.response, "shortcut", trial.misfit, trial.quiet)
+            self.committed = Stage(before.assembly, before.pressure, trial.response,
+                                   "shortcut", trial.misfit, trial.quiet)
             self.skipped += 1
             return
         r = trial.response
@@ -469,14 +470,8 @@ class RevCells:
             prefix = f"rev{p.gauss_id}/"
             for key, value in p.committed.assembly.state_dict().items():
                 out[prefix + key] = value
-            r = p.committed.response
-            if r is not None:
-                out[prefix + "response/strain"] = r.strain
-                out[prefix + "response/stress"] = np.asarray(r.stress)
-                out[prefix + "response/tangent"] = np.asarray(r.tangent)
-                out[prefix + "response/status"] = np.asarray(r.status)
-                out[prefix + "response/diagnostics"] = np.array([r.diagnostics[k]
-                                                                 for k in DIAGNOSTICS])
+            if p.committed.response is not None:
+                out.update(_response_arrays(prefix + "response/", p.committed.response))
             if self.params.shortcut != "none":
                 out.update(_shortcut_state(prefix, p))
         return out
@@ -558,15 +553,18 @@ def _shortcut_state(prefix: str, p: PointState) -> dict:
            prefix + "shortcut/quiet": np.asarray(int(p.committed.quiet)),
            prefix + "shortcut/radius": np.asarray(float(p.radius)),
            prefix + "shortcut/skipped": np.asarray(int(p.skipped))}
-    a = p.anchor
-    if a is not None:
-        out[prefix + "shortcut/anchor/strain"] = a.strain
-        out[prefix + "shortcut/anchor/stress"] = np.asarray(a.stress)
-        out[prefix + "shortcut/anchor/tangent"] = np.asarray(a.tangent)
-        out[prefix + "shortcut/anchor/status"] = np.asarray(a.status)
-        out[prefix + "shortcut/anchor/diagnostics"] = np.array([a.diagnostics[k]
-                                                                for k in DIAGNOSTICS])
+    if p.anchor is not None:
+        out.update(_response_arrays(prefix + "shortcut/anchor/", p.anchor))
     return out
+
+
+def _response_arrays(head: str, r: Response) -> dict:
+    """A response as the arrays :func:`_response_of` reads back, each name under ``head``:
+    ``strain``, ``stress``, ``tangent``, ``status`` and ``diagnostics`` (in the order of
+    :data:`DIAGNOSTICS`)."""
+    return {head + "strain": r.strain, head + "stress": np.asarray(r.stress),
+            head + "tangent": np.asarray(r.tangent), head + "status": np.asarray(r.status),
+            head + "diagnostics": np.array([r.diagnostics[k] for k in DIAGNOSTICS])}
 
 
 def _shortcut_of(mine: dict, response: Response | None) -> tuple:

@@ -158,13 +158,13 @@ class RevParams:
     # prediction is reported), "unloading" (a Gauss point verified elastic answers trial
     # strains inside its verified neighbourhood that unload it by its committed tangent)
     shortcut: str = "none"
-    # largest misfit [Pa] of an REV call against the linear prediction that verifies the
-    # point elastic over that call's strain increment
+    # largest misfit [Pa] of an REV call against the linear prediction (forward from its
+    # anchor, and backward by its own tangent) that verifies the point elastic
     shortcut_tolerance: float = _ranged(2.0e4, 1e-3, 1e9, "Pa")
     # consecutive committed steps a point may be answered by the shortcut before an REV
     # call re-verifies it
     shortcut_max_skip: int = _ranged(4, 1, 1000, "steps")
-    # radius of the verified ball around the anchor ÷ the strain increment of the call
+    # radius of the verified ball around the anchor ÷ the strain increment of the step
     # that verified it
     shortcut_reach: float = _ranged(2.0, 1.0, 100.0, "(÷ the verified increment)")
 
