@@ -52,6 +52,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cases.chi.outputs import write_csv
+
 DEFAULT_CASE = Path(__file__).parent / "biaxial_band_4x8.toml"
 MODES = ("measure", "unloading")
 TINY_CASE = """\
@@ -122,20 +124,23 @@ def _summary(run: Path) -> dict:
     return json.loads((run / "summary.json").read_text())
 
 
-def _field_steps(run: Path, name: str) -> dict:
-    """{step: element-mean array} of diagnostic ``name`` in ``fields.h5`` (absent: {})."""
+def _field_steps(run: Path, *names: str) -> list[dict]:
+    """Per name of ``names``, {step: element-mean array} of that diagnostic in
+    ``fields.h5`` (absent: {}); the file is read once."""
     import h5py
-    out = {}
+    out = [{} for _ in names]
     with h5py.File(run / "fields.h5", "r") as h5:
         for key in h5:
-            if key.startswith("step") and name in h5[key]:
-                out[int(key[4:])] = np.asarray(h5[key][name], dtype=float)
+            if key.startswith("step"):
+                for found, name in zip(out, names):
+                    if name in h5[key]:
+                        found[int(key[4:])] = np.asarray(h5[key][name], dtype=float)
     return out
 
 
 def per_step(full: Path, short: Path) -> list[dict]:
-    quiet, misfit = _field_steps(full, "shortcut_quiet"), _field_steps(full, "shortcut_misfit")
-    used = _field_steps(short, "shortcut")
+    quiet, misfit = _field_steps(full, "shortcut_quiet", "shortcut_misfit")
+    used, = _field_steps(short, "shortcut")
     strain_short = {int(r["step"]): float(r["axial_strain"]) for r in _steps(short)}
     rows = []
     for r in _steps(full):
@@ -157,11 +162,11 @@ def measured(run: Path, out: Path) -> dict:
     of quiet Gauss points, the element-mean misfit's 10th, 50th and 90th percentiles [Pa]
     and the mean sliding contacts per REV (``measured.csv``), and their summary over the
     steps before and after the peak (``measured.json``, ``measured.md``)."""
-    quiet, misfit = _field_steps(run, "shortcut_quiet"), _field_steps(run, "shortcut_misfit")
+    quiet, misfit, sliding = _field_steps(run, "shortcut_quiet", "shortcut_misfit",
+                                          "n_sliding")
     if not quiet:
         raise StudyError(f"{run}/fields.h5 holds no shortcut_quiet: not a run with "
                          f"shortcut = \"measure\" or \"unloading\"")
-    sliding = _field_steps(run, "n_sliding")
     steps = _steps(run)
     reaction = [-float(r["top_reaction"]) for r in steps]
     peak = int(steps[max(range(len(steps)), key=lambda i: reaction[i])]["step"])
@@ -178,11 +183,7 @@ def measured(run: Path, out: Path) -> dict:
                      "misfit_p90_Pa": float(p90),
                      "sliding_per_rev": float(np.mean(sliding[k])) if k in sliding else math.nan})
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "measured.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, list(rows[0]))
-        w.writeheader()
-        for row in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+    write_csv(out / "measured.csv", rows, list(rows[0]))
     result = {"run": str(run), "peak_step": peak}
     for name, part in (("before_peak", [x for x in rows if not x["past_peak"]]),
                        ("past_peak", [x for x in rows if x["past_peak"]])):
@@ -263,12 +264,7 @@ def bands(full: Path, short: Path, at) -> list[dict]:
 def compare_runs(full: Path, short: Path, out: Path, at) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     rows = per_step(full, short)
-    keys = list(rows[0])
-    with open(out / "per_step.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, keys)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    write_csv(out / "per_step.csv", rows, list(rows[0]))
     c_full, c_short = costs(full), costs(short)
     result = {"full": str(full), "shortcut": str(short), "costs_full": c_full,
               "costs_shortcut": c_short,

@@ -12,7 +12,9 @@ from cases.chi.stats import (RUN_COLUMNS, SUMMARY_COLUMNS, TEST_COLUMNS, read_ro
                              run_measures, summarize)
 
 
-def _write_csv(path: Path, rows: list[dict], columns) -> None:
+def write_csv(path: Path, rows: list[dict], columns) -> None:
+    """``rows`` as CSV under ``columns`` (other keys ignored), floats to 6 significant
+    digits."""
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
         w.writeheader()
@@ -216,9 +218,9 @@ def write_outputs(out: Path, runs: list[dict], argv: list[str], partial: bool = 
         raise StudyError(f"{out}: no finished run to summarise")
     summary = summarize(rows)
     tests = compare(rows)
-    _write_csv(out / "runs.csv", rows, RUN_COLUMNS)
-    _write_csv(out / "summary.csv", summary, SUMMARY_COLUMNS)
-    _write_csv(out / "tests.csv", tests, TEST_COLUMNS)
+    write_csv(out / "runs.csv", rows, RUN_COLUMNS)
+    write_csv(out / "summary.csv", summary, SUMMARY_COLUMNS)
+    write_csv(out / "tests.csv", tests, TEST_COLUMNS)
     text = report(rows, summary, tests) + (f"\n**Note:** {note}\n" if note else "")
     (out / "summary.md").write_text(text)
     figs = figures(rows, summary, out)
