@@ -96,7 +96,7 @@ for a tangent stiffer than the response (a REV's condensed tangent past its peak
 one reaches further. Measured on the default case's five pools
 (``bench/log/relaxation_2026-12-24.md``): ω = 0.7, 1.3 and 1.6 cost ×1.55 [0.79, 3.07],
 ×1.01 [0.71, 1.44] and ×1.82 [1.23, 2.70] the REV evaluations of ω = 1, every step
-converged in each. ``relaxation = 1`` (the default) leaves every bit of the plain path.
+converged (one, at ω = 1.6, certified). ``relaxation = 1`` (the default) leaves every bit of the plain path.
 
 Singular tangent (e.g. every REV of a region broken, a zero-stiffness law): SuperLU's
 "exactly singular" error, a non-finite solution, or a solution whose linear residual
