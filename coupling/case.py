@@ -13,7 +13,8 @@ its option dataclass (:data:`TABLES`; the ranges in the fields' metadata,
 whose estimated size exceeds the available memory::
 
     name = "biaxial_softening"
-    [mesh]      element ("Q1"|"Q2"|"T3"|"T6"), width [m], height [m], nx, ny
+    [mesh]      element ("Q1"|"Q2"|"T3"|"T6"), width [m], height [m], nx, ny,
+                layout ("structured"|"jittered": triangles only, :mod:`fem.mesh`), mesh_seed
     [material]  kind (see :mod:`coupling.material_kinds`) and that kind's parameters (SI)
     [loading]   confining_pressure σ3 [Pa], platens ("smooth"|"rough"),
                 axial_strain = [targets...] (negative in compression), visited from 0
@@ -423,10 +424,12 @@ def build_options(case: dict) -> dict:
         raise ValueError(f"[steps] strategy = {strategy!r} follows one target: "
                          f"'loading.axial_strain' = {list(built['loading'].targets)!r} "
                          f"(valid: a list of one value)")
-    from fem.mesh import ELEMENTS
+    from fem.mesh import ELEMENTS, check_layout
     from fem.problem import PLATENS
     if case["mesh"]["element"] not in ELEMENTS:
         raise ValueError(f"'mesh.element' = {case['mesh']['element']!r} is not one of {sorted(ELEMENTS)}")
+    check_layout(case["mesh"].get("layout", "structured"), case["mesh"]["element"],
+                 "'mesh.layout'")
     if case["loading"]["platens"] not in PLATENS:
         raise ValueError(f"'loading.platens' = {case['loading']['platens']!r} is not one of {PLATENS}")
     return built

@@ -102,7 +102,8 @@ def build(case: dict, extra_materials=None):
 
     m = case["mesh"]
     try:
-        mesh = biaxial_mesh(m["width"], m["height"], m["nx"], m["ny"], m["element"])
+        mesh = biaxial_mesh(m["width"], m["height"], m["nx"], m["ny"], m["element"],
+                            m.get("layout", "structured"), m.get("mesh_seed", 0))
     except ValueError as exc:
         raise ValueError(f"[mesh] {exc}") from None
     load = case["loading"]

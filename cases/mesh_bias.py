@@ -1,0 +1,430 @@
+"""Does the mesh decide the REV band? The band case on meshes whose element diagonals lie
+at different angles, side by side (issue 31, item 4).
+
+Every run is ``cases/biaxial_band.toml`` — its REVs (χ* = 3, a pool of 16 packings drawn
+at random per Gauss point: the imperfection), σ3, platens and the certified solver with
+its tolerances — on another mesh of the same 0.05 × 0.1 m specimen, loaded to ``--to``.
+A mesh is named ``NXxNY`` (Q1, structured: the diagonal of its hx × hy cells lies at
+atan(hy/hx) from the σ3 direction x), ``tNXxNY`` (T3 on the structured grid, every cell
+split along the same diagonal) or ``jNXxNY`` (T3 on the jittered layout of
+:mod:`fem.mesh`: the same nodes moved at random, no common diagonal — the unstructured
+control; ``mesh_seed`` 0). ``--seeds`` repeats each mesh with other packing pools and
+assignments (``material.seed``), so that an angle's spread between pools is measured
+beside its change between meshes.
+
+Per run and common strain (``--at``, % of axial strain, after every run's peak) the band of
+the deviatoric strain increment since the peak is measured by
+:func:`cases.band.analysis.compare` (the band study's definitions: threshold, PCA line,
+width at half maximum; an X of two conjugate branches is reported with both angles and
+their mean). Written into ``--out``:
+
+- ``runs/<mesh>[_s<seed>]/``: the run folders (``fe2dem run``; a killed study continues
+  where it stopped: finished runs are kept, the others resume from their checkpoints);
+- ``bias.csv`` (columns :data:`COLUMNS`), ``bias.md``: the table, and per strain the
+  least-squares slope of the band angle against the element-diagonal angle over the
+  structured runs with a band (1: the mesh decides; 0: it does not), its standard error,
+  the spread between seeds, the jittered runs beside them, and the angles the material
+  itself predicts (the REV's bifurcation angle, ``cases/bifurcation_results``; the run's
+  own Mohr–Coulomb / Roscoe / Arthur angles);
+- ``angle_vs_diagonal.png``, ``maps.png`` (the increment since the peak on every mesh,
+  side by side, at the last common strain).
+
+Usage::
+
+    python -m cases.mesh_bias --out DIR [--meshes 4x12 4x8 4x6 6x8 j6x12] [--to 0.02]
+        [--particles 100] [--seeds 0] [--platens rough] [--at 1.25 1.5 2.0] [--jobs 2]
+    python -m cases.mesh_bias --out DIR --report-only     # the tables of the runs in DIR
+    python -m cases.mesh_bias --tiny --out DIR   # 2x4 and j2x4, 40-sphere REVs, to 1.6 %
+
+Cost: as the band case per Gauss point; a 4×8 Q1 run (128 REVs of 100 spheres) to 2 %
+takes about 18 min on one core (``cases/band_results/4x8_certified``).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import re
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+BAND_CASE = Path(__file__).with_name("biaxial_band.toml")
+BIFURCATION = Path(__file__).with_name("bifurcation_results") / "p100_chi3" / "bifurcation.csv"
+DEFAULT_MESHES = ("4x12", "4x8", "4x6", "6x8", "j6x12")
+COLUMNS = ("run", "mesh", "layout", "element", "nx", "ny", "seed", "platens", "particles",
+           "h_m", "diagonal_deg", "target_pct", "strain_pct", "reaction_over_peak", "band",
+           "verdict", "angle_deg", "angle_branch_1_deg", "angle_branch_2_deg", "width_m",
+           "width_elements", "localisation_index", "peak_MN_per_m", "peak_strain_pct",
+           "softening_slope", "reached_pct", "post_peak_converged", "post_peak_steps",
+           "evaluations", "wall_s")
+_MESH = re.compile(r"^([tj]?)(\d+)x(\d+)$")
+
+
+class StudyError(RuntimeError):
+    """A study that cannot go on: its message says why."""
+
+
+def parse_mesh(spec: str) -> dict:
+    """``NXxNY`` / ``tNXxNY`` / ``jNXxNY`` → the ``[mesh]`` keys (module doc)."""
+    m = _MESH.match(spec)
+    if not m or int(m.group(2)) < 1 or int(m.group(3)) < 1:
+        raise ValueError(f"--meshes {spec!r}: valid is NXxNY (Q1), tNXxNY (T3, structured) "
+                         f"or jNXxNY (T3, jittered), NX and NY integers >= 1")
+    prefix, nx, ny = m.group(1), int(m.group(2)), int(m.group(3))
+    return {"element": "Q1" if prefix == "" else "T3",
+            "layout": "jittered" if prefix == "j" else "structured", "nx": nx, "ny": ny}
+
+
+def diagonal_angle(mesh: dict, width: float, height: float) -> float:
+    """The element diagonal's angle [°] from x of a structured mesh; NaN for a jittered one."""
+    if mesh["layout"] != "structured":
+        return math.nan
+    return math.degrees(math.atan2(height / mesh["ny"], width / mesh["nx"]))
+
+
+def study_case(spec: str, seed: int, to: float, particles: int, platens: str,
+               base_text: str | None = None, realizations: int | None = None) -> dict:
+    """The resolved case of one run: the band case on mesh ``spec`` (module doc)."""
+    from coupling.case import resolve_case
+    raw = tomllib.loads(base_text if base_text is not None else
+                        BAND_CASE.read_text(encoding="utf-8"))
+    mesh = parse_mesh(spec)
+    raw["name"] = run_name(spec, seed)
+    raw["mesh"].update(mesh)
+    raw["material"].update(particles=int(particles), seed=int(seed))
+    if realizations is not None:
+        raw["material"]["realizations"] = int(realizations)
+    raw["loading"].update(axial_strain=[-abs(float(to))], platens=platens)
+    raw.setdefault("output", {}).update(xdmf=True, figures=False)
+    return resolve_case(raw)
+
+
+def run_name(spec: str, seed: int) -> str:
+    return spec if seed == 0 else f"{spec}_s{seed}"
+
+
+def plan(meshes, seeds, to, particles, platens, out: Path, realizations=None) -> list[dict]:
+    """Every run of the study with its folder, case and state."""
+    from cases.chi.design import folder_state
+    runs = []
+    for seed in seeds:
+        for spec in meshes:
+            case = study_case(spec, seed, to, particles, platens, realizations=realizations)
+            folder = out / "runs" / run_name(spec, seed)
+            runs.append(dict(name=run_name(spec, seed), spec=spec, seed=seed, case=case,
+                             folder=folder, state=folder_state(folder, case)))
+    return runs
+
+
+# --------------------------------------------------------------------------- measuring
+
+def _run_costs(folder: Path) -> dict:
+    with open(folder / "steps.csv", newline="") as fh:
+        steps = [r for r in csv.DictReader(fh) if int(r["step"]) > 0]
+    reaction = [-float(r["top_reaction"]) for r in steps]
+    peak = int(np.argmax(reaction)) if steps else 0
+    post = steps[peak + 1:]
+    return {"post_peak_steps": len(post),
+            "post_peak_converged": sum(r["reason"].startswith("CONVERGED") for r in post),
+            "evaluations": sum(int(r["material_evaluations"]) for r in steps),
+            "wall_s": sum(float(r["wall_time"]) for r in steps)}
+
+
+def measure(runs: list[dict], at_pct) -> list[dict]:
+    """One row (:data:`COLUMNS`) per run and common strain."""
+    from cases.band.analysis import compare
+    rows = []
+    for r in runs:
+        if not (r["folder"] / "fields.h5").is_file():
+            continue
+        case = r["case"]
+        m = case["mesh"]
+        [c] = compare([r["folder"]], at_pct)
+        costs = _run_costs(r["folder"])
+        for a in c["at"]:
+            row = {"run": r["name"], "mesh": r["spec"], "layout": m["layout"],
+                   "element": m["element"], "nx": m["nx"], "ny": m["ny"], "seed": r["seed"],
+                   "platens": case["loading"]["platens"],
+                   "particles": case["material"].get("particles"), "h_m": c["element_size_m"],
+                   "diagonal_deg": diagonal_angle(m, m["width"], m["height"]),
+                   "target_pct": a["target_pct"], "peak_MN_per_m": c["peak_N_per_m"] / 1e6,
+                   "peak_strain_pct": c["peak_strain_pct"],
+                   "softening_slope": c["softening_slope"], "reached_pct": c["reached_pct"],
+                   **costs}
+            if a["reached"]:
+                row.update(strain_pct=a["strain_pct"],
+                           reaction_over_peak=a["reaction_over_peak"],
+                           band=bool(a.get("band")), verdict=a.get("verdict", ""),
+                           localisation_index=a.get("localisation_index"))
+                if a.get("crossed"):
+                    b1, b2 = a["crossed"]
+                    row.update(angle_branch_1_deg=b1["angle_deg"],
+                               angle_branch_2_deg=b2["angle_deg"],
+                               angle_deg=0.5 * (b1["angle_deg"] + b2["angle_deg"]),
+                               width_m=0.5 * (b1["width_moment_m"] + b2["width_moment_m"]),
+                               width_elements=0.5 * (b1["width_moment_elements"]
+                                                     + b2["width_moment_elements"]))
+                else:
+                    row.update(angle_deg=a.get("angle_deg"), width_m=a.get("width_m"),
+                               width_elements=a.get("width_elements"))
+            else:
+                row.update(verdict="not reached" if not a.get("before_peak")
+                           else "at or before the peak")
+            rows.append(row)
+    return rows
+
+
+def _measured(row) -> bool:
+    return row.get("angle_deg") is not None and np.isfinite(float(row["angle_deg"]))
+
+
+def slopes(rows: list[dict]) -> list[dict]:
+    """Per common strain: the least-squares slope of the band angle against the element
+    diagonal's angle over the structured runs with an angle, its standard error, and the
+    angles of the jittered runs."""
+    out = []
+    for t in sorted({r["target_pct"] for r in rows}):
+        at = [r for r in rows if r["target_pct"] == t and _measured(r)]
+        s = [r for r in at if r["layout"] == "structured"]
+        x = np.array([r["diagonal_deg"] for r in s], float)
+        y = np.array([r["angle_deg"] for r in s], float)
+        fit = {"target_pct": t, "n_structured": len(s),
+               "diagonals": sorted(set(x.tolist())),
+               "jittered_angles": [r["angle_deg"] for r in at if r["layout"] == "jittered"],
+               "slope": math.nan, "slope_se": math.nan, "angle_mean": math.nan,
+               "angle_std": math.nan}
+        if len(s):
+            fit["angle_mean"], fit["angle_std"] = float(y.mean()), float(y.std(ddof=1)) \
+                if len(s) > 1 else math.nan
+        if len(set(x.tolist())) >= 2 and len(s) >= 3:
+            A = np.vstack([x, np.ones_like(x)]).T
+            coef, res, *_ = np.linalg.lstsq(A, y, rcond=None)
+            dof = len(s) - 2
+            resid = y - A @ coef
+            s2 = float(resid @ resid) / dof if dof > 0 else math.nan
+            cov = s2 * np.linalg.inv(A.T @ A)
+            fit["slope"], fit["slope_se"] = float(coef[0]), float(math.sqrt(cov[0, 0]))
+        out.append(fit)
+    return out
+
+
+def material_angle(path: Path = BIFURCATION) -> dict | None:
+    """The REV's own band angle (:func:`cases.bifurcation.summary` of the committed
+    100-sphere χ* = 3 walk), or None where that file is missing."""
+    from cases.bifurcation import summary
+    if not path.is_file():
+        return None
+    with open(path, newline="") as fh:
+        rows = [{k: float(v) if k not in ("tangent_status",) else v for k, v in r.items()}
+                for r in csv.DictReader(fh)]
+    s = summary(rows)
+    return {"median_deg": s["median_band_angle_deg"], "range_deg": s["band_angle_range_deg"],
+            "source": str(path)}
+
+
+# --------------------------------------------------------------------------- writing
+
+def _fmt(v, spec=".4g") -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else format(v, spec)
+    return str(v)
+
+
+def write_csv(rows, path: Path) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(COLUMNS)
+        for r in rows:
+            w.writerow([_fmt(r.get(c)) for c in COLUMNS])
+
+
+def report(rows, fits, material, runs) -> str:
+    lines = ["# Mesh bias of the REV band (cases/mesh_bias.py)", "",
+             "Band angle θ from the σ3 direction x (σ1 along y), of the deviatoric strain "
+             "increment since the peak (cases/band_study.py's definitions); the element "
+             "diagonal's angle atan(hy/hx) on the same axis. X: two conjugate branches, "
+             "θ their mean, width their moment width.", "",
+             "| run | mesh | diagonal [°] | strain [%] | reaction / peak | verdict | θ [°] | "
+             "width [mm] | width [elements] | peak reaction [MN/m] at [%] | softening slope | "
+             "post-peak converged | evaluations | wall [s] |", "|" + "---|" * 14]
+    for r in rows:
+        lines.append(
+            f"| {r['run']} | {r['mesh']} ({r['element']}, {r['layout']}) | "
+            f"{_fmt(r['diagonal_deg'], '.1f')} | {_fmt(r.get('strain_pct'), '.3g')} | "
+            f"{_fmt(r.get('reaction_over_peak'), '.3f')} | {r.get('verdict', '')} | "
+            f"{_fmt(r.get('angle_deg'), '.1f')} | "
+            f"{_fmt(1e3 * r['width_m'] if r.get('width_m') is not None else None, '.3g')} | "
+            f"{_fmt(r.get('width_elements'), '.2f')} | "
+            f"{_fmt(r['peak_MN_per_m'], '.3f')} at {_fmt(r['peak_strain_pct'], '.3g')} | "
+            f"{_fmt(r['softening_slope'], '.3g')} | "
+            f"{r['post_peak_converged']}/{r['post_peak_steps']} | {r['evaluations']} | "
+            f"{_fmt(r['wall_s'], '.0f')} |")
+    lines += ["", "## Band angle against the element diagonal", "",
+              "| strain [%] | structured runs with an angle | diagonals [°] | slope dθ/dθ_diag "
+              "± s.e. | θ mean ± std (structured) | θ of the jittered runs |",
+              "|---|---|---|---|---|---|"]
+    for f in fits:
+        lines.append(
+            f"| {f['target_pct']:g} | {f['n_structured']} | "
+            f"{', '.join(f'{d:.1f}' for d in f['diagonals'])} | "
+            f"{_fmt(f['slope'], '.2f')} ± {_fmt(f['slope_se'], '.2f')} | "
+            f"{_fmt(f['angle_mean'], '.1f')} ± {_fmt(f['angle_std'], '.1f')} | "
+            f"{', '.join(f'{a:.1f}' for a in f['jittered_angles']) or '–'} |")
+    if material:
+        lines += ["", f"The REV's own band angle (bifurcation of its condensed tangent, "
+                  f"0.6–1.5× its peak strain, {material['source']}): median "
+                  f"{material['median_deg']:.1f}°, range {material['range_deg'][0]:.1f}–"
+                  f"{material['range_deg'][1]:.1f}°."]
+    missing = [r["name"] for r in runs if not (r["folder"] / "fields.h5").is_file()]
+    if missing:
+        lines += ["", f"Not measured (no fields.h5 yet): {', '.join(missing)}."]
+    return "\n".join(lines) + "\n"
+
+
+def figures(rows, fits, runs, material, out: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PolyCollection
+    from cases.band.measure import RunFields, deviatoric_invariant
+
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    targets = sorted({r["target_pct"] for r in rows})
+    for t, mk in zip(targets, "osD^v<>"):
+        s = [r for r in rows if r["target_pct"] == t and _measured(r)]
+        st = [r for r in s if r["layout"] == "structured"]
+        ax.plot([r["diagonal_deg"] for r in st], [r["angle_deg"] for r in st], mk,
+                mfc="none", label=f"{t:g} %")
+        for r in s:
+            if r["layout"] == "jittered":
+                ax.axhline(r["angle_deg"], ls=":", lw=0.8, color="gray")
+    lim = (25, 75)
+    ax.plot(lim, lim, "k--", lw=0.8, label="θ = diagonal (the mesh decides)")
+    if material:
+        ax.axhspan(*material["range_deg"], color="tab:green", alpha=0.12,
+                   label=f"REV bifurcation {material['median_deg']:.1f}° (range)")
+    ax.set_xlim(lim)
+    ax.set_ylim(lim)
+    ax.set_xlabel("element diagonal angle from σ3 [°]")
+    ax.set_ylabel("band angle θ from σ3 [°]")
+    ax.set_title("band angle vs element diagonal (dotted: jittered mesh)", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "angle_vs_diagonal.png", dpi=110)
+    plt.close(fig)
+
+    done = [r for r in runs if (r["folder"] / "fields.h5").is_file()]
+    if not done:
+        return
+    t = max((t for t in targets
+             if all(any(x["run"] == r["name"] and x["target_pct"] == t and
+                        x.get("strain_pct") is not None for x in rows) for r in done)),
+            default=None)
+    if t is None:
+        return
+    fig, axes = plt.subplots(1, len(done), figsize=(2.6 * len(done), 4.4))
+    for ax, r in zip(np.atleast_1d(axes), done):
+        f = RunFields(r["folder"])
+        try:
+            reaction = {s: f.reaction(s) for s in f.steps}
+            peak = max(f.steps, key=lambda s: reaction[s])
+            step = next(s for s in f.steps if f.strain_pct(s) >= t - 1e-9)
+            w = deviatoric_invariant(f.strain(step) - f.strain(peak))
+            pc = PolyCollection(f.points[f.cells], array=w, cmap="magma", edgecolors="face",
+                                linewidths=0.2)
+            ax.add_collection(pc)
+            ax.autoscale()
+            ax.set_aspect("equal")
+            row = next(x for x in rows if x["run"] == r["name"] and x["target_pct"] == t)
+            ax.set_title(f"{r['name']}: θ {_fmt(row.get('angle_deg'), '.1f')}°\n"
+                         f"diag {_fmt(row['diagonal_deg'], '.1f')}°", fontsize=8)
+            ax.set_xticks([])
+            ax.set_yticks([])
+        finally:
+            f.close()
+    fig.suptitle(f"deviatoric strain increment since the peak, at {t:g} % axial strain",
+                 fontsize=9)
+    fig.savefig(out / "maps.png", dpi=110)
+    plt.close(fig)
+
+
+def analyse(runs, at_pct, out: Path) -> dict:
+    from cases.band.analysis import write_text
+    rows = measure(runs, at_pct)
+    fits = slopes(rows)
+    material = material_angle()
+    write_csv(rows, out / "bias.csv")
+    write_text(out / "bias.md", report(rows, fits, material, runs))
+    figures(rows, fits, runs, material, out)
+    return {"rows": rows, "fits": fits, "material": material}
+
+
+# --------------------------------------------------------------------------- CLI
+
+def parse(argv=None):
+    p = argparse.ArgumentParser(prog="python -m cases.mesh_bias",
+                                description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--meshes", nargs="+", default=list(DEFAULT_MESHES))
+    p.add_argument("--seeds", nargs="+", type=int, default=[0])
+    p.add_argument("--to", type=float, default=0.02, help="axial strain to load to [-]")
+    p.add_argument("--particles", type=int, default=100)
+    p.add_argument("--platens", default="rough", choices=("rough", "smooth"))
+    p.add_argument("--at", nargs="+", type=float, default=[1.25, 1.5, 2.0],
+                   help="common axial strains [%%] at which the bands are measured")
+    p.add_argument("--jobs", type=int, default=2, help="runs at a time (one process each)")
+    p.add_argument("--report-only", action="store_true")
+    p.add_argument("--tiny", action="store_true",
+                   help="2 small meshes, 40-sphere REVs from 2 packings, to 1.6 %%")
+    args = p.parse_args(argv)
+    if args.tiny:
+        args.meshes, args.particles, args.to, args.at = ["2x4", "j2x4"], 40, 0.016, [1.6]
+        args.seeds = [5]  # the packings of the regression cases (cached once prepared)
+    for spec in args.meshes:
+        try:
+            parse_mesh(spec)
+        except ValueError as exc:
+            p.error(str(exc))
+    if not 0 < args.to <= 0.2:
+        p.error(f"--to {args.to}: valid is (0, 0.2]")
+    if args.jobs < 1:
+        p.error(f"--jobs {args.jobs}: valid is an integer >= 1")
+    if any(s < 0 for s in args.seeds):
+        p.error("--seeds: valid are integers >= 0")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse(argv)
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        runs = plan(args.meshes, args.seeds, args.to, args.particles, args.platens, out,
+                    realizations=2 if args.tiny else None)
+    except ValueError as exc:
+        print(f"mesh_bias: {exc}", file=sys.stderr)
+        return 2
+    if not args.report_only:
+        from cases.chi.design import execute
+        outcomes = execute(runs, args.jobs, 1, tool="mesh_bias")
+        failed = [o["name"] for o in outcomes if not o["finished"]]
+        if failed:
+            print(f"mesh_bias: run(s) {', '.join(failed)} did not finish: see "
+                  f"{out / 'logs'}; the tables below are of what they wrote", file=sys.stderr)
+    result = analyse(runs, args.at, out)
+    for f in result["fits"]:
+        print(f"mesh_bias: at {f['target_pct']:g} %: {f['n_structured']} structured runs, "
+              f"slope {_fmt(f['slope'], '.2f')} ± {_fmt(f['slope_se'], '.2f')}; jittered "
+              f"{', '.join(f'{a:.1f}' for a in f['jittered_angles']) or '–'}")
+    print(f"mesh_bias: {out / 'bias.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
