@@ -134,3 +134,53 @@ def test_a_regularized_run_resumes_bit_for_bit(tmp_path, monkeypatch):
     monkeypatch.setattr(fem, "run_steps", real)
     assert driver.run_case(case, out, resume=True).completed
     assert _rows(out) == _rows(ref) and len(_rows(ref)) == 5
+
+
+def _band_case_tiny(regularization=None):
+    """cases/biaxial_band.toml (its REVs, σ3 and certified solver) shrunk to one T6 cell
+    (6 REVs of 40 spheres, one packing: every Gauss point the same REV), smooth platens,
+    to −1.6 %: past the peak of these REVs (about −1 %)."""
+    import tomllib
+    from pathlib import Path
+    raw = tomllib.loads((Path(__file__).parents[2] / "cases" / "biaxial_band.toml")
+                        .read_text(encoding="utf-8"))
+    raw["name"] = "sg_rev"
+    raw["mesh"].update(element="T6", nx=1, ny=1)
+    raw["material"].update(particles=40, realizations=1, seed=5, assignment="cyclic")
+    raw["loading"].update(axial_strain=[-0.016], platens="smooth")
+    raw["output"] = {"xdmf": False, "figures": False}
+    if regularization is not None:
+        raw["regularization"] = regularization
+    return resolve_case(raw)
+
+
+def test_a_regularized_rev_run_goes_through_its_peak_as_the_classical_one(tmp_path):
+    """The second gradient on REVs, through the peak: with smooth platens and one packing
+    the field stays homogeneous (v = ∇u, λ = 0), so the regularised run must give the
+    classical reactions to within the solver's tolerance (50 kPa on a ~260 MPa axial
+    stress: 2e-4) at every load both runs visit — a mis-wired pseudo point, a DOF of the
+    REV farm off by one or a second-gradient stiffness leaking into a homogeneous field
+    breaks it."""
+    reg = {"kind": "second_gradient", "modulus": 2.0e5, "penalty": 3.0e10}
+    runs = {}
+    for name, table in (("classical", None), ("regularized", reg)):
+        result = driver.run_case(_band_case_tiny(table), tmp_path / name)
+        assert result.completed
+        summary = json.loads((tmp_path / name / "summary.json").read_text())
+        assert summary["n_gauss_points"] == 6 and summary["accepted_steps"] == 0
+        # (−axial strain [-], −top reaction [N/m]) per step, both > 0 in compression
+        runs[name] = [(round(-float(r["load"]), 9), -float(r["top_reaction"]))
+                      for r in _rows(tmp_path / name)]
+    classical, regular = runs["classical"], runs["regularized"]
+    q = dict(classical)
+    peak = max(q, key=q.get)
+    assert min(v for e, v in classical if e > peak) < 0.8 * q[peak]  # it is past its peak
+    # an REV's answer depends on its strain path: compare while the two runs took the same
+    # increments (their step controllers may part once their iteration counts differ)
+    same = 0
+    while same < min(len(classical), len(regular)) and \
+            classical[same][0] == regular[same][0]:
+        same += 1
+    assert same >= 6 and classical[same - 1][0] > peak
+    for (e, a), (_, b) in zip(classical[:same], regular[:same]):
+        assert b == pytest.approx(a, rel=1e-3)
