@@ -53,12 +53,17 @@ import numpy as np
 
 BAND_CASE = Path(__file__).with_name("biaxial_band.toml")
 BIFURCATION = Path(__file__).with_name("bifurcation_results") / "p100_chi3" / "bifurcation.csv"
+#: standalone REV biaxial curves of the band case's REV (100 spheres, packing 0, χ* = 3) at
+#: σ3 = 10, 20 and 30 MPa: the envelope's φ and c, and ψ after the peak at 20 MPa
+REV_CURVES = tuple(Path(__file__).with_name("band_results") / f for f in
+                   ("rev_curve_10MPa.csv", "rev_curve.csv", "rev_curve_30MPa.csv"))
 DEFAULT_MESHES = ("4x12", "4x8", "4x6", "6x8", "j6x12")
 COLUMNS = ("run", "mesh", "layout", "element", "nx", "ny", "seed", "platens", "particles",
            "h_m", "diagonal_deg", "target_pct", "strain_pct", "reaction_over_peak", "band",
            "verdict", "angle_deg", "angle_branch_1_deg", "angle_branch_2_deg", "width_m",
            "width_elements", "localisation_index", "peak_MN_per_m", "peak_strain_pct",
-           "softening_slope", "reached_pct", "post_peak_converged", "post_peak_steps",
+           "softening_slope", "phi_deg", "psi_deg", "mohr_coulomb_deg", "roscoe_deg",
+           "arthur_deg", "reached_pct", "post_peak_converged", "post_peak_steps",
            "evaluations", "wall_s")
 _MESH = re.compile(r"^([tj]?)(\d+)x(\d+)$")
 
@@ -133,6 +138,20 @@ def _run_costs(folder: Path) -> dict:
             "wall_s": sum(float(r["wall_time"]) for r in steps)}
 
 
+def _predicted(folder: Path) -> dict:
+    """φ, ψ of the run's own global curve and the Mohr–Coulomb, Roscoe and Arthur angles
+    from them (:func:`cases.band.measure.run_angles`: φ at the peak of q, ψ over
+    :data:`cases.band.measure.PSI_WINDOW` of axial strain after it)."""
+    from cases.band.measure import PSI_WINDOW, RunFields, run_angles
+    f = RunFields(folder)
+    try:
+        a = run_angles(f, None, PSI_WINDOW)
+    finally:
+        f.close()
+    return {k: a[k] for k in ("phi_deg", "psi_deg", "mohr_coulomb_deg", "roscoe_deg",
+                              "arthur_deg")}
+
+
 def measure(runs: list[dict], at_pct) -> list[dict]:
     """One row (:data:`COLUMNS`) per run and common strain."""
     from cases.band.analysis import compare
@@ -143,7 +162,7 @@ def measure(runs: list[dict], at_pct) -> list[dict]:
         case = r["case"]
         m = case["mesh"]
         [c] = compare([r["folder"]], at_pct)
-        costs = _run_costs(r["folder"])
+        costs = {**_run_costs(r["folder"]), **_predicted(r["folder"])}
         for a in c["at"]:
             row = {"run": r["name"], "mesh": r["spec"], "layout": m["layout"],
                    "element": m["element"], "nx": m["nx"], "ny": m["ny"], "seed": r["seed"],
@@ -221,8 +240,35 @@ def material_angle(path: Path = BIFURCATION) -> dict | None:
         rows = [{k: float(v) if k not in ("tangent_status",) else v for k, v in r.items()}
                 for r in csv.DictReader(fh)]
     s = summary(rows)
+    root = Path(__file__).resolve().parents[1]
+    where = Path(path).resolve()
     return {"median_deg": s["median_band_angle_deg"], "range_deg": s["band_angle_range_deg"],
-            "source": str(path)}
+            "source": str(where.relative_to(root)) if where.is_relative_to(root) else str(path)}
+
+
+def envelope(paths=REV_CURVES) -> dict | None:
+    """The REV's Mohr–Coulomb envelope from its peaks at several σ3 (least squares of
+    σ1 = N σ3 + 2 c √N, N = (1 + sin φ)/(1 − sin φ)), ψ after the peak of the curve
+    nearest 20 MPa (:func:`cases.band.measure.rev_curve_angles`), and the three angles
+    from φ_envelope and that ψ; None where a curve is missing."""
+    from cases.band.measure import angles, rev_curve_angles
+    if not all(Path(p).is_file() for p in paths):
+        return None
+    s3, s1, psi = [], [], {}
+    for p in paths:
+        with open(p, newline="") as fh:
+            szz = np.array([float(r["sig_zz"]) for r in csv.DictReader(fh)])
+        a = rev_curve_angles(p)
+        sigma3 = float(-np.median(szz))
+        s3.append(sigma3)
+        s1.append(sigma3 + a["peak_q_Pa"])
+        psi[sigma3] = a["psi_deg"]
+    n, intercept = np.polyfit(s3, s1, 1)
+    phi = math.degrees(math.asin((n - 1.0) / (n + 1.0)))
+    psi20 = psi[min(psi, key=lambda x: abs(x - 20e6))]
+    return {"phi_deg": phi, "cohesion_Pa": float(intercept / (2.0 * math.sqrt(n))),
+            "sigma3_Pa": s3, **{k: v for k, v in angles(phi, psi20).items()
+                                 if k != "phi_deg"}}
 
 
 # --------------------------------------------------------------------------- writing
@@ -243,15 +289,19 @@ def write_csv(rows, path: Path) -> None:
             w.writerow([_fmt(r.get(c)) for c in COLUMNS])
 
 
-def report(rows, fits, material, runs) -> str:
+def report(rows, fits, material, runs, env=None) -> str:
     lines = ["# Mesh bias of the REV band (cases/mesh_bias.py)", "",
              "Band angle θ from the σ3 direction x (σ1 along y), of the deviatoric strain "
              "increment since the peak (cases/band_study.py's definitions); the element "
              "diagonal's angle atan(hy/hx) on the same axis. X: two conjugate branches, "
-             "θ their mean, width their moment width.", "",
+             "θ their mean, width their moment width. φ, ψ from the run's own global curve "
+             "(φ at the peak of q, ψ over the 0.5 % of axial strain after it) and the "
+             "angles they predict: Mohr–Coulomb 45 + φ/2, Roscoe 45 + ψ/2, Arthur "
+             "45 + (φ + ψ)/4.", "",
              "| run | mesh | diagonal [°] | strain [%] | reaction / peak | verdict | θ [°] | "
              "width [mm] | width [elements] | peak reaction [MN/m] at [%] | softening slope | "
-             "post-peak converged | evaluations | wall [s] |", "|" + "---|" * 14]
+             "φ / ψ [°] | MC / Roscoe / Arthur [°] | post-peak converged | evaluations | "
+             "wall [s] |", "|" + "---|" * 16]
     for r in rows:
         lines.append(
             f"| {r['run']} | {r['mesh']} ({r['element']}, {r['layout']}) | "
@@ -262,6 +312,9 @@ def report(rows, fits, material, runs) -> str:
             f"{_fmt(r.get('width_elements'), '.2f')} | "
             f"{_fmt(r['peak_MN_per_m'], '.3f')} at {_fmt(r['peak_strain_pct'], '.3g')} | "
             f"{_fmt(r['softening_slope'], '.3g')} | "
+            f"{_fmt(r['phi_deg'], '.1f')} / {_fmt(r['psi_deg'], '.1f')} | "
+            f"{_fmt(r['mohr_coulomb_deg'], '.1f')} / {_fmt(r['roscoe_deg'], '.1f')} / "
+            f"{_fmt(r['arthur_deg'], '.1f')} | "
             f"{r['post_peak_converged']}/{r['post_peak_steps']} | {r['evaluations']} | "
             f"{_fmt(r['wall_s'], '.0f')} |")
     lines += ["", "## Band angle against the element diagonal", "",
@@ -280,13 +333,20 @@ def report(rows, fits, material, runs) -> str:
                   f"0.6–1.5× its peak strain, {material['source']}): median "
                   f"{material['median_deg']:.1f}°, range {material['range_deg'][0]:.1f}–"
                   f"{material['range_deg'][1]:.1f}°."]
+    if env:
+        lines += ["", f"The REV's envelope (standalone curves at σ3 = "
+                  f"{', '.join(f'{x / 1e6:.0f}' for x in env['sigma3_Pa'])} MPa, "
+                  f"cases/band_results/rev_curve*.csv): φ = {env['phi_deg']:.1f}°, c = "
+                  f"{env['cohesion_Pa'] / 1e6:.1f} MPa; ψ after the peak at 20 MPa = "
+                  f"{env['psi_deg']:.1f}°: Mohr–Coulomb {env['mohr_coulomb_deg']:.1f}°, Roscoe "
+                  f"{env['roscoe_deg']:.1f}°, Arthur {env['arthur_deg']:.1f}°."]
     missing = [r["name"] for r in runs if not (r["folder"] / "fields.h5").is_file()]
     if missing:
         lines += ["", f"Not measured (no fields.h5 yet): {', '.join(missing)}."]
     return "\n".join(lines) + "\n"
 
 
-def figures(rows, fits, runs, material, out: Path) -> None:
+def figures(rows, fits, runs, material, out: Path, env=None) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -308,6 +368,11 @@ def figures(rows, fits, runs, material, out: Path) -> None:
     if material:
         ax.axhspan(*material["range_deg"], color="tab:green", alpha=0.12,
                    label=f"REV bifurcation {material['median_deg']:.1f}° (range)")
+    if env:
+        for key, name, ls in (("mohr_coulomb_deg", "Mohr–Coulomb", "-."),
+                              ("roscoe_deg", "Roscoe", "--"), ("arthur_deg", "Arthur", ":")):
+            ax.axhline(env[key], color="tab:blue", ls=ls, lw=0.9,
+                       label=f"{name} {env[key]:.1f}° (REV envelope φ, ψ)")
     ax.set_xlim(lim)
     ax.set_ylim(lim)
     ax.set_xlabel("element diagonal angle from σ3 [°]")
@@ -359,10 +424,11 @@ def analyse(runs, at_pct, out: Path) -> dict:
     rows = measure(runs, at_pct)
     fits = slopes(rows)
     material = material_angle()
+    env = envelope()
     write_csv(rows, out / "bias.csv")
-    write_text(out / "bias.md", report(rows, fits, material, runs))
-    figures(rows, fits, runs, material, out)
-    return {"rows": rows, "fits": fits, "material": material}
+    write_text(out / "bias.md", report(rows, fits, material, runs, env))
+    figures(rows, fits, runs, material, out, env)
+    return {"rows": rows, "fits": fits, "material": material, "envelope": env}
 
 
 # --------------------------------------------------------------------------- CLI
