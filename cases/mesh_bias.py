@@ -27,13 +27,14 @@ their mean). Written into ``--out``:
   itself predicts (the REV's bifurcation angle, ``cases/bifurcation_results``; the run's
   own Mohr–Coulomb / Roscoe / Arthur angles);
 - ``angle_vs_diagonal.png``, ``maps.png`` (the increment since the peak on every mesh,
-  side by side, at the last common strain).
+  side by side, one row per common strain).
 
 Usage::
 
     python -m cases.mesh_bias --out DIR [--meshes 4x12 4x8 4x6 6x8 j6x12] [--to 0.02]
         [--particles 100] [--seeds 0] [--platens rough] [--at 1.25 1.5 2.0] [--jobs 2]
-    python -m cases.mesh_bias --out DIR --report-only     # the tables of the runs in DIR
+    python -m cases.mesh_bias --out DIR --report-only [--meshes ...] [--seeds ...]
+        # the tables of the runs in DIR (whatever --to each was run with)
     python -m cases.mesh_bias --tiny --out DIR   # 2x4 and j2x4, 40-sphere REVs, to 1.6 %
 
 Cost: as the band case per Gauss point; a 4×8 Q1 run (128 REVs of 100 spheres) to 2 %
@@ -111,8 +112,10 @@ def run_name(spec: str, seed: int) -> str:
     return spec if seed == 0 else f"{spec}_s{seed}"
 
 
-def plan(meshes, seeds, to, particles, platens, out: Path, realizations=None) -> list[dict]:
-    """Every run of the study with its folder, case and state."""
+def plan(meshes, seeds, to, particles, platens, out: Path, realizations=None,
+         check: bool = True) -> list[dict]:
+    """Every run of the study with its folder, case and state (``check`` False: no state,
+    for reading runs whose ``--to`` differed)."""
     from cases.chi.design import folder_state
     runs = []
     for seed in seeds:
@@ -120,7 +123,8 @@ def plan(meshes, seeds, to, particles, platens, out: Path, realizations=None) ->
             case = study_case(spec, seed, to, particles, platens, realizations=realizations)
             folder = out / "runs" / run_name(spec, seed)
             runs.append(dict(name=run_name(spec, seed), spec=spec, seed=seed, case=case,
-                             folder=folder, state=folder_state(folder, case)))
+                             folder=folder,
+                             state=folder_state(folder, case) if check else "read"))
     return runs
 
 
@@ -155,14 +159,21 @@ def _predicted(folder: Path) -> dict:
 def measure(runs: list[dict], at_pct) -> list[dict]:
     """One row (:data:`COLUMNS`) per run and common strain."""
     from cases.band.analysis import compare
+    from cases.band.measure import BandError
     rows = []
     for r in runs:
+        r.pop("unread", None)
         if not (r["folder"] / "fields.h5").is_file():
+            r["unread"] = "no fields.h5 yet"
             continue
         case = r["case"]
         m = case["mesh"]
-        [c] = compare([r["folder"]], at_pct)
-        costs = {**_run_costs(r["folder"]), **_predicted(r["folder"])}
+        try:
+            [c] = compare([r["folder"]], at_pct)
+            costs = {**_run_costs(r["folder"]), **_predicted(r["folder"])}
+        except BandError as exc:  # a run still writing holds its fields.h5 locked
+            r["unread"] = str(exc)
+            continue
         for a in c["at"]:
             row = {"run": r["name"], "mesh": r["spec"], "layout": m["layout"],
                    "element": m["element"], "nx": m["nx"], "ny": m["ny"], "seed": r["seed"],
@@ -340,9 +351,9 @@ def report(rows, fits, material, runs, env=None) -> str:
                   f"{env['cohesion_Pa'] / 1e6:.1f} MPa; ψ after the peak at 20 MPa = "
                   f"{env['psi_deg']:.1f}°: Mohr–Coulomb {env['mohr_coulomb_deg']:.1f}°, Roscoe "
                   f"{env['roscoe_deg']:.1f}°, Arthur {env['arthur_deg']:.1f}°."]
-    missing = [r["name"] for r in runs if not (r["folder"] / "fields.h5").is_file()]
+    missing = [f"{r['name']} ({r['unread']})" for r in runs if r.get("unread")]
     if missing:
-        lines += ["", f"Not measured (no fields.h5 yet): {', '.join(missing)}."]
+        lines += ["", f"Not measured: {'; '.join(missing)}."]
     return "\n".join(lines) + "\n"
 
 
@@ -384,38 +395,41 @@ def figures(rows, fits, runs, material, out: Path, env=None) -> None:
     fig.savefig(out / "angle_vs_diagonal.png", dpi=110)
     plt.close(fig)
 
-    done = [r for r in runs if (r["folder"] / "fields.h5").is_file()]
-    if not done:
+    done = [r for r in runs if not r.get("unread")]
+    reached = [t for t in targets
+               if all(any(x["run"] == r["name"] and x["target_pct"] == t and
+                          x.get("strain_pct") is not None for x in rows) for r in done)]
+    if not done or not reached:
         return
-    t = max((t for t in targets
-             if all(any(x["run"] == r["name"] and x["target_pct"] == t and
-                        x.get("strain_pct") is not None for x in rows) for r in done)),
-            default=None)
-    if t is None:
-        return
-    fig, axes = plt.subplots(1, len(done), figsize=(2.6 * len(done), 4.4))
-    for ax, r in zip(np.atleast_1d(axes), done):
+    fig, axes = plt.subplots(len(reached), len(done), squeeze=False,
+                             figsize=(2.3 * len(done), 3.9 * len(reached)))
+    for j, r in enumerate(done):
         f = RunFields(r["folder"])
         try:
             reaction = {s: f.reaction(s) for s in f.steps}
             peak = max(f.steps, key=lambda s: reaction[s])
-            step = next(s for s in f.steps if f.strain_pct(s) >= t - 1e-9)
-            w = deviatoric_invariant(f.strain(step) - f.strain(peak))
-            pc = PolyCollection(f.points[f.cells], array=w, cmap="magma", edgecolors="face",
-                                linewidths=0.2)
-            ax.add_collection(pc)
-            ax.autoscale()
-            ax.set_aspect("equal")
-            row = next(x for x in rows if x["run"] == r["name"] and x["target_pct"] == t)
-            ax.set_title(f"{r['name']}: θ {_fmt(row.get('angle_deg'), '.1f')}°\n"
-                         f"diag {_fmt(row['diagonal_deg'], '.1f')}°", fontsize=8)
-            ax.set_xticks([])
-            ax.set_yticks([])
+            for i, t in enumerate(reached):
+                ax = axes[i, j]
+                step = next(s for s in f.steps if f.strain_pct(s) >= t - 1e-9)
+                w = deviatoric_invariant(f.strain(step) - f.strain(peak))
+                pc = PolyCollection(f.points[f.cells], array=w, cmap="magma",
+                                    edgecolors="face", linewidths=0.2)
+                ax.add_collection(pc)
+                ax.autoscale()
+                ax.set_aspect("equal")
+                row = next(x for x in rows if x["run"] == r["name"] and x["target_pct"] == t)
+                shape = "X " if row.get("angle_branch_1_deg") is not None else \
+                    ("" if row.get("band") else "no band ")
+                ax.set_title(f"{r['name']} at {t:g} %: {shape}θ "
+                             f"{_fmt(row.get('angle_deg'), '.1f')}°\n"
+                             f"diagonal {_fmt(row['diagonal_deg'], '.1f')}°", fontsize=7)
+                ax.set_xticks([])
+                ax.set_yticks([])
         finally:
             f.close()
-    fig.suptitle(f"deviatoric strain increment since the peak, at {t:g} % axial strain",
+    fig.suptitle("deviatoric strain increment since the peak (each panel its own scale)",
                  fontsize=9)
-    fig.savefig(out / "maps.png", dpi=110)
+    fig.savefig(out / "maps.png", dpi=100)
     plt.close(fig)
 
 
@@ -472,7 +486,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     try:
         runs = plan(args.meshes, args.seeds, args.to, args.particles, args.platens, out,
-                    realizations=2 if args.tiny else None)
+                    realizations=2 if args.tiny else None, check=not args.report_only)
     except ValueError as exc:
         print(f"mesh_bias: {exc}", file=sys.stderr)
         return 2

@@ -74,6 +74,6 @@ def test_tables_of_a_run(tmp_path):
     steps = list(csv.DictReader(open(folder / "steps.csv")))
     assert int(rows[0]["evaluations"]) == sum(int(r["material_evaluations"]) for r in steps[1:])
     text = (tmp_path / "bias.md").read_text()
-    assert "Not measured (no fields.h5 yet): 6x24" in text
+    assert "Not measured: 6x24 (no fields.h5 yet)" in text
     assert (tmp_path / "angle_vs_diagonal.png").stat().st_size > 1000
     assert result["fits"][0]["n_structured"] <= 1
