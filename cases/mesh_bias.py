@@ -25,7 +25,9 @@ their mean). Written into ``--out``:
   structured runs with a band (1: the mesh decides; 0: it does not), its standard error,
   the spread between seeds, the jittered runs beside them, and the angles the material
   itself predicts (the REV's bifurcation angle, ``cases/bifurcation_results``; the run's
-  own Mohr–Coulomb / Roscoe / Arthur angles);
+  own Mohr–Coulomb / Roscoe / Arthur angles, and the REV envelope's), and a control:
+  synthetic bands of known angle on the same meshes, measured the same way
+  (:func:`measurement_control`), for the slope the measurement alone gives;
 - ``angle_vs_diagonal.png``, ``maps.png`` (the increment since the peak on every mesh,
   side by side, one row per common strain).
 
@@ -282,6 +284,74 @@ def envelope(paths=REV_CURVES) -> dict | None:
                                  if k != "phi_deg"}}
 
 
+#: the control's synthetic bands: true angles [°] from x, and offsets of the centre line
+#: from the specimen's centre along x, in element sizes
+CONTROL_ANGLES = (40.0, 45.0, 50.0, 55.0, 60.0)
+CONTROL_OFFSETS = (-0.5, -0.25, 0.0, 0.25, 0.5)
+CONTROL_WIDTH = 2.0  # the synthetic band's full width at half maximum, in element sizes
+
+
+def measurement_control(meshes, width: float = 0.05, height: float = 0.1,
+                        angles=CONTROL_ANGLES, offsets=CONTROL_OFFSETS,
+                        fwhm_elements: float = CONTROL_WIDTH) -> list[dict]:
+    """What the band measurement itself does on each mesh: a synthetic band of known angle
+    (a Gaussian profile of ``fwhm_elements`` element sizes across a straight line through
+    the specimen's centre, shifted by ``offsets``), averaged over each element (5×5
+    samples of its bilinear or linear map), measured by :func:`cases.band.measure.measure_band`
+    as a run's increment is. One dict per mesh and true angle: the mean measured angle
+    over the offsets and its range. A measurement that leans to the element diagonals
+    shows it here, with no REV in it."""
+    from fem.mesh import biaxial_mesh
+    from cases.band.measure import element_geometry, measure_band
+    xi = (np.arange(5) + 0.5) / 5.0
+    out = []
+    for spec in meshes:
+        m = parse_mesh(spec)
+        mesh = biaxial_mesh(width, height, m["nx"], m["ny"], m["element"], m["layout"], 0)
+        points, cells = mesh.p.T, mesh.t.T
+        centres, areas = element_geometry(points, cells)
+        h = math.sqrt(areas.sum() / areas.size)
+        xy = points[cells]                                      # (nel, nv, 2)
+        if cells.shape[1] == 4:  # skfem's quad order: (0,0), (1,0), (1,1), (0,1)
+            a, b = np.meshgrid(xi, xi, indexing="ij")
+            a, b = a.ravel(), b.ravel()
+            shape = np.stack([(1 - a) * (1 - b), a * (1 - b), a * b, (1 - a) * b], axis=1)
+        else:
+            a, b = np.meshgrid(xi, xi, indexing="ij")
+            keep = (a + b) < 1.0
+            a, b = a[keep], b[keep]
+            shape = np.stack([1 - a - b, a, b], axis=1)
+        samples = np.einsum("sv,evc->esc", shape, xy)           # (nel, ns, 2)
+        sigma = fwhm_elements * h / (2.0 * math.sqrt(2.0 * math.log(2.0)))
+        for theta in angles:
+            t = math.radians(theta)
+            normal = np.array([-math.sin(t), math.cos(t)])
+            got = []
+            for off in offsets:
+                c = np.array([0.5 * width + off * h, 0.5 * height])
+                d = (samples - c) @ normal
+                w = np.exp(-0.5 * (d / sigma) ** 2).mean(axis=1)
+                band = measure_band(centres, areas, w)
+                got.append(band.get("angle_deg", math.nan) if band.get("band") else math.nan)
+            got = np.array(got, float)
+            out.append({"mesh": spec, "layout": m["layout"],
+                        "diagonal_deg": diagonal_angle(m, width, height),
+                        "true_deg": theta, "measured_deg": float(np.nanmean(got))
+                        if np.isfinite(got).any() else math.nan,
+                        "min_deg": float(np.nanmin(got)) if np.isfinite(got).any() else math.nan,
+                        "max_deg": float(np.nanmax(got)) if np.isfinite(got).any() else math.nan,
+                        "measured_of": f"{int(np.isfinite(got).sum())}/{got.size}"})
+    return out
+
+
+def control_slopes(control: list[dict]) -> list[dict]:
+    """Per true angle: the slope of the measured angle against the element diagonal over
+    the structured meshes — the slope the measurement alone would report."""
+    rows = [dict(target_pct=c["true_deg"], layout=c["layout"], diagonal_deg=c["diagonal_deg"],
+                 angle_deg=c["measured_deg"]) for c in control]
+    return slopes(rows)
+
+
 # --------------------------------------------------------------------------- writing
 
 def _fmt(v, spec=".4g") -> str:
@@ -300,7 +370,7 @@ def write_csv(rows, path: Path) -> None:
             w.writerow([_fmt(r.get(c)) for c in COLUMNS])
 
 
-def report(rows, fits, material, runs, env=None) -> str:
+def report(rows, fits, material, runs, env=None, control=None) -> str:
     lines = ["# Mesh bias of the REV band (cases/mesh_bias.py)", "",
              "Band angle θ from the σ3 direction x (σ1 along y), of the deviatoric strain "
              "increment since the peak (cases/band_study.py's definitions); the element "
@@ -339,6 +409,29 @@ def report(rows, fits, material, runs, env=None) -> str:
             f"{_fmt(f['slope'], '.2f')} ± {_fmt(f['slope_se'], '.2f')} | "
             f"{_fmt(f['angle_mean'], '.1f')} ± {_fmt(f['angle_std'], '.1f')} | "
             f"{', '.join(f'{a:.1f}' for a in f['jittered_angles']) or '–'} |")
+    if control:
+        meshes = list(dict.fromkeys(c["mesh"] for c in control))
+        by = {(c["mesh"], c["true_deg"]): c for c in control}
+        cs = {f["target_pct"]: f for f in control_slopes(control)}
+        lines += ["", "## The measurement alone (synthetic bands, no REV)", "",
+                  f"A straight band of known angle, a Gaussian profile {CONTROL_WIDTH:g} "
+                  f"elements wide at half maximum, through the centre shifted by "
+                  f"{', '.join(f'{o:g}' for o in CONTROL_OFFSETS)} element sizes along x, "
+                  f"averaged over each element and measured as a run's increment is (mean "
+                  f"over the shifts, range in brackets):", "",
+                  "| true θ [°] | " + " | ".join(meshes) + " | slope against the diagonal |",
+                  "|" + "---|" * (len(meshes) + 2)]
+        for t in CONTROL_ANGLES:
+            cells = []
+            for mname in meshes:
+                c = by.get((mname, t))
+                cells.append("–" if c is None else
+                             f"{_fmt(c['measured_deg'], '.1f')} [{_fmt(c['min_deg'], '.1f')}–"
+                             f"{_fmt(c['max_deg'], '.1f')}]")
+            f = cs.get(t, {})
+            lines.append(f"| {t:g} | " + " | ".join(cells) +
+                         f" | {_fmt(f.get('slope', math.nan), '.2f')} ± "
+                         f"{_fmt(f.get('slope_se', math.nan), '.2f')} |")
     if material:
         lines += ["", f"The REV's own band angle (bifurcation of its condensed tangent, "
                   f"0.6–1.5× its peak strain, {material['source']}): median "
@@ -439,10 +532,12 @@ def analyse(runs, at_pct, out: Path) -> dict:
     fits = slopes(rows)
     material = material_angle()
     env = envelope()
+    control = measurement_control(list(dict.fromkeys(r["spec"] for r in runs)))
     write_csv(rows, out / "bias.csv")
-    write_text(out / "bias.md", report(rows, fits, material, runs, env))
+    write_text(out / "bias.md", report(rows, fits, material, runs, env, control))
     figures(rows, fits, runs, material, out, env)
-    return {"rows": rows, "fits": fits, "material": material, "envelope": env}
+    return {"rows": rows, "fits": fits, "material": material, "envelope": env,
+            "control": control}
 
 
 # --------------------------------------------------------------------------- CLI

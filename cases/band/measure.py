@@ -206,7 +206,7 @@ def measure_band(centres: np.ndarray, areas: np.ndarray, w: np.ndarray,
     reach = float(np.max(np.abs(dist[mask]))) + h_elem
     half = (w >= 0.5 * h) & (np.abs(dist) <= reach)
     width = float(areas[half].sum() / chord) if chord > 0 else math.nan
-    width_moment = math.sqrt(12.0 * lam[0])
+    width_moment = math.sqrt(12.0 * max(lam[0], 0.0))  # 0 for collinear centres (λ ≈ −1e-20)
     out.update(verdict="band", band=True, peak_level=h, chord_m=chord,
                width_m=width, width_elements=width / h_elem,
                width_moment_m=width_moment, width_moment_elements=width_moment / h_elem,

@@ -77,3 +77,26 @@ def test_tables_of_a_run(tmp_path):
     assert "Not measured: 6x24 (no fields.h5 yet)" in text
     assert (tmp_path / "angle_vs_diagonal.png").stat().st_size > 1000
     assert result["fits"][0]["n_structured"] <= 1
+
+
+def test_the_measurement_alone_does_not_follow_the_diagonals():
+    """Synthetic bands of known angle on the study's structured meshes: the measured angle
+    is within 4° of the true one and does not lean to the element diagonal (slope of the
+    measured angle against the diagonal ≈ 0) — a measurement that snapped a band onto
+    the mesh's staircase would give a slope near 1."""
+    meshes = ["8x24", "8x16", "8x12", "12x16"]
+    control = mesh_bias.measurement_control(meshes, angles=(45.0, 55.0))
+    assert len(control) == 8
+    for c in control:
+        assert c["measured_of"] == "5/5"
+        assert abs(c["measured_deg"] - c["true_deg"]) < 4.0
+    for f in mesh_bias.control_slopes(control):
+        assert f["n_structured"] == 4 and abs(f["slope"]) < 0.1
+
+
+def test_a_band_of_collinear_centres_is_measured():
+    """On the 4×6 mesh a synthetic 50° band selects four collinear element centres, whose
+    covariance has a smallest eigenvalue of −3e-20 (round-off): its moment width is 0, not
+    a math domain error (it was one)."""
+    [c] = mesh_bias.measurement_control(["4x6"], angles=(50.0,))
+    assert c["measured_of"] == "1/5" and abs(c["measured_deg"] - 53.1) < 0.1
