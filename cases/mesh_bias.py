@@ -213,17 +213,19 @@ def _measured(row) -> bool:
     return row.get("angle_deg") is not None and np.isfinite(float(row["angle_deg"]))
 
 
-def slopes(rows: list[dict]) -> list[dict]:
+def slopes(rows: list[dict], bands_only: bool = False) -> list[dict]:
     """Per common strain: the least-squares slope of the band angle against the element
-    diagonal's angle over the structured runs with an angle, its standard error, and the
-    angles of the jittered runs."""
+    diagonal's angle over the structured runs with an angle (``bands_only``: with one
+    straight band, an X's mean left out), its standard error, and the angles of the
+    jittered runs."""
     out = []
     for t in sorted({r["target_pct"] for r in rows}):
-        at = [r for r in rows if r["target_pct"] == t and _measured(r)]
+        at = [r for r in rows if r["target_pct"] == t and _measured(r)
+              and (not bands_only or r.get("band") is True)]
         s = [r for r in at if r["layout"] == "structured"]
         x = np.array([r["diagonal_deg"] for r in s], float)
         y = np.array([r["angle_deg"] for r in s], float)
-        fit = {"target_pct": t, "n_structured": len(s),
+        fit = {"target_pct": t, "n_structured": len(s), "bands_only": bands_only,
                "diagonals": sorted(set(x.tolist())),
                "jittered_angles": [r["angle_deg"] for r in at if r["layout"] == "jittered"],
                "slope": math.nan, "slope_se": math.nan, "angle_mean": math.nan,
@@ -399,16 +401,47 @@ def report(rows, fits, material, runs, env=None, control=None) -> str:
             f"{r['post_peak_converged']}/{r['post_peak_steps']} | {r['evaluations']} | "
             f"{_fmt(r['wall_s'], '.0f')} |")
     lines += ["", "## Band angle against the element diagonal", "",
-              "| strain [%] | structured runs with an angle | diagonals [°] | slope dθ/dθ_diag "
-              "± s.e. | θ mean ± std (structured) | θ of the jittered runs |",
-              "|---|---|---|---|---|---|"]
+              "| strain [%] | runs counted | structured runs with an angle | diagonals [°] | "
+              "slope dθ/dθ_diag ± s.e. | θ mean ± std (structured) | θ of the jittered runs |",
+              "|---|---|---|---|---|---|---|"]
     for f in fits:
         lines.append(
-            f"| {f['target_pct']:g} | {f['n_structured']} | "
+            f"| {f['target_pct']:g} | "
+            f"{'one straight band only' if f.get('bands_only') else 'bands and X (mean)'} | "
+            f"{f['n_structured']} | "
             f"{', '.join(f'{d:.1f}' for d in f['diagonals'])} | "
             f"{_fmt(f['slope'], '.2f')} ± {_fmt(f['slope_se'], '.2f')} | "
             f"{_fmt(f['angle_mean'], '.1f')} ± {_fmt(f['angle_std'], '.1f')} | "
             f"{', '.join(f'{a:.1f}' for a in f['jittered_angles']) or '–'} |")
+    seeds = sorted({r["seed"] for r in rows})
+    if len(seeds) > 1:
+        lines += ["", "## Per mesh, across pools (θ [°] per seed; X: the branches' mean, marked)",
+                  "", "| strain [%] | mesh | diagonal [°] | " +
+                  " | ".join(f"seed {k}" for k in seeds) + " | range |",
+                  "|" + "---|" * (len(seeds) + 4)]
+        within = []
+        for t in sorted({r["target_pct"] for r in rows}):
+            for mesh in dict.fromkeys(r["mesh"] for r in rows):
+                cell, got = [], []
+                for k in seeds:
+                    r = next((x for x in rows if x["mesh"] == mesh and x["seed"] == k
+                              and x["target_pct"] == t), None)
+                    if r is None or not _measured(r):
+                        cell.append("–" if r is None or r.get("strain_pct") is None
+                                    else "no band")
+                        continue
+                    got.append(float(r["angle_deg"]))
+                    cell.append(f"{r['angle_deg']:.1f}" + ("" if r.get("band") else " (X)"))
+                spread = f"{max(got) - min(got):.1f}" if len(got) > 1 else "–"
+                if len(got) > 1:
+                    within.append(max(got) - min(got))
+                diag = diagonal_angle(parse_mesh(mesh), 0.05, 0.1)
+                lines.append(f"| {t:g} | {mesh} | {'–' if math.isnan(diag) else f'{diag:.1f}'} | "
+                             + " | ".join(cell) + f" | {spread} |")
+        if within:
+            lines += ["", f"Range between pools on one mesh: median {np.median(within):.1f}°, "
+                      f"largest {max(within):.1f}° ({len(within)} mesh–strain pairs with two "
+                      f"angles)."]
     if control:
         meshes = list(dict.fromkeys(c["mesh"] for c in control))
         by = {(c["mesh"], c["true_deg"]): c for c in control}
@@ -462,8 +495,12 @@ def figures(rows, fits, runs, material, out: Path, env=None) -> None:
     for t, mk in zip(targets, "osD^v<>"):
         s = [r for r in rows if r["target_pct"] == t and _measured(r)]
         st = [r for r in s if r["layout"] == "structured"]
-        ax.plot([r["diagonal_deg"] for r in st], [r["angle_deg"] for r in st], mk,
-                mfc="none", label=f"{t:g} %")
+        one = [r for r in st if r.get("band") is True]
+        xs = [r for r in st if r.get("band") is not True]
+        line, = ax.plot([r["diagonal_deg"] for r in one], [r["angle_deg"] for r in one], mk,
+                        label=f"{t:g} %: band (filled), X mean (open)")
+        ax.plot([r["diagonal_deg"] for r in xs], [r["angle_deg"] for r in xs], mk,
+                mfc="none", color=line.get_color())
         for r in s:
             if r["layout"] == "jittered":
                 ax.axhline(r["angle_deg"], ls=":", lw=0.8, color="gray")
@@ -529,7 +566,7 @@ def figures(rows, fits, runs, material, out: Path, env=None) -> None:
 def analyse(runs, at_pct, out: Path) -> dict:
     from cases.band.analysis import write_text
     rows = measure(runs, at_pct)
-    fits = slopes(rows)
+    fits = slopes(rows) + slopes(rows, bands_only=True)
     material = material_angle()
     env = envelope()
     control = measurement_control(list(dict.fromkeys(r["spec"] for r in runs)))
@@ -594,7 +631,9 @@ def main(argv=None) -> int:
                   f"{out / 'logs'}; the tables below are of what they wrote", file=sys.stderr)
     result = analyse(runs, args.at, out)
     for f in result["fits"]:
-        print(f"mesh_bias: at {f['target_pct']:g} %: {f['n_structured']} structured runs, "
+        print(f"mesh_bias: at {f['target_pct']:g} % "
+              f"({'bands only' if f['bands_only'] else 'bands and X'}): "
+              f"{f['n_structured']} structured runs, "
               f"slope {_fmt(f['slope'], '.2f')} ± {_fmt(f['slope_se'], '.2f')}; jittered "
               f"{', '.join(f'{a:.1f}' for a in f['jittered_angles']) or '–'}")
     print(f"mesh_bias: {out / 'bias.md'}")
