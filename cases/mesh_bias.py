@@ -520,7 +520,7 @@ def figures(rows, fits, runs, material, out: Path, env=None) -> None:
     ax.set_ylabel("band angle θ from σ3 [°]")
     ax.set_title("band angle vs element diagonal (dotted: jittered mesh)", fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6.5, loc="upper left", framealpha=0.85)
     fig.tight_layout()
     fig.savefig(out / "angle_vs_diagonal.png", dpi=110)
     plt.close(fig)
