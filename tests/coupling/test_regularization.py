@@ -184,3 +184,22 @@ def test_a_regularized_rev_run_goes_through_its_peak_as_the_classical_one(tmp_pa
     assert same >= 6 and classical[same - 1][0] > peak
     for (e, a), (_, b) in zip(classical[:same], regular[:same]):
         assert b == pytest.approx(a, rel=1e-3)
+
+
+def test_the_patch_test_holds_on_a_jittered_t6_mesh_with_the_second_gradient(tmp_path):
+    """Smooth platens, linear elasticity: the homogeneous answer (reaction (−σ3 + E/(1 − ν²)
+    ε) × width) on the jittered triangle mesh with the second gradient switched on: the
+    mixed problem assembles and solves on irregular triangles and adds no double stress
+    to a homogeneous field. It cannot see a wrong v numbering (a constant v fits any; a
+    mutation that gives each element another's v DOFs passes): the strip's closed-form
+    width (cases/mesh_study.py, its tests) is the oracle for that."""
+    raw = raw_case(element="T6", kind="elastic", regularization={**SG, "modulus": 5e3})
+    raw["mesh"].update(nx=3, ny=4, layout="jittered", mesh_seed=7)
+    driver.run_case(resolve_case(raw), tmp_path / "run")
+    rows = _rows(tmp_path / "run")
+    s3, E, nu, W = 1e6, 1e9, 0.25, 0.05
+    assert len(rows) == 5
+    for r in rows[1:]:
+        eps = float(r["axial_strain"])
+        assert float(r["top_reaction"]) == pytest.approx((-s3 + E / (1 - nu**2) * eps) * W,
+                                                         rel=1e-9)
