@@ -235,10 +235,9 @@ def slopes(rows: list[dict], bands_only: bool = False) -> list[dict]:
                 if len(s) > 1 else math.nan
         if len(set(x.tolist())) >= 2 and len(s) >= 3:
             A = np.vstack([x, np.ones_like(x)]).T
-            coef, res, *_ = np.linalg.lstsq(A, y, rcond=None)
-            dof = len(s) - 2
+            coef = np.linalg.lstsq(A, y, rcond=None)[0]
             resid = y - A @ coef
-            s2 = float(resid @ resid) / dof if dof > 0 else math.nan
+            s2 = float(resid @ resid) / (len(s) - 2)  # len(s) >= 3
             cov = s2 * np.linalg.inv(A.T @ A)
             fit["slope"], fit["slope_se"] = float(coef[0]), float(math.sqrt(cov[0, 0]))
         out.append(fit)
@@ -314,12 +313,10 @@ def measurement_control(meshes, width: float = 0.05, height: float = 0.1,
         centres, areas = element_geometry(points, cells)
         h = math.sqrt(areas.sum() / areas.size)
         xy = points[cells]                                      # (nel, nv, 2)
-        if cells.shape[1] == 4:  # skfem's quad order: (0,0), (1,0), (1,1), (0,1)
-            a, b = np.meshgrid(xi, xi, indexing="ij")
-            a, b = a.ravel(), b.ravel()
+        a, b = (g.ravel() for g in np.meshgrid(xi, xi, indexing="ij"))
+        if cells.shape[1] == 4:  # bilinear: any cyclic vertex order (skfem's is cyclic)
             shape = np.stack([(1 - a) * (1 - b), a * (1 - b), a * b, (1 - a) * b], axis=1)
-        else:
-            a, b = np.meshgrid(xi, xi, indexing="ij")
+        else:  # linear, the samples inside the reference triangle
             keep = (a + b) < 1.0
             a, b = a[keep], b[keep]
             shape = np.stack([1 - a - b, a, b], axis=1)
